@@ -1,0 +1,1 @@
+"""Experiment entrypoints: `python -m experiments <command> --config ...`."""

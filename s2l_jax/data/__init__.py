@@ -1,0 +1,1 @@
+"""Demonstration stores, loaders, sequence windows and normalizers."""

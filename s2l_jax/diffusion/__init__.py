@@ -1,0 +1,1 @@
+"""DDPM/DDIM schedules, losses and samplers as pure functions."""

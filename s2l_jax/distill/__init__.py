@@ -1,0 +1,1 @@
+"""Short-to-Long Distillation: mode seeking and teacher collection."""

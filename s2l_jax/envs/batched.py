@@ -1,0 +1,88 @@
+"""A batched host API over B single environments: `reset(seeds) -> obs (B, O)`, `step(actions (B, A))`."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any, Protocol
+
+import numpy as np
+
+
+class HostEnv(Protocol):
+    """A single CPU environment with seeded resets."""
+
+    max_steps: int
+
+    def reset(self, seed: int | None = None) -> np.ndarray: ...
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, dict[str, Any]]: ...
+
+
+class BatchedEnv:
+    """Steps B host envs in lock-step; an env that is done is frozen and reports its last values.
+
+    Tracks each episode's score (max reward so far), success and length, so evaluators and collectors
+    share one bookkeeping.
+    """
+
+    def __init__(self, make_env: Callable[[], HostEnv], batch_size: int):
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        self.envs = [make_env() for _ in range(batch_size)]
+        self.batch_size = batch_size
+        self.seeds: np.ndarray = np.zeros(batch_size, dtype=np.int64)
+        self._reset_bookkeeping()
+
+    def _reset_bookkeeping(self) -> None:
+        b = self.batch_size
+        self.done = np.zeros(b, dtype=bool)
+        self.score = np.zeros(b)
+        self.success = np.zeros(b, dtype=bool)
+        self.length = np.zeros(b, dtype=np.int64)
+        self.last_reward = np.zeros(b)
+        self.last_info: list[dict[str, Any]] = [{} for _ in range(b)]
+
+    @property
+    def max_steps(self) -> int:
+        return self.envs[0].max_steps
+
+    def reset(self, seeds: Sequence[int] | np.ndarray) -> np.ndarray:
+        """Resets env i to `seeds[i]`; returns observations (B, O)."""
+        seeds = np.asarray(seeds, dtype=np.int64).reshape(-1)
+        if seeds.shape[0] != self.batch_size:
+            raise ValueError(f"got {seeds.shape[0]} seeds for a batch of {self.batch_size} envs")
+        self.seeds = seeds
+        self._reset_bookkeeping()
+        self.obs = np.stack([env.reset(seed=int(s)) for env, s in zip(self.envs, seeds)])
+        return self.obs.copy()
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """Steps every env that is not done; returns obs (B, O), reward (B,), done (B,), info arrays."""
+        actions = np.asarray(actions)
+        if actions.ndim != 2 or actions.shape[0] != self.batch_size:
+            raise ValueError(f"actions must be (B={self.batch_size}, A), got shape {actions.shape}")
+        for i, env in enumerate(self.envs):
+            if self.done[i]:
+                continue
+            obs, reward, done, info = env.step(actions[i])
+            self.obs[i] = obs
+            self.last_reward[i] = reward
+            self.last_info[i] = info
+            self.score[i] = max(self.score[i], reward)
+            self.success[i] |= bool(info.get("success", False))
+            self.length[i] += 1
+            self.done[i] = done
+        return self.obs.copy(), self.last_reward.copy(), self.done.copy(), self.info_arrays()
+
+    def info_arrays(self) -> dict[str, np.ndarray]:
+        """The per-env info dicts stacked into arrays, plus the episode bookkeeping."""
+        out: dict[str, np.ndarray] = {
+            "score": self.score.copy(),
+            "success": self.success.copy(),
+            "length": self.length.copy(),
+        }
+        keys = self.last_info[0].keys() if self.last_info and self.last_info[0] else []
+        for k in keys:
+            if all(k in inf for inf in self.last_info):
+                out[k] = np.stack([np.asarray(inf[k]) for inf in self.last_info])
+        return out

@@ -1,0 +1,122 @@
+"""Stochastic environments (SPEC §5): `bid`, `gaussian` and `push` noise around a batched env.
+
+Every wrapper is policy-independent (the random draws made at a step never depend on the actions, so two
+policies see the same noise stream), deterministic per (noise seed, env seed), and level 0 is exactly the
+plain environment: actions pass through untouched and no object is moved.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from s2l_jax.envs.batched import BatchedEnv
+
+NOISE_KINDS = ("none", "bid", "gaussian", "push")
+
+
+@dataclasses.dataclass(frozen=True)
+class NoiseConfig:
+    """Which noise, how strong, and its fixed parameters."""
+
+    kind: str = "none"
+    level: float = 0.0  # bid: σ; gaussian: std as a fraction of the action range; push: probability p
+    seed: int = 0  # salt combined with each episode's env seed
+    window: int = 8  # bid: the seed vector is redrawn and the sum restarted every `window` steps
+    ou_theta: float = 0.0  # gaussian: 0 → i.i.d.; in (0, 1] → OU with x ← (1−θ)x + sqrt(1−(1−θ)²)·ε
+    push_distance: float = 20.0  # push: displacement length in pixels (env units)
+    push_angle: float = 0.2  # push: max |rotation| in radians, drawn uniformly
+
+    def __post_init__(self):
+        if self.kind not in NOISE_KINDS:
+            raise ValueError(f"unknown noise kind {self.kind!r}; expected one of {NOISE_KINDS}")
+        if self.level < 0:
+            raise ValueError(f"noise level must be >= 0, got {self.level}")
+        if self.kind == "push" and self.level > 1:
+            raise ValueError(f"push noise level is a probability, got {self.level}")
+
+
+class NoisyEnv:
+    """Wraps a `BatchedEnv`; `step` returns info['executed_action'] (the actions after the noise)."""
+
+    def __init__(self, env: BatchedEnv, config: NoiseConfig, action_low: np.ndarray, action_high: np.ndarray):
+        self.env = env
+        self.config = config
+        self.action_range = np.asarray(action_high, np.float64) - np.asarray(action_low, np.float64)
+        self._rngs: list[np.random.Generator] = []
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.env, name)
+
+    def reset(self, seeds: np.ndarray) -> np.ndarray:
+        obs = self.env.reset(seeds)
+        b, a = self.env.batch_size, self.action_range.shape[0]
+        self._rngs = [np.random.default_rng([self.config.seed, int(s)]) for s in self.env.seeds]
+        self._t = 0
+        self._prev = np.zeros((b, a))
+        self._sign = np.zeros((b, a))
+        self._n = np.zeros((b, a))
+        self._sum = np.zeros((b, a))
+        self._ou = np.zeros((b, a))
+        return obs
+
+    def _bid(self, actions: np.ndarray) -> np.ndarray:
+        cfg = self.config
+        if self._t % cfg.window == 0:
+            for i, rng in enumerate(self._rngs):
+                u = rng.random(actions.shape[1])
+                sign = np.where(rng.random(actions.shape[1]) < 0.5, -1.0, 1.0)
+                self._sign[i] = (u + 0.5) * sign
+            self._sum[:] = 0.0
+        prev = actions if self._t == 0 else self._prev
+        self._n = 0.9 * self._n + 0.1 * (self._sign * (actions - prev) * cfg.level)
+        self._sum += self._n
+        return actions + self._sum
+
+    def _gaussian(self, actions: np.ndarray) -> np.ndarray:
+        eps = np.stack([rng.standard_normal(actions.shape[1]) for rng in self._rngs])
+        theta = self.config.ou_theta
+        if theta > 0:
+            keep = 1.0 - theta
+            self._ou = keep * self._ou + np.sqrt(1.0 - keep**2) * eps
+            eps = self._ou
+        return actions + eps * self.config.level * self.action_range
+
+    def _push(self) -> None:
+        cfg = self.config
+        for i, rng in enumerate(self._rngs):
+            hit, direction, turn = rng.random(), rng.random() * 2 * np.pi, rng.uniform(-1, 1)
+            if hit < cfg.level and not self.env.done[i]:
+                d = cfg.push_distance
+                self.env.envs[i].displace_object(
+                    d * np.cos(direction), d * np.sin(direction), turn * cfg.push_angle
+                )
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        actions = np.asarray(actions, dtype=np.float64)
+        cfg = self.config
+        executed = actions
+        if cfg.kind == "bid":
+            executed = self._bid(actions)
+        elif cfg.kind == "gaussian":
+            executed = self._gaussian(actions)
+        if cfg.level == 0:
+            executed = actions  # level 0 is the identity, bit for bit
+        self._prev = actions
+        obs, reward, done, info = self.env.step(executed)
+        if cfg.kind == "push":
+            self._push()
+            obs = np.stack([env.observation() for env in self.env.envs])
+            self.env.obs[:] = obs
+        self._t += 1
+        info["executed_action"] = executed
+        return obs, reward, done, info
+
+
+def wrap(env: BatchedEnv, config: NoiseConfig, action_low: np.ndarray, action_high: np.ndarray):
+    """Returns `env` itself for kind 'none', else a `NoisyEnv`."""
+    if config.kind == "none":
+        return env
+    return NoisyEnv(env, config, action_low, action_high)

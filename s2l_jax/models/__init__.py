@@ -1,0 +1,1 @@
+"""Denoiser networks (DP's 1-D U-Net and a residual MLP)."""

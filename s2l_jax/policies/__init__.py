@@ -1,0 +1,1 @@
+"""Diffusion policies: chunk teacher and context student."""

@@ -1,0 +1,1 @@
+"""Training loop, train state and checkpoints."""
