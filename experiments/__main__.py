@@ -1,0 +1,33 @@
+"""Entrypoint: `python -m experiments <command> --config experiments/configs/X.py:variant [--config.a.b=v]`.
+
+Commands: collect_demos, train, eval, render. Each one parses its config and calls into `s2l_jax`.
+"""
+
+import sys
+
+from absl import app, flags
+from ml_collections import config_flags
+
+from experiments import commands
+
+config_flags.DEFINE_config_file(
+    "config", None, "Config file and variant, e.g. experiments/configs/pusht.py:default"
+)
+flags.DEFINE_string(
+    "checkpoint", None, "eval/render: checkpoint folder written by `train` (its ckpt/ folder)"
+)
+flags.DEFINE_string("out", None, "where to write outputs (defaults depend on the command)")
+FLAGS = flags.FLAGS
+
+
+def main(argv: list[str]) -> None:
+    if len(argv) != 2 or argv[1] not in commands.COMMANDS:
+        raise app.UsageError(
+            f"usage: python -m experiments <{'|'.join(commands.COMMANDS)}> --config FILE:VARIANT"
+        )
+    commands.COMMANDS[argv[1]](FLAGS.config, FLAGS.checkpoint, FLAGS.out)
+
+
+if __name__ == "__main__":
+    sys.argv[0] = "python -m experiments"
+    app.run(main)

@@ -1,0 +1,56 @@
+"""The sub-commands behind `python -m experiments`: thin wrappers that read flags and call `s2l_jax`."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import ml_collections
+
+
+def _need(config: ml_collections.ConfigDict | None, command: str, example: str) -> ml_collections.ConfigDict:
+    if config is None:
+        raise SystemExit(f"`{command}` needs --config, e.g. --config {example}")
+    return config
+
+
+def collect_demos(config, checkpoint, out) -> None:
+    from s2l_jax.experts.collect import collect_expert_demos
+
+    config = _need(config, "collect_demos", "experiments/configs/pusht.py:default")
+    summary = collect_expert_demos(config, out or config.run_dir)
+    print(json.dumps({k: v for k, v in summary.items() if not isinstance(v, list)}, indent=2))
+
+
+def train(config, checkpoint, out) -> None:
+    from s2l_jax.train.loop import train_and_evaluate
+
+    config = _need(config, "train", "experiments/configs/pusht_teacher.py:cpu")
+    summary = train_and_evaluate(config, out or config.run_dir)
+    print(json.dumps(summary, indent=2))
+
+
+def evaluate(config, checkpoint, out) -> None:
+    from s2l_jax.eval.run import evaluate_checkpoint
+
+    if checkpoint is None:
+        raise SystemExit("`eval` needs --checkpoint DIR (a run's ckpt/ folder)")
+    overrides = config.to_dict() if config is not None else {}
+    report = evaluate_checkpoint(checkpoint, out or str(Path(checkpoint).parent / "eval"), overrides)
+    print(report["table"])
+
+
+def render(config, checkpoint, out) -> None:
+    from s2l_jax.eval.run import render_episode
+
+    path = render_episode(config, checkpoint, out)
+    print(f"wrote {path}")
+
+
+COMMANDS: dict[str, Callable] = {
+    "collect_demos": collect_demos,
+    "train": train,
+    "eval": evaluate,
+    "render": render,
+}

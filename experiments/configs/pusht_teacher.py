@@ -1,0 +1,104 @@
+"""Push-T chunk teacher (DP defaults: 2 obs steps, horizon 16, 8 executed actions, 100 DDPM steps).
+
+    python -m experiments train --config experiments/configs/pusht_teacher.py:cpu
+
+Variants:
+  cpu    residual-MLP denoiser; trains on a 2-core CPU in under 20 minutes (measured: see README).
+  gpu    DP's 65.8M-parameter U-Net in bf16 compute; minutes on one H100.
+  paper  DP's exact hyperparameters (U-Net fp32, batch 256, lr 1e-4, 3000 epochs' worth of steps).
+  smoke  a tiny MLP for tests (seconds).
+Reads demos from `data.path` (make them with `collect_demos`); writes checkpoints, metrics.jsonl and
+train_summary.json under `run_dir`.
+"""
+
+import ml_collections
+
+VARIANTS = ("cpu", "gpu", "paper", "smoke")
+
+
+def base_config() -> ml_collections.ConfigDict:
+    c = ml_collections.ConfigDict()
+    c.task = "pusht"
+    c.run_dir = "runs/pusht_teacher"
+    c.data = ml_collections.ConfigDict({"path": "runs/pusht_demos_default/demos.zarr", "max_episodes": 0})
+    c.policy = ml_collections.ConfigDict(
+        {
+            "n_obs_steps": 2,
+            "horizon": 16,
+            "n_action_steps": 8,
+            "action_offset": 1,
+            "context": 0,
+            "context_mode": "film",
+            "context_noise": 0.0,
+        }
+    )
+    c.diffusion = ml_collections.ConfigDict(
+        {
+            "num_train_steps": 100,
+            "beta_schedule": "squaredcos_cap_v2",
+            "sampler": "ddpm",
+            "num_inference_steps": 100,
+            "clip_sample": True,
+        }
+    )
+    c.model = ml_collections.ConfigDict(
+        {"kind": "mlp", "width": 1024, "num_blocks": 4, "step_embed_dim": 128, "dtype": "float32"}
+    )
+    c.train = ml_collections.ConfigDict(
+        {
+            "seed": 0,
+            "batch_size": 256,
+            "num_steps": 20_000,
+            "lr": 1e-4,
+            "weight_decay": 1e-6,
+            "betas": (0.95, 0.999),
+            "warmup_steps": 500,
+            "grad_clip": 0.0,
+            "ema_power": 0.75,
+            "ema_max": 0.9999,
+            "steps_per_call": 100,
+            "eval_every": 5000,
+            "ckpt_every": 1000,
+        }
+    )
+    c.eval = ml_collections.ConfigDict(
+        {
+            "val_episodes": 20,
+            "val_seed_start": 200_000,
+            "num_episodes": 100,
+            "noise_kind": "bid",
+            "noise_levels": (0.0, 1.0),
+        }
+    )
+    return c
+
+
+def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
+    if arg not in VARIANTS:
+        raise ValueError(f"unknown variant {arg!r}; valid: {VARIANTS}")
+    c = base_config()
+    c.run_dir = f"runs/pusht_teacher_{arg}"
+    if arg == "cpu":
+        c.train.lr = 3e-4  # the small MLP trains for far fewer steps than DP's U-Net; a higher lr pays
+    elif arg in ("gpu", "paper"):
+        c.model = ml_collections.ConfigDict(
+            {
+                "kind": "unet",
+                "down_dims": (256, 512, 1024),
+                "kernel_size": 5,
+                "n_groups": 8,
+                "diffusion_step_embed_dim": 256,
+                "dtype": "bfloat16" if arg == "gpu" else "float32",
+            }
+        )
+        c.train.num_steps = 30_000 if arg == "gpu" else 300_000
+        c.train.eval_every = 5000 if arg == "gpu" else 25_000
+        c.eval.val_episodes = 50
+    elif arg == "smoke":
+        c.model.width, c.model.num_blocks = 64, 1
+        c.train.num_steps, c.train.steps_per_call = 40, 10
+        c.train.eval_every, c.train.ckpt_every = 20, 20
+        c.train.batch_size = 32
+        c.diffusion.num_inference_steps = 10
+        c.eval.val_episodes = 2
+    return c

@@ -1,0 +1,81 @@
+"""Turns a demonstration store into normalized, device-ready training arrays for a policy spec."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from s2l_jax.data.normalizer import Normalizer, min_max
+from s2l_jax.data.replay_store import Replay
+from s2l_jax.data.sequences import context_windows, gather_windows, make_window_indices
+
+
+def pusht_obs(replay: Replay) -> np.ndarray:
+    """DP's Push-T low-dim observation (N, 20): the 9 keypoints flattened, then the agent position."""
+    data = replay.data
+    if "obs" in data:
+        return np.asarray(data["obs"], np.float32)
+    kp = np.asarray(data["keypoint"], np.float32).reshape(len(data["keypoint"]), -1)
+    return np.concatenate([kp, np.asarray(data["state"], np.float32)[:, :2]], axis=1)
+
+
+def fit_normalizers(obs: np.ndarray, actions: np.ndarray) -> tuple[Normalizer, Normalizer]:
+    """DP's Push-T rule: per-dimension min-max to [−1, 1] for both observations and actions."""
+    return min_max(obs), min_max(actions)
+
+
+def chunk_training_set(
+    obs: np.ndarray,
+    actions: np.ndarray,
+    episode_ends: np.ndarray,
+    n_obs_steps: int,
+    horizon: int,
+    n_action_steps: int,
+) -> dict[str, np.ndarray]:
+    """DP sequence windows: obs (M, To, O) = the window's first To frames, action (M, H, A) = the window."""
+    idx = make_window_indices(episode_ends, horizon, pad_before=n_obs_steps - 1, pad_after=n_action_steps - 1)
+    obs_w = gather_windows(obs, idx, horizon)[:, :n_obs_steps]
+    act_w = gather_windows(actions, idx, horizon)
+    return {"obs": obs_w.astype(np.float32), "action": act_w.astype(np.float32)}
+
+
+def context_training_set(
+    obs: np.ndarray,
+    actions: np.ndarray,
+    episode_ends: np.ndarray,
+    n_obs_steps: int,
+    horizon: int,
+    context: int,
+) -> dict[str, np.ndarray]:
+    """Student windows: one per step t with obs (t−To+1..t), context (t−c..t−1) and label (t..t+h−1)."""
+    idx = make_window_indices(episode_ends, n_obs_steps, pad_before=n_obs_steps - 1, pad_after=0)
+    obs_w = gather_windows(obs, idx, n_obs_steps)
+    ctx, mask, label = context_windows(actions, episode_ends, context, horizon)
+    if len(obs_w) != len(label):
+        raise AssertionError(f"{len(obs_w)} obs windows vs {len(label)} labels")
+    return {
+        "obs": obs_w.astype(np.float32),
+        "action": label.astype(np.float32),
+        "context": ctx.astype(np.float32),
+        "context_mask": mask,
+    }
+
+
+def build_training_set(
+    obs: np.ndarray,
+    actions: np.ndarray,
+    episode_ends: np.ndarray,
+    spec,
+    obs_norm: Normalizer,
+    action_norm: Normalizer,
+) -> dict[str, np.ndarray]:
+    """Normalized training arrays for `spec` (a PolicySpec): chunk windows, or context windows if c > 0."""
+    if spec.context:
+        data = context_training_set(obs, actions, episode_ends, spec.n_obs_steps, spec.horizon, spec.context)
+        data["context"] = np.asarray(action_norm.normalize(data["context"]), np.float32)
+    else:
+        data = chunk_training_set(
+            obs, actions, episode_ends, spec.n_obs_steps, spec.horizon, spec.n_action_steps
+        )
+    data["obs"] = np.asarray(obs_norm.normalize(data["obs"]), np.float32)
+    data["action"] = np.asarray(action_norm.normalize(data["action"]), np.float32)
+    return data

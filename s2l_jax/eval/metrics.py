@@ -1,0 +1,50 @@
+"""Episode metrics with 95% confidence intervals (normal for mean score, Wilson for success rate)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+Z95 = 1.959963984540054
+
+
+def mean_ci(x: np.ndarray) -> tuple[float, float]:
+    """Mean and the half-width of its normal-approximation 95% CI."""
+    x = np.asarray(x, np.float64)
+    if x.size == 0:
+        raise ValueError("mean_ci of an empty array")
+    half = Z95 * x.std(ddof=1) / np.sqrt(x.size) if x.size > 1 else float("nan")
+    return float(x.mean()), float(half)
+
+
+def wilson_ci(successes: int, n: int) -> tuple[float, float]:
+    """Wilson score 95% interval (low, high) for a success rate."""
+    if n == 0:
+        raise ValueError("wilson_ci with n = 0")
+    p = successes / n
+    denom = 1 + Z95**2 / n
+    centre = (p + Z95**2 / (2 * n)) / denom
+    half = Z95 * np.sqrt(p * (1 - p) / n + Z95**2 / (4 * n * n)) / denom
+    return float(centre - half), float(centre + half)
+
+
+def summarize(
+    score: np.ndarray, success: np.ndarray, length: np.ndarray, seeds: np.ndarray
+) -> dict[str, Any]:
+    """The numbers every evaluation reports, plus the per-episode values for later analysis."""
+    mean, half = mean_ci(score)
+    n = len(score)
+    lo, hi = wilson_ci(int(np.sum(success)), n)
+    return {
+        "n_episodes": n,
+        "mean_score": mean,
+        "mean_score_ci95": half,
+        "success_rate": float(np.mean(success)),
+        "success_rate_ci95": [lo, hi],
+        "mean_length": float(np.mean(length)),
+        "seeds": [int(s) for s in seeds],
+        "scores": [float(s) for s in score],
+        "successes": [bool(s) for s in success],
+        "lengths": [int(v) for v in length],
+    }

@@ -1,0 +1,94 @@
+"""Batched closed-loop rollouts of a policy on host envs: one jitted policy call per decision for all envs."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import numpy as np
+from tqdm.auto import tqdm
+
+from s2l_jax.eval.metrics import summarize
+from s2l_jax.policies.diffusion_policy import DiffusionPolicy
+
+# (obs_hist (B, To, O), context (B, c, A), context_mask (B, c), key) -> actions to execute (B, n, A)
+ActFn = Callable[[np.ndarray, np.ndarray, np.ndarray, jax.Array], np.ndarray]
+
+
+def make_act_fn(
+    policy: DiffusionPolicy, params: Any, num_steps: int | None = None, method: str | None = None
+) -> ActFn:
+    """The jitted decision function of `policy`: sample a chunk and return its executed part."""
+
+    @jax.jit
+    def act(obs, ctx, mask, key):
+        use_ctx = policy.spec.context > 0
+        chunk = policy.predict(
+            params,
+            obs,
+            key,
+            ctx if use_ctx else None,
+            mask if use_ctx else None,
+            num_steps=num_steps,
+            method=method,
+        )
+        return policy.executed(chunk)
+
+    return lambda obs, ctx, mask, key: np.asarray(act(obs, ctx, mask, key))
+
+
+def rollout(
+    env: Any,
+    act_fn: ActFn,
+    seeds: np.ndarray,
+    key: jax.Array,
+    n_obs_steps: int,
+    action_dim: int,
+    context: int = 0,
+    context_source: str = "commanded",
+    max_steps: int | None = None,
+    render_fn: Callable[[Any, int], np.ndarray] | None = None,
+    render_envs: int = 0,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Runs one episode per seed in the batched `env` and returns the summary plus optional frames.
+
+    The observation history is padded at reset by repeating the first observation (DP's convention);
+    the context holds the policy's own last `context` commanded actions (`context_source="commanded"`)
+    or the actions after the env's noise (`"executed"`), masked until the episode has produced them.
+    """
+    if context_source not in ("commanded", "executed"):
+        raise ValueError(f"context_source must be 'commanded' or 'executed', got {context_source!r}")
+    obs = env.reset(seeds)
+    b = len(seeds)
+    hist = np.repeat(obs[:, None], n_obs_steps, axis=1)
+    ctx = np.zeros((b, context, action_dim), np.float32)
+    mask = np.zeros((b, context), bool)
+    max_steps = max_steps or env.max_steps
+    frames: list[list[np.ndarray]] = [[] for _ in range(render_envs)]
+    t = 0
+    bar = tqdm(total=max_steps, desc="rollout", leave=False, disable=not progress)
+    while t < max_steps and not np.all(env.done):
+        key, sub = jax.random.split(key)
+        actions = act_fn(hist, ctx, mask, sub)
+        for j in range(actions.shape[1]):
+            if t >= max_steps or np.all(env.done):
+                break
+            for e in range(render_envs):
+                frames[e].append(render_fn(env.envs[e], actions[e, j]))
+            obs, _, _, info = env.step(actions[:, j])
+            hist = np.concatenate([hist[:, 1:], obs[:, None]], axis=1)
+            if context:
+                used = actions[:, j]
+                if context_source == "executed" and "executed_action" in info:
+                    used = info["executed_action"]
+                ctx = np.concatenate([ctx[:, 1:], np.asarray(used, np.float32)[:, None]], axis=1)
+                mask = np.concatenate([mask[:, 1:], np.ones((b, 1), bool)], axis=1)
+            t += 1
+            bar.update(1)
+    bar.close()
+    out = summarize(env.score, env.success, env.length, seeds)
+    if render_envs:
+        out["frames"] = frames
+    return out

@@ -1,0 +1,154 @@
+"""Evaluation and rendering of saved checkpoints: restore, roll out on test seeds, write JSON + plots."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import jax
+import ml_collections
+import numpy as np
+
+from s2l_jax.envs import NoiseConfig, eval_seeds, make_batched_env
+from s2l_jax.envs.pusht import PushTEnv, block_pose
+from s2l_jax.envs.render import render_pusht, save_gif
+from s2l_jax.eval.rollout import make_act_fn, rollout
+from s2l_jax.train.checkpoint import load_policy, write_json_atomic
+
+
+def render_pusht_env(env: PushTEnv, action: np.ndarray | None) -> np.ndarray:
+    assert env.bodies is not None
+    return render_pusht(block_pose(env.bodies), np.asarray(env.bodies.agent.position), action, size=256)
+
+
+def evaluate_policy(
+    policy,
+    params,
+    task: str,
+    num_episodes: int,
+    noise: NoiseConfig,
+    seed: int = 0,
+    context_source: str = "commanded",
+    num_steps: int | None = None,
+    method: str | None = None,
+    gif_episodes: int = 0,
+    gif_dir: Path | None = None,
+) -> dict[str, Any]:
+    """Mean score / success (with CIs) of `policy` over the task's first `num_episodes` test seeds."""
+    seeds = eval_seeds(task, num_episodes)
+    env = make_batched_env(task, num_episodes, noise)
+    s = policy.spec
+    out = rollout(
+        env,
+        make_act_fn(policy, params, num_steps=num_steps, method=method),
+        seeds,
+        jax.random.key(seed),
+        s.n_obs_steps,
+        s.action_dim,
+        context=s.context,
+        context_source=context_source,
+        render_fn=render_pusht_env if gif_episodes else None,
+        render_envs=gif_episodes,
+    )
+    frames = out.pop("frames", None)
+    if frames and gif_dir is not None:
+        out["gifs"] = [
+            str(save_gif(f, gif_dir / f"seed{seeds[i]}_{noise.kind}{noise.level:g}.gif"))
+            for i, f in enumerate(frames)
+        ]
+    out["noise"] = {"kind": noise.kind, "level": noise.level}
+    out["context_source"] = context_source
+    return out
+
+
+def evaluate_checkpoint(
+    checkpoint: str | Path, out_dir: str | Path, overrides: dict[str, Any]
+) -> dict[str, Any]:
+    """Restores `checkpoint`, evaluates it at each configured noise level, writes eval.json and a plot."""
+    policy, params, config = load_policy(checkpoint)
+    ev = ml_collections.ConfigDict(config.eval.to_dict())
+    ev.update(overrides.get("eval", {}))
+    out_dir = Path(out_dir)
+    results = []
+    for level in ev.noise_levels:
+        noise = NoiseConfig(kind=ev.noise_kind if level else "none", level=float(level))
+        res = evaluate_policy(
+            policy,
+            params,
+            config.task,
+            ev.num_episodes,
+            noise,
+            gif_episodes=ev.get("gif_episodes", 0),
+            gif_dir=out_dir,
+        )
+        results.append(res)
+    rows = [f"{'noise':>14} | {'mean score':>16} | {'success':>8} | n"]
+    for r in results:
+        rows.append(
+            f"{r['noise']['kind'] + ' ' + format(r['noise']['level'], 'g'):>14} | "
+            f"{r['mean_score']:.3f} ± {r['mean_score_ci95']:.3f} | {r['success_rate']:8.2f} | {r['n_episodes']}"
+        )
+    report = {
+        "checkpoint": str(checkpoint),
+        "task": config.task,
+        "results": results,
+        "table": "\n".join(rows),
+    }
+    write_json_atomic(out_dir / "eval.json", report)
+    plot_noise_curve({"policy": results}, out_dir / "eval.png", title=f"{config.task}: {checkpoint}")
+    return report
+
+
+def plot_noise_curve(curves: dict[str, list[dict[str, Any]]], path: Path, title: str = "") -> Path:
+    """Mean score (± 95% CI) against env-noise level, one line per policy."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    for name, results in curves.items():
+        lv = [r["noise"]["level"] for r in results]
+        ax.errorbar(
+            lv,
+            [r["mean_score"] for r in results],
+            yerr=[r["mean_score_ci95"] for r in results],
+            marker="o",
+            capsize=3,
+            label=name,
+        )
+    ax.set_xlabel("env noise level")
+    ax.set_ylabel("mean score")
+    ax.set_ylim(0, 1.02)
+    ax.set_title(title, fontsize=8)
+    ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def render_episode(config: ml_collections.ConfigDict | None, checkpoint: str | None, out: str | None) -> Path:
+    """A GIF of one episode: the policy at `checkpoint`, or the scripted expert when none is given."""
+    seed = int(config.get("seed", 100000)) if config is not None else 100000
+    if checkpoint:
+        policy, params, cfg = load_policy(checkpoint)
+        res = evaluate_policy(
+            policy,
+            params,
+            cfg.task,
+            1,
+            NoiseConfig(),
+            gif_episodes=1,
+            gif_dir=Path(out or Path(checkpoint).parent / "gifs"),
+        )
+        return Path(res["gifs"][0])
+    from s2l_jax.experts.pusht_expert import run_expert_episode
+
+    ep = run_expert_episode(seed)
+    frames = []
+    for st, a in zip(ep["state"], ep["action"]):
+        pose = np.array([st[2], st[3], st[4]])
+        frames.append(render_pusht(pose, st[:2], a, size=256))
+    return save_gif(frames, Path(out or "runs/render") / f"expert_seed{seed}.gif")

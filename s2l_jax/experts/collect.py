@@ -1,0 +1,88 @@
+"""Generates scripted-expert demonstrations into a resumable DP-layout store, in parallel worker processes."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import ml_collections
+import numpy as np
+from tqdm.auto import tqdm
+
+from s2l_jax.data.replay_store import ReplayWriter, load_replay
+from s2l_jax.train.checkpoint import write_json_atomic
+
+STEP_KEYS = ("action", "state", "keypoint", "n_contacts")
+
+
+def _run(args: tuple[int, int | None, bool]) -> dict[str, Any]:
+    from s2l_jax.experts.pusht_expert import run_expert_episode
+
+    seed, style, legacy = args
+    return run_expert_episode(seed, style=style, legacy=legacy)
+
+
+def demo_summary(path: str | Path) -> dict[str, Any]:
+    """Success rate, score and length statistics of every episode in a demo store."""
+    replay = load_replay(path)
+    eps = replay.episodes
+    if not eps:
+        raise ValueError(f"demo store {path} holds no episodes")
+    lengths = np.diff(np.asarray(replay.episode_ends), prepend=0)
+    score = np.array([e.get("score", np.nan) for e in eps], np.float64)
+    success = np.array([bool(e.get("success", False)) for e in eps])
+    return {
+        "num_episodes": len(eps),
+        "num_steps": int(lengths.sum()),
+        "success_rate": float(success.mean()),
+        "mean_score": float(np.nanmean(score)),
+        "mean_length": float(lengths.mean()),
+        "median_length": float(np.median(lengths)),
+        "max_length": int(lengths.max()),
+        "styles": dict(Counter(str(e.get("style")) for e in eps)),
+        "first_contact_faces": dict(Counter(str(e.get("first_contact_face")) for e in eps)),
+        "lengths": [int(v) for v in lengths],
+    }
+
+
+def collect_expert_demos(config: ml_collections.ConfigDict, run_dir: str | Path) -> dict[str, Any]:
+    """Runs the expert on seeds `seed_start + i`, skipping seeds already in `<run_dir>/demos.zarr`."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    d = config.demos
+    seeds = d.seed_start + np.arange(d.num_episodes)
+    style = None if d.style < 0 else int(d.style)
+    with ReplayWriter(run_dir / "demos.zarr") as writer:
+        todo = [int(s) for s in seeds if int(s) not in writer.completed_seeds()]
+        jobs = [(s, style, bool(d.legacy)) for s in todo]
+        bar = tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc="expert demos", unit="ep")
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(max(1, d.workers)) if d.workers > 1 else _Serial() as pool:
+            for ep in pool.imap(_run, jobs):
+                meta = {
+                    k: ep[k]
+                    for k in ("seed", "style", "success", "score", "length", "first_contact_face")
+                    if k in ep
+                }
+                meta["source"] = "pusht_expert"
+                writer.append({k: ep[k] for k in STEP_KEYS}, meta)
+                bar.update(1)
+        bar.close()
+    summary = demo_summary(run_dir / "demos.zarr")
+    write_json_atomic(run_dir / "summary.json", summary)
+    return summary
+
+
+class _Serial:
+    """A stand-in for a process pool that runs jobs in this process (workers = 1)."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def imap(self, fn, jobs):
+        return map(fn, jobs)

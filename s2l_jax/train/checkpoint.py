@@ -1,0 +1,118 @@
+"""Checkpoints: orbax for the train state (latest and best-by-validation), JSON for the policy recipe."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import jax
+import ml_collections
+import orbax.checkpoint as ocp
+
+from s2l_jax.data.normalizer import Normalizer
+from s2l_jax.policies.diffusion_policy import DiffusionPolicy, make_policy
+from s2l_jax.train.state import TrainState, init_train_state, make_optimizer
+
+POLICY_FILE = "policy.json"
+
+
+def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
+    """Writes JSON via a temp file and rename, so readers never see a half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, default=float))
+    os.replace(tmp, path)
+
+
+def save_policy_recipe(
+    ckpt_dir: str | os.PathLike, config: ml_collections.ConfigDict, policy: DiffusionPolicy
+) -> None:
+    """Stores what `load_policy` needs to rebuild the policy: the config and the fitted normalizers."""
+    write_json_atomic(
+        Path(ckpt_dir) / POLICY_FILE,
+        {
+            "config": json.loads(config.to_json_best_effort()),
+            "obs_norm": policy.obs_norm.to_dict(),
+            "action_norm": policy.action_norm.to_dict(),
+        },
+    )
+
+
+class CheckpointStore:
+    """`<dir>/latest` keeps the newest train state, `<dir>/best` the one with the best validation score."""
+
+    def __init__(self, directory: str | os.PathLike):
+        self.directory = Path(directory).absolute()
+        opts = dict(create=True, enable_async_checkpointing=False)
+        self.latest = ocp.CheckpointManager(
+            self.directory / "latest", options=ocp.CheckpointManagerOptions(max_to_keep=1, **opts)
+        )
+        self.best = ocp.CheckpointManager(
+            self.directory / "best",
+            options=ocp.CheckpointManagerOptions(
+                max_to_keep=1, best_fn=lambda m: m["score"], best_mode="max", **opts
+            ),
+        )
+
+    def save_latest(self, state: TrainState) -> None:
+        self.latest.save(int(state.step), args=ocp.args.StandardSave(state), force=True)
+        self.latest.wait_until_finished()
+
+    def save_best(self, state: TrainState, score: float) -> None:
+        self.best.save(
+            int(state.step), args=ocp.args.StandardSave(state), metrics={"score": float(score)}, force=True
+        )
+        self.best.wait_until_finished()
+
+    def restore_latest(self, like: TrainState) -> TrainState | None:
+        step = self.latest.latest_step()
+        if step is None:
+            return None
+        return self.latest.restore(step, args=ocp.args.StandardRestore(like))
+
+    def best_score(self) -> float | None:
+        step = self.best.best_step()
+        if step is None:
+            return None
+        metrics = self.best.metrics(step) if hasattr(self.best, "metrics") else None
+        return None if metrics is None else float(metrics["score"])
+
+
+def load_policy(
+    ckpt_dir: str | os.PathLike, which: str = "best"
+) -> tuple[DiffusionPolicy, Any, ml_collections.ConfigDict]:
+    """Rebuilds (policy, EMA params, config) from a checkpoint folder written by training.
+
+    `which` is "best" (falls back to "latest" when no validation ran) or "latest".
+    """
+    ckpt_dir = Path(ckpt_dir).absolute()
+    recipe_path = ckpt_dir / POLICY_FILE
+    if not recipe_path.exists():
+        raise FileNotFoundError(f"no checkpoint at {ckpt_dir}: {POLICY_FILE} is missing")
+    try:
+        recipe = json.loads(recipe_path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"corrupt checkpoint recipe {recipe_path}: {e}") from e
+    config = ml_collections.ConfigDict(recipe["config"])
+    policy = make_policy(
+        config, Normalizer.from_dict(recipe["obs_norm"]), Normalizer.from_dict(recipe["action_norm"])
+    )
+    like = abstract_train_state(policy, config)
+    order = ["best", "latest"] if which == "best" else [which]
+    for name in order:
+        mngr = ocp.CheckpointManager(ckpt_dir / name, options=ocp.CheckpointManagerOptions(read_only=True))
+        step = mngr.best_step() if name == "best" else mngr.latest_step()
+        if step is None:
+            continue
+        state = mngr.restore(step, args=ocp.args.StandardRestore(like))
+        return policy, state.ema_params, config
+    raise FileNotFoundError(f"checkpoint folder {ckpt_dir} holds no saved train state under {order}")
+
+
+def abstract_train_state(policy: DiffusionPolicy, config: ml_collections.ConfigDict) -> TrainState:
+    """Shapes and dtypes of the train state that `config` trains, without allocating it."""
+    tx = make_optimizer(config.train, config.train.num_steps)
+    return jax.eval_shape(lambda k: init_train_state(policy.init_params(k), tx), jax.random.key(0))

@@ -1,0 +1,131 @@
+"""`train_and_evaluate(config, workdir)`: the outer training loop that owns all I/O (data, checkpoints, logs)."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+from tqdm.auto import tqdm
+
+from s2l_jax.data.replay_store import load_replay
+from s2l_jax.data.training_set import build_training_set, fit_normalizers, pusht_obs
+from s2l_jax.envs import NoiseConfig, make_batched_env
+from s2l_jax.eval.rollout import make_act_fn, rollout
+from s2l_jax.policies.diffusion_policy import DiffusionPolicy, make_policy
+from s2l_jax.train.checkpoint import CheckpointStore, save_policy_recipe, write_json_atomic
+from s2l_jax.train.state import init_train_state, make_optimizer, make_train_steps
+
+
+def load_demos(config: ml_collections.ConfigDict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(obs (N, O), actions (N, A), episode_ends) from the configured store, optionally the first n episodes."""
+    replay = load_replay(config.data.path)
+    ends = np.asarray(replay.episode_ends, np.int64)
+    obs, actions = pusht_obs(replay), np.asarray(replay.data["action"], np.float32)
+    n = config.data.get("max_episodes", 0) or len(ends)
+    if n < len(ends):
+        obs, actions, ends = obs[: ends[n - 1]], actions[: ends[n - 1]], ends[:n]
+    return obs, actions, ends
+
+
+def validate(
+    policy: DiffusionPolicy,
+    params: Any,
+    config: ml_collections.ConfigDict,
+    seeds: np.ndarray,
+    key: jax.Array,
+    noise=None,
+) -> dict[str, Any]:
+    """Closed-loop evaluation of `params` over `seeds` (one batched env per call)."""
+    env = make_batched_env(config.task, len(seeds), noise or NoiseConfig())
+    act = make_act_fn(policy, params)
+    s = policy.spec
+    return rollout(env, act, seeds, key, s.n_obs_steps, s.action_dim, context=s.context, progress=False)
+
+
+def _check_finite(metrics: dict[str, float], step: int) -> None:
+    bad = {k: v for k, v in metrics.items() if not math.isfinite(v)}
+    if bad:
+        raise FloatingPointError(
+            f"non-finite training metrics at step {step}: {bad}. Lower train.lr, check the data for NaNs, "
+            "or resume from the last checkpoint with a different seed."
+        )
+
+
+def train_and_evaluate(
+    config: ml_collections.ConfigDict, workdir: str | Path, stop_at: int | None = None
+) -> dict[str, Any]:
+    """Trains the policy of `config` in `workdir`, resuming from `workdir/ckpt` if a run was interrupted.
+
+    `stop_at` ends this call after that many total steps (as an interruption would), keeping checkpoints.
+    Returns a summary dict (also written to `workdir/train_summary.json`).
+    """
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    tcfg = config.train
+    obs, actions, ends = load_demos(config)
+    obs_norm, action_norm = fit_normalizers(obs, actions)
+    policy = make_policy(config, obs_norm, action_norm)
+    data_np = build_training_set(obs, actions, ends, policy.spec, obs_norm, action_norm)
+    data = jax.tree.map(jnp.asarray, data_np)
+
+    tx = make_optimizer(tcfg, tcfg.num_steps)
+    key = jax.random.key(tcfg.seed)
+    key_init, key_train, key_val = jax.random.split(key, 3)
+    store = CheckpointStore(workdir / "ckpt")
+    save_policy_recipe(workdir / "ckpt", config, policy)
+    state = init_train_state(policy.init_params(key_init), tx)
+    restored = store.restore_latest(state)
+    if restored is not None:
+        state = restored
+    k = tcfg.steps_per_call
+    if tcfg.num_steps % k or tcfg.eval_every % k or tcfg.ckpt_every % k:
+        raise ValueError(f"num_steps, eval_every and ckpt_every must be multiples of steps_per_call={k}")
+    train_steps = make_train_steps(
+        policy.loss, tx, data, tcfg.batch_size, k, ema_power=tcfg.ema_power, ema_max=tcfg.ema_max
+    )
+    val_seeds = config.eval.val_seed_start + np.arange(config.eval.val_episodes)
+    log_path = workdir / "metrics.jsonl"
+    end = tcfg.num_steps if stop_at is None else min(stop_at, tcfg.num_steps)
+    start_step = int(state.step)
+    t0 = time.time()
+    bar = tqdm(total=tcfg.num_steps, initial=start_step, desc="train", unit="step")
+    with open(log_path, "a") as log:
+        while int(state.step) < end:
+            state, metrics = train_steps(state, key_train)
+            step = int(state.step)
+            m = {k_: float(v) for k_, v in jax.device_get(metrics).items()}
+            _check_finite(m, step)
+            record: dict[str, Any] = {"step": step, "time": time.time() - t0, **m}
+            if config.eval.val_episodes and (step % tcfg.eval_every == 0 or step == tcfg.num_steps):
+                val = validate(policy, state.ema_params, config, val_seeds, jax.random.fold_in(key_val, step))
+                record["val_score"] = val["mean_score"]
+                record["val_success"] = val["success_rate"]
+                store.save_best(state, val["mean_score"])
+            if step % tcfg.ckpt_every == 0 or step == end:
+                store.save_latest(state)
+            log.write(json.dumps(record) + "\n")
+            log.flush()
+            bar.update(k)
+            bar.set_postfix(
+                loss=f"{m['loss']:.4f}",
+                **({"val": f"{record['val_score']:.3f}"} if "val_score" in record else {}),
+            )
+    bar.close()
+    summary = {
+        "steps": int(state.step),
+        "finished": int(state.step) >= tcfg.num_steps,
+        "train_seconds_this_call": time.time() - t0,
+        "resumed_from": start_step,
+        "num_train_windows": int(next(iter(data_np.values())).shape[0]),
+        "num_episodes": len(ends),
+        "device": jax.devices()[0].device_kind,
+    }
+    write_json_atomic(workdir / "train_summary.json", summary)
+    return summary

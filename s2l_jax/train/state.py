@@ -1,0 +1,91 @@
+"""Train state as a pytree, DP's optimizer (AdamW + cosine warm-up) and EMA, and the fused train step."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import optax
+from flax import struct
+
+
+@struct.dataclass
+class TrainState:
+    """Everything that changes during training; the RNG is derived from (seed, step), not stored."""
+
+    step: jax.Array
+    params: Any
+    ema_params: Any
+    opt_state: Any
+
+
+def make_optimizer(config: ml_collections.ConfigDict, total_steps: int) -> optax.GradientTransformation:
+    """AdamW(lr, betas (0.95, 0.999), wd) with linear warm-up then cosine decay to 0, as DP trains."""
+    warmup = min(config.warmup_steps, max(total_steps - 1, 0))
+    schedule = optax.warmup_cosine_decay_schedule(
+        init_value=0.0,
+        peak_value=config.lr,
+        warmup_steps=warmup,
+        decay_steps=max(total_steps, warmup + 1),
+        end_value=0.0,
+    )
+    tx = optax.adamw(
+        schedule, b1=config.betas[0], b2=config.betas[1], eps=1e-8, weight_decay=config.weight_decay
+    )
+    if config.get("grad_clip", 0.0):
+        tx = optax.chain(optax.clip_by_global_norm(config.grad_clip), tx)
+    return tx
+
+
+def ema_decay(step: jax.Array, power: float = 0.75, max_decay: float = 0.9999) -> jax.Array:
+    """DP's EMA warm-up: decay = 1 − (1 + step)^−power, clamped to [0, max_decay]; step 0 copies."""
+    decay = 1.0 - (1.0 + step.astype(jnp.float32)) ** (-power)
+    return jnp.clip(decay, 0.0, max_decay)
+
+
+def init_train_state(params: Any, tx: optax.GradientTransformation) -> TrainState:
+    return TrainState(
+        step=jnp.array(0, jnp.int32), params=params, ema_params=params, opt_state=tx.init(params)
+    )
+
+
+LossFn = Callable[[Any, dict[str, jax.Array], jax.Array], tuple[jax.Array, dict[str, jax.Array]]]
+
+
+def make_train_steps(
+    loss_fn: LossFn,
+    tx: optax.GradientTransformation,
+    data: dict[str, jax.Array],
+    batch_size: int,
+    steps_per_call: int,
+    ema_power: float = 0.75,
+    ema_max: float = 0.9999,
+) -> Callable[[TrainState, jax.Array], tuple[TrainState, dict[str, jax.Array]]]:
+    """A jitted `(state, base_key) -> (state, metrics)` running `steps_per_call` updates in one scan.
+
+    The device-resident `data` (dict of (M, ...) arrays) is sampled uniformly with replacement; each step's
+    key is `fold_in(base_key, step)`, so a resumed run reproduces an uninterrupted one exactly.
+    """
+    num = next(iter(data.values())).shape[0]
+
+    def one_step(state: TrainState, base_key: jax.Array):
+        key_idx, key_loss = jax.random.split(jax.random.fold_in(base_key, state.step))
+        idx = jax.random.randint(key_idx, (batch_size,), 0, num)
+        batch = jax.tree.map(lambda x: x[idx], data)
+        (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, batch, key_loss)
+        updates, opt_state = tx.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        decay = ema_decay(state.step, ema_power, ema_max)
+        ema = jax.tree.map(lambda e, p: decay * e + (1.0 - decay) * p, state.ema_params, params)
+        metrics = {**metrics, "grad_norm": optax.global_norm(grads)}
+        return TrainState(state.step + 1, params, ema, opt_state), metrics
+
+    @jax.jit
+    def train_steps(state: TrainState, base_key: jax.Array):
+        state, metrics = jax.lax.scan(lambda s, _: one_step(s, base_key), state, None, length=steps_per_call)
+        return state, jax.tree.map(jnp.mean, metrics)
+
+    return train_steps
