@@ -13,9 +13,10 @@ CORE = [
     "numpy>=2.0,<3",
     "pymunk>=6.6,<7",  # pymunk 7 departs from DP's Push-T physics at the first contact
     "shapely>=2.0,<3",
-    "zarr>=2.18,<4",
+    "zarr>=3.1.3,<4",  # the replay writer relies on its atomic chunk writes
     "h5py>=3.10,<4",
     "tqdm>=4.66",
+    "absl-py>=1.4",
     "matplotlib>=3.8,<4",
     "pillow>=10",
     "mujoco==3.9.0",
