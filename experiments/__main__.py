@@ -1,11 +1,11 @@
 """Entrypoint: `python -m experiments <command> --config experiments/configs/X.py:variant [--config.a.b=v]`.
 
-Commands: collect_demos, train, eval, render. Each one parses its config and calls into `s2l_jax`.
+Commands: pipeline (the S2L main job), collect_demos, train, eval, render. Each one parses its config and calls into `s2l_jax`.
 """
 
 import sys
 
-from absl import app, flags
+from absl import app, flags, logging
 from ml_collections import config_flags
 
 from experiments import commands

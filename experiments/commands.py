@@ -19,7 +19,7 @@ def collect_demos(config, checkpoint, out) -> None:
     from s2l_jax.experts.collect import collect_expert_demos
 
     config = _need(config, "collect_demos", "experiments/configs/pusht.py:default")
-    summary = collect_expert_demos(config, out or config.run_dir)
+    summary = collect_expert_demos(config.demos, out or config.run_dir)
     print(json.dumps({k: v for k, v in summary.items() if not isinstance(v, list)}, indent=2))
 
 
@@ -48,7 +48,20 @@ def render(config, checkpoint, out) -> None:
     print(f"wrote {path}")
 
 
+def pipeline(config, checkpoint, out) -> None:
+    from s2l_jax.distill.pipeline import run_pipeline
+
+    config = _need(config, "pipeline", "experiments/configs/pusht_s2l.py:cpu")
+    if out:
+        with config.unlocked():
+            config.run_dir = out
+    report = run_pipeline(config)
+    print(report["table"])
+    print(f"report: {config.run_dir}/report.json, plot: {config.run_dir}/report.png")
+
+
 COMMANDS: dict[str, Callable] = {
+    "pipeline": pipeline,
     "collect_demos": collect_demos,
     "train": train,
     "eval": evaluate,

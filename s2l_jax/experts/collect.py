@@ -47,11 +47,13 @@ def demo_summary(path: str | Path) -> dict[str, Any]:
     }
 
 
-def collect_expert_demos(config: ml_collections.ConfigDict, run_dir: str | Path) -> dict[str, Any]:
-    """Runs the expert on seeds `seed_start + i`, skipping seeds already in `<run_dir>/demos.zarr`."""
+def collect_expert_demos(d: ml_collections.ConfigDict, run_dir: str | Path) -> dict[str, Any]:
+    """Runs the expert on seeds `d.seed_start + i` (i < d.num_episodes), skipping seeds already stored.
+
+    `d` is a config's `demos` block; the store is `<run_dir>/demos.zarr`, the summary `<run_dir>/summary.json`.
+    """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    d = config.demos
     seeds = d.seed_start + np.arange(d.num_episodes)
     style = None if d.style < 0 else int(d.style)
     with ReplayWriter(run_dir / "demos.zarr") as writer:

@@ -103,7 +103,7 @@ def load_policy(
     like = abstract_train_state(policy, config)
     order = ["best", "latest"] if which == "best" else [which]
     for name in order:
-        mngr = ocp.CheckpointManager(ckpt_dir / name, options=ocp.CheckpointManagerOptions(read_only=True))
+        mngr = ocp.CheckpointManager(ckpt_dir / name, options=ocp.CheckpointManagerOptions(create=False))
         step = mngr.best_step() if name == "best" else mngr.latest_step()
         if step is None:
             continue

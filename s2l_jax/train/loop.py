@@ -24,14 +24,23 @@ from s2l_jax.train.state import init_train_state, make_optimizer, make_train_ste
 
 
 def load_demos(config: ml_collections.ConfigDict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(obs (N, O), actions (N, A), episode_ends) from the configured store, optionally the first n episodes."""
+    """(obs (N, O), actions (N, A), episode_ends) of the configured store's selected episodes.
+
+    `data.min_score` keeps episodes whose recorded score reaches it; `data.max_episodes` keeps the first n.
+    """
     replay = load_replay(config.data.path)
-    ends = np.asarray(replay.episode_ends, np.int64)
     obs, actions = pusht_obs(replay), np.asarray(replay.data["action"], np.float32)
-    n = config.data.get("max_episodes", 0) or len(ends)
-    if n < len(ends):
-        obs, actions, ends = obs[: ends[n - 1]], actions[: ends[n - 1]], ends[:n]
-    return obs, actions, ends
+    keep = np.arange(replay.num_episodes)
+    min_score = config.data.get("min_score", None)
+    if min_score is not None:
+        keep = np.array([i for i in keep if replay.episodes[i].get("score", 1.0) >= min_score], np.int64)
+    n = config.data.get("max_episodes", 0) or len(keep)
+    keep = keep[:n]
+    if len(keep) == 0:
+        raise ValueError(f"no episodes of {config.data.path} pass the data filters (min_score={min_score})")
+    slices = [replay.episode_slice(int(i)) for i in keep]
+    ends = np.cumsum([sl.stop - sl.start for sl in slices])
+    return np.concatenate([obs[sl] for sl in slices]), np.concatenate([actions[sl] for sl in slices]), ends
 
 
 def validate(

@@ -1,0 +1,86 @@
+"""Short-to-Long Distillation on Push-T, end to end (the main job).
+
+    python -m experiments pipeline --config experiments/configs/pusht_s2l.py:cpu
+
+Stages (cached in `run_dir`): scripted-expert demos → chunk teacher (c=0, 16-step chunks, 8 executed)
+→ mode-seeking teacher collection (N=16 candidates, 3 modes, d=0.5) → context student (c=8 previous
+commanded actions, h=1, context noise σ=0.2, few-step DDIM) → evaluation of both at env noise 0 and in
+the `bid` stochastic env → report.json, report.md, report.png.
+
+Variants:
+  cpu    residual-MLP teacher and student, scaled-down data; finishes on a 2-core CPU (see README for the
+         measured time and numbers).
+  gpu    the paper's settings (Tables 1–2): DP U-Net teacher, 500 teacher episodes, c=8, h=1, σ=0.2, d=0.5,
+         batch 256, lr 1e-4; one H100.
+  smoke  seconds-long run of every stage, for tests.
+"""
+
+import ml_collections
+
+from experiments.configs import pusht, pusht_teacher
+
+VARIANTS = ("cpu", "gpu", "smoke")
+
+
+def student_from(teacher: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """The context student: same denoiser family, c=8 context, h=1, executes 1 action, DDIM inference."""
+    s = ml_collections.ConfigDict(teacher.to_dict())
+    s.policy.update(
+        {
+            "context": 8,
+            "context_mode": "film",
+            "context_noise": 0.2,
+            "horizon": 1,
+            "n_action_steps": 1,
+            "action_offset": 0,
+        }
+    )
+    s.diffusion.sampler = "ddim"
+    s.diffusion.num_inference_steps = 3
+    s.data.min_score = 0.0
+    return s
+
+
+def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
+    if arg not in VARIANTS:
+        raise ValueError(f"unknown variant {arg!r}; valid: {VARIANTS}")
+    c = ml_collections.ConfigDict()
+    c.task = "pusht"
+    c.run_dir = f"runs/pusht_s2l_{arg}"
+    c.demos = pusht.get_config("default").demos
+    c.teacher = pusht_teacher.get_config("gpu" if arg == "gpu" else arg)
+    c.collect = ml_collections.ConfigDict(
+        {
+            "num_episodes": 500,
+            "seed_start": 10_000,  # disjoint from expert seeds (0..), validation (200000..) and test (100000..)
+            "num_envs": 100,
+            "num_candidates": 16,
+            "n_modes": 3,
+            "mode_coef": 0.5,
+            "stall_patience": 8,
+            "store_candidates": False,
+            "method": "",  # "" = the teacher's own sampler (DDPM, 100 steps)
+            "num_steps": 0,
+            "seed": 0,
+            "noise_kind": "none",
+            "noise_level": 0.0,
+        }
+    )
+    c.eval = ml_collections.ConfigDict(
+        {"num_episodes": 100, "noise_kind": "bid", "noise_levels": (0.0, 1.0, 2.0)}
+    )
+    if arg == "cpu":
+        c.collect.num_episodes = 200
+        c.collect.num_envs = 50
+        c.collect.method, c.collect.num_steps = "ddim", 10  # CPU: 10 DDIM steps instead of 100 DDPM
+        c.eval.noise_levels = (0.0, 1.0)
+    elif arg == "smoke":
+        c.demos.num_episodes = 4
+        c.demos.workers = 1
+        c.collect.num_episodes, c.collect.num_envs = 4, 4
+        c.collect.method, c.collect.num_steps = "ddim", 2
+        c.eval.num_episodes, c.eval.noise_levels = 3, (0.0, 1.0)
+    c.student = student_from(c.teacher)
+    c.student.run_dir = ""
+    c.teacher.run_dir = ""
+    return c

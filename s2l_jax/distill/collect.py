@@ -1,0 +1,180 @@
+"""Teacher demo collection with mode seeking (SPEC §1.3, §4): batched rollouts into a resumable store."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+from tqdm.auto import tqdm
+
+from s2l_jax.data.replay_store import ReplayWriter, load_replay
+from s2l_jax.distill.mode_seeking import select_batch
+from s2l_jax.envs import NoiseConfig, make_batched_env
+from s2l_jax.policies.diffusion_policy import DiffusionPolicy
+from s2l_jax.train.checkpoint import write_json_atomic
+
+
+def make_propose_and_select(
+    policy: DiffusionPolicy,
+    params: Any,
+    num_candidates: int,
+    n_modes: int,
+    num_steps: int | None,
+    method: str | None,
+):
+    """One jitted call: N candidate chunks for every env (vmapped), kNN densities, and the mode-seeking pick.
+
+    Returns `fn(obs (B, To, O), key, d) -> (chosen (B, H, A) env units, index (B,), z (B, N), cands (B, N, H, A))`.
+    Densities are computed in normalized action units, as SPEC §2 prescribes.
+    """
+
+    @jax.jit
+    def fn(obs, key, d):
+        key_sample, key_select = jax.random.split(key)
+        cands = policy.predict(
+            params, obs, key_sample, num_candidates=num_candidates, num_steps=num_steps, method=method
+        )
+        cands_n = policy.action_norm.normalize(cands)
+        idx, _, z = select_batch(cands_n, key_select, jnp.asarray(d, jnp.float32), n_modes)
+        chosen = jnp.take_along_axis(cands, idx[:, None, None, None], axis=1)[:, 0]
+        return chosen, idx, z, cands
+
+    return fn
+
+
+def _progress(info: dict[str, np.ndarray]) -> np.ndarray:
+    """Task progress used by the stall rule: Push-T coverage (higher is better)."""
+    return np.asarray(info.get("coverage", info.get("score")), np.float64)
+
+
+def collect_batch(
+    propose,
+    policy: DiffusionPolicy,
+    seeds: np.ndarray,
+    key: jax.Array,
+    cfg: ml_collections.ConfigDict,
+    task: str,
+) -> list[dict[str, Any]]:
+    """Rolls the teacher out on `seeds` (one env each) and returns one episode dict per seed."""
+    s = policy.spec
+    b = len(seeds)
+    env = make_batched_env(
+        task, b, NoiseConfig(kind=cfg.get("noise_kind", "none"), level=cfg.get("noise_level", 0.0))
+    )
+    obs = env.reset(seeds)
+    hist = np.repeat(obs[:, None], s.n_obs_steps, axis=1)
+    rec: list[dict[str, list]] = [
+        {"obs": [], "action": [], "state": [], "chunk": [], "z": [], "chosen_z": [], "cands": []}
+        for _ in range(b)
+    ]
+    best = np.full(b, -np.inf)
+    since_best = np.zeros(b, np.int64)
+    stalled = np.zeros(b, bool)
+    t = 0
+    while t < env.max_steps and not env.done.all():
+        key, sub = jax.random.split(key)
+        chosen, idx, z, cands = jax.device_get(propose(hist, sub, cfg.mode_coef))
+        execute = np.asarray(policy.executed(chosen))
+        was_active = ~env.done
+        for i in np.flatnonzero(was_active):
+            rec[i]["chunk"].append(chosen[i])
+            rec[i]["z"].append(z[i])
+            rec[i]["chosen_z"].append(z[i, idx[i]])
+            if cfg.store_candidates:
+                rec[i]["cands"].append(cands[i])
+        for j in range(execute.shape[1]):
+            if t >= env.max_steps or env.done.all():
+                break
+            for i in np.flatnonzero(~env.done):
+                rec[i]["obs"].append(env.obs[i].copy())
+                rec[i]["state"].append(env.envs[i].get_state())
+                rec[i]["action"].append(execute[i, j])
+            obs, _, _, _ = env.step(execute[:, j])
+            hist = np.concatenate([hist[:, 1:], obs[:, None]], axis=1)
+            t += 1
+        progress = _progress(env.info_arrays())
+        improved = progress > best + 1e-6
+        best = np.where(improved, progress, best)
+        since_best = np.where(improved, 0, since_best + 1)
+        newly = was_active & ~env.done & (since_best >= cfg.stall_patience)
+        stalled |= newly
+        env.done[newly] = True  # early stop: a stalled episode ends here and is flagged
+    episodes = []
+    for i in range(b):
+        r = rec[i]
+        ep = {
+            "steps": {
+                "obs": np.asarray(r["obs"], np.float32),
+                "action": np.asarray(r["action"], np.float32),
+                "state": np.asarray(r["state"], np.float32),
+            },
+            "extras": {
+                "chunk": np.asarray(r["chunk"], np.float32),
+                "density": np.asarray(r["z"], np.float32),
+            },
+            "meta": {
+                "seed": int(seeds[i]),
+                "success": bool(env.success[i]),
+                "score": float(env.score[i]),
+                "length": int(env.length[i]),
+                "stalled": bool(stalled[i]),
+                "mean_chosen_density": float(np.mean(r["chosen_z"])) if r["chosen_z"] else float("nan"),
+                "source": "teacher",
+            },
+        }
+        if cfg.store_candidates:
+            ep["extras"]["candidates"] = np.asarray(r["cands"], np.float32)
+        episodes.append(ep)
+    return episodes
+
+
+def collect_teacher_rollouts(
+    policy: DiffusionPolicy, params: Any, cfg: ml_collections.ConfigDict, task: str, out_dir: str | Path
+) -> dict[str, Any]:
+    """Collects `cfg.num_episodes` teacher episodes (seeds from `cfg.seed_start`) into `out_dir/rollouts.zarr`.
+
+    Resumable: seeds already committed are skipped, in batches of `cfg.num_envs` parallel envs.
+    Writes `out_dir/summary.json` with success rate, mean score and mean chosen-chunk density.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    propose = make_propose_and_select(
+        policy,
+        params,
+        cfg.num_candidates,
+        cfg.n_modes,
+        cfg.get("num_steps") or None,
+        cfg.get("method") or None,
+    )
+    seeds = cfg.seed_start + np.arange(cfg.num_episodes)
+    with ReplayWriter(out_dir / "rollouts.zarr") as writer:
+        todo = np.array([s for s in seeds if int(s) not in writer.completed_seeds()], np.int64)
+        bar = tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc="teacher rollouts", unit="ep")
+        for start in range(0, len(todo), cfg.num_envs):
+            batch = todo[start : start + cfg.num_envs]
+            key = jax.random.fold_in(jax.random.key(cfg.seed), int(batch[0]))
+            for ep in collect_batch(propose, policy, batch, key, cfg, task):
+                writer.append(ep["steps"], ep["meta"], extras=ep["extras"])
+                bar.update(1)
+        bar.close()
+    summary = rollout_summary(out_dir / "rollouts.zarr")
+    write_json_atomic(out_dir / "summary.json", summary)
+    return summary
+
+
+def rollout_summary(path: str | Path) -> dict[str, Any]:
+    """Success rate, mean score, stall rate and mean chosen density over a rollout store."""
+    eps = load_replay(path).episodes
+    get = lambda k: np.array([e[k] for e in eps], np.float64)
+    return {
+        "num_episodes": len(eps),
+        "success_rate": float(get("success").mean()),
+        "mean_score": float(get("score").mean()),
+        "stall_rate": float(get("stalled").mean()),
+        "mean_length": float(get("length").mean()),
+        "mean_chosen_density": float(np.nanmean(get("mean_chosen_density"))),
+    }

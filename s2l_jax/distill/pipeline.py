@@ -1,0 +1,135 @@
+"""The S2L main job: expert demos → teacher → mode-seeking collection → student → evaluation → report.
+
+Every stage caches its artifacts in the run folder; a re-run skips finished stages and resumes an
+interrupted one (the demo and rollout stores skip committed seeds, training resumes from its checkpoint).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import ml_collections
+
+from s2l_jax.distill.collect import collect_teacher_rollouts
+from s2l_jax.envs import NoiseConfig
+from s2l_jax.eval.run import evaluate_policy, plot_noise_curve
+from s2l_jax.experts.collect import collect_expert_demos
+from s2l_jax.train.checkpoint import load_policy, write_json_atomic
+from s2l_jax.train.loop import train_and_evaluate
+
+
+def _stage_done(path: Path) -> dict[str, Any] | None:
+    if path.exists():
+        out = json.loads(path.read_text())
+        if out.get("finished", True):
+            return out
+    return None
+
+
+def _train_stage(cfg: ml_collections.ConfigDict, workdir: Path, log) -> dict[str, Any]:
+    done = _stage_done(workdir / "train_summary.json")
+    if done is not None and done.get("steps") == cfg.train.num_steps:
+        log(f"{workdir.name}: cached ({done['steps']} steps)")
+        return done
+    return train_and_evaluate(cfg, workdir)
+
+
+def _eval_stage(
+    name: str, ckpt: Path, ev: ml_collections.ConfigDict, task: str, out: Path, log
+) -> list[dict]:
+    """Evaluates one policy at each noise level (and both context sources for a student in noise)."""
+    policy, params, _ = load_policy(ckpt)
+    results = []
+    for level in ev.noise_levels:
+        sources = ["commanded"]
+        if policy.spec.context and level > 0:
+            sources.append("executed")
+        for source in sources:
+            path = out / f"{name}_{ev.noise_kind}{level:g}_{source}.json"
+            if path.exists():
+                res = json.loads(path.read_text())
+            else:
+                noise = NoiseConfig(kind=ev.noise_kind if level else "none", level=float(level))
+                t0 = time.time()
+                res = evaluate_policy(policy, params, task, ev.num_episodes, noise, context_source=source)
+                res["seconds"] = time.time() - t0
+                write_json_atomic(path, res)
+            res["noise"]["level"] = float(level)  # "none" at level 0 is reported on the noise axis as 0
+            log(
+                f"{name} {ev.noise_kind}={level:g} ({source}): score {res['mean_score']:.3f} ± {res['mean_score_ci95']:.3f}"
+            )
+            results.append(res)
+    return results
+
+
+def format_table(report: dict[str, Any]) -> str:
+    """Markdown table: policy × noise level → mean score ± CI and success rate."""
+    rows = ["| policy | noise | context | mean score (95% CI) | success | n |", "|---|---|---|---|---|---|"]
+    for name, results in report["eval"].items():
+        for r in results:
+            ctx = r.get("context_source", "-") if name == "student" else "-"
+            rows.append(
+                f"| {name} | {r['noise']['kind']} {r['noise']['level']:g} | {ctx} | {r['mean_score']:.3f} ± "
+                f"{r['mean_score_ci95']:.3f} | {r['success_rate']:.2f} | {r['n_episodes']} |"
+            )
+    return "\n".join(rows)
+
+
+def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
+    """Runs every stage of `config` in `config.run_dir` and writes report.json, report.md and report.png."""
+    run = Path(config.run_dir)
+    run.mkdir(parents=True, exist_ok=True)
+    times: dict[str, float] = {}
+
+    t0 = time.time()
+    demos = collect_expert_demos(config.demos, run / "demos")
+    times["demos"] = time.time() - t0
+    log(f"demos: {demos['num_episodes']} episodes, success {demos['success_rate']:.2f}")
+
+    t0 = time.time()
+    teacher_cfg = config.teacher
+    with teacher_cfg.unlocked():
+        teacher_cfg.data.path = str(run / "demos" / "demos.zarr")
+    _train_stage(teacher_cfg, run / "teacher", log)
+    times["teacher"] = time.time() - t0
+
+    t0 = time.time()
+    policy, params, _ = load_policy(run / "teacher" / "ckpt")
+    rollouts = collect_teacher_rollouts(policy, params, config.collect, config.task, run / "rollouts")
+    times["collect"] = time.time() - t0
+    log(f"teacher rollouts: {rollouts['num_episodes']} episodes, score {rollouts['mean_score']:.3f}")
+
+    t0 = time.time()
+    student_cfg = config.student
+    with student_cfg.unlocked():
+        student_cfg.data.path = str(run / "rollouts" / "rollouts.zarr")
+    _train_stage(student_cfg, run / "student", log)
+    times["student"] = time.time() - t0
+
+    t0 = time.time()
+    ev = config.eval
+    report: dict[str, Any] = {
+        "config": json.loads(config.to_json_best_effort()),
+        "demos": demos,
+        "rollouts": rollouts,
+    }
+    report["eval"] = {
+        name: _eval_stage(name, run / name / "ckpt", ev, config.task, run / "eval", log)
+        for name in ("teacher", "student")
+    }
+    times["eval"] = time.time() - t0
+    report["seconds"] = times
+    report["table"] = format_table(report)
+    write_json_atomic(run / "report.json", report)
+    (run / "report.md").write_text(report["table"] + "\n")
+    curves = {
+        name: [r for r in results if r.get("context_source", "commanded") == "commanded"]
+        for name, results in report["eval"].items()
+    }
+    plot_noise_curve(
+        curves, run / "report.png", title=f"{config.task} S2L: teacher vs student ({ev.noise_kind} noise)"
+    )
+    return report
