@@ -1,0 +1,89 @@
+"""Teacher collection, context student training data, and the end-to-end smoke pipeline."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+
+from experiments.configs import pusht_s2l, pusht_teacher
+from s2l_jax.data.normalizer import min_max
+from s2l_jax.data.training_set import build_training_set
+from s2l_jax.distill.collect import collect_batch, make_propose_and_select
+from s2l_jax.distill.pipeline import run_pipeline
+from s2l_jax.policies.diffusion_policy import make_policy
+
+
+def _tiny_policy(context: int = 0, noise: float = 0.0):
+    c = pusht_teacher.get_config("smoke")
+    if context:
+        c = pusht_s2l.student_from(c)
+        c.policy.context_noise = noise
+    obs_norm = min_max(np.stack([np.zeros(20), np.full(20, 512.0)]))
+    act_norm = min_max(np.stack([np.zeros(2), np.full(2, 512.0)]))
+    policy = make_policy(c, obs_norm, act_norm)
+    return policy, policy.init_params(jax.random.key(0))
+
+
+def _collect_cfg(**kw):
+    cfg = {"num_candidates": 16, "n_modes": 3, "mode_coef": 0.5, "stall_patience": 3, "store_candidates": True}
+    cfg.update(kw)
+    return ml_collections.ConfigDict(cfg)
+
+
+def test_collected_episode_fields_and_stall_rule():
+    policy, params = _tiny_policy()
+    cfg = _collect_cfg()
+    propose = make_propose_and_select(policy, params, 16, 3, 2, "ddim")
+    eps = collect_batch(propose, policy, np.array([100000, 100001]), jax.random.key(0), cfg, "pusht")
+    for ep in eps:
+        t = ep["steps"]["action"].shape[0]
+        decisions = ep["extras"]["chunk"].shape[0]
+        assert ep["steps"]["obs"].shape == (t, 20) and ep["steps"]["state"].shape == (t, 5)
+        assert decisions == -(-t // 8)  # ceil: 8 executed actions per decision
+        assert ep["extras"]["chunk"].shape[1:] == (16, 2)
+        assert ep["extras"]["candidates"].shape == (decisions, 16, 16, 2)
+        np.testing.assert_allclose(ep["extras"]["density"].sum(-1), 1.0, rtol=1e-5)
+        # executed actions are chunk[1:9] of each decision's chosen chunk (DP's convention)
+        np.testing.assert_allclose(ep["steps"]["action"][:8], ep["extras"]["chunk"][0, 1:9], rtol=1e-6)
+        # an untrained policy barely moves the block: the stall rule ends the episode early, flagged
+        assert ep["meta"]["stalled"] and t < 300
+        assert 0 < ep["meta"]["mean_chosen_density"] < 1
+
+
+def test_context_noise_is_fresh_per_use():
+    rng = np.random.default_rng(0)
+    policy, params = _tiny_policy(context=8, noise=0.2)
+    obs, acts = rng.uniform(0, 512, (40, 20)), rng.uniform(0, 512, (40, 2))
+    data = build_training_set(obs, acts, np.array([15, 40]), policy.spec, policy.obs_norm, policy.action_norm)
+    assert data["context"].shape == (40, 8, 2) and data["action"].shape == (40, 1, 2)
+    # step t of an episode has min(t, 8) real context actions: episode 2 (25 steps) has 0+1+..+7 + 8*17
+    assert not data["context_mask"][0].any() and data["context_mask"][15:].sum() == 28 + 8 * 17
+    batch = jax.tree.map(jnp.asarray, data)
+    # zero-initialised output layers ignore the condition; perturb them so the context matters
+    leaves, tree = jax.tree.flatten(params)
+    keys = jax.random.split(jax.random.key(9), len(leaves))
+    params = tree.unflatten([x + 0.1 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)])
+    l1, _ = policy.loss(params, batch, jax.random.key(1))
+    l2, _ = policy.loss(params, batch, jax.random.key(2))
+    clean, _ = _tiny_policy(context=8, noise=0.0)
+    l3, _ = clean.loss(params, batch, jax.random.key(1))
+    l4, _ = clean.loss(params, batch, jax.random.key(1))
+    assert float(l1) != float(l3)  # the same key with and without context noise differ
+    assert float(l3) == float(l4) and float(l1) != float(l2)
+
+
+def test_smoke_pipeline_end_to_end(tmp_path):
+    c = pusht_s2l.get_config("smoke")
+    c.run_dir = str(tmp_path / "run")
+    report = run_pipeline(c, log=lambda *_: None)
+    for name in ("teacher", "student"):
+        levels = [r["noise"]["level"] for r in report["eval"][name]]
+        assert 0.0 in levels and 1.0 in levels
+    saved = json.loads((tmp_path / "run" / "report.json").read_text())
+    assert saved["rollouts"]["num_episodes"] == 4
+    assert (tmp_path / "run" / "report.png").exists()
+    # a re-run finds every stage cached and gives the same numbers
+    again = run_pipeline(c, log=lambda *_: None)
+    assert again["table"] == report["table"]
