@@ -25,6 +25,7 @@ def main(argv: list[str]) -> None:
         raise app.UsageError(
             f"usage: python -m experiments <{'|'.join(commands.COMMANDS)}> --config FILE:VARIANT"
         )
+    logging.set_verbosity(logging.WARNING)  # keep orbax's per-checkpoint INFO lines out of the progress bars
     commands.COMMANDS[argv[1]](FLAGS.config, FLAGS.checkpoint, FLAGS.out)
 
 

@@ -23,4 +23,7 @@ def get_config(arg: str = "default") -> ml_collections.ConfigDict:
     c.demos.workers = 2
     c.demos.legacy = True
     c.demos.style = -1  # -1: the expert draws a style per seed; >= 0 forces one
+    # std (px) of Gaussian noise on the executed target while the expert's command is recorded: demos then
+    # cover states beside the expert's path, labelled with its corrections
+    c.demos.action_noise = 0.0
     return c

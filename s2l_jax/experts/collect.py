@@ -17,11 +17,11 @@ from s2l_jax.train.checkpoint import write_json_atomic
 STEP_KEYS = ("action", "state", "keypoint", "n_contacts")
 
 
-def _run(args: tuple[int, int | None, bool]) -> dict[str, Any]:
+def _run(args: tuple[int, int | None, bool, float]) -> dict[str, Any]:
     from s2l_jax.experts.pusht_expert import run_expert_episode
 
-    seed, style, legacy = args
-    return run_expert_episode(seed, style=style, legacy=legacy)
+    seed, style, legacy, action_noise = args
+    return run_expert_episode(seed, style=style, legacy=legacy, action_noise=action_noise)
 
 
 def demo_summary(path: str | Path) -> dict[str, Any]:
@@ -42,7 +42,7 @@ def demo_summary(path: str | Path) -> dict[str, Any]:
         "median_length": float(np.median(lengths)),
         "max_length": int(lengths.max()),
         "styles": dict(Counter(str(e.get("style")) for e in eps)),
-        "first_contact_faces": dict(Counter(str(e.get("first_contact_face")) for e in eps)),
+        "first_faces": dict(Counter(str(e.get("first_face")) for e in eps)),
         "lengths": [int(v) for v in lengths],
     }
 
@@ -58,14 +58,14 @@ def collect_expert_demos(d: ml_collections.ConfigDict, run_dir: str | Path) -> d
     style = None if d.style < 0 else int(d.style)
     with ReplayWriter(run_dir / "demos.zarr") as writer:
         todo = [int(s) for s in seeds if int(s) not in writer.completed_seeds()]
-        jobs = [(s, style, bool(d.legacy)) for s in todo]
+        jobs = [(s, style, bool(d.legacy), float(d.get("action_noise", 0.0))) for s in todo]
         bar = tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc="expert demos", unit="ep")
         ctx = mp.get_context("spawn")
         with ctx.Pool(max(1, d.workers)) if d.workers > 1 else _Serial() as pool:
             for ep in pool.imap(_run, jobs):
                 meta = {
                     k: ep[k]
-                    for k in ("seed", "style", "success", "score", "length", "first_contact_face")
+                    for k in ("seed", "style", "success", "score", "length", "first_face")
                     if k in ep
                 }
                 meta["source"] = "pusht_expert"
