@@ -50,7 +50,7 @@ def rollout(
     max_steps: int | None = None,
     render_fn: Callable[[Any, int], np.ndarray] | None = None,
     render_envs: int = 0,
-    progress: bool = True,
+    progress: bool = False,
 ) -> dict[str, Any]:
     """Runs one episode per seed in the batched `env` and returns the summary plus optional frames.
 

@@ -1,0 +1,286 @@
+"""DP's ConditionalUnet1D in flax.linen, laid out so a DP PyTorch state_dict maps onto it one-to-one."""
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from s2l_jax.models.embeddings import sinusoidal_embedding
+
+# Submodule names are DP's torch module paths with the dots between a name and its Sequential /
+# ModuleList indices replaced by "_". Within one ConditionalResidualBlock1D (here
+# `down_modules_0_0`; DP key prefix `model.down_modules.0.0.`):
+#
+#   DP state_dict key                     shape (torch)   our param path                    conversion
+#   blocks.0.block.0.weight               (out, in, k)    blocks_0/block_0/kernel (k,in,out) w.transpose(2,1,0)
+#   blocks.0.block.0.bias                 (out,)          blocks_0/block_0/bias              as is
+#   blocks.0.block.1.weight  (GroupNorm)  (out,)          blocks_0/block_1/scale             as is
+#   blocks.0.block.1.bias    (GroupNorm)  (out,)          blocks_0/block_1/bias              as is
+#   blocks.1.block.{0,1}.*                                blocks_1/block_{0,1}/*             as above
+#   cond_encoder.1.weight    (Linear)     (2·out, cond)   cond_encoder_1/kernel (cond,2·out) w.T
+#   cond_encoder.1.bias                   (2·out,)        cond_encoder_1/bias                as is
+#   residual_conv.weight     (1×1 conv)   (out, in, 1)    residual_conv/kernel (1,in,out)    w.transpose(2,1,0)
+#
+# Elsewhere: `diffusion_step_encoder.{1,3}` -> `diffusion_step_encoder_{1,3}` (Linear, w.T);
+# `down_modules.{0,1}.2.conv` (Downsample1d) -> `down_modules_{0,1}_2/conv` (Conv1d, transpose(2,1,0));
+# `up_modules.{0,1}.2.conv` (Upsample1d, ConvTranspose1d) -> `up_modules_{0,1}_2/conv`;
+# `final_conv.0.block.*` -> `final_conv_0/block_*`; `final_conv.1` -> `final_conv_1` (1×1 Conv1d).
+#
+# ConvTranspose1d: torch stores (in, out, k) and computes y[o, i·s − p + j] += x[c, i]·w[c, o, j]. That
+# equals a stride-1 correlation of the stride-dilated input, padded by k−1−p on both sides, with the
+# kernel flipped along k and its in/out axes swapped. flax's ConvTranspose with transpose_kernel=True
+# does exactly that flip and swap itself, on a kernel stored as (k, out, in); so the torch weight
+# converts by the same w.transpose(2,1,0) as a regular conv, without any manual flip, and explicit
+# padding (k−1−p, k−1−p) = (2, 2) gives torch's output length (T−1)·2 − 2·1 + 4 = 2T.
+# Checked against torch 2.13 (a scratch script, not a committed test): ConvTranspose1d alone matched
+# exactly, and a torch DP-layout U-Net mapped by params_from_dp_state_dict matched to ≤ 1.1e-6 for
+# down_dims (256, 512, 1024), (32, 64, 128) and (16, 32), with both conv impls.
+
+Dtype = Any
+
+# torch's default Conv/Linear init is U(±1/sqrt(fan_in)) = variance_scaling(1/3, fan_in, uniform); we
+# match it so training from scratch starts where DP's does (biases start at 0 instead of uniform).
+_torch_like_init = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
+
+
+CONV_IMPLS = ("matmul", "xla")
+
+
+class Conv1d(nn.Module):
+    """Stride-1 Conv1d with torch's padding k//2; params ``kernel`` (k, in, out) and ``bias``, as nn.Conv.
+
+    impl="xla" is lax.conv_general_dilated (what nn.Conv runs). impl="matmul" concatenates the k
+    shifted copies of the padded input along channels and does one (B·T, k·in) × (k·in, out) matmul:
+    the same sum, but XLA:CPU runs these wide, short convs ~75× faster as a matmul (measured: 2.8 s
+    vs 38 ms for B=16, T=4, 2048→512, k=5), and the copies are tiny at T ≤ 16.
+    """
+
+    features: int
+    kernel_size: int
+    impl: str = "matmul"
+    dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x_BxTxC: jax.Array) -> jax.Array:
+        k, in_features = self.kernel_size, x_BxTxC.shape[-1]
+        kernel = self.param("kernel", _torch_like_init, (k, in_features, self.features), jnp.float32)
+        bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
+        x, kernel, bias = nn.dtypes.promote_dtype(x_BxTxC, kernel, bias, dtype=self.dtype)
+        pad = k // 2
+        if self.impl == "xla":
+            y = jax.lax.conv_general_dilated(
+                x, kernel, (1,), ((pad, pad),), dimension_numbers=("NWC", "WIO", "NWC")
+            )
+        elif self.impl == "matmul":
+            length = x.shape[1]
+            x_pad = jnp.pad(x, ((0, 0), (pad, pad), (0, 0))) if pad else x
+            # Column j holds x[t + j − pad], matching kernel tap j; flattening (k, in) row-major
+            # lines the columns up with kernel.reshape(k·in, out).
+            cols = jnp.concatenate([x_pad[:, j : j + length] for j in range(k)], axis=-1) if k > 1 else x_pad
+            y = cols @ kernel.reshape(k * in_features, self.features)
+        else:
+            raise ValueError(f"unknown conv impl {self.impl!r}; valid: {', '.join(CONV_IMPLS)}")
+        return y + bias
+
+
+class Conv1dBlock(nn.Module):
+    """Conv1d(k, padding k//2) → GroupNorm → Mish on (B, T, C) inputs (DP's Conv1dBlock)."""
+
+    features: int
+    kernel_size: int
+    n_groups: int = 8
+    conv_impl: str = "matmul"
+    dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x_BxTxC: jax.Array) -> jax.Array:
+        h = Conv1d(self.features, self.kernel_size, self.conv_impl, self.dtype, name="block_0")(x_BxTxC)
+        # flax GroupNorm reduces over all non-batch axes per group, like torch's over (C/G, T).
+        h = nn.GroupNorm(num_groups=self.n_groups, epsilon=1e-5, dtype=self.dtype, name="block_1")(h)
+        return jax.nn.mish(h)
+
+
+class ConditionalResidualBlock1D(nn.Module):
+    """Two Conv1dBlocks with FiLM (scale, bias) from the global condition between them."""
+
+    features: int
+    kernel_size: int
+    n_groups: int = 8
+    conv_impl: str = "matmul"
+    dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x_BxTxC: jax.Array, cond_BxD: jax.Array) -> jax.Array:
+        conv_block = lambda name: Conv1dBlock(
+            self.features, self.kernel_size, self.n_groups, self.conv_impl, self.dtype, name=name
+        )
+        out = conv_block("blocks_0")(x_BxTxC)
+        embed = nn.Dense(
+            2 * self.features, dtype=self.dtype, kernel_init=_torch_like_init, name="cond_encoder_1"
+        )(jax.nn.mish(cond_BxD))
+        # DP reshapes to (B, 2, C, 1): scale is the first C channels, bias the last C.
+        scale_Bx1xC = embed[:, None, : self.features]
+        bias_Bx1xC = embed[:, None, self.features :]
+        out = scale_Bx1xC * out + bias_Bx1xC
+        out = conv_block("blocks_1")(out)
+        if x_BxTxC.shape[-1] != self.features:
+            residual = Conv1d(self.features, 1, self.conv_impl, self.dtype, name="residual_conv")(x_BxTxC)
+        else:
+            residual = x_BxTxC
+        return out + residual
+
+
+class Downsample1d(nn.Module):
+    """Conv1d(C, C, k3, stride 2, padding 1): T → T/2."""
+
+    dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x_BxTxC: jax.Array) -> jax.Array:
+        return nn.Conv(
+            x_BxTxC.shape[-1],
+            (3,),
+            strides=(2,),
+            padding=((1, 1),),
+            dtype=self.dtype,
+            kernel_init=_torch_like_init,
+            name="conv",
+        )(x_BxTxC)
+
+
+class Upsample1d(nn.Module):
+    """ConvTranspose1d(C, C, k4, stride 2, padding 1) with torch's numerics: T → 2T (see module notes)."""
+
+    dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x_BxTxC: jax.Array) -> jax.Array:
+        k, p = 4, 1
+        return nn.ConvTranspose(
+            x_BxTxC.shape[-1],
+            (k,),
+            strides=(2,),
+            padding=((k - 1 - p, k - 1 - p),),
+            transpose_kernel=True,
+            dtype=self.dtype,
+            kernel_init=_torch_like_init,
+            name="conv",
+        )(x_BxTxC)
+
+
+class ConditionalUnet1D(nn.Module):
+    """DP's 1-D temporal U-Net epsilon predictor on channels-last chunks.
+
+    ``apply({'params': p}, x_BxHxA, t_B, cond_BxC) -> eps_BxHxA``. The output width equals the input's
+    action dim. H must be divisible by 2**(len(down_dims) − 1). ``dtype`` is the compute dtype; params
+    are always float32 and the output is cast back to the input's dtype. ``conv_impl`` picks how the
+    stride-1 convs run ("matmul" or "xla", see Conv1d); both share one param layout and numerics.
+    """
+
+    down_dims: Sequence[int] = (256, 512, 1024)
+    kernel_size: int = 5
+    n_groups: int = 8
+    diffusion_step_embed_dim: int = 256
+    conv_impl: str = "matmul"
+    dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x_BxHxA: jax.Array, t_B: jax.Array, cond_BxC: jax.Array) -> jax.Array:
+        batch, horizon, action_dim = x_BxHxA.shape
+        n_levels = len(self.down_dims)
+        if horizon % (2 ** (n_levels - 1)) != 0:
+            raise ValueError(f"horizon {horizon} must be divisible by {2 ** (n_levels - 1)}")
+        t_B = jnp.broadcast_to(jnp.asarray(t_B), (batch,))
+        dsed = self.diffusion_step_embed_dim
+
+        emb = sinusoidal_embedding(t_B, dsed)
+        emb = nn.Dense(
+            4 * dsed, dtype=self.dtype, kernel_init=_torch_like_init, name="diffusion_step_encoder_1"
+        )(emb)
+        emb = nn.Dense(dsed, dtype=self.dtype, kernel_init=_torch_like_init, name="diffusion_step_encoder_3")(
+            jax.nn.mish(emb)
+        )
+        global_feature = jnp.concatenate([emb, cond_BxC.astype(emb.dtype)], axis=-1)
+
+        def res_block(features: int, name: str):
+            return ConditionalResidualBlock1D(
+                features, self.kernel_size, self.n_groups, self.conv_impl, self.dtype, name=name
+            )
+
+        x = x_BxHxA.astype(self.dtype)
+        skips = []
+        for level, dim_out in enumerate(self.down_dims):
+            x = res_block(dim_out, f"down_modules_{level}_0")(x, global_feature)
+            x = res_block(dim_out, f"down_modules_{level}_1")(x, global_feature)
+            skips.append(x)
+            if level < n_levels - 1:
+                x = Downsample1d(self.dtype, name=f"down_modules_{level}_2")(x)
+
+        for i in range(2):
+            x = res_block(self.down_dims[-1], f"mid_modules_{i}")(x, global_feature)
+
+        # Up level j pairs with down level n−1−j; DP never pops the level-0 skip, so it is unused.
+        for j, dim_in in enumerate(reversed(self.down_dims[:-1])):
+            x = jnp.concatenate([x, skips.pop()], axis=-1)
+            x = res_block(dim_in, f"up_modules_{j}_0")(x, global_feature)
+            x = res_block(dim_in, f"up_modules_{j}_1")(x, global_feature)
+            x = Upsample1d(self.dtype, name=f"up_modules_{j}_2")(x)
+
+        x = Conv1dBlock(
+            self.down_dims[0],
+            self.kernel_size,
+            self.n_groups,
+            self.conv_impl,
+            self.dtype,
+            name="final_conv_0",
+        )(x)
+        x = Conv1d(action_dim, 1, self.conv_impl, self.dtype, name="final_conv_1")(x)
+        return x.astype(x_BxHxA.dtype)
+
+
+def dp_key_to_param_path(key: str) -> tuple[str, ...]:
+    """Maps a DP state_dict key (with or without the ``model.`` prefix) to our param path.
+
+    Numeric segments are glued to the name before them ("down_modules.0.0" → "down_modules_0_0");
+    ``weight`` becomes ``kernel``, except in GroupNorms (``block.1``), where it becomes ``scale``.
+    """
+    parts = key.removeprefix("model.").split(".")
+    leaf, parts = parts[-1], parts[:-1]
+    modules: list[str] = []
+    for part in parts:
+        if part.isdigit() and modules:
+            modules[-1] += f"_{part}"
+        else:
+            modules.append(part)
+    if leaf == "weight":
+        leaf = "scale" if modules[-1] == "block_1" else "kernel"
+    return (*modules, leaf)
+
+
+def params_from_dp_state_dict(state_dict: Mapping[str, Any]) -> dict:
+    """Converts a DP ConditionalUnet1D state_dict (numpy-convertible tensors) to our params tree.
+
+    Conv1d (out, in, k) and ConvTranspose1d (in, out, k) weights both become ``w.transpose(2, 1, 0)``
+    (see the module notes for why that is enough for the transposed conv); Linear weights are
+    transposed; biases and GroupNorm affine params are copied. Keys outside the U-Net (e.g. the
+    normalizer's) are ignored.
+    """
+    params: dict = {}
+    for key, value in state_dict.items():
+        key = key.removeprefix("model.")
+        if not key.startswith(
+            ("diffusion_step_encoder", "down_modules", "up_modules", "mid_modules", "final_conv")
+        ):
+            continue
+        w = np.asarray(value, dtype=np.float32)
+        path = dp_key_to_param_path(key)
+        if path[-1] == "kernel":
+            w = w.transpose(2, 1, 0) if w.ndim == 3 else w.T
+        node = params
+        for name in path[:-1]:
+            node = node.setdefault(name, {})
+        node[path[-1]] = jnp.asarray(w)
+    return params

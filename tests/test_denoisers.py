@@ -1,0 +1,183 @@
+"""Denoiser shapes, DP's exact parameter count, the DP key mapping, and embedding values."""
+
+import math
+import re
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+import pytest
+
+from s2l_jax.models import (
+    ConditionalUnet1D,
+    ResidualMLPDenoiser,
+    dp_key_to_param_path,
+    make_denoiser,
+    params_from_dp_state_dict,
+    sinusoidal_embedding,
+)
+from s2l_jax.models.mlp import FiLMResidualBlock
+from s2l_jax.models.unet import Conv1d
+
+TINY_UNET = dict(down_dims=(16, 32), kernel_size=3, diffusion_step_embed_dim=32)
+# One jitted apply shared by the tests, so the tiny U-Net compiles once per input shape.
+_TINY_APPLY = jax.jit(ConditionalUnet1D(**TINY_UNET).apply)
+
+
+def _inputs(batch=3, horizon=8, action_dim=2, cond_dim=6):
+    rng = np.random.RandomState(0)
+    x = jnp.asarray(rng.randn(batch, horizon, action_dim), jnp.float32)
+    t = jnp.asarray(rng.randint(0, 100, batch), jnp.int32)
+    c = jnp.asarray(rng.randn(batch, cond_dim), jnp.float32)
+    return x, t, c
+
+
+def _numpy_params(model, x, t, c, seed=0):
+    """Random params of the right shapes without model.init, whose threefry calls take ~10 s to compile."""
+    rng = np.random.RandomState(seed)
+    shapes = jax.eval_shape(lambda: model.init(jax.random.key(0), x, t, c))["params"]
+    return jax.tree.map(lambda s: jnp.asarray(0.2 * rng.randn(*s.shape), jnp.float32), shapes)
+
+
+def _count(tree) -> int:
+    return sum(int(np.prod(leaf.shape)) for leaf in jax.tree.leaves(tree))
+
+
+def test_embedding_values_by_hand():
+    emb = np.asarray(sinusoidal_embedding(jnp.array([0, 1, 5]), 256))
+    assert emb.shape == (3, 256)
+    # t = 0: all sines 0, all cosines 1.
+    np.testing.assert_allclose(emb[0, :128], 0.0)
+    np.testing.assert_allclose(emb[0, 128:], 1.0)
+    # t = 1: frequency i is exp(−i·ln(1e4)/127); f_0 = 1, f_1 = 0.93004495, f_127 = 1e-4.
+    assert emb[1, 0] == pytest.approx(0.84147098, abs=1e-6)  # sin(1)
+    assert emb[1, 1] == pytest.approx(0.80164681, abs=1e-6)  # sin(0.93004495)
+    assert emb[1, 127] == pytest.approx(1e-4, rel=1e-4)  # sin(1e-4)
+    assert emb[1, 128] == pytest.approx(0.54030231, abs=1e-6)  # cos(1)
+    assert emb[2, 0] == pytest.approx(-0.95892427, abs=1e-5)  # sin(5)
+    assert emb[2, 255] == pytest.approx(0.99999988, abs=1e-6)  # cos(5e-4)
+    assert emb[2, 10] == pytest.approx(math.sin(5 * math.exp(-10 * math.log(1e4) / 127)), abs=1e-5)
+    with pytest.raises(ValueError):
+        sinusoidal_embedding(jnp.array([0]), 7)
+
+
+def test_conv1d_impls_match_a_torch_style_loop():
+    # torch Conv1d(padding=k//2) is a cross-correlation: y[t, o] = b[o] + Σ_j Σ_i x[t + j − k//2, i]·w[j, i, o].
+    rng = np.random.RandomState(0)
+    x = rng.randn(2, 6, 3).astype(np.float32)
+    w = rng.randn(5, 3, 4).astype(np.float32)
+    b = rng.randn(4).astype(np.float32)
+    x_pad = np.pad(x, ((0, 0), (2, 2), (0, 0)))
+    expected = b + sum(np.einsum("bti,io->bto", x_pad[:, j : j + 6], w[j]) for j in range(5))
+    params = {"params": {"kernel": jnp.asarray(w), "bias": jnp.asarray(b)}}
+    for impl in ("matmul", "xla"):
+        # "highest" so that a GPU's TF32 matmuls do not blur the comparison.
+        with jax.default_matmul_precision("highest"):
+            out = Conv1d(4, 5, impl).apply(params, jnp.asarray(x))
+        np.testing.assert_allclose(out, expected, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="matmul"):
+        Conv1d(4, 5, "fft").apply(params, jnp.asarray(x))
+
+
+def test_dp_pusht_unet_has_exact_parameter_count():
+    model = ConditionalUnet1D()  # DP defaults: (256, 512, 1024), kernel 5, step embed 256
+    x, t = jnp.zeros((1, 16, 2)), jnp.zeros((1,), jnp.int32)
+    shapes = jax.eval_shape(lambda: model.init(jax.random.key(0), x, t, jnp.zeros((1, 40))))["params"]
+    assert _count(shapes) == 65_783_298
+    # Spot-check the layout a DP state_dict is mapped onto.
+    assert shapes["up_modules_0_2"]["conv"]["kernel"].shape == (4, 512, 512)
+    assert shapes["down_modules_0_2"]["conv"]["kernel"].shape == (3, 256, 256)
+    assert shapes["down_modules_0_0"]["residual_conv"]["kernel"].shape == (1, 2, 256)
+    assert "residual_conv" not in shapes["down_modules_0_1"]
+    assert shapes["up_modules_0_0"]["blocks_0"]["block_0"]["kernel"].shape == (5, 2048, 512)
+    assert shapes["mid_modules_1"]["cond_encoder_1"]["kernel"].shape == (296, 2048)
+    assert shapes["final_conv_1"]["kernel"].shape == (1, 256, 2)
+    assert "up_modules_2_0" not in shapes  # only two up levels: the level-0 skip is unused
+
+
+def test_tiny_unet_shapes_dtypes_and_errors():
+    model = ConditionalUnet1D(**TINY_UNET)
+    x, t, c = _inputs()
+    params = _numpy_params(model, x, t, c)
+    eps = _TINY_APPLY({"params": params}, x, t, c)
+    assert eps.shape == x.shape and eps.dtype == jnp.float32
+    # A scalar timestep broadcasts over the batch, as in DP.
+    assert jax.eval_shape(model.apply, {"params": params}, x, jnp.int32(7), c).shape == x.shape
+    bf16 = ConditionalUnet1D(**TINY_UNET, dtype=jnp.bfloat16)
+    out16 = jax.jit(bf16.apply)({"params": params}, x, t, c)
+    assert out16.dtype == jnp.float32
+    bf16_shapes = jax.eval_shape(lambda: bf16.init(jax.random.key(0), x, t, c))
+    assert all(p.dtype == jnp.float32 for p in jax.tree.leaves(bf16_shapes))
+    assert float(jnp.abs(out16 - eps).max()) < 0.1 * float(jnp.abs(eps).max()) + 0.05
+    with pytest.raises(ValueError, match="divisible"):
+        jax.eval_shape(lambda: model.init(jax.random.key(0), jnp.zeros((1, 7, 2)), t[:1], c[:1]))
+
+
+def test_dp_key_mapping_and_state_dict_roundtrip():
+    assert dp_key_to_param_path("model.down_modules.0.0.blocks.0.block.0.weight") == (
+        "down_modules_0_0",
+        "blocks_0",
+        "block_0",
+        "kernel",
+    )
+    assert dp_key_to_param_path("model.mid_modules.1.blocks.1.block.1.weight")[-2:] == ("block_1", "scale")
+    assert dp_key_to_param_path("up_modules.1.2.conv.bias") == ("up_modules_1_2", "conv", "bias")
+    assert dp_key_to_param_path("diffusion_step_encoder.3.weight") == ("diffusion_step_encoder_3", "kernel")
+    assert dp_key_to_param_path("final_conv.1.weight") == ("final_conv_1", "kernel")
+
+    # Build a torch-layout state_dict from our own params by the inverse conversion; it must map back.
+    model = ConditionalUnet1D(**TINY_UNET)
+    x, t, c = _inputs()
+    params = _numpy_params(model, x, t, c, seed=1)
+    state_dict = {"normalizer.params_dict.action.scale": np.ones(2)}  # non-U-Net keys are ignored
+    for path, leaf in jax.tree_util.tree_flatten_with_path(params)[0]:
+        names = [p.key for p in path]
+        w = np.asarray(leaf)
+        if names[-1] == "kernel":
+            w = w.transpose(2, 1, 0) if w.ndim == 3 else w.T
+        leaf_name = "bias" if names[-1] == "bias" else "weight"
+        modules = [re.sub(r"_(\d+)", r".\1", n) for n in names[:-1]]
+        state_dict["model." + ".".join([*modules, leaf_name])] = w
+    assert "model.up_modules.0.2.conv.weight" in state_dict
+    converted = params_from_dp_state_dict(state_dict)
+    assert jax.tree.structure(converted) == jax.tree.structure(params)
+    np.testing.assert_allclose(
+        _TINY_APPLY({"params": converted}, x, t, c), _TINY_APPLY({"params": params}, x, t, c)
+    )
+
+
+def test_mlp_shapes_and_identity_init():
+    model = ResidualMLPDenoiser(width=64, num_blocks=2, step_embed_dim=16)
+    x, t, c = _inputs(batch=4, horizon=16, action_dim=2, cond_dim=40)
+    params = _numpy_params(model, x, t, c)
+    eps = jax.jit(model.apply)({"params": params}, x, t, c)
+    assert eps.shape == (4, 16, 2) and eps.dtype == jnp.float32
+    # A zero-initialised last layer makes each residual block the identity at init.
+    block = FiLMResidualBlock(width=8)
+    h, cond = jnp.ones((2, 8)), jnp.ones((2, 3))
+    block_params = block.init(jax.random.key(0, impl="rbg"), h, cond)  # rbg: faster to compile
+    assert float(jnp.abs(block_params["params"]["dense_1"]["kernel"]).max()) == 0.0
+    np.testing.assert_allclose(block.apply(block_params, h, cond), h)
+    # bf16 compute keeps float32 params and output (its numerics are checked on the U-Net above).
+    mlp16 = ResidualMLPDenoiser(width=64, num_blocks=2, step_embed_dim=16, dtype=jnp.bfloat16)
+    assert jax.eval_shape(mlp16.apply, {"params": params}, x, t, c).dtype == jnp.float32
+    # Default MLP: 2.3M params for the Push-T shapes (H=16, A=2, cond 40).
+    default = ResidualMLPDenoiser()
+    shapes = jax.eval_shape(lambda: default.init(jax.random.key(0), x, t, c))["params"]
+    assert 1_000_000 < _count(shapes) < 4_000_000
+
+
+def test_make_denoiser():
+    unet = make_denoiser(ml_collections.ConfigDict({"kind": "unet", **TINY_UNET, "dtype": "bfloat16"}))
+    assert isinstance(unet, ConditionalUnet1D)
+    assert unet.down_dims == (16, 32) and unet.dtype == jnp.bfloat16
+    mlp = make_denoiser(ml_collections.ConfigDict({"kind": "mlp", "width": 128}))
+    assert isinstance(mlp, ResidualMLPDenoiser) and mlp.width == 128 and mlp.dtype == jnp.float32
+    assert make_denoiser(ml_collections.ConfigDict({"kind": "unet"})).down_dims == (256, 512, 1024)
+    with pytest.raises(ValueError, match="unet, mlp"):
+        make_denoiser(ml_collections.ConfigDict({"kind": "transformer"}))
+    with pytest.raises(ValueError, match="unet, mlp"):
+        make_denoiser(ml_collections.ConfigDict({}))
+    with pytest.raises(ValueError, match="dtype"):
+        make_denoiser(ml_collections.ConfigDict({"kind": "mlp", "dtype": "int8"}))
