@@ -70,6 +70,7 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         {"num_episodes": 100, "noise_kind": "bid", "noise_levels": (0.0, 1.0, 2.0)}
     )
     if arg == "cpu":
+        c.teacher.train.num_steps, c.teacher.train.eval_every = 10_000, 2500
         c.collect.num_episodes = 200
         c.collect.num_envs = 50
         c.collect.method, c.collect.num_steps = "ddim", 10  # CPU: 10 DDIM steps instead of 100 DDPM
@@ -81,6 +82,15 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.collect.method, c.collect.num_steps = "ddim", 2
         c.eval.num_episodes, c.eval.noise_levels = 3, (0.0, 1.0)
     c.student = student_from(c.teacher)
+    if arg == "gpu":
+        # DP's U-Net cannot take a 1-step horizon (its two stride-2 levels need H >= 4), so the h=1
+        # student is a wide residual MLP on GPU as well.
+        c.student.model = ml_collections.ConfigDict(
+            {"kind": "mlp", "width": 1024, "num_blocks": 6, "step_embed_dim": 128, "dtype": "float32"}
+        )
+        c.demos.workers = 8
+    if arg == "cpu":
+        c.student.train.num_steps, c.student.train.eval_every = 10_000, 2500
     c.student.run_dir = ""
     c.teacher.run_dir = ""
     return c

@@ -1,0 +1,79 @@
+"""Decision latency: the context student (one env, c=8, h=1) at k DDIM steps vs the teacher's N=16 chunk.
+
+    python benchmarks/bench_latency.py --out latency.json [--teacher unet|mlp] [--device-note ...]
+
+Both policies use random weights (latency does not depend on them). Each timing is the median of
+repeated jitted end-to-end calls (normalization, sampling, for the teacher also kNN selection) with
+`block_until_ready`, after a warm-up call that compiles.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from experiments.configs import pusht_s2l
+from s2l_jax.data.normalizer import min_max
+from s2l_jax.distill.collect import make_propose_and_select
+from s2l_jax.policies.diffusion_policy import make_policy
+
+
+def _median_ms(fn, iters: int) -> float:
+    jax.block_until_ready(fn())
+    times = []
+    for _ in range(iters):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--out", default="bench_latency.json")
+    parser.add_argument("--teacher", default="", help="'unet' or 'mlp' (default: unet on GPU, mlp on CPU)")
+    parser.add_argument("--iters", type=int, default=10)
+    parser.add_argument("--device-note", default="")
+    args = parser.parse_args()
+    on_gpu = jax.devices()[0].platform == "gpu"
+    variant = "gpu" if (args.teacher or ("unet" if on_gpu else "mlp")) == "unet" else "cpu"
+    cfg = pusht_s2l.get_config(variant)
+    obs_norm = min_max(np.stack([np.zeros(20), np.full(20, 512.0)]))
+    act_norm = min_max(np.stack([np.zeros(2), np.full(2, 512.0)]))
+    rng = np.random.default_rng(0)
+    obs = jnp.asarray(rng.uniform(0, 512, (1, 2, 20)), jnp.float32)
+    ctx = jnp.asarray(rng.uniform(0, 512, (1, 8, 2)), jnp.float32)
+    mask = jnp.ones((1, 8), bool)
+    key = jax.random.key(0)
+    out = {"device_kind": jax.devices()[0].device_kind, "jax_version": jax.__version__, "note": args.device_note}
+
+    student = make_policy(cfg.student, obs_norm, act_norm)
+    sp = student.init_params(jax.random.key(1))
+    out["student"] = {"model": dict(cfg.student.model), "context": 8, "horizon": 1, "ms": {}}
+    for k in (1, 3, 100):
+        fn = jax.jit(lambda o, c, m, kk, k=k: student.predict(sp, o, kk, c, m, num_steps=k, method="ddim"))
+        out["student"]["ms"][str(k)] = _median_ms(lambda fn=fn: fn(obs, ctx, mask, key), args.iters)
+
+    teacher = make_policy(cfg.teacher, obs_norm, act_norm)
+    tp = teacher.init_params(jax.random.key(2))
+    propose = make_propose_and_select(teacher, tp, 16, 3, None, None)
+    out["teacher"] = {"model": dict(cfg.teacher.model), "num_candidates": 16, "steps": 100, "sampler": "ddpm"}
+    out["teacher"]["ms_per_chunk"] = _median_ms(lambda: propose(obs, key, 0.5), max(3, args.iters // 2))
+    out["teacher"]["ms_per_env_step"] = out["teacher"]["ms_per_chunk"] / teacher.spec.n_action_steps
+    with open(args.out, "w") as f:
+        json.dump(out, f, indent=2, default=str)
+    print(f"device: {out['device_kind']}")
+    for k, v in out["student"]["ms"].items():
+        print(f"student (c=8, h=1) k={k:>3}: {v:8.2f} ms per decision (= per env step)")
+    t = out["teacher"]
+    print(f"teacher N=16 x 100 DDPM:  {t['ms_per_chunk']:8.2f} ms per chunk ({t['ms_per_env_step']:.2f} ms per env step)")
+
+
+if __name__ == "__main__":
+    main()
