@@ -51,7 +51,11 @@ def main() -> None:
     ctx = jnp.asarray(rng.uniform(0, 512, (1, 8, 2)), jnp.float32)
     mask = jnp.ones((1, 8), bool)
     key = jax.random.key(0)
-    out = {"device_kind": jax.devices()[0].device_kind, "jax_version": jax.__version__, "note": args.device_note}
+    out = {
+        "device_kind": jax.devices()[0].device_kind,
+        "jax_version": jax.__version__,
+        "note": args.device_note,
+    }
 
     student = make_policy(cfg.student, obs_norm, act_norm)
     sp = student.init_params(jax.random.key(1))
@@ -72,7 +76,9 @@ def main() -> None:
     for k, v in out["student"]["ms"].items():
         print(f"student (c=8, h=1) k={k:>3}: {v:8.2f} ms per decision (= per env step)")
     t = out["teacher"]
-    print(f"teacher N=16 x 100 DDPM:  {t['ms_per_chunk']:8.2f} ms per chunk ({t['ms_per_env_step']:.2f} ms per env step)")
+    print(
+        f"teacher N=16 x 100 DDPM:  {t['ms_per_chunk']:8.2f} ms per chunk ({t['ms_per_env_step']:.2f} ms per env step)"
+    )
 
 
 if __name__ == "__main__":

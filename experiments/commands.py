@@ -60,7 +60,14 @@ def pipeline(config, checkpoint, out) -> None:
     print(f"report: {config.run_dir}/report.json, plot: {config.run_dir}/report.png")
 
 
+def results(config, checkpoint, out) -> None:
+    from s2l_jax.eval.results_table import update_readme
+
+    print(update_readme(out or "README.md", "results"))
+
+
 COMMANDS: dict[str, Callable] = {
+    "results": results,
     "pipeline": pipeline,
     "collect_demos": collect_demos,
     "train": train,

@@ -27,7 +27,13 @@ def _tiny_policy(context: int = 0, noise: float = 0.0):
 
 
 def _collect_cfg(**kw):
-    cfg = {"num_candidates": 16, "n_modes": 3, "mode_coef": 0.5, "stall_patience": 3, "store_candidates": True}
+    cfg = {
+        "num_candidates": 16,
+        "n_modes": 3,
+        "mode_coef": 0.5,
+        "stall_patience": 3,
+        "store_candidates": True,
+    }
     cfg.update(kw)
     return ml_collections.ConfigDict(cfg)
 

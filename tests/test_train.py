@@ -56,7 +56,9 @@ def test_checkpoint_restore_and_eval(circle_demos, tmp_path):
     c.eval.val_episodes = 2
     train_and_evaluate(c, tmp_path / "run")
     report = evaluate_checkpoint(
-        tmp_path / "run" / "ckpt", tmp_path / "eval", {"eval": {"num_episodes": 2, "noise_levels": (0.0, 1.0)}}
+        tmp_path / "run" / "ckpt",
+        tmp_path / "eval",
+        {"eval": {"num_episodes": 2, "noise_levels": (0.0, 1.0)}},
     )
     assert [r["noise"]["level"] for r in report["results"]] == [0.0, 1.0]
     for r in report["results"]:

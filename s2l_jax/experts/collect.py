@@ -64,9 +64,7 @@ def collect_expert_demos(d: ml_collections.ConfigDict, run_dir: str | Path) -> d
         with ctx.Pool(max(1, d.workers)) if d.workers > 1 else _Serial() as pool:
             for ep in pool.imap(_run, jobs):
                 meta = {
-                    k: ep[k]
-                    for k in ("seed", "style", "success", "score", "length", "first_face")
-                    if k in ep
+                    k: ep[k] for k in ("seed", "style", "success", "score", "length", "first_face") if k in ep
                 }
                 meta["source"] = "pusht_expert"
                 writer.append({k: ep[k] for k in STEP_KEYS}, meta)

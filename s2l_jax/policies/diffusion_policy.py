@@ -41,6 +41,9 @@ class PolicySpec:
     sampler: str = "ddpm"
     num_inference_steps: int = 100
     clip_sample: bool = True
+    # "trailing" starts few-step DDIM at t = T−1 (pure noise); diffusers' "leading" would start k=3 at
+    # t=66 from pure noise, which ruins few-step samples. Both give the same 100-step sequence.
+    timestep_spacing: str = "trailing"
 
     def __post_init__(self):
         if self.context_mode not in CONTEXT_MODES:
@@ -150,6 +153,7 @@ class DiffusionPolicy:
             method=method or s.sampler,
             num_steps=num_steps or s.num_inference_steps,
             clip=s.clip_sample,
+            spacing=s.timestep_spacing,
         )
         return x[:, s.sample_horizon - s.horizon :]
 

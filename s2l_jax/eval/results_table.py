@@ -1,0 +1,110 @@
+"""Builds the README's results section from the JSON artifacts under `results/` (never typed by hand)."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+START, END = "<!-- results:start -->", "<!-- results:end -->"
+# DP's PyTorch U-Net on one H100 (SPEC §7), the baseline our benchmark rows are compared with.
+DP_TORCH_MS = {"train": 23.0, "1": 470.0, "16": 481.0, "1600": 1124.0}
+
+
+def _load(path: Path) -> dict[str, Any] | None:
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def pipeline_rows(name: str, report: dict[str, Any]) -> list[str]:
+    """One row per (policy, noise, context source) of a pipeline report."""
+    cfg = report["config"]
+    rows = []
+    for policy, results in report["eval"].items():
+        model = cfg[policy]["model"]["kind"]
+        steps = cfg[policy]["train"]["num_steps"]
+        for r in results:
+            ctx = r.get("context_source", "-") if cfg[policy]["policy"]["context"] else "-"
+            lo, hi = r["success_rate_ci95"]
+            rows.append(
+                f"| {name} | {policy} ({model}, {steps} steps) | {r['noise']['kind']} {r['noise']['level']:g} | {ctx} | "
+                f"{r['mean_score']:.3f} ± {r['mean_score_ci95']:.3f} | {r['success_rate']:.2f} [{lo:.2f}, {hi:.2f}] | "
+                f"{r['n_episodes']} |"
+            )
+    return rows
+
+
+def benchmark_rows(bench: dict[str, Any]) -> list[str]:
+    rows = []
+    for r in bench["results"]:
+        s = r["sample_ms"]
+        cells = [f"{r['train_step_ms']:.1f}"] + [
+            f"{s[b]:.1f}" if b in s else "-" for b in ("1", "16", "1600")
+        ]
+        rows.append(
+            f"| {r['variant']} | {r['params']:,} | "
+            + " | ".join(cells)
+            + f" | {r.get('floor_ratio_b1', 0):.1f} |"
+        )
+    return rows
+
+
+def render(results_dir: str | Path) -> str:
+    """Markdown for every `results/<run>/` folder: pipeline reports, denoiser and latency benchmarks."""
+    results_dir = Path(results_dir)
+    out: list[str] = []
+    reports = sorted(results_dir.glob("*/report.json"))
+    if reports:
+        out += [
+            "| run | policy | env noise | student context | mean score (95% CI) | success [95% CI] | episodes |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for path in reports:
+            hw = (
+                (path.parent / "gpu.txt").read_text().split(",")[0].strip()
+                if (path.parent / "gpu.txt").exists()
+                else "CPU"
+            )
+            out += pipeline_rows(f"{path.parent.name} ({hw})", _load(path))
+        out.append("")
+        for path in reports:
+            note = path.parent / "NOTE.md"
+            if note.exists():
+                out += [f"**{path.parent.name}:** " + note.read_text().strip(), ""]
+    for path in sorted(results_dir.glob("*/bench_denoisers.json")):
+        bench = _load(path)
+        out += [
+            f"Denoiser benchmark, {bench['device_kind']}, jax {bench['jax_version']} (`{path.as_posix()}`); "
+            f"DP's PyTorch U-Net on an H100: train {DP_TORCH_MS['train']:g} ms, 100-step sample "
+            f"{DP_TORCH_MS['1']:g} / {DP_TORCH_MS['16']:g} / {DP_TORCH_MS['1600']:g} ms at batch 1 / 16 / 1600.",
+            "",
+            "| denoiser | params | train step ms (b=256) | sample ms b=1 | b=16 | b=1600 | b=1 / bandwidth floor |",
+            "|---|---|---|---|---|---|---|",
+            *benchmark_rows(bench),
+            "",
+        ]
+    for path in sorted(results_dir.glob("*/bench_latency.json")):
+        lat = _load(path)
+        s, t = lat["student"]["ms"], lat["teacher"]
+        out += [
+            f"Decision latency, {lat['device_kind']} (`{path.as_posix()}`): student (c=8, h=1, "
+            f"{lat['student']['model']['kind']}) {s['1']:.2f} / {s['3']:.2f} / {s['100']:.2f} ms per env step at "
+            f"k = 1 / 3 / 100 DDIM steps; teacher ({t['model']['kind']}, N=16 candidates × 100 DDPM steps + "
+            f"selection) {t['ms_per_chunk']:.1f} ms per chunk = {t['ms_per_env_step']:.2f} ms per env step.",
+            "",
+        ]
+    return "\n".join(out).rstrip() + "\n"
+
+
+def update_readme(readme: str | Path, results_dir: str | Path) -> str:
+    """Replaces the text between the results markers of `readme` with `render(results_dir)`."""
+    readme = Path(readme)
+    text = readme.read_text()
+    if START not in text or END not in text:
+        raise ValueError(f"{readme} lacks the {START} ... {END} markers")
+    body = render(results_dir)
+    new = re.sub(
+        re.escape(START) + ".*?" + re.escape(END), lambda _: f"{START}\n{body}{END}", text, flags=re.S
+    )
+    readme.write_text(new)
+    return body
