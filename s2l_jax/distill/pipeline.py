@@ -29,7 +29,10 @@ def _stage_done(path: Path) -> dict[str, Any] | None:
     return None
 
 
-def _train_stage(cfg: ml_collections.ConfigDict, workdir: Path, log) -> dict[str, Any]:
+def _train_stage(cfg: ml_collections.ConfigDict, data_path: Path, workdir: Path, log) -> dict[str, Any]:
+    """Trains `cfg` on the store at `data_path` in `workdir`, unless a finished run is cached there."""
+    with cfg.unlocked():
+        cfg.data.path = str(data_path)
     done = _stage_done(workdir / "train_summary.json")
     if done is not None and done.get("steps") == cfg.train.num_steps:
         log(f"{workdir.name}: cached ({done['steps']} steps)")
@@ -90,10 +93,7 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
     log(f"demos: {demos['num_episodes']} episodes, success {demos['success_rate']:.2f}")
 
     t0 = time.time()
-    teacher_cfg = config.teacher
-    with teacher_cfg.unlocked():
-        teacher_cfg.data.path = str(run / "demos" / "demos.zarr")
-    _train_stage(teacher_cfg, run / "teacher", log)
+    _train_stage(config.teacher, run / "demos" / "demos.zarr", run / "teacher", log)
     times["teacher"] = time.time() - t0
 
     t0 = time.time()
@@ -103,10 +103,7 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
     log(f"teacher rollouts: {rollouts['num_episodes']} episodes, score {rollouts['mean_score']:.3f}")
 
     t0 = time.time()
-    student_cfg = config.student
-    with student_cfg.unlocked():
-        student_cfg.data.path = str(run / "rollouts" / "rollouts.zarr")
-    _train_stage(student_cfg, run / "student", log)
+    _train_stage(config.student, run / "rollouts" / "rollouts.zarr", run / "student", log)
     times["student"] = time.time() - t0
 
     t0 = time.time()
