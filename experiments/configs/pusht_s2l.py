@@ -57,7 +57,7 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
             "num_candidates": 16,
             "n_modes": 3,
             "mode_coef": 0.5,
-            "stall_patience": 8,
+            "stall_patience": 15,  # decisions (x8 steps) without coverage progress; 8 stopped 32% of a 0.885 teacher's episodes
             "store_candidates": False,
             "method": "",  # "" = the teacher's own sampler (DDPM, 100 steps)
             "num_steps": 0,

@@ -87,6 +87,9 @@ class DiffusionPolicy:
         b = obs_n.shape[0]
         parts = [obs_n.reshape(b, -1)]
         if self.spec.context and self.spec.context_mode == "film":
+            # Padded slots are zeroed so training (which pads with the first action) and deployment (which
+            # has no action yet) present the same input; the mask tells the net which slots are real.
+            ctx_n = jnp.where(ctx_mask[..., None], ctx_n, 0.0)
             parts += [ctx_n.reshape(b, -1), ctx_mask.astype(jnp.float32).reshape(b, -1)]
         return jnp.concatenate(parts, axis=-1)
 
