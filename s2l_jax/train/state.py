@@ -80,7 +80,7 @@ def make_train_steps(
         params = optax.apply_updates(state.params, updates)
         decay = ema_decay(state.step, ema_power, ema_max)
         ema = jax.tree.map(lambda e, p: decay * e + (1.0 - decay) * p, state.ema_params, params)
-        metrics = {**metrics, "grad_norm": optax.global_norm(grads)}
+        metrics = {**metrics, "grad_norm": optax.tree_utils.tree_norm(grads)}
         return TrainState(state.step + 1, params, ema, opt_state), metrics
 
     @jax.jit
