@@ -41,11 +41,10 @@ def benchmark_rows(bench: dict[str, Any]) -> list[str]:
         cells = [f"{r['train_step_ms']:.1f}"] + [
             f"{s[b]:.1f}" if b in s else "-" for b in ("1", "16", "1600")
         ]
-        rows.append(
-            f"| {r['variant']} | {r['params']:,} | "
-            + " | ".join(cells)
-            + f" | {r.get('floor_ratio_b1', 0):.1f} |"
-        )
+        # the floor is an H100 HBM figure, so the ratio only means something on a GPU
+        on_gpu = bench.get("platform") == "gpu" and "floor_ratio_b1" in r
+        ratio = f"{r['floor_ratio_b1']:.1f}" if on_gpu else "-"
+        rows.append(f"| {r['variant']} | {r['params']:,} | " + " | ".join(cells) + f" | {ratio} |")
     return rows
 
 
@@ -78,7 +77,7 @@ def render(results_dir: str | Path) -> str:
             f"DP's PyTorch U-Net on an H100: train {DP_TORCH_MS['train']:g} ms, 100-step sample "
             f"{DP_TORCH_MS['1']:g} / {DP_TORCH_MS['16']:g} / {DP_TORCH_MS['1600']:g} ms at batch 1 / 16 / 1600.",
             "",
-            "| denoiser | params | train step ms (b=256) | sample ms b=1 | b=16 | b=1600 | b=1 / bandwidth floor |",
+            "| denoiser | params | train step ms (b=256) | sample ms b=1 | b=16 | b=1600 | b=1 / H100 bandwidth floor |",
             "|---|---|---|---|---|---|---|",
             *benchmark_rows(bench),
             "",
