@@ -12,11 +12,11 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from bench_denoisers import _timed  # same timing loop as the denoiser benchmark
 
 from experiments.configs import pusht_s2l
 from s2l_jax.data.normalizer import min_max
@@ -25,12 +25,7 @@ from s2l_jax.policies.diffusion_policy import make_policy
 
 
 def _median_ms(fn, iters: int) -> float:
-    jax.block_until_ready(fn())
-    times = []
-    for _ in range(iters):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append((time.perf_counter() - t0) * 1e3)
+    _, times = _timed(fn, 1, iters)  # one warm-up call compiles
     return statistics.median(times)
 
 
