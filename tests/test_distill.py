@@ -93,3 +93,26 @@ def test_smoke_pipeline_end_to_end(tmp_path):
     # a re-run finds every stage cached and gives the same numbers
     again = run_pipeline(c, log=lambda *_: None)
     assert again["table"] == report["table"]
+
+
+def test_prefix_context_mode_trains_and_samples():
+    c = pusht_s2l.student_from(pusht_teacher.get_config("smoke"))
+    c.policy.context_mode = "prefix"
+    obs_norm = min_max(np.stack([np.zeros(20), np.full(20, 512.0)]))
+    act_norm = min_max(np.stack([np.zeros(2), np.full(2, 512.0)]))
+    policy = make_policy(c, obs_norm, act_norm)
+    assert policy.spec.sample_horizon == 9 and policy.spec.cond_dim == 40  # context enters along time
+    params = policy.init_params(jax.random.key(0))
+    rng = np.random.default_rng(1)
+    obs, acts = rng.uniform(0, 512, (30, 20)), rng.uniform(0, 512, (30, 2))
+    data = build_training_set(obs, acts, np.array([30]), policy.spec, obs_norm, act_norm)
+    loss, _ = policy.loss(params, jax.tree.map(jnp.asarray, data), jax.random.key(2))
+    assert np.isfinite(float(loss))
+    chunk = policy.predict(
+        params,
+        jnp.asarray(obs[:2].reshape(1, 2, 20)),
+        jax.random.key(3),
+        jnp.asarray(acts[:8][None]),
+        jnp.ones((1, 8), bool),
+    )
+    assert chunk.shape == (1, 1, 2)
