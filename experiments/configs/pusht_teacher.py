@@ -3,8 +3,10 @@
     python -m experiments train --config experiments/configs/pusht_teacher.py:cpu
 
 Variants:
-  cpu    residual-MLP denoiser; trains on a 2-core CPU in under 20 minutes (measured: see README).
-  gpu    DP's 65.8M-parameter U-Net in bf16 compute; minutes on one H100.
+  cpu    residual-MLP denoiser (3M params, ~38 ms per step on 2 cores, so 20k steps ≈ 13 min of training);
+         measured: validation score 0.38 after 10k steps, short of DP-level scores (see README).
+  gpu    DP's 65.8M-parameter U-Net in bf16 compute; measured on one H100: 12k steps in 159 s, test score
+         0.885 ± 0.049 (72% success, 100 seeds).
   paper  DP's exact hyperparameters (U-Net fp32, batch 256, lr 1e-4, 3000 epochs' worth of steps).
   smoke  a tiny MLP for tests (seconds).
 Reads demos from `data.path` (make them with `collect_demos`); writes checkpoints, metrics.jsonl and
