@@ -73,13 +73,6 @@ class CheckpointStore:
             return None
         return self.latest.restore(step, args=ocp.args.StandardRestore(like))
 
-    def best_score(self) -> float | None:
-        step = self.best.best_step()
-        if step is None:
-            return None
-        metrics = self.best.metrics(step) if hasattr(self.best, "metrics") else None
-        return None if metrics is None else float(metrics["score"])
-
 
 def load_policy(
     ckpt_dir: str | os.PathLike, which: str = "best"
