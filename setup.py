@@ -25,7 +25,9 @@ CORE = [
 ]
 
 EXTRAS = {
-    "test": ["pytest>=8", "ruff>=0.6"],
+    # torch is the CPU build that `torch==2.13.0` installs from this project's machines; the DP-import
+    # equivalence tests need it (they skip without it)
+    "test": ["pytest>=8", "ruff>=0.6", "torch==2.13.0", "dill>=0.3.8", "omegaconf>=2.3"],
     "import": ["torch==2.13.0", "dill>=0.3.8", "omegaconf>=2.3"],
 }
 

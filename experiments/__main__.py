@@ -14,7 +14,9 @@ config_flags.DEFINE_config_file(
     "config", None, "Config file and variant, e.g. experiments/configs/pusht.py:default"
 )
 flags.DEFINE_string(
-    "checkpoint", None, "eval/render: checkpoint folder written by `train` (its ckpt/ folder)"
+    "checkpoint",
+    None,
+    "eval/render: checkpoint folder written by `train` (its ckpt/ folder); import_dp: a DP epoch=XXXX.ckpt file",
 )
 flags.DEFINE_string("out", None, "where to write outputs (defaults depend on the command)")
 FLAGS = flags.FLAGS

@@ -60,6 +60,19 @@ def pipeline(config, checkpoint, out) -> None:
     print(f"report: {config.run_dir}/report.json, plot: {config.run_dir}/report.png")
 
 
+def import_dp_checkpoint(config, checkpoint, out) -> None:
+    from s2l_jax.train.dp_import import import_dp
+
+    if checkpoint is None or out is None:
+        raise SystemExit(
+            "`import_dp` needs --checkpoint path/to/epoch=XXXX.ckpt (a DP checkpoint) and --out DIR"
+        )
+    # --config, if given, supplies the train/eval fields (default: experiments/configs/pusht_teacher.py:gpu);
+    # everything about the policy itself comes from the DP checkpoint's cfg.
+    ckpt_dir = import_dp(checkpoint, out, base_config=config)
+    print(f"wrote {ckpt_dir}; evaluate with: python -m experiments eval --checkpoint {ckpt_dir}")
+
+
 def results(config, checkpoint, out) -> None:
     from s2l_jax.eval.results_table import update_readme
 
@@ -73,4 +86,5 @@ COMMANDS: dict[str, Callable] = {
     "train": train,
     "eval": evaluate,
     "render": render,
+    "import_dp": import_dp_checkpoint,
 }

@@ -93,6 +93,15 @@ def test_smoke_pipeline_end_to_end(tmp_path):
     # a re-run finds every stage cached and gives the same numbers
     again = run_pipeline(c, log=lambda *_: None)
     assert again["table"] == report["table"]
+    # a given teacher checkpoint (as `import_dp` writes) replaces teacher training
+    c2 = pusht_s2l.get_config("smoke")
+    c2.run_dir = str(tmp_path / "run2")
+    c2.teacher.checkpoint = str(tmp_path / "run" / "teacher" / "ckpt")
+    other = run_pipeline(c2, log=lambda *_: None)
+    assert not (tmp_path / "run2" / "teacher").exists()
+    assert [r["mean_score"] for r in other["eval"]["teacher"]] == [
+        r["mean_score"] for r in report["eval"]["teacher"]
+    ]
 
 
 def test_prefix_context_mode_trains_and_samples():

@@ -93,4 +93,5 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.student.train.num_steps, c.student.train.eval_every = 10_000, 2500
     c.student.run_dir = ""
     c.teacher.run_dir = ""
+    c.teacher.checkpoint = ""  # a checkpoint folder (e.g. from `import_dp`) replaces teacher training
     return c

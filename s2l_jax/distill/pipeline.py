@@ -93,11 +93,15 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
     log(f"demos: {demos['num_episodes']} episodes, success {demos['success_rate']:.2f}")
 
     t0 = time.time()
-    _train_stage(config.teacher, run / "demos" / "demos.zarr", run / "teacher", log)
+    teacher_ckpt = Path(config.teacher.get("checkpoint", "") or run / "teacher" / "ckpt")
+    if config.teacher.get("checkpoint", ""):
+        log(f"teacher: using the checkpoint {teacher_ckpt} (e.g. one made by `import_dp`)")
+    else:
+        _train_stage(config.teacher, run / "demos" / "demos.zarr", run / "teacher", log)
     times["teacher"] = time.time() - t0
 
     t0 = time.time()
-    policy, params, _ = load_policy(run / "teacher" / "ckpt")
+    policy, params, _ = load_policy(teacher_ckpt)
     rollouts = collect_teacher_rollouts(policy, params, config.collect, config.task, run / "rollouts")
     times["collect"] = time.time() - t0
     log(f"teacher rollouts: {rollouts['num_episodes']} episodes, score {rollouts['mean_score']:.3f}")
@@ -114,8 +118,8 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
         "rollouts": rollouts,
     }
     report["eval"] = {
-        name: _eval_stage(name, run / name / "ckpt", ev, config.task, run / "eval", log)
-        for name in ("teacher", "student")
+        name: _eval_stage(name, ckpt, ev, config.task, run / "eval", log)
+        for name, ckpt in (("teacher", teacher_ckpt), ("student", run / "student" / "ckpt"))
     }
     times["eval"] = time.time() - t0
     report["seconds"] = times
