@@ -8,6 +8,7 @@ Usage:
 import argparse
 import functools
 import json
+import os
 import statistics
 import time
 from collections.abc import Callable
@@ -60,7 +61,13 @@ def _random_params(model, x, t, c, seed: int = 0):
 
 
 def bench_variant(
-    name: str, spec: dict, batches: list[int], warmup: int, iters: int, sample_iters: int
+    name: str,
+    spec: dict,
+    batches: list[int],
+    warmup: int,
+    iters: int,
+    sample_iters: int,
+    unrolls: tuple[int, ...] = (1,),
 ) -> dict:
     model = make_denoiser(ml_collections.ConfigDict(spec))
     schedule = make_schedule(NUM_STEPS)
@@ -103,22 +110,28 @@ def bench_variant(
     infer_params = jax.tree.map(lambda p: p.astype(compute_dtype), state["params"])  # params were donated
     param_bytes = sum(p.size * p.dtype.itemsize for p in jax.tree.leaves(infer_params))
     result["sample_ms"], result["sample_compile_s"] = {}, {}
-    for batch in batches:
-        sample_fn = jax.jit(
-            lambda p, c, key, batch=batch: ddpm_sample(
-                lambda x, t, cc: model.apply({"params": p}, x, t, cc),
-                c,
-                key,
-                (batch, HORIZON, ACTION_DIM),
-                schedule,
+    result["sample_ms_by_unroll"] = {}
+    for unroll in unrolls:
+        for batch in batches if unroll == 1 else batches[:1]:  # unrolling matters where launches dominate
+            sample_fn = jax.jit(
+                lambda p, c, key, batch=batch, unroll=unroll: ddpm_sample(
+                    lambda x, t, cc: model.apply({"params": p}, x, t, cc),
+                    c,
+                    key,
+                    (batch, HORIZON, ACTION_DIM),
+                    schedule,
+                    unroll=unroll,
+                )
             )
-        )
-        c = jnp.asarray(rng.standard_normal((batch, COND_DIM)), jnp.float32)
-        key = jax.random.key(2)
-        first_s, times = _timed(functools.partial(sample_fn, infer_params, c, key), 1, sample_iters)
-        result["sample_ms"][str(batch)] = statistics.median(times)
-        result["sample_compile_s"][str(batch)] = round(first_s, 3)
-        print(f"  {name}: sample b={batch}: {statistics.median(times):.1f} ms", flush=True)
+            c = jnp.asarray(rng.standard_normal((batch, COND_DIM)), jnp.float32)
+            key = jax.random.key(2)
+            first_s, times = _timed(functools.partial(sample_fn, infer_params, c, key), 1, sample_iters)
+            ms = statistics.median(times)
+            result["sample_ms_by_unroll"].setdefault(str(unroll), {})[str(batch)] = ms
+            if unroll == 1:
+                result["sample_ms"][str(batch)] = ms
+                result["sample_compile_s"][str(batch)] = round(first_s, 3)
+            print(f"  {name}: sample b={batch} unroll={unroll}: {ms:.1f} ms (first {first_s:.1f} s)", flush=True)
 
     floor_ms = param_bytes * NUM_STEPS / H100_BANDWIDTH * 1e3
     result["inference_param_bytes"] = param_bytes
@@ -134,6 +147,7 @@ def _write_report(path: str, device, args, iters: dict, results: list[dict]) -> 
         "platform": device.platform,
         "jax_version": jax.__version__,
         "device_note": args.device_note,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "quick": args.quick,
         "iters": iters,
         "config": {
@@ -176,6 +190,9 @@ def main() -> None:
         "--variants", default="", help="comma-separated subset (default: all; on CPU no *_xla)"
     )
     parser.add_argument("--iters", type=int, default=0, help="timed train steps (default 20, quick 3)")
+    parser.add_argument(
+        "--unroll", default="1", help="comma-separated scan unroll factors tried at the smallest batch"
+    )
     parser.add_argument("--sample-iters", type=int, default=0, help="timed samples (default 10, quick 2)")
     args = parser.parse_args()
 
@@ -191,7 +208,8 @@ def main() -> None:
         if on_cpu and spec["kind"] == "unet":
             batches = [1, 16]  # a 65M-param U-Net at batch 1600 × 100 steps takes many minutes on CPU
         print(f"{name} ...", flush=True)
-        results.append(bench_variant(name, spec, batches, warmup, iters, sample_iters))
+        unrolls = tuple(int(u) for u in args.unroll.split(","))
+        results.append(bench_variant(name, spec, batches, warmup, iters, sample_iters, unrolls))
         # Written after every variant so that a run cut short still leaves its numbers.
         _write_report(
             args.out, device, args, {"warmup": warmup, "train": iters, "sample": sample_iters}, results

@@ -72,6 +72,7 @@ def ddpm_sample(
     clip: bool = True,
     num_steps: int | None = None,
     spacing: str = "leading",
+    unroll: int = 1,
 ) -> jax.Array:
     """Ancestral DDPM sampling, step for step diffusers' DDPMScheduler (epsilon, fixed_small, clip).
 
@@ -85,6 +86,7 @@ def ddpm_sample(
       key: all noise is ``normal(key, (k+1, *shape))``: [0] is the initial x, [i+1] step i's z.
       shape: (B, H, A), static.
       num_steps: static; None means all T steps.
+      unroll: denoising steps per iteration of the compiled loop (``lax.scan``'s unroll; static).
     """
     num_steps = schedule.num_train_steps if num_steps is None else num_steps
     ts, ab_t, ab_prev = _step_alpha_bars(
@@ -107,7 +109,7 @@ def ddpm_sample(
         x0 = _predict_x0(x, eps, a_t, clip)
         return c0 * x0 + ct * x + s * z, None
 
-    x, _ = jax.lax.scan(step, x_init, (ts, ab_t, coef_x0, coef_xt, std, step_noise))
+    x, _ = jax.lax.scan(step, x_init, (ts, ab_t, coef_x0, coef_xt, std, step_noise), unroll=unroll)
     return x
 
 
@@ -121,6 +123,7 @@ def ddim_sample(
     eta: float | jax.Array = 0.0,
     clip: bool = True,
     spacing: str = "leading",
+    unroll: int = 1,
 ) -> jax.Array:
     """DDIM sampling over a k-step sub-sequence (see ``inference_timesteps``), as diffusers' DDIMScheduler.
 
@@ -147,7 +150,7 @@ def ddim_sample(
         x0 = _predict_x0(x, eps, a_t, clip)
         return jnp.sqrt(a_prev) * x0 + d * eps + s * z, None
 
-    x, _ = jax.lax.scan(step, x_init, (ts, ab_t, ab_prev, dir_coef, sigma, step_noise))
+    x, _ = jax.lax.scan(step, x_init, (ts, ab_t, ab_prev, dir_coef, sigma, step_noise), unroll=unroll)
     return x
 
 
@@ -162,15 +165,18 @@ def sample(
     eta: float | jax.Array = 0.0,
     clip: bool = True,
     spacing: str = "leading",
+    unroll: int = 1,
 ) -> jax.Array:
     """Dispatches to ``ddpm_sample`` or ``ddim_sample``; num_steps=None means all T steps."""
     if method == "ddpm":
         return ddpm_sample(
-            denoise_fn, cond, key, shape, schedule, clip=clip, num_steps=num_steps, spacing=spacing
+            denoise_fn, cond, key, shape, schedule, clip=clip, num_steps=num_steps, spacing=spacing,
+            unroll=unroll,
         )
     if method == "ddim":
         num_steps = schedule.num_train_steps if num_steps is None else num_steps
         return ddim_sample(
-            denoise_fn, cond, key, shape, schedule, num_steps, eta=eta, clip=clip, spacing=spacing
+            denoise_fn, cond, key, shape, schedule, num_steps, eta=eta, clip=clip, spacing=spacing,
+            unroll=unroll,
         )
     raise ValueError(f"unknown sampling method {method!r}; valid: {', '.join(METHODS)}")

@@ -44,6 +44,7 @@ class PolicySpec:
     # "trailing" starts few-step DDIM at t = T−1 (pure noise); diffusers' "leading" would start k=3 at
     # t=66 from pure noise, which ruins few-step samples. Both give the same 100-step sequence.
     timestep_spacing: str = "trailing"
+    sample_unroll: int = 1  # denoising steps per compiled-loop iteration (speed only, same numbers)
 
     def __post_init__(self):
         if self.context_mode not in CONTEXT_MODES:
@@ -157,6 +158,7 @@ class DiffusionPolicy:
             num_steps=num_steps or s.num_inference_steps,
             clip=s.clip_sample,
             spacing=s.timestep_spacing,
+            unroll=s.sample_unroll,
         )
         return x[:, s.sample_horizon - s.horizon :]
 
