@@ -60,6 +60,16 @@ def pipeline(config, checkpoint, out) -> None:
     print(f"report: {config.run_dir}/report.json, plot: {config.run_dir}/report.png")
 
 
+def sweep(config, checkpoint, out) -> None:
+    from s2l_jax.distill.sweep import run_student_sweep
+
+    config = _need(config, "sweep", "experiments/configs/pusht_sweep.py:context_noise")
+    if out:
+        with config.unlocked():
+            config.run_dir = out
+    print(run_student_sweep(config)["table"])
+
+
 def import_dp_checkpoint(config, checkpoint, out) -> None:
     from s2l_jax.train.dp_import import import_dp
 
@@ -82,6 +92,7 @@ def results(config, checkpoint, out) -> None:
 COMMANDS: dict[str, Callable] = {
     "results": results,
     "pipeline": pipeline,
+    "sweep": sweep,
     "collect_demos": collect_demos,
     "train": train,
     "eval": evaluate,

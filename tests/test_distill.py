@@ -7,12 +7,14 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-from experiments.configs import pusht_s2l, pusht_teacher
+from experiments.configs import pusht_s2l, pusht_sweep, pusht_teacher
 from s2l_jax.data.normalizer import min_max
 from s2l_jax.data.training_set import build_training_set
 from s2l_jax.distill.collect import collect_batch, make_propose_and_select
 from s2l_jax.distill.pipeline import run_pipeline
+from s2l_jax.distill.sweep import run_student_sweep
 from s2l_jax.policies.diffusion_policy import make_policy
+from s2l_jax.train.checkpoint import load_policy
 
 
 def _tiny_policy(context: int = 0, noise: float = 0.0):
@@ -102,6 +104,18 @@ def test_smoke_pipeline_end_to_end(tmp_path):
     assert [r["mean_score"] for r in other["eval"]["teacher"]] == [
         r["mean_score"] for r in report["eval"]["teacher"]
     ]
+    # a student sweep reuses run/'s rollouts: one trained and evaluated student per value
+    sw = pusht_sweep.get_config("context_noise,smoke")
+    sw.run_dir, sw.sweep.grid, sw.sweep.num_steps = str(tmp_path / "run"), (0.0, 0.3), 20
+    out = run_student_sweep(sw, log=lambda *_: None)
+    assert list(out["runs"]) == ["0.0", "0.3"]
+    saved = json.loads((tmp_path / "run" / "sweep_policy.context_noise" / "sweep.json").read_text())
+    for r in saved["runs"].values():
+        assert r["train"]["steps"] == 20
+        assert [e["noise"]["level"] for e in r["eval"] if e["context_source"] == "commanded"] == [0.0, 1.0]
+    ckpt = tmp_path / "run" / "sweep_policy.context_noise" / "0.3" / "student" / "ckpt"
+    assert load_policy(ckpt)[0].spec.context_noise == 0.3
+    assert (tmp_path / "run" / "sweep_policy.context_noise" / "sweep.png").exists()
 
 
 def test_prefix_context_mode_trains_and_samples():

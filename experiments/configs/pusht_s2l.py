@@ -11,7 +11,8 @@ Variants:
   cpu    residual-MLP teacher and student, scaled-down data; finishes on a 2-core CPU (see README for the
          measured time and numbers).
   gpu    the paper's settings (Tables 1–2): DP U-Net teacher, 500 teacher episodes, c=8, h=1, σ=0.2, d=0.5,
-         batch 256, lr 1e-4; one H100.
+         batch 256, lr 1e-4; the student is DP's U-Net too (FiLM context, predicts 4 actions, executes 1,
+         100 DDPM steps; also evaluated with k-step DDIM); one H100.
   smoke  seconds-long run of every stage, for tests.
 """
 
@@ -67,7 +68,12 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         }
     )
     c.eval = ml_collections.ConfigDict(
-        {"num_episodes": 100, "noise_kind": "bid", "noise_levels": (0.0, 1.0, 2.0)}
+        {
+            "num_episodes": 100,
+            "noise_kind": "bid",
+            "noise_levels": (0.0, 1.0, 2.0),
+            "student_ddim_steps": (),  # extra static-env evaluations of the student with k-step DDIM
+        }
     )
     if arg == "cpu":
         c.teacher.train.num_steps, c.teacher.train.eval_every = 10_000, 2500
@@ -83,11 +89,13 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.eval.num_episodes, c.eval.noise_levels = 3, (0.0, 1.0)
     c.student = student_from(c.teacher)
     if arg == "gpu":
-        # DP's U-Net cannot take a 1-step horizon (its two stride-2 levels need H >= 4), so the h=1
-        # student is a wide residual MLP on GPU as well.
-        c.student.model = ml_collections.ConfigDict(
-            {"kind": "mlp", "width": 1024, "num_blocks": 6, "step_embed_dim": 128, "dtype": "float32"}
-        )
+        # The paper's student is DP's U-Net with the context in its FiLM condition, 100 DDPM steps. The
+        # U-Net's two stride-2 levels need a horizon divisible by 4, so it predicts the next 4 commanded
+        # actions and executes the first (one decision per env step, h=1 executed).
+        c.student.policy.horizon = 4
+        c.student.diffusion.sampler = "ddpm"
+        c.student.diffusion.num_inference_steps = 100
+        c.eval.student_ddim_steps = (1, 3, 8, 15)
         c.demos.workers = 8
     if arg == "cpu":
         c.student.train.num_steps, c.student.train.eval_every = 10_000, 2500

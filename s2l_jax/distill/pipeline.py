@@ -41,12 +41,24 @@ def _train_stage(cfg: ml_collections.ConfigDict, data_path: Path, workdir: Path,
 
 
 def _eval_stage(
-    name: str, ckpt: Path, ev: ml_collections.ConfigDict, task: str, out: Path, log
+    name: str,
+    ckpt: Path,
+    ev: ml_collections.ConfigDict,
+    task: str,
+    out: Path,
+    log,
+    method: str | None = None,
+    num_steps: int | None = None,
+    levels: tuple[float, ...] | None = None,
 ) -> list[dict]:
-    """Evaluates one policy at each noise level (and both context sources for a student in noise)."""
+    """Evaluates one policy at each noise level (and both context sources for a student in noise).
+
+    ``method``/``num_steps`` override the checkpoint's sampler (e.g. DDIM with k steps for a student
+    trained with 100); ``levels`` overrides ``ev.noise_levels``.
+    """
     policy, params, _ = load_policy(ckpt)
     results = []
-    for level in ev.noise_levels:
+    for level in ev.noise_levels if levels is None else levels:
         sources = ["commanded"]
         if policy.spec.context and level > 0:
             sources.append("executed")
@@ -57,7 +69,20 @@ def _eval_stage(
             else:
                 noise = NoiseConfig(kind=ev.noise_kind if level else "none", level=float(level))
                 t0 = time.time()
-                res = evaluate_policy(policy, params, task, ev.num_episodes, noise, context_source=source)
+                res = evaluate_policy(
+                    policy,
+                    params,
+                    task,
+                    ev.num_episodes,
+                    noise,
+                    context_source=source,
+                    num_steps=num_steps,
+                    method=method,
+                )
+                res["sampler"] = {
+                    "method": method or policy.spec.sampler,
+                    "num_steps": num_steps or policy.spec.num_inference_steps,
+                }
                 res["seconds"] = time.time() - t0
                 write_json_atomic(path, res)
             res["noise"]["level"] = float(level)  # "none" at level 0 is reported on the noise axis as 0
@@ -73,7 +98,7 @@ def format_table(report: dict[str, Any]) -> str:
     rows = ["| policy | noise | context | mean score (95% CI) | success | n |", "|---|---|---|---|---|---|"]
     for name, results in report["eval"].items():
         for r in results:
-            ctx = r.get("context_source", "-") if name == "student" else "-"
+            ctx = r.get("context_source", "-") if name.startswith("student") else "-"
             rows.append(
                 f"| {name} | {r['noise']['kind']} {r['noise']['level']:g} | {ctx} | {r['mean_score']:.3f} ± "
                 f"{r['mean_score_ci95']:.3f} | {r['success_rate']:.2f} | {r['n_episodes']} |"
@@ -121,6 +146,19 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
         name: _eval_stage(name, ckpt, ev, config.task, run / "eval", log)
         for name, ckpt in (("teacher", teacher_ckpt), ("student", run / "student" / "ckpt"))
     }
+    # Few-step inference of the same student (the paper's k axis): DDIM with k steps, static env.
+    for k in ev.get("student_ddim_steps", ()):
+        report["eval"][f"student_ddim{k}"] = _eval_stage(
+            f"student_ddim{k}",
+            run / "student" / "ckpt",
+            ev,
+            config.task,
+            run / "eval",
+            log,
+            method="ddim",
+            num_steps=int(k),
+            levels=(0.0,),
+        )
     times["eval"] = time.time() - t0
     report["seconds"] = times
     report["table"] = format_table(report)
@@ -129,6 +167,7 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
     curves = {
         name: [r for r in results if r.get("context_source", "commanded") == "commanded"]
         for name, results in report["eval"].items()
+        if name in ("teacher", "student")
     }
     plot_noise_curve(
         curves, run / "report.png", title=f"{config.task} S2L: teacher vs student ({ev.noise_kind} noise)"

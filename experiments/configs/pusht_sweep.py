@@ -1,0 +1,36 @@
+"""Student ablations on the cached teacher rollouts of a Push-T pipeline run (paper Fig. 2a / 3a axes).
+
+    python -m experiments pipeline --config experiments/configs/pusht_s2l.py:gpu --out runs/pusht_s2l_gpu
+    python -m experiments sweep --config experiments/configs/pusht_sweep.py:context_noise,gpu \\
+        --out runs/pusht_s2l_gpu
+
+The argument is `SWEEP[,VARIANT]`: the swept student field, and the pipeline variant (default cpu) whose
+run folder (`--out`) holds `rollouts/rollouts.zarr`. `--config.sweep.num_steps=N` shortens training.
+
+Variants:
+  context_noise  σ ∈ {0, 0.1, 0.2, 0.3, 0.4}      (Fig. 3a)
+  context        c ∈ {0, 2, 4, 8, 16}              (Fig. 2a's context axis)
+  context_mode   film (the paper's) vs prefix      (how the context enters the denoiser)
+  horizon        predicted actions h ∈ {1, 2, 4, 8} with one executed
+"""
+
+import ml_collections
+
+from experiments.configs import pusht_s2l
+
+SWEEPS = {
+    "context_noise": ("policy.context_noise", (0.0, 0.1, 0.2, 0.3, 0.4)),
+    "context": ("policy.context", (0, 2, 4, 8, 16)),
+    "context_mode": ("policy.context_mode", ("film", "prefix")),
+    "horizon": ("policy.horizon", (1, 2, 4, 8)),
+}
+
+
+def get_config(arg: str = "context_noise") -> ml_collections.ConfigDict:
+    name, _, base = arg.partition(",")
+    if name not in SWEEPS:
+        raise ValueError(f"unknown sweep {name!r}; valid: {tuple(SWEEPS)}")
+    c = pusht_s2l.get_config(base or "cpu")
+    field, values = SWEEPS[name]
+    c.sweep = ml_collections.ConfigDict({"field": field, "grid": values, "num_steps": 0})
+    return c
