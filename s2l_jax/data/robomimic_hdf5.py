@@ -226,7 +226,9 @@ def _read_demo(g: h5py.Group, where: str, obs_keys: Sequence[str], action_key: s
         arrays["states"] = get("states")
     for name, v in arrays.items():
         if v.ndim == 0 or len(v) != n:
-            raise StoreError(f"{where}: {name} has {v.shape[:1] or 'no'} rows but {action_key} has {n}")
+            raise StoreError(
+                f"{where}: {name} has {len(v) if v.ndim else 'no'} rows but {action_key} has {n}"
+            )
     declared = g.attrs.get("num_samples")
     if declared is not None and int(declared) != n:
         raise StoreError(f"{where}: attribute num_samples = {int(declared)} but {action_key} has {n} rows")
