@@ -23,7 +23,10 @@ def base_config() -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict()
     c.task = "pusht"
     c.run_dir = "runs/pusht_teacher"
-    c.data = ml_collections.ConfigDict({"path": "runs/pusht_demos_default/demos.zarr", "max_episodes": 0})
+    # format: "replay" (our store) or "dp_zarr" (DP's pusht_cchi_v7_replay.zarr, e.g. the public human demos)
+    c.data = ml_collections.ConfigDict(
+        {"path": "runs/pusht_demos_default/demos.zarr", "format": "replay", "max_episodes": 0}
+    )
     c.policy = ml_collections.ConfigDict(
         {
             "n_obs_steps": 2,

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from s2l_jax.data.normalizer import Normalizer, min_max
+from s2l_jax.data.normalizer import Normalizer
+from s2l_jax.data.normalizer_rules import fit_family_normalizers
 from s2l_jax.data.replay_store import Replay
 from s2l_jax.data.sequences import context_windows, gather_windows, make_window_indices
 
@@ -18,9 +19,11 @@ def pusht_obs(replay: Replay) -> np.ndarray:
     return np.concatenate([kp, np.asarray(data["state"], np.float32)[:, :2]], axis=1)
 
 
-def fit_normalizers(obs: np.ndarray, actions: np.ndarray) -> tuple[Normalizer, Normalizer]:
-    """DP's Push-T rule: per-dimension min-max to [−1, 1] for both observations and actions."""
-    return min_max(obs), min_max(actions)
+def fit_normalizers(
+    obs: np.ndarray, actions: np.ndarray, family: str = "pusht", abs_action: bool = False
+) -> tuple[Normalizer, Normalizer]:
+    """DP's rule of task `family` (see `normalizer_rules`); Push-T's is per-dimension min-max to [−1, 1]."""
+    return fit_family_normalizers(obs, actions, family, abs_action)
 
 
 def chunk_training_set(

@@ -14,8 +14,8 @@ import ml_collections
 import numpy as np
 from tqdm.auto import tqdm
 
-from s2l_jax.data.replay_store import load_replay
-from s2l_jax.data.training_set import build_training_set, fit_normalizers, pusht_obs
+from s2l_jax.data.dataset_formats import load_training_replay, normalizer_family
+from s2l_jax.data.training_set import build_training_set, fit_normalizers
 from s2l_jax.envs import NoiseConfig, make_batched_env
 from s2l_jax.eval.rollout import make_act_fn, rollout
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy, make_policy
@@ -26,10 +26,11 @@ from s2l_jax.train.state import init_train_state, make_optimizer, make_train_ste
 def load_demos(config: ml_collections.ConfigDict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(obs (N, O), actions (N, A), episode_ends) of the configured store's selected episodes.
 
-    `data.min_score` keeps episodes whose recorded score reaches it; `data.max_episodes` keeps the first n.
+    `data.format` picks the reader (see `load_training_replay`). `data.min_score` keeps episodes whose
+    recorded score reaches it; `data.max_episodes` keeps the first n.
     """
-    replay = load_replay(config.data.path)
-    obs, actions = pusht_obs(replay), np.asarray(replay.data["action"], np.float32)
+    replay = load_training_replay(config.data)
+    obs, actions = replay.data["obs"], replay.data["action"]
     keep = np.arange(replay.num_episodes)
     min_score = config.data.get("min_score", None)
     if min_score is not None:
@@ -79,7 +80,8 @@ def train_and_evaluate(
     workdir.mkdir(parents=True, exist_ok=True)
     tcfg = config.train
     obs, actions, ends = load_demos(config)
-    obs_norm, action_norm = fit_normalizers(obs, actions)
+    abs_action = bool(config.data.get("abs_action", False))
+    obs_norm, action_norm = fit_normalizers(obs, actions, normalizer_family(config), abs_action)
     policy = make_policy(config, obs_norm, action_norm)
     data_np = build_training_set(obs, actions, ends, policy.spec, obs_norm, action_norm)
     data = jax.tree.map(jnp.asarray, data_np)
