@@ -8,7 +8,7 @@ pytest.importorskip("robosuite")
 from robosuite.controllers import load_composite_controller_config
 
 from s2l_jax.data.dataset_formats import load_training_replay
-from s2l_jax.data.robomimic_abs_actions import delta_to_abs_actions, make_robosuite_env
+from s2l_jax.data.robomimic_abs_actions import _arm_configs, delta_to_abs_actions, make_robosuite_env
 from s2l_jax.data.robomimic_hdf5 import write_robomimic_hdf5
 from s2l_jax.data.rotation6d import rot6d_action_to_axis_angle, rot6d_to_matrix
 
@@ -57,6 +57,8 @@ def test_absolute_replay_matches_delta_demo(tmp_path):
     states, actions, eef = np.array(states), np.array(actions), np.array(eef)
 
     abs10 = delta_to_abs_actions(states, actions, meta, env=env)
+    with pytest.raises(ValueError, match="different robosuite model"):
+        delta_to_abs_actions(states[:, :-1], actions, meta, env=env)
     assert abs10.shape == (STEPS, 10)
     np.testing.assert_array_equal(abs10[:, 9], actions[:, 6])  # gripper passes through
     mats = rot6d_to_matrix(abs10[:, 3:9])
@@ -91,3 +93,17 @@ def test_absolute_replay_matches_delta_demo(tmp_path):
     )
     replay = load_training_replay({"path": path, "format": "robomimic_hdf5", "abs_action": True})
     np.testing.assert_allclose(replay.data["action"], abs10.astype(np.float32), atol=1e-6)
+
+
+def test_robosuite_1_2_controller_config_is_upgraded():
+    old = {
+        "type": "OSC_POSE",
+        "control_delta": True,
+        "damping": 2,
+        "kp": 150,
+        "output_max": [0.05] * 3 + [0.5] * 3,
+    }
+    config = _arm_configs(old, "Panda", ("right",))
+    right = config["body_parts"]["right"]
+    assert config["type"] == "BASIC" and right["type"] == "OSC_POSE" and right["gripper"] == {"type": "GRIP"}
+    assert right["input_type"] == "delta" and right["damping_ratio"] == 2 and "control_delta" not in right

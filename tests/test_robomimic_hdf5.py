@@ -164,6 +164,11 @@ def test_clear_errors(tmp_path):
     with pytest.raises(StoreError, match="data/demo_1: obs/object has 4 rows but actions has 5"):
         read_robomimic_hdf5(good)
 
+    with h5py.File(good, "a") as f:
+        f["data"].attrs["env_args"] = "{'env_name': 'Lift'"
+    with pytest.raises(StoreError, match=r"env_args'\] is not valid JSON"):
+        read_robomimic_hdf5(good)
+
     (tmp_path / "text.hdf5").write_text("not an hdf5 file")
     with pytest.raises(StoreError, match="is not an HDF5 file"):
         read_robomimic_hdf5(tmp_path / "text.hdf5")

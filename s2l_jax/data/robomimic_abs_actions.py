@@ -29,8 +29,11 @@ def _arm_configs(controller_configs: Mapping[str, Any], robot: str, arms: tuple[
 
     config = copy.deepcopy(dict(controller_configs))
     if "body_parts" not in config:
-        if "control_delta" in config:  # robosuite <= 1.4 spelling of input_type
+        if "control_delta" in config:  # robosuite <= 1.4 spellings
             config["input_type"] = "delta" if config.pop("control_delta") else "absolute"
+        for old, new in (("damping", "damping_ratio"), ("damping_limits", "damping_ratio_limits")):
+            if old in config:
+                config.setdefault(new, config.pop(old))
         config = refactor_composite_controller_config(config, robot, list(arms))
     return config
 
@@ -88,6 +91,12 @@ def delta_to_abs_actions(
     if actions.shape[-1] != ARM_ACTION_DIM * len(robots) or any(len(r.arms) != 1 for r in robots):
         raise ValueError(f"expected {ARM_ACTION_DIM} action dims per single-arm robot, got {actions.shape}")
     env.reset()  # sets every controller's goal-update mode; the state is overwritten below
+    size = env.sim.get_state().flatten().size
+    if states.ndim != 2 or states.shape[1] != size:
+        raise ValueError(
+            f"each state has {states.shape[1:]} values but {env_meta['env_name']} in this robosuite has "
+            f"{size}: the demos were recorded with a different robosuite model of the task"
+        )
     out = np.zeros((len(actions), 10 * len(robots)))
     for t, (state, action) in enumerate(zip(states, actions, strict=True)):
         env.sim.set_state_from_flattened(state)

@@ -257,7 +257,7 @@ def read_robomimic_hdf5(
     with _open(path) as f:
         try:
             return _read(f, path, tuple(obs_keys), filter_key, action_key, load_states)
-        except (OSError, KeyError) as e:  # h5py's errors for unreadable chunks/links inside a bad file
+        except (OSError, KeyError, RuntimeError) as e:  # h5py's errors for unreadable parts of a bad file
             raise StoreError(f"{path}: cannot read the file (corrupt or truncated?): {e}") from e
 
 
@@ -270,7 +270,10 @@ def _read(f: h5py.File, path: str, obs_keys, filter_key, action_key, load_states
     if not names:
         what = f"mask/{filter_key} selects no demos" if filter_key else "data/ holds no demo_<i> groups"
         raise StoreError(f"{path}: empty dataset ({what})")
-    env_args = json.loads(f["data"].attrs.get("env_args", "{}"))
+    try:
+        env_args = json.loads(f["data"].attrs.get("env_args", "{}"))
+    except json.JSONDecodeError as e:
+        raise StoreError(f"{path}: data.attrs['env_args'] is not valid JSON: {e}") from e
     obs, actions, states, dims = [], [], [], None
     for name in names:
         parts, act, st = _read_demo(
