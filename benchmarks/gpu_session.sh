@@ -19,6 +19,15 @@ if [ "${BENCH:-0}" = 1 ]; then
     timeout 100 python3 benchmarks/bench_denoisers.py --variants unet_bf16 --unroll 1,25 --iters 20 --sample-iters 5 \
     --out "$OUT/bench_denoisers_cmdbuf.json" 2>&1 | grep -E "unroll=|train step" 
 fi
+if [ "${MJX:-0}" = 1 ] && [ -d .whl_mjx ]; then
+  # MJX twin: env throughput, pymunk-vs-MJX evaluation wall time, and closed-loop fidelity of the teacher
+  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site .whl_mjx/*.whl || exit 1
+  S=runs/pusht_s2l_gpu/student/ckpt; T=runs/pusht_s2l_gpu/teacher/ckpt
+  timeout ${MJX_BENCH_S:-200} python3 benchmarks/bench_mjx_env.py $( [ -d $S ] && echo --checkpoint $S ) \
+    --out "$OUT/bench_mjx_env.json" 2>&1 | tail -15
+  [ -d $T ] && timeout ${MJX_FID_S:-150} python3 benchmarks/mjx_fidelity.py --checkpoint $T --episodes 100 \
+    --out "$OUT/mjx_fidelity.json" 2>&1 | tail -12
+fi
 left=$(( ${BUDGET_S:-580} - SECONDS )); echo "pipeline gets ${left}s"
 timeout "$left" python3 -m experiments pipeline --config experiments/configs/pusht_s2l.py:gpu \
   --out runs/pusht_s2l_gpu "$@" >> "$OUT/pipeline.log" 2>&1
