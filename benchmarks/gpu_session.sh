@@ -38,6 +38,7 @@ for f in report.json report.md report.png; do cp "$R/$f" "$OUT/" 2>/dev/null; do
 cp $R/teacher/metrics.jsonl "$OUT/teacher_metrics.jsonl" 2>/dev/null
 cp $R/student/metrics.jsonl "$OUT/student_metrics.jsonl" 2>/dev/null
 cp $R/rollouts/summary.json "$OUT/rollouts_summary.json" 2>/dev/null
+[ -d $R/eval ] && tar czf "$OUT/eval.tgz" -C $R eval
 # the teacher's rollouts are small: bring them home so students can be iterated on without the teacher
 [ -d $R/rollouts/rollouts.zarr ] && tar czf "$OUT/rollouts.tgz" -C $R/rollouts rollouts.zarr
 ls $R $R/eval 2>/dev/null | head -30

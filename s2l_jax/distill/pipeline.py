@@ -106,6 +106,24 @@ def format_table(report: dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
+def _write_report(report: dict[str, Any], times: dict[str, float], run: Path, config) -> None:
+    """report.json, report.md and report.png (score vs env noise, teacher vs student) in `run`."""
+    report["seconds"] = dict(times)
+    report["table"] = format_table(report)
+    write_json_atomic(run / "report.json", report)
+    (run / "report.md").write_text(report["table"] + "\n")
+    curves = {
+        name: [r for r in results if r.get("context_source", "commanded") == "commanded"]
+        for name, results in report["eval"].items()
+        if name in ("teacher", "student")
+    }
+    plot_noise_curve(
+        curves,
+        run / "report.png",
+        title=f"{config.task} S2L: teacher vs student ({config.eval.noise_kind} noise)",
+    )
+
+
 def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
     """Runs every stage of `config` in `config.run_dir` and writes report.json, report.md and report.png."""
     run = Path(config.run_dir)
@@ -146,6 +164,8 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
         name: _eval_stage(name, ckpt, ev, config.task, run / "eval", log)
         for name, ckpt in (("teacher", teacher_ckpt), ("student", run / "student" / "ckpt"))
     }
+    times["eval"] = time.time() - t0
+    _write_report(report, times, run, config)  # written now so a job cut short still leaves it
     # Few-step inference of the same student (the paper's k axis): DDIM with k steps, static env.
     for k in ev.get("student_ddim_steps", ()):
         report["eval"][f"student_ddim{k}"] = _eval_stage(
@@ -159,17 +179,6 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
             num_steps=int(k),
             levels=(0.0,),
         )
-    times["eval"] = time.time() - t0
-    report["seconds"] = times
-    report["table"] = format_table(report)
-    write_json_atomic(run / "report.json", report)
-    (run / "report.md").write_text(report["table"] + "\n")
-    curves = {
-        name: [r for r in results if r.get("context_source", "commanded") == "commanded"]
-        for name, results in report["eval"].items()
-        if name in ("teacher", "student")
-    }
-    plot_noise_curve(
-        curves, run / "report.png", title=f"{config.task} S2L: teacher vs student ({ev.noise_kind} noise)"
-    )
+        times["eval"] = time.time() - t0
+        _write_report(report, times, run, config)
     return report

@@ -21,10 +21,11 @@ def pipeline_rows(name: str, report: dict[str, Any]) -> list[str]:
     cfg = report["config"]
     rows = []
     for policy, results in report["eval"].items():
-        model = cfg[policy]["model"]["kind"]
-        steps = cfg[policy]["train"]["num_steps"]
+        base = policy.split("_")[0]  # "student_ddim3" is the student evaluated with 3-step DDIM
+        model = cfg[base]["model"]["kind"]
+        steps = cfg[base]["train"]["num_steps"]
         for r in results:
-            ctx = r.get("context_source", "-") if cfg[policy]["policy"]["context"] else "-"
+            ctx = r.get("context_source", "-") if cfg[base]["policy"]["context"] else "-"
             lo, hi = r["success_rate_ci95"]
             rows.append(
                 f"| {name} | {policy} ({model}, {steps} steps) | {r['noise']['kind']} {r['noise']['level']:g} | {ctx} | "
@@ -70,6 +71,10 @@ def render(results_dir: str | Path) -> str:
             note = path.parent / "NOTE.md"
             if note.exists():
                 out += [f"**{path.parent.name}:** " + note.read_text().strip(), ""]
+    # runs whose report was not written (e.g. cut short on a GPU lease) are described by their NOTE.md alone
+    for note in sorted(results_dir.glob("*/NOTE.md")):
+        if not (note.parent / "report.json").exists():
+            out += [f"**{note.parent.name}:** " + note.read_text().strip(), ""]
     for path in sorted(results_dir.glob("*/bench_denoisers.json")):
         bench = _load(path)
         out += [
