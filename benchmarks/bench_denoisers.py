@@ -21,6 +21,7 @@ import optax
 
 from s2l_jax.diffusion import ddpm_sample, diffusion_loss, make_schedule
 from s2l_jax.models import make_denoiser
+from s2l_jax.models.unet import film_at, film_tables
 
 HORIZON, ACTION_DIM, COND_DIM, TRAIN_BATCH = 16, 2, 40, 256
 H100_BANDWIDTH = 3.35e12  # bytes/s, H100 SXM HBM3
@@ -33,6 +34,9 @@ VARIANTS = {
     "unet_fp32_xla": {"kind": "unet", "dtype": "float32", "conv_impl": "xla"},
     "unet_bf16_xla": {"kind": "unet", "dtype": "bfloat16", "conv_impl": "xla"},
     "mlp_fp32": {"kind": "mlp", "dtype": "float32"},
+    # sampling with every block's FiLM precomputed once per sample (models.unet.film_tables)
+    "unet_bf16_film": {"kind": "unet", "dtype": "bfloat16", "film": True},
+    "unet_fp32_film": {"kind": "unet", "dtype": "float32", "film": True},
 }
 CPU_VARIANTS = ("unet_fp32", "unet_bf16", "mlp_fp32")
 
@@ -69,7 +73,8 @@ def bench_variant(
     sample_iters: int,
     unrolls: tuple[int, ...] = (1,),
 ) -> dict:
-    model = make_denoiser(ml_collections.ConfigDict(spec))
+    film = spec.get("film", False)
+    model = make_denoiser(ml_collections.ConfigDict({k: v for k, v in spec.items() if k != "film"}))
     schedule = make_schedule(NUM_STEPS)
     rng = np.random.default_rng(0)
     x0 = jnp.asarray(rng.uniform(-1, 1, (TRAIN_BATCH, HORIZON, ACTION_DIM)), jnp.float32)
@@ -113,16 +118,14 @@ def bench_variant(
     result["sample_ms_by_unroll"] = {}
     for unroll in unrolls:
         for batch in batches if unroll == 1 else batches[:1]:  # unrolling matters where launches dominate
-            sample_fn = jax.jit(
-                lambda p, c, key, batch=batch, unroll=unroll: ddpm_sample(
-                    lambda x, t, cc: model.apply({"params": p}, x, t, cc),
-                    c,
-                    key,
-                    (batch, HORIZON, ACTION_DIM),
-                    schedule,
-                    unroll=unroll,
-                )
-            )
+            def sample(p, c, key, batch=batch, unroll=unroll):
+                denoise = lambda x, t, cc: model.apply({"params": p}, x, t, cc)
+                if film:
+                    tables = film_tables(p, c, NUM_STEPS)
+                    denoise = lambda x, t, cc: model.apply({"params": p}, x, t, cc, film=film_at(tables, t))
+                return ddpm_sample(denoise, c, key, (batch, HORIZON, ACTION_DIM), schedule, unroll=unroll)
+
+            sample_fn = jax.jit(sample)
             c = jnp.asarray(rng.standard_normal((batch, COND_DIM)), jnp.float32)
             key = jax.random.key(2)
             first_s, times = _timed(functools.partial(sample_fn, infer_params, c, key), 1, sample_iters)

@@ -181,3 +181,21 @@ def test_make_denoiser():
         make_denoiser(ml_collections.ConfigDict({}))
     with pytest.raises(ValueError, match="dtype"):
         make_denoiser(ml_collections.ConfigDict({"kind": "mlp", "dtype": "int8"}))
+
+
+def test_precomputed_film_equals_per_step_film():
+    from s2l_jax.models.unet import film_at, film_tables
+
+    model = ConditionalUnet1D(**TINY_UNET)
+    x, t, c = _inputs()
+    params = _numpy_params(model, x, t, c)
+    ref = _TINY_APPLY({"params": params}, x, t, c)
+    tables = film_tables(params, c, 100)
+    assert set(tables[0]) == {n for n in params if "cond_encoder_1" in params[n]}
+    assert tables[0]["mid_modules_0"].shape == (100, 64) and tables[1]["mid_modules_0"].shape == (3, 64)
+    out = jax.jit(lambda p, x: model.apply({"params": p}, x, t, c, film=film_at(tables, t)))(params, x)
+    rel = float(jnp.max(jnp.abs(out - ref)) / jnp.max(jnp.abs(ref)))
+    assert rel < 1e-5, rel
+    # a different timestep must change the FiLM (the tables are indexed by t, not constant)
+    other = film_at(tables, (t + 1) % 100)
+    assert not np.allclose(other["mid_modules_0"], film_at(tables, t)["mid_modules_0"])

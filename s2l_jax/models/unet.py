@@ -113,14 +113,19 @@ class ConditionalResidualBlock1D(nn.Module):
     dtype: Dtype = jnp.float32
 
     @nn.compact
-    def __call__(self, x_BxTxC: jax.Array, cond_BxD: jax.Array) -> jax.Array:
+    def __call__(
+        self, x_BxTxC: jax.Array, cond_BxD: jax.Array | None, film_Bx2C: jax.Array | None = None
+    ) -> jax.Array:
         conv_block = lambda name: Conv1dBlock(
             self.features, self.kernel_size, self.n_groups, self.conv_impl, self.dtype, name=name
         )
         out = conv_block("blocks_0")(x_BxTxC)
-        embed = nn.Dense(
-            2 * self.features, dtype=self.dtype, kernel_init=_torch_like_init, name="cond_encoder_1"
-        )(jax.nn.mish(cond_BxD))
+        if film_Bx2C is None:
+            embed = nn.Dense(
+                2 * self.features, dtype=self.dtype, kernel_init=_torch_like_init, name="cond_encoder_1"
+            )(jax.nn.mish(cond_BxD))
+        else:  # precomputed by film_tables (same numbers, no per-step matmul)
+            embed = film_Bx2C.astype(out.dtype)
         # DP reshapes to (B, 2, C, 1): scale is the first C channels, bias the last C.
         scale_Bx1xC = embed[:, None, : self.features]
         bias_Bx1xC = embed[:, None, self.features :]
@@ -188,27 +193,37 @@ class ConditionalUnet1D(nn.Module):
     dtype: Dtype = jnp.float32
 
     @nn.compact
-    def __call__(self, x_BxHxA: jax.Array, t_B: jax.Array, cond_BxC: jax.Array) -> jax.Array:
+    def __call__(
+        self,
+        x_BxHxA: jax.Array,
+        t_B: jax.Array,
+        cond_BxC: jax.Array,
+        film: Mapping[str, jax.Array] | None = None,
+    ) -> jax.Array:
+        """``film``: optional {block name: (B, 2C) FiLM embedding} from ``film_tables``, replacing the
+        timestep encoder and every block's cond_encoder (then ``t_B`` and ``cond_BxC`` are unused)."""
         batch, horizon, action_dim = x_BxHxA.shape
         n_levels = len(self.down_dims)
         if horizon % (2 ** (n_levels - 1)) != 0:
             raise ValueError(f"horizon {horizon} must be divisible by {2 ** (n_levels - 1)}")
-        t_B = jnp.broadcast_to(jnp.asarray(t_B), (batch,))
-        dsed = self.diffusion_step_embed_dim
-
-        emb = sinusoidal_embedding(t_B, dsed)
-        emb = nn.Dense(
-            4 * dsed, dtype=self.dtype, kernel_init=_torch_like_init, name="diffusion_step_encoder_1"
-        )(emb)
-        emb = nn.Dense(dsed, dtype=self.dtype, kernel_init=_torch_like_init, name="diffusion_step_encoder_3")(
-            jax.nn.mish(emb)
-        )
-        global_feature = jnp.concatenate([emb, cond_BxC.astype(emb.dtype)], axis=-1)
+        global_feature = None
+        if film is None:
+            t_B = jnp.broadcast_to(jnp.asarray(t_B), (batch,))
+            dsed = self.diffusion_step_embed_dim
+            emb = sinusoidal_embedding(t_B, dsed)
+            emb = nn.Dense(
+                4 * dsed, dtype=self.dtype, kernel_init=_torch_like_init, name="diffusion_step_encoder_1"
+            )(emb)
+            emb = nn.Dense(
+                dsed, dtype=self.dtype, kernel_init=_torch_like_init, name="diffusion_step_encoder_3"
+            )(jax.nn.mish(emb))
+            global_feature = jnp.concatenate([emb, cond_BxC.astype(emb.dtype)], axis=-1)
 
         def res_block(features: int, name: str):
-            return ConditionalResidualBlock1D(
+            block = ConditionalResidualBlock1D(
                 features, self.kernel_size, self.n_groups, self.conv_impl, self.dtype, name=name
             )
+            return lambda x, g: block(x, g, None if film is None else film[name])
 
         x = x_BxHxA.astype(self.dtype)
         skips = []
@@ -239,6 +254,45 @@ class ConditionalUnet1D(nn.Module):
         )(x)
         x = Conv1d(action_dim, 1, self.conv_impl, self.dtype, name="final_conv_1")(x)
         return x.astype(x_BxHxA.dtype)
+
+
+def film_tables(
+    params: Mapping[str, Any], cond_BxC: jax.Array, num_train_steps: int, dtype: Dtype = jnp.float32
+) -> tuple[dict[str, jax.Array], dict[str, jax.Array]]:
+    """Every residual block's FiLM embedding, split into a timestep part and a condition part.
+
+    A block's FiLM is ``mish([emb(t), cond]) @ K + b`` and mish acts elementwise, so it equals
+    ``mish(emb(t)) @ K[:D] + (mish(cond) @ K[D:] + b)``: a (T, 2C) table over the T train timesteps and
+    a (B, 2C) term fixed for a whole sample. A sampler computes both once, before its loop, and each
+    denoising step then only adds ``time[t] + cond`` (see ``film_at``) instead of running the timestep
+    MLP and twelve small matmuls. Exact up to float rounding.
+
+    Returns:
+      (time_tables {name: (T, 2C)}, cond_terms {name: (B, 2C)}), float32.
+    """
+    enc1, enc3 = params["diffusion_step_encoder_1"], params["diffusion_step_encoder_3"]
+    dsed = enc3["kernel"].shape[-1]
+    cast = lambda a: jnp.asarray(a).astype(dtype)
+    emb = sinusoidal_embedding(jnp.arange(num_train_steps), dsed).astype(dtype)
+    emb = emb @ cast(enc1["kernel"]) + cast(enc1["bias"])
+    emb = jax.nn.mish(jax.nn.mish(emb) @ cast(enc3["kernel"]) + cast(enc3["bias"]))
+    cond = jax.nn.mish(cond_BxC.astype(dtype))
+    time_tables, cond_terms = {}, {}
+    for name, block in params.items():
+        if not (isinstance(block, Mapping) and "cond_encoder_1" in block):
+            continue
+        kernel, bias = cast(block["cond_encoder_1"]["kernel"]), cast(block["cond_encoder_1"]["bias"])
+        time_tables[name] = (emb @ kernel[:dsed]).astype(jnp.float32)
+        cond_terms[name] = (cond @ kernel[dsed:] + bias).astype(jnp.float32)
+    return time_tables, cond_terms
+
+
+def film_at(
+    tables: tuple[dict[str, jax.Array], dict[str, jax.Array]], t_B: jax.Array
+) -> dict[str, jax.Array]:
+    """{block name: (B, 2C)} FiLM embeddings at timesteps ``t_B`` from ``film_tables``' output."""
+    time_tables, cond_terms = tables
+    return {name: time_tables[name][t_B] + cond_terms[name] for name in time_tables}
 
 
 def dp_key_to_param_path(key: str) -> tuple[str, ...]:

@@ -18,7 +18,8 @@ from flax import struct
 
 from s2l_jax.data.normalizer import Normalizer
 from s2l_jax.diffusion import DiffusionSchedule, diffusion_loss, make_schedule, sample
-from s2l_jax.models import make_denoiser
+from s2l_jax.models import ConditionalUnet1D, make_denoiser
+from s2l_jax.models.unet import film_at, film_tables
 
 CONTEXT_MODES = ("film", "prefix")
 
@@ -45,6 +46,9 @@ class PolicySpec:
     # t=66 from pure noise, which ruins few-step samples. Both give the same 100-step sequence.
     timestep_spacing: str = "trailing"
     sample_unroll: int = 1  # denoising steps per compiled-loop iteration (speed only, same numbers)
+    # U-Net only: compute every block's FiLM once per sample instead of at every denoising step
+    # (models.unet.film_tables; same numbers up to float rounding, fewer kernels per step).
+    precompute_film: bool = True
 
     def __post_init__(self):
         if self.context_mode not in CONTEXT_MODES:
@@ -94,8 +98,17 @@ class DiffusionPolicy:
             parts += [ctx_n.reshape(b, -1), ctx_mask.astype(jnp.float32).reshape(b, -1)]
         return jnp.concatenate(parts, axis=-1)
 
-    def _denoise_fn(self, params: Any, ctx_n: jax.Array | None, ctx_mask: jax.Array | None):
+    def _denoise_fn(
+        self,
+        params: Any,
+        ctx_n: jax.Array | None,
+        ctx_mask: jax.Array | None,
+        cond: jax.Array | None = None,
+    ):
         apply = lambda x, t, c: self.model.apply({"params": params}, x, t, c)
+        if cond is not None and self.spec.precompute_film and isinstance(self.model, ConditionalUnet1D):
+            tables = film_tables(params, cond, self.spec.num_train_steps)
+            apply = lambda x, t, c: self.model.apply({"params": params}, x, t, c, film=film_at(tables, t))
         if not (self.spec.context and self.spec.context_mode == "prefix"):
             return apply
         c = self.spec.context
@@ -149,7 +162,7 @@ class DiffusionPolicy:
         cond = self._cond(obs_n, ctx_n, ctx_mask)
         shape = (obs_n.shape[0], s.sample_horizon, s.action_dim)
         x = sample(
-            self._denoise_fn(params, ctx_n, ctx_mask),
+            self._denoise_fn(params, ctx_n, ctx_mask, cond),
             cond,
             key,
             shape,
