@@ -28,6 +28,9 @@ def main(argv: list[str]) -> None:
             f"usage: python -m experiments <{'|'.join(commands.COMMANDS)}> --config FILE:VARIANT"
         )
     logging.set_verbosity(logging.WARNING)  # keep orbax's per-checkpoint INFO lines out of the progress bars
+    from s2l_jax.parallel import initialize_from_env
+
+    initialize_from_env()  # multi-host jobs only (docs/multi_gpu.md); a no-op for a single process
     commands.COMMANDS[argv[1]](FLAGS.config, FLAGS.checkpoint, FLAGS.out)
 
 

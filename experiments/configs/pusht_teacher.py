@@ -73,6 +73,9 @@ def base_config() -> ml_collections.ConfigDict:
             "noise_levels": (0.0, 1.0),
         }
     )
+    # Data parallelism over a device mesh (docs/multi_gpu.md): data = devices on the `data` axis, -1 = all;
+    # dataset = "auto" | "replicated" | "sharded" (rows split over devices; "auto" shards across hosts).
+    c.mesh = ml_collections.ConfigDict({"enabled": False, "data": -1, "dataset": "auto"})
     return c
 
 

@@ -18,6 +18,7 @@ from s2l_jax.data.replay_store import load_replay
 from s2l_jax.data.training_set import build_training_set, fit_normalizers, pusht_obs
 from s2l_jax.envs import NoiseConfig, make_batched_env
 from s2l_jax.eval.rollout import make_act_fn, rollout
+from s2l_jax.parallel import data_sharding, mesh_from_config, place_for_training
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy, make_policy
 from s2l_jax.train.checkpoint import CheckpointStore, save_policy_recipe, write_json_atomic
 from s2l_jax.train.state import init_train_state, make_optimizer, make_train_steps
@@ -93,11 +94,22 @@ def train_and_evaluate(
     restored = store.restore_latest(state)
     if restored is not None:
         state = restored
+    # Data parallelism (config.mesh): replicated state, each batch split over the mesh's `data` axis.
+    mesh = mesh_from_config(config)
+    if mesh is not None:
+        state, data = place_for_training(state, data_np, mesh, tcfg.batch_size, config.mesh.dataset)
     k = tcfg.steps_per_call
     if tcfg.num_steps % k or tcfg.eval_every % k or tcfg.ckpt_every % k:
         raise ValueError(f"num_steps, eval_every and ckpt_every must be multiples of steps_per_call={k}")
     train_steps = make_train_steps(
-        policy.loss, tx, data, tcfg.batch_size, k, ema_power=tcfg.ema_power, ema_max=tcfg.ema_max
+        policy.loss,
+        tx,
+        data,
+        tcfg.batch_size,
+        k,
+        ema_power=tcfg.ema_power,
+        ema_max=tcfg.ema_max,
+        batch_sharding=None if mesh is None else data_sharding(mesh),
     )
     val_seeds = config.eval.val_seed_start + np.arange(config.eval.val_episodes)
     log_path = workdir / "metrics.jsonl"
@@ -135,6 +147,7 @@ def train_and_evaluate(
         "num_train_windows": int(next(iter(data_np.values())).shape[0]),
         "num_episodes": len(ends),
         "device": jax.devices()[0].device_kind,
+        "num_devices": 1 if mesh is None else mesh.size,
     }
     write_json_atomic(workdir / "train_summary.json", summary)
     return summary

@@ -63,11 +63,14 @@ def make_train_steps(
     steps_per_call: int,
     ema_power: float = 0.75,
     ema_max: float = 0.9999,
+    batch_sharding: jax.sharding.Sharding | None = None,
 ) -> Callable[[TrainState, jax.Array], tuple[TrainState, dict[str, jax.Array]]]:
     """A jitted `(state, base_key) -> (state, metrics)` running `steps_per_call` updates in one scan.
 
     The device-resident `data` (dict of (M, ...) arrays) is sampled uniformly with replacement; each step's
     key is `fold_in(base_key, step)`, so a resumed run reproduces an uninterrupted one exactly.
+    `batch_sharding` (e.g. `s2l_jax.parallel.data_sharding(mesh)`, with state and data placed on that mesh)
+    splits each batch over devices: data parallelism, with gradients all-reduced by XLA.
     """
     num = next(iter(data.values())).shape[0]
 
@@ -75,6 +78,8 @@ def make_train_steps(
         key_idx, key_loss = jax.random.split(jax.random.fold_in(base_key, state.step))
         idx = jax.random.randint(key_idx, (batch_size,), 0, num)
         batch = jax.tree.map(lambda x: x[idx], data)
+        if batch_sharding is not None:
+            batch = jax.lax.with_sharding_constraint(batch, batch_sharding)
         (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, batch, key_loss)
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)

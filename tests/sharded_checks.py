@@ -1,0 +1,168 @@
+"""Sharded-vs-single-device checks on 4 fake CPU devices; run as a script by tests/test_parallel.py.
+
+Prints one JSON object of measured differences, so the test asserts numbers instead of trusting this file.
+"""
+
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's s2l_jax, not an installed one
+os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from experiments.configs import pusht_teacher
+from s2l_jax.data.normalizer import min_max
+from s2l_jax.distill.collect import make_propose_and_select
+from s2l_jax.parallel import (
+    DATA_AXIS,
+    data_sharding,
+    global_rows,
+    make_mesh,
+    place_training_set,
+    replicate,
+    shard_propose,
+)
+from s2l_jax.policies.diffusion_policy import make_policy
+from s2l_jax.train.state import init_train_state, make_optimizer, make_train_steps
+
+
+def _max_diff(a, b) -> float:
+    return max(
+        float(np.max(np.abs(np.asarray(x) - np.asarray(y))))
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+    )
+
+
+def _policy(config):
+    obs_norm = min_max(np.stack([np.zeros(20), np.full(20, 512.0)]))
+    act_norm = min_max(np.stack([np.zeros(2), np.full(2, 512.0)]))
+    return make_policy(config, obs_norm, act_norm)
+
+
+def train_checks(mesh, config) -> dict:
+    policy = _policy(config)
+    rng = np.random.default_rng(0)
+    s = policy.spec
+    data_np = {
+        "obs": rng.uniform(-1, 1, (64, s.n_obs_steps, s.obs_dim)).astype(np.float32),
+        "action": rng.uniform(-1, 1, (64, s.horizon, s.action_dim)).astype(np.float32),
+    }
+    tcfg = config.train
+    tx = make_optimizer(tcfg, tcfg.num_steps)
+    state0 = init_train_state(policy.init_params(jax.random.key(1)), tx)
+    key = jax.random.key(2)
+    args = (policy.loss, tx)
+    kw = {"batch_size": tcfg.batch_size, "steps_per_call": 5}
+
+    def run(steps, state):
+        for _ in range(2):
+            state, metrics = steps(state, key)
+        return state, metrics
+
+    ref_state, ref_m = run(make_train_steps(*args, jax.tree.map(jnp.asarray, data_np), **kw), state0)
+    out = {}
+    for layout in ("replicated", "sharded"):
+        data = place_training_set(data_np, mesh, layout)
+        steps = make_train_steps(*args, data, batch_sharding=data_sharding(mesh), **kw)
+        state, m = run(steps, replicate(state0, mesh))
+        hlo = steps.lower(replicate(state0, mesh), key).compile().as_text()
+        out[layout] = {
+            "params_max_diff": _max_diff(ref_state.params, state.params),
+            "ema_max_diff": _max_diff(ref_state.ema_params, state.ema_params),
+            "loss": [float(ref_m["loss"]), float(m["loss"])],
+            "grad_norm": [float(ref_m["grad_norm"]), float(m["grad_norm"])],
+            "step": int(state.step),
+            "params_replicated": all(x.sharding.is_fully_replicated for x in jax.tree.leaves(state.params)),
+            "data_shard_rows": sorted({sh.data.shape[0] for sh in data["obs"].addressable_shards}),
+            "hlo_has_all_reduce": "all-reduce" in hlo,
+            "param_change": _max_diff(state0.params, state.params),
+        }
+    return out
+
+
+def sampling_checks(mesh, config, num_envs: int = 8) -> dict:
+    policy = _policy(config)
+    params = policy.init_params(jax.random.key(3))
+    obs = jnp.asarray(np.random.default_rng(1).uniform(0, 512, (num_envs, 2, 20)), jnp.float32)
+    key = jax.random.key(4)
+    ref = make_propose_and_select(policy, params, 16, 3, None, None)(obs, key, 0.5)
+    sharded = shard_propose(
+        make_propose_and_select(policy, replicate(params, mesh), 16, 3, None, None), mesh, num_envs
+    )
+    got = sharded(obs, key, 0.5)
+    chosen, idx, z, cands = got
+    return {
+        "chosen_max_diff": _max_diff(ref[0], chosen),
+        "z_max_diff": _max_diff(ref[2], z),
+        "cands_max_diff": _max_diff(ref[3], cands),
+        "idx_equal": bool(np.array_equal(np.asarray(ref[1]), np.asarray(idx))),
+        "idx": np.asarray(idx).tolist(),
+        "cands_shape": list(cands.shape),
+        "cands_shard_shape": list(cands.addressable_shards[0].data.shape),
+        "cands_spread": float(jnp.std(cands)),
+    }
+
+
+def global_rows_checks(mesh) -> dict:
+    local = np.arange(12 * 3, dtype=np.float32).reshape(12, 3)
+    arr = global_rows({"x": local}, mesh)["x"]
+    return {
+        "equal": bool(np.array_equal(np.asarray(arr), local)),
+        "shard_shapes": sorted({tuple(s.data.shape) for s in arr.addressable_shards}),
+        "spec": str(arr.sharding.spec),
+    }
+
+
+def loop_checks(config) -> dict:
+    """`train_and_evaluate` with `mesh.enabled` on all 4 devices vs without a mesh, and a bad batch size."""
+    from conftest import write_circle_demos
+
+    from s2l_jax.train.checkpoint import load_policy
+    from s2l_jax.train.loop import train_and_evaluate
+
+    with tempfile.TemporaryDirectory() as tmp:
+        config.data.path = write_circle_demos(Path(tmp) / "demos.zarr")
+        config.eval.val_episodes = 0
+        runs = {}
+        for enabled in (False, True):
+            config.mesh.enabled = enabled
+            summary = train_and_evaluate(config, Path(tmp) / f"mesh_{enabled}", stop_at=10)
+            runs[enabled] = (summary, load_policy(Path(tmp) / f"mesh_{enabled}" / "ckpt", which="latest")[1])
+        config.train.batch_size = 30
+        try:
+            train_and_evaluate(config, Path(tmp) / "bad")
+            error = ""
+        except ValueError as e:
+            error = str(e)
+    return {
+        "ema_max_diff": _max_diff(runs[False][1], runs[True][1]),
+        "num_devices": [runs[False][0]["num_devices"], runs[True][0]["num_devices"]],
+        "steps": [runs[False][0]["steps"], runs[True][0]["steps"]],
+        "bad_batch_error": error,
+    }
+
+
+def main() -> None:
+    mesh = make_mesh(-1)
+    config = pusht_teacher.get_config("smoke")
+    out = {
+        "num_devices": jax.device_count(),
+        "mesh_shape": dict(mesh.shape),
+        "axis": DATA_AXIS,
+        "train": train_checks(mesh, config),
+        "sampling": sampling_checks(mesh, config),
+        "global_rows": global_rows_checks(mesh),
+        "loop": loop_checks(config),
+    }
+    json.dump(out, sys.stdout, default=str)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,153 @@
+"""Data parallelism on a device mesh: sharded train step and sampling vs one device, multi-host helpers."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from experiments.configs import pusht_teacher
+from s2l_jax.parallel import (
+    check_divisible,
+    cluster_kind,
+    initialize_from_env,
+    make_mesh,
+    mesh_from_config,
+    place_training_set,
+    process_rows,
+)
+from s2l_jax.train.checkpoint import load_policy
+from s2l_jax.train.loop import train_and_evaluate
+
+CHECKS = Path(__file__).with_name("sharded_checks.py")
+
+
+@pytest.fixture(scope="module")
+def four_devices() -> dict:
+    """Runs tests/sharded_checks.py in a fresh process with 4 fake CPU devices (this one already has 1)."""
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4").strip()
+    proc = subprocess.run(
+        [sys.executable, str(CHECKS)], capture_output=True, text=True, env=env, timeout=300, check=False
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout)
+    assert out["num_devices"] == 4 and out["mesh_shape"] == {"data": 4}
+    return out
+
+
+@pytest.mark.parametrize("layout", ["replicated", "sharded"])
+def test_sharded_train_step_matches_one_device(four_devices, layout):
+    r = four_devices["train"][layout]
+    assert r["step"] == 10
+    assert r["param_change"] > 1e-5  # the 10 updates moved the params far more than the tolerance below
+    assert r["params_max_diff"] < 1e-6 and r["ema_max_diff"] < 1e-6
+    np.testing.assert_allclose(*r["loss"], rtol=1e-6)
+    np.testing.assert_allclose(*r["grad_norm"], rtol=1e-5)
+    assert r["params_replicated"] and r["hlo_has_all_reduce"]  # replicated params, gradients all-reduced
+    assert r["data_shard_rows"] == ([64] if layout == "replicated" else [16])
+
+
+def test_sharded_sampling_and_selection_match_unsharded(four_devices):
+    r = four_devices["sampling"]
+    assert r["cands_shape"] == [8, 16, 16, 2] and r["cands_shard_shape"] == [2, 16, 16, 2]
+    assert r["idx_equal"] and len(set(r["idx"])) > 1
+    assert r["cands_spread"] > 50.0  # pixels: candidates differ, so equality below is not trivial
+    assert r["cands_max_diff"] < 1e-2 and r["chosen_max_diff"] < 1e-2  # pixels, on a 512-px range
+    assert r["z_max_diff"] < 1e-6
+
+
+def test_global_rows_from_process_local_data(four_devices):
+    r = four_devices["global_rows"]
+    assert r["equal"] and r["shard_shapes"] == [[3, 3]] and r["spec"] == "P('data',)"
+
+
+def test_train_loop_on_four_device_mesh(four_devices):
+    r = four_devices["loop"]
+    assert r["num_devices"] == [1, 4] and r["steps"] == [10, 10]
+    assert r["ema_max_diff"] < 1e-6
+    assert "train.batch_size=30 is not divisible by the 4 devices" in r["bad_batch_error"]
+    assert "28 or 32" in r["bad_batch_error"]
+
+
+def test_one_device_mesh_is_bit_identical(circle_demos, tmp_path):
+    c = pusht_teacher.get_config("smoke")
+    c.data.path, c.eval.val_episodes = circle_demos, 0
+    for enabled in (False, True):
+        c.mesh.enabled = enabled
+        summary = train_and_evaluate(c, tmp_path / f"mesh_{enabled}", stop_at=10)
+        assert summary["num_devices"] == 1 and summary["steps"] == 10
+    _, ema_plain, _ = load_policy(tmp_path / "mesh_False" / "ckpt", which="latest")
+    _, ema_mesh, _ = load_policy(tmp_path / "mesh_True" / "ckpt", which="latest")
+    for a, b in zip(jax.tree.leaves(ema_plain), jax.tree.leaves(ema_mesh), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_mesh_from_config_and_device_counts():
+    c = pusht_teacher.get_config("smoke")
+    assert mesh_from_config(c) is None  # disabled by default
+    c.mesh.enabled = True
+    assert dict(mesh_from_config(c).shape) == {"data": jax.device_count()}
+    with pytest.raises(ValueError, match="asks for 2 devices but 1 are available"):
+        make_mesh(2, jax.devices()[:1])
+
+
+def test_check_divisible_message():
+    check_divisible(256, 4, "train.batch_size")
+    with pytest.raises(ValueError, match=r"batch_size=10 is not divisible by the 4 devices.*e\.g\. 8 or 12"):
+        check_divisible(10, 4, "train.batch_size")
+
+
+def test_process_rows_hand_computed():
+    assert [process_rows(10, i, 3) for i in range(3)] == [slice(0, 3), slice(3, 6), slice(6, 9)]
+    # two local devices per process: 10 // 3 = 3 rows rounded down to 2
+    assert [process_rows(10, i, 3, multiple_of=2) for i in range(3)] == [
+        slice(0, 2),
+        slice(2, 4),
+        slice(4, 6),
+    ]
+    assert process_rows(7, 0, 1) == slice(0, 7)
+    with pytest.raises(ValueError, match="cannot give each of 4 processes"):
+        process_rows(3, 0, 4)
+    with pytest.raises(ValueError, match="outside"):
+        process_rows(10, 3, 3)
+
+
+def test_single_process_dataset_layouts():
+    mesh = make_mesh(1)
+    data = {"obs": np.arange(15, dtype=np.float32).reshape(5, 3)}
+    for layout in ("auto", "replicated", "sharded"):
+        placed = place_training_set(data, mesh, layout)
+        np.testing.assert_array_equal(np.asarray(placed["obs"]), data["obs"])
+    with pytest.raises(ValueError, match=r"unknown mesh\.dataset"):
+        place_training_set(data, mesh, "striped")
+
+
+SLURM = {"SLURM_JOB_ID": "7", "SLURM_STEP_NODELIST": "n[1-2]", "SLURM_PROCID": "1", "SLURM_LOCALID": "0"}
+
+
+def test_cluster_kind_from_environment():
+    explicit = {"JAX_COORDINATOR_ADDRESS": "10.0.0.1:1234", "JAX_NUM_PROCESSES": "2", "JAX_PROCESS_ID": "1"}
+    assert cluster_kind(explicit) == "explicit"
+    assert cluster_kind({**explicit, "JAX_NUM_PROCESSES": "1"}) is None
+    assert cluster_kind({**SLURM, "SLURM_NTASKS": "4"}) == "slurm"
+    assert cluster_kind({**SLURM, "SLURM_NTASKS": "1"}) is None  # `srun -n 1` runs as a plain process
+    ompi = {"OMPI_MCA_orte_hnp_uri": "1@tcp://10.0.0.1:5", "OMPI_COMM_WORLD_RANK": "0"}
+    assert cluster_kind({**ompi, "OMPI_COMM_WORLD_SIZE": "2"}) == "ompi"
+    assert cluster_kind({"HOME": "/root"}) is None
+
+
+def test_initialize_from_env_passes_the_coordinates(monkeypatch):
+    calls = []
+    monkeypatch.setattr(jax.distributed, "initialize", lambda **kw: calls.append(kw))
+    assert not initialize_from_env({})
+    assert calls == []
+    env = {"JAX_COORDINATOR_ADDRESS": "10.0.0.1:1234", "JAX_NUM_PROCESSES": "2", "JAX_PROCESS_ID": "1"}
+    assert initialize_from_env(env)
+    assert calls == [{"coordinator_address": "10.0.0.1:1234", "num_processes": 2, "process_id": 1}]
+    assert initialize_from_env({**SLURM, "SLURM_NTASKS": "2"})
+    assert calls[-1] == {"cluster_detection_method": "slurm"}
