@@ -7,6 +7,7 @@ import json
 import os
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's s2l_jax, not an installed one
@@ -68,11 +69,12 @@ def train_checks(mesh, config) -> dict:
 
     ref_state, ref_m = run(make_train_steps(*args, jax.tree.map(jnp.asarray, data_np), **kw), state0)
     out = {}
-    for layout in ("replicated", "sharded"):
+    for layout in ("sharded",):  # the loop check below covers "replicated" (what "auto" picks here)
         data = place_training_set(data_np, mesh, layout)
         steps = make_train_steps(*args, data, batch_sharding=data_sharding(mesh), **kw)
-        state, m = run(steps, replicate(state0, mesh))
-        hlo = steps.lower(replicate(state0, mesh), key).compile().as_text()
+        compiled = steps.lower(replicate(state0, mesh), key).compile()
+        state, m = run(compiled, replicate(state0, mesh))
+        hlo = compiled.as_text()
         out[layout] = {
             "params_max_diff": _max_diff(ref_state.params, state.params),
             "ema_max_diff": _max_diff(ref_state.ema_params, state.ema_params),
@@ -156,11 +158,18 @@ def main() -> None:
         "num_devices": jax.device_count(),
         "mesh_shape": dict(mesh.shape),
         "axis": DATA_AXIS,
-        "train": train_checks(mesh, config),
-        "sampling": sampling_checks(mesh, config),
-        "global_rows": global_rows_checks(mesh),
-        "loop": loop_checks(config),
+        "seconds": {},
     }
+    checks = {
+        "train": lambda: train_checks(mesh, config),
+        "sampling": lambda: sampling_checks(mesh, config),
+        "global_rows": lambda: global_rows_checks(mesh),
+        "loop": lambda: loop_checks(config),
+    }
+    for name, check in checks.items():
+        t0 = time.perf_counter()
+        out[name] = check()
+        out["seconds"][name] = round(time.perf_counter() - t0, 2)
     json.dump(out, sys.stdout, default=str)
 
 

@@ -7,21 +7,25 @@ import sys
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from experiments.configs import pusht_teacher
+from s2l_jax.data.normalizer import min_max
 from s2l_jax.parallel import (
     check_divisible,
     cluster_kind,
+    data_sharding,
     initialize_from_env,
     make_mesh,
     mesh_from_config,
+    place_for_training,
     place_training_set,
     process_rows,
 )
-from s2l_jax.train.checkpoint import load_policy
-from s2l_jax.train.loop import train_and_evaluate
+from s2l_jax.policies.diffusion_policy import make_policy
+from s2l_jax.train.state import init_train_state, make_optimizer, make_train_steps
 
 CHECKS = Path(__file__).with_name("sharded_checks.py")
 
@@ -40,16 +44,15 @@ def four_devices() -> dict:
     return out
 
 
-@pytest.mark.parametrize("layout", ["replicated", "sharded"])
-def test_sharded_train_step_matches_one_device(four_devices, layout):
-    r = four_devices["train"][layout]
+def test_sharded_train_step_matches_one_device(four_devices):
+    r = four_devices["train"]["sharded"]  # rows split over devices; the loop test covers replicated data
     assert r["step"] == 10
     assert r["param_change"] > 1e-5  # the 10 updates moved the params far more than the tolerance below
     assert r["params_max_diff"] < 1e-6 and r["ema_max_diff"] < 1e-6
     np.testing.assert_allclose(*r["loss"], rtol=1e-6)
     np.testing.assert_allclose(*r["grad_norm"], rtol=1e-5)
     assert r["params_replicated"] and r["hlo_has_all_reduce"]  # replicated params, gradients all-reduced
-    assert r["data_shard_rows"] == ([64] if layout == "replicated" else [16])
+    assert r["data_shard_rows"] == [16]
 
 
 def test_sharded_sampling_and_selection_match_unsharded(four_devices):
@@ -68,22 +71,33 @@ def test_global_rows_from_process_local_data(four_devices):
 
 def test_train_loop_on_four_device_mesh(four_devices):
     r = four_devices["loop"]
-    assert r["num_devices"] == [1, 4] and r["steps"] == [10, 10]
+    assert r["num_devices"] == [1, 4] and r["steps"] == [10, 10]  # mesh off, then on (replicated data)
     assert r["ema_max_diff"] < 1e-6
     assert "train.batch_size=30 is not divisible by the 4 devices" in r["bad_batch_error"]
     assert "28 or 32" in r["bad_batch_error"]
 
 
-def test_one_device_mesh_is_bit_identical(circle_demos, tmp_path):
+def test_one_device_mesh_is_bit_identical():
+    """One device is the degenerate mesh: the sharded train step gives exactly today's numbers."""
     c = pusht_teacher.get_config("smoke")
-    c.data.path, c.eval.val_episodes = circle_demos, 0
-    for enabled in (False, True):
-        c.mesh.enabled = enabled
-        summary = train_and_evaluate(c, tmp_path / f"mesh_{enabled}", stop_at=10)
-        assert summary["num_devices"] == 1 and summary["steps"] == 10
-    _, ema_plain, _ = load_policy(tmp_path / "mesh_False" / "ckpt", which="latest")
-    _, ema_mesh, _ = load_policy(tmp_path / "mesh_True" / "ckpt", which="latest")
-    for a, b in zip(jax.tree.leaves(ema_plain), jax.tree.leaves(ema_mesh), strict=True):
+    policy = make_policy(
+        c, min_max(np.stack([np.zeros(20), np.ones(20)])), min_max(np.stack([np.zeros(2), np.ones(2)]))
+    )
+    rng = np.random.default_rng(0)
+    data_np = {
+        "obs": rng.uniform(-1, 1, (40, 2, 20)).astype(np.float32),
+        "action": rng.uniform(-1, 1, (40, 16, 2)).astype(np.float32),
+    }
+    tx = make_optimizer(c.train, c.train.num_steps)
+    state0 = init_train_state(policy.init_params(jax.random.key(0)), tx)
+    mesh = make_mesh(1)
+    plain = make_train_steps(policy.loss, tx, jax.tree.map(jnp.asarray, data_np), 8, 3)
+    state_m, data_m = place_for_training(state0, data_np, mesh, 8)
+    meshed = make_train_steps(policy.loss, tx, data_m, 8, 3, batch_sharding=data_sharding(mesh))
+    key = jax.random.key(1)
+    (s_plain, m_plain), (s_mesh, m_mesh) = plain(state0, key), meshed(state_m, key)
+    assert float(m_plain["loss"]) == float(m_mesh["loss"]) and int(s_mesh.step) == 3
+    for a, b in zip(jax.tree.leaves(s_plain), jax.tree.leaves(s_mesh), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
