@@ -14,11 +14,16 @@ DATA_AXIS = "data"
 
 
 def make_mesh(num_devices: int = -1, devices: list[jax.Device] | None = None) -> Mesh:
-    """A mesh over the first `num_devices` of `devices` (default: all global devices; -1 = all of them)."""
+    """A mesh over the first `num_devices` of `devices` (default: all global devices; -1 = all of them).
+
+    With several processes the mesh must span every device, so that each process feeds its own devices.
+    """
     devices = list(jax.devices() if devices is None else devices)
     n = len(devices) if num_devices == -1 else num_devices
     if not 1 <= n <= len(devices):
         raise ValueError(f"mesh.data={num_devices} asks for {n} devices but {len(devices)} are available")
+    if jax.process_count() > 1 and n != len(devices):
+        raise ValueError(f"with {jax.process_count()} processes mesh.data must be -1 (all devices), got {n}")
     return Mesh(np.array(devices[:n]), (DATA_AXIS,))
 
 

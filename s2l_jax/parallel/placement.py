@@ -19,8 +19,6 @@ def place_training_set(
     data_np: dict[str, np.ndarray],
     mesh: Mesh,
     layout: str = "auto",
-    process_index: int | None = None,
-    process_count: int | None = None,
 ) -> dict[str, jax.Array]:
     """The training windows on `mesh`: a full copy per device, or rows split over `data`.
 
@@ -29,13 +27,12 @@ def place_training_set(
     """
     if layout not in DATASET_LAYOUTS:
         raise ValueError(f"unknown mesh.dataset {layout!r}; valid: {DATASET_LAYOUTS}")
-    pi = jax.process_index() if process_index is None else process_index
-    pc = jax.process_count() if process_count is None else process_count
+    pi, pc = jax.process_index(), jax.process_count()
     if layout == "replicated" or (layout == "auto" and pc == 1):
         if pc > 1:
             raise ValueError("mesh.dataset='replicated' is single-process only; use 'sharded' or 'auto'")
         return replicate(data_np, mesh)
-    local_devices = mesh.shape[DATA_AXIS] // pc
+    local_devices = sum(d.process_index == pi for d in mesh.devices.flat)
     num = next(iter(data_np.values())).shape[0]
     rows = process_rows(num, pi, pc, multiple_of=local_devices)
     return global_rows({k: v[rows] for k, v in data_np.items()}, mesh)
