@@ -72,7 +72,7 @@ def train_checks(mesh, config) -> dict:
     for layout in ("sharded",):  # the loop check below covers "replicated" (what "auto" picks here)
         data = place_training_set(data_np, mesh, layout)
         steps = make_train_steps(*args, data, batch_sharding=data_sharding(mesh), **kw)
-        compiled = steps.lower(replicate(state0, mesh), key).compile()
+        compiled = jax.jit(steps).lower(replicate(state0, mesh), key).compile()
         state, m = run(compiled, replicate(state0, mesh))
         hlo = compiled.as_text()
         out[layout] = {

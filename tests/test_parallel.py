@@ -2,6 +2,7 @@
 
 import json
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -28,6 +29,7 @@ from s2l_jax.policies.diffusion_policy import make_policy
 from s2l_jax.train.state import init_train_state, make_optimizer, make_train_steps
 
 CHECKS = Path(__file__).with_name("sharded_checks.py")
+MULTIPROCESS = Path(__file__).with_name("multiprocess_checks.py")
 
 
 @pytest.fixture(scope="module")
@@ -75,6 +77,37 @@ def test_train_loop_on_four_device_mesh(four_devices):
     assert r["ema_max_diff"] < 1e-6
     assert "train.batch_size=30 is not divisible by the 4 devices" in r["bad_batch_error"]
     assert "28 or 32" in r["bad_batch_error"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_two_processes_train_like_one_device():
+    """A 2-process job on CPU (2 devices each, gloo collectives): each process feeds half the rows."""
+    env = {**os.environ, "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{_free_port()}", "JAX_NUM_PROCESSES": "2"}
+    procs = [
+        subprocess.Popen(
+            [sys.executable, str(MULTIPROCESS)],
+            env={**env, "JAX_PROCESS_ID": str(i)},
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for i in range(2)
+    ]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [err[-2000:] for _, err in outs]
+    r = json.loads(outs[0][0])
+    assert (
+        r["initialized"] and r["process_count"] == 2 and r["global_devices"] == 4 and r["local_devices"] == 2
+    )
+    assert r["data_rows_global"] == 64 and r["data_rows_local"] == 32
+    assert r["param_change"] > 1e-5 and r["params_max_diff"] < 1e-6
+    np.testing.assert_allclose(*r["loss"], rtol=1e-6)
 
 
 def test_one_device_mesh_is_bit_identical():

@@ -74,7 +74,7 @@ def make_train_steps(
     """
     num = next(iter(data.values())).shape[0]
 
-    def one_step(state: TrainState, base_key: jax.Array):
+    def one_step(state: TrainState, base_key: jax.Array, data: dict[str, jax.Array]):
         key_idx, key_loss = jax.random.split(jax.random.fold_in(base_key, state.step))
         idx = jax.random.randint(key_idx, (batch_size,), 0, num)
         batch = jax.tree.map(lambda x: x[idx], data)
@@ -89,8 +89,11 @@ def make_train_steps(
         return TrainState(state.step + 1, params, ema, opt_state), metrics
 
     @jax.jit
-    def train_steps(state: TrainState, base_key: jax.Array):
-        state, metrics = jax.lax.scan(lambda s, _: one_step(s, base_key), state, None, length=steps_per_call)
+    def scan_steps(state: TrainState, base_key: jax.Array, data: dict[str, jax.Array]):
+        step = lambda s, _: one_step(s, base_key, data)
+        state, metrics = jax.lax.scan(step, state, None, length=steps_per_call)
         return state, jax.tree.map(jnp.mean, metrics)
 
-    return train_steps
+    # `data` is an argument rather than a closed-over constant: constants are copied into the compiled
+    # program, and an array spread over several hosts cannot be one.
+    return lambda state, base_key: scan_steps(state, base_key, data)
