@@ -57,7 +57,7 @@ def train_checks(mesh, config) -> dict:
     }
     tcfg = config.train
     tx = make_optimizer(tcfg, tcfg.num_steps)
-    state0 = init_train_state(policy.init_params(jax.random.key(1)), tx)
+    state0 = init_train_state(jax.jit(policy.init_params)(jax.random.key(1)), tx)
     key = jax.random.key(2)
     args = (policy.loss, tx)
     kw = {"batch_size": tcfg.batch_size, "steps_per_call": 5}
@@ -91,7 +91,7 @@ def train_checks(mesh, config) -> dict:
 
 def sampling_checks(mesh, config, num_envs: int = 8) -> dict:
     policy = _policy(config)
-    params = policy.init_params(jax.random.key(3))
+    params = jax.jit(policy.init_params)(jax.random.key(3))
     obs = jnp.asarray(np.random.default_rng(1).uniform(0, 512, (num_envs, 2, 20)), jnp.float32)
     key = jax.random.key(4)
     ref = make_propose_and_select(policy, params, 16, 3, None, None)(obs, key, 0.5)

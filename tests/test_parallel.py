@@ -122,7 +122,7 @@ def test_one_device_mesh_is_bit_identical():
         "action": rng.uniform(-1, 1, (40, 16, 2)).astype(np.float32),
     }
     tx = make_optimizer(c.train, c.train.num_steps)
-    state0 = init_train_state(policy.init_params(jax.random.key(0)), tx)
+    state0 = init_train_state(jax.jit(policy.init_params)(jax.random.key(0)), tx)
     mesh = make_mesh(1)
     plain = make_train_steps(policy.loss, tx, jax.tree.map(jnp.asarray, data_np), 8, 3)
     state_m, data_m = place_for_training(state0, data_np, mesh, 8)
