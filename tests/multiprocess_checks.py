@@ -70,7 +70,7 @@ def main() -> None:
         "loss": [float(ref_m["loss"]), float(_local(m["loss"]))],
     }
     if jax.process_index() == 0:
-        json.dump(out, sys.stdout)
+        print("\n" + json.dumps(out), flush=True)
     jax.distributed.shutdown()
 
 

@@ -101,7 +101,8 @@ def test_two_processes_train_like_one_device():
     ]
     outs = [p.communicate(timeout=300) for p in procs]
     assert all(p.returncode == 0 for p in procs), [err[-2000:] for _, err in outs]
-    r = json.loads(outs[0][0])
+    # gloo logs its connections on stdout too; the JSON is process 0's last line
+    r = json.loads([line for line in outs[0][0].splitlines() if line.startswith("{")][-1])
     assert (
         r["initialized"] and r["process_count"] == 2 and r["global_devices"] == 4 and r["local_devices"] == 2
     )
