@@ -48,7 +48,14 @@ def base_config() -> ml_collections.ConfigDict:
         }
     )
     c.model = ml_collections.ConfigDict(
-        {"kind": "mlp", "width": 512, "num_blocks": 4, "step_embed_dim": 128, "dtype": "float32"}
+        {
+            "kind": "mlp",
+            "width": 512,
+            "num_blocks": 4,
+            "step_embed_dim": 128,
+            "encode_cond": False,
+            "dtype": "float32",
+        }
     )
     c.train = ml_collections.ConfigDict(
         {

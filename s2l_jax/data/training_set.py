@@ -71,11 +71,19 @@ def build_training_set(
     obs_norm: Normalizer,
     action_norm: Normalizer,
 ) -> dict[str, np.ndarray]:
-    """Normalized training arrays for `spec` (a PolicySpec): chunk windows, or context windows if c > 0."""
-    if spec.context:
+    """Normalized training arrays for `spec` (a PolicySpec): DP chunk windows for a teacher, per-step
+    windows (obs history, c-action context, label from the current step) when c > 0 or action_offset = 0."""
+    if spec.context or spec.action_offset == 0:
+        # Labels start at the current step (a student, with or without context): per-step windows.
         data = context_training_set(obs, actions, episode_ends, spec.n_obs_steps, spec.horizon, spec.context)
         data["context"] = np.asarray(action_norm.normalize(data["context"]), np.float32)
     else:
+        # DP's windows: obs at slots 0..To-1, executed actions from slot To-1 (oa_step_convention).
+        if spec.action_offset != spec.n_obs_steps - 1 or spec.horizon < spec.n_obs_steps:
+            raise ValueError(
+                f"chunk windows need action_offset == n_obs_steps - 1 ({spec.n_obs_steps - 1}) and horizon >= "
+                f"n_obs_steps, got action_offset={spec.action_offset}, horizon={spec.horizon}"
+            )
         data = chunk_training_set(
             obs, actions, episode_ends, spec.n_obs_steps, spec.horizon, spec.n_action_steps
         )

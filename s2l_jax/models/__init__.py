@@ -28,7 +28,8 @@ def make_denoiser(config: ml_collections.ConfigDict) -> nn.Module:
       unet: down_dims=(256, 512, 1024), kernel_size=5, n_groups=8, diffusion_step_embed_dim=256
         (DP's Push-T U-Net; the action dim and cond dim are taken from the inputs), conv_impl="matmul"
         ("matmul" | "xla": how stride-1 convs run; same params and numerics, see unet.Conv1d).
-      mlp: width=512, num_blocks=3, step_embed_dim=128.
+      mlp: width=512, num_blocks=3, step_embed_dim=128, encode_cond=False (True: an MLP encoder of the
+        condition whose output also joins the input layer; see ResidualMLPDenoiser).
     """
     kind = config.get("kind", None)
     dtype = _dtype(config.get("dtype", "float32"))
@@ -46,6 +47,7 @@ def make_denoiser(config: ml_collections.ConfigDict) -> nn.Module:
             width=config.get("width", 512),
             num_blocks=config.get("num_blocks", 3),
             step_embed_dim=config.get("step_embed_dim", 128),
+            encode_cond=config.get("encode_cond", False),
             dtype=dtype,
         )
     raise ValueError(f"unknown denoiser kind {kind!r}; valid kinds: {', '.join(DENOISER_KINDS)}")

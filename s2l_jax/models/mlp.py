@@ -34,12 +34,16 @@ class ResidualMLPDenoiser(nn.Module):
     """``apply({'params': p}, x_BxHxA, t_B, cond_BxC) -> eps_BxHxA`` on the flattened chunk.
 
     The condition vector is DP-style ``[MLP(sinusoidal(t)), cond]`` and modulates every block through
-    FiLM. ``dtype`` is the compute dtype; params stay float32 and the output has the input's dtype.
+    FiLM. With ``encode_cond`` it first goes through a two-layer MLP encoder, and the encoding is also
+    concatenated to the network's input, so the observation and context enter the main path and not only
+    as per-block affine modulations. ``dtype`` is the compute dtype; params stay float32 and the output
+    has the input's dtype.
     """
 
     width: int = 512
     num_blocks: int = 3
     step_embed_dim: int = 128
+    encode_cond: bool = False
     dtype: Dtype = jnp.float32
 
     @nn.compact
@@ -50,10 +54,12 @@ class ResidualMLPDenoiser(nn.Module):
         emb = nn.Dense(4 * self.step_embed_dim, dtype=self.dtype, name="step_encoder_0")(emb)
         emb = nn.Dense(self.step_embed_dim, dtype=self.dtype, name="step_encoder_1")(jax.nn.mish(emb))
         cond = jax.nn.mish(jnp.concatenate([emb, cond_BxC.astype(emb.dtype)], axis=-1))
-
-        h = nn.Dense(self.width, dtype=self.dtype, name="input")(
-            x_BxHxA.reshape(batch, horizon * action_dim).astype(self.dtype)
-        )
+        x_flat = x_BxHxA.reshape(batch, horizon * action_dim).astype(self.dtype)
+        if self.encode_cond:
+            cond = jax.nn.mish(nn.Dense(self.width, dtype=self.dtype, name="cond_encoder_0")(cond))
+            cond = jax.nn.mish(nn.Dense(self.width, dtype=self.dtype, name="cond_encoder_1")(cond))
+            x_flat = jnp.concatenate([x_flat, cond], axis=-1)
+        h = nn.Dense(self.width, dtype=self.dtype, name="input")(x_flat)
         for i in range(self.num_blocks):
             h = FiLMResidualBlock(self.width, self.dtype, name=f"block_{i}")(h, cond)
         h = jax.nn.mish(nn.LayerNorm(dtype=self.dtype, name="out_norm")(h))
