@@ -1,0 +1,110 @@
+"""The MuJoCo twin of Push-T: a planar T (two boxes) on slide-x/slide-y/hinge-z, a sphere agent, four walls.
+
+Units are the pymunk env's pixels and seconds. The agent is a heavy slide-x/slide-y body whose state the
+env overwrites every substep (so it is kinematic, like pymunk's), and only the contact pairs that pymunk
+resolves exist: agent–block and block–walls, all frictionless (condim 1).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+
+from s2l_jax.envs import pusht_geometry as geom
+
+# Half-height of every box along z; the sphere agent's centre sits at z = 0, so each contact normal is
+# in the plane and a sphere against a box reproduces a circle against a rectangle.
+_HALF_Z = 20.0
+WALL_LO, WALL_HI, WALL_RADIUS = 5.0, 506.0, 2.0
+
+
+@dataclasses.dataclass(frozen=True)
+class PhysicsParams:
+    """The knobs that decide how close MuJoCo's soft contacts come to pymunk's impulses."""
+
+    timestep: float = 0.01  # seconds per physics step (pymunk: 0.01)
+    solref: tuple[float, float] = (0.02, 1.0)  # contact time constant and damping ratio
+    solimp: tuple[float, float, float] = (0.99, 0.99, 0.001)
+    iterations: int = 10
+    ls_iterations: int = 4
+    agent_mass: float = 1e4  # >> block mass 1: the block cannot push the agent back within a substep
+    margin: float = 0.0  # contact detection margin in pixels
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per 0.1 s control step."""
+        n = round(0.1 / self.timestep)
+        if abs(n * self.timestep - 0.1) > 1e-9:
+            raise ValueError(f"timestep {self.timestep} does not divide the 0.1 s control step")
+        return n
+
+
+def _box(name: str, centre: np.ndarray, half: np.ndarray) -> str:
+    c = " ".join(f"{v:g}" for v in (*centre, 0.0))
+    h = " ".join(f"{v:g}" for v in (*half, _HALF_Z))
+    return f'<geom name="{name}" type="box" pos="{c}" size="{h}" contype="0" conaffinity="0"/>'
+
+
+def _rect_box(name: str, vertices: np.ndarray) -> str:
+    lo, hi = vertices.min(0), vertices.max(0)
+    return _box(name, (lo + hi) / 2, (hi - lo) / 2)
+
+
+def _walls() -> list[str]:
+    # pymunk's walls are segments of radius 2 along the four sides of the square [5, 506]².
+    mid, half_len = (WALL_LO + WALL_HI) / 2, (WALL_HI - WALL_LO) / 2 + WALL_RADIUS
+    spans = {
+        "wall_left": ((WALL_LO, mid), (WALL_RADIUS, half_len)),
+        "wall_right": ((WALL_HI, mid), (WALL_RADIUS, half_len)),
+        "wall_bottom": ((mid, WALL_LO), (half_len, WALL_RADIUS)),
+        "wall_top": ((mid, WALL_HI), (half_len, WALL_RADIUS)),
+    }
+    return [_box(n, np.array(c), np.array(h)) for n, (c, h) in spans.items()]
+
+
+def pusht_xml(p: PhysicsParams) -> str:
+    """The MJCF text of the twin for physics parameters `p`."""
+    ref = f"{p.solref[0]:g} {p.solref[1]:g}"
+    imp = " ".join(f"{v:g}" for v in p.solimp)
+    block_geoms = [_rect_box("bar", geom.BAR_VERTICES), _rect_box("stem", geom.STEM_VERTICES)]
+    cog = geom.T_CENTER_OF_GRAVITY
+    pairs = [("agent", g) for g in ("bar", "stem")]
+    pairs += [(g, w) for g in ("bar", "stem") for w in ("wall_left", "wall_right", "wall_bottom", "wall_top")]
+    pair_xml = "\n".join(
+        f'<pair geom1="{a}" geom2="{b}" condim="1" solref="{ref}" solimp="{imp}" margin="{p.margin:g}"/>'
+        for a, b in pairs
+    )
+    return f"""
+<mujoco model="pusht">
+  <option timestep="{p.timestep:g}" gravity="0 0 0" integrator="Euler" solver="Newton"
+          iterations="{p.iterations}" ls_iterations="{p.ls_iterations}">
+    <flag frictionloss="disable" limit="disable" equality="disable"/>
+  </option>
+  <worldbody>
+    {" ".join(_walls())}
+    <body name="agent" pos="0 0 0">
+      <joint name="agent_x" type="slide" axis="1 0 0"/>
+      <joint name="agent_y" type="slide" axis="0 1 0"/>
+      <geom name="agent" type="sphere" size="{geom.AGENT_RADIUS:g}" mass="{p.agent_mass:g}"
+            contype="0" conaffinity="0"/>
+    </body>
+    <body name="block" pos="0 0 0">
+      <joint name="block_x" type="slide" axis="1 0 0"/>
+      <joint name="block_y" type="slide" axis="0 1 0"/>
+      <joint name="block_theta" type="hinge" axis="0 0 1"/>
+      <inertial pos="{cog[0]:g} {cog[1]:g} 0" mass="1" diaginertia="3000 3000 3000"/>
+      {" ".join(block_geoms)}
+    </body>
+  </worldbody>
+  <contact>
+    {pair_xml}
+  </contact>
+</mujoco>
+"""
+
+
+def make_mj_model(p: PhysicsParams | None = None) -> mujoco.MjModel:
+    """The compiled MuJoCo model; qpos = [agent_x, agent_y, block_x, block_y, block_theta]."""
+    return mujoco.MjModel.from_xml_string(pusht_xml(p or PhysicsParams()))
