@@ -79,7 +79,8 @@ def reset(env: MJXPushT, init_5: jax.Array) -> State:
     """A fresh episode from a start state [agent_xy, block_xy, block_angle] (see `initial_states`)."""
     data = mjx.make_data(env.model, impl="jax")
     qpos = jnp.asarray(init_5, data.qpos.dtype)
-    data = mjx.forward(env.model, data.replace(qpos=qpos))
+    # No forward pass here: the observation reads qpos directly and `mjx.step` recomputes the rest.
+    data = data.replace(qpos=qpos)
     cov = gj.coverage(qpos[2:5])
     zero = jnp.zeros((), jnp.float32)
     return State(
@@ -153,6 +154,10 @@ def batch_step(env: MJXPushT, state: State, action_Bx2: jax.Array) -> State:
     return jax.vmap(step, in_axes=(None, 0, 0))(env, state, action_Bx2)
 
 
+batch_reset_jit = jax.jit(batch_reset)
+batch_step_jit = jax.jit(batch_step)
+
+
 def block_pose(state: State) -> jax.Array:
     """(..., 3) block pose (x, y, angle) of the body origin, the angle unwrapped."""
     return state.data.qpos[..., 2:5]
@@ -162,3 +167,19 @@ def agent_position(state: State) -> jax.Array:
     """(..., 2) agent position."""
     return state.data.qpos[..., :2]
 
+
+def displace_block(state: State, delta_3: jax.Array) -> State:
+    """Teleports the block by (dx, dy, dθ) like `PushTEnv.displace_object` (used by `push` noise).
+
+    pymunk turns a body about its centre of gravity when its angle is set, so the origin moves with the
+    turn; the shift is applied after it.
+    """
+    qpos = state.data.qpos
+    x, y, th = qpos[2], qpos[3], qpos[4]
+    cog = jnp.asarray(geom.T_CENTER_OF_GRAVITY, qpos.dtype)
+    centre = jnp.stack([x, y]) + gj.rotate(th, cog)
+    th_new = th + delta_3[2]
+    origin = centre - gj.rotate(th_new, cog) + delta_3[:2]
+    qpos = qpos.at[2:5].set(jnp.concatenate([origin, th_new[None]]))
+    data = state.data.replace(qpos=qpos, qvel=jnp.zeros_like(state.data.qvel).at[:2].set(state.data.qvel[:2]))
+    return state.replace(data=data, obs=_observe(qpos))

@@ -28,7 +28,9 @@ LOCAL_KEYPOINTS = np.asarray(geom.LOCAL_KEYPOINTS, np.float32)
 def rotate(angle: jax.Array, points_Px2: jax.Array) -> jax.Array:
     """Points rotated counter-clockwise by `angle` about the origin."""
     c, s = jnp.cos(angle), jnp.sin(angle)
-    return jnp.stack([c * points_Px2[..., 0] - s * points_Px2[..., 1], s * points_Px2[..., 0] + c * points_Px2[..., 1]], -1)
+    return jnp.stack(
+        [c * points_Px2[..., 0] - s * points_Px2[..., 1], s * points_Px2[..., 0] + c * points_Px2[..., 1]], -1
+    )
 
 
 def to_world(points_Px2: jax.Array, pose_3: jax.Array) -> jax.Array:

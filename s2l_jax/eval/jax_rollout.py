@@ -1,0 +1,180 @@
+"""Fully-jitted rollouts on the MJX twin: policy + env + env noise as one `lax.scan` over time for B envs.
+
+The scan mirrors `eval/rollout.py` step for step (observation history padded by repeating the first
+observation, the same key split per decision, context of the last c commanded or executed actions with
+its mask, finished envs frozen), so the same policy, keys and noise draws give the same episodes as the
+host loop driving the same env.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from s2l_jax.distill.mode_seeking import select_batch
+from s2l_jax.envs import mjx_pusht as mp
+from s2l_jax.envs import noise_jax as nj
+from s2l_jax.envs.noise import NoiseConfig
+from s2l_jax.policies.diffusion_policy import DiffusionPolicy
+
+# (obs_hist (B, To, O), context (B, c, A), context_mask (B, c), key) -> actions to execute (B, n, A)
+DecideFn = Callable[[jax.Array, jax.Array, jax.Array, jax.Array], jax.Array]
+
+
+def student_decide(
+    policy: DiffusionPolicy, params: Any, num_steps: int | None = None, method: str | None = None
+) -> DecideFn:
+    """One closed-loop decision: sample a chunk (conditioned on the context if the policy has one)."""
+
+    def decide(obs, ctx, mask, key):
+        use_ctx = policy.spec.context > 0
+        chunk = policy.predict(
+            params,
+            obs,
+            key,
+            ctx if use_ctx else None,
+            mask if use_ctx else None,
+            num_steps=num_steps,
+            method=method,
+        )
+        return policy.executed(chunk)
+
+    return decide
+
+
+def teacher_decide(
+    policy: DiffusionPolicy,
+    params: Any,
+    num_candidates: int,
+    mode_coef: float,
+    n_modes: int = 3,
+    num_steps: int | None = None,
+    method: str | None = None,
+) -> DecideFn:
+    """A chunked decision with mode seeking: N candidates, kNN densities in normalized units, one pick."""
+
+    def decide(obs, ctx, mask, key):
+        key_sample, key_select = jax.random.split(key)
+        cands = policy.predict(
+            params, obs, key_sample, num_candidates=num_candidates, num_steps=num_steps, method=method
+        )
+        idx, _, _ = select_batch(
+            policy.action_norm.normalize(cands), key_select, jnp.float32(mode_coef), n_modes
+        )
+        chosen = jnp.take_along_axis(cands, idx[:, None, None, None], axis=1)[:, 0]
+        return policy.executed(chosen)
+
+    return decide
+
+
+def _shift_in(buf_BxCx: jax.Array, new_Bx: jax.Array) -> jax.Array:
+    return jnp.concatenate([buf_BxCx[:, 1:], new_Bx[:, None].astype(buf_BxCx.dtype)], axis=1)
+
+
+def rollout_scan(
+    env: mp.MJXPushT,
+    decide: DecideFn,
+    init_Bx5: jax.Array,
+    draws: nj.NoiseDraws,
+    key: jax.Array,
+    noise: NoiseConfig,
+    n_obs_steps: int,
+    n_action_steps: int,
+    action_dim: int = 2,
+    context: int = 0,
+    context_source: str = "commanded",
+    action_range: np.ndarray | None = None,
+) -> tuple[mp.State, dict[str, jax.Array]]:
+    """Runs one episode per start state; returns the final env state and per-step traces (B, T, ...).
+
+    Traces: `action` (commanded), `executed`, `reward`, `block_pose` after each step, and `active`
+    (whether the env was still running when the step was taken). Jit it with `decide` and the
+    static settings closed over (see `make_rollout_fn`).
+    """
+    if context_source not in ("commanded", "executed"):
+        raise ValueError(f"context_source must be 'commanded' or 'executed', got {context_source!r}")
+    b = init_Bx5.shape[0]
+    rng = jnp.asarray(np.full(action_dim, 512.0) if action_range is None else action_range, jnp.float32)
+    state = mp.batch_reset(env, init_Bx5)
+    hist = jnp.repeat(state.obs[:, None], n_obs_steps, axis=1)
+    ctx = jnp.zeros((b, context, action_dim), jnp.float32)
+    mask = jnp.zeros((b, context), bool)
+    nstate = jax.vmap(lambda _: nj.init_state(action_dim))(jnp.arange(b))
+
+    def env_step(carry, action_BxA):
+        state, nstate, hist, ctx, mask = carry
+        t = nstate.t
+        executed, nstate = jax.vmap(nj.apply_action_noise, in_axes=(None, 0, 0, 0, None))(
+            noise, draws, nstate, action_BxA, rng
+        )
+        active = ~state.done
+        state = mp.batch_step(env, state, executed)
+        hit, delta = jax.vmap(nj.push_displacement, in_axes=(None, 0, 0))(noise, draws, t)
+        if noise.kind == "push" and noise.level > 0:
+            pushed = jax.vmap(mp.displace_block)(state, delta)
+            state = mp.reset_where(hit & ~state.done, state, pushed)
+        hist = _shift_in(hist, state.obs)
+        if context:
+            ctx = _shift_in(ctx, executed if context_source == "executed" else action_BxA)
+            mask = _shift_in(mask, jnp.ones(b, bool))
+        trace = {
+            "action": action_BxA,
+            "executed": executed,
+            "reward": state.reward,
+            "block_pose": mp.block_pose(state),
+            "active": active,
+        }
+        return (state, nstate, hist, ctx, mask), trace
+
+    def decision(carry, _):
+        env_carry, key = carry
+        key, sub = jax.random.split(key)
+        _, _, hist, ctx, mask = env_carry
+        actions = decide(hist, ctx, mask, sub)[:, :n_action_steps]
+        env_carry, trace = jax.lax.scan(env_step, env_carry, jnp.swapaxes(actions, 0, 1))
+        return (env_carry, key), trace
+
+    n_decisions = -(-env.max_steps // n_action_steps)
+    carry = ((state, nstate, hist, ctx, mask), key)
+    (env_carry, _), traces = jax.lax.scan(decision, carry, None, n_decisions)
+    # (decisions, steps per decision, B, ...) -> (B, T, ...), cut to the episode limit.
+    traces = jax.tree.map(
+        lambda x: jnp.moveaxis(x.reshape((-1, *x.shape[2:])), 0, 1)[:, : env.max_steps], traces
+    )
+    return env_carry[0], traces
+
+
+def make_rollout_fn(
+    env: mp.MJXPushT,
+    decide_factory: Callable[[Any], DecideFn],
+    policy: DiffusionPolicy,
+    noise: NoiseConfig,
+    context_source: str = "commanded",
+    action_range: np.ndarray | None = None,
+) -> Callable[[Any, jax.Array, nj.NoiseDraws, jax.Array], tuple[mp.State, dict[str, jax.Array]]]:
+    """`fn(params, init_Bx5, draws, key)`, jitted, for a policy whose decision is `decide_factory(params)`."""
+    s = policy.spec
+
+    # The env is an argument, not a closure, so its arrays are not baked into the program as constants.
+    @jax.jit
+    def run(env, params, init_Bx5, draws, key):
+        return rollout_scan(
+            env,
+            decide_factory(params),
+            init_Bx5,
+            draws,
+            key,
+            noise,
+            s.n_obs_steps,
+            s.n_action_steps,
+            s.action_dim,
+            s.context,
+            context_source,
+            action_range,
+        )
+
+    return lambda params, init_Bx5, draws, key: run(env, params, init_Bx5, draws, key)

@@ -1,0 +1,69 @@
+"""Evaluation of a policy on the MJX twin of Push-T: host-side start states and noise, one jitted scan."""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import jax
+import numpy as np
+
+from s2l_jax.envs import eval_seeds, task_spec
+from s2l_jax.envs import mjx_pusht as mp
+from s2l_jax.envs import noise_jax as nj
+from s2l_jax.envs.mjx_pusht_model import PhysicsParams
+from s2l_jax.envs.noise import NoiseConfig
+from s2l_jax.eval.jax_rollout import make_rollout_fn, student_decide, teacher_decide
+from s2l_jax.eval.metrics import summarize
+from s2l_jax.policies.diffusion_policy import DiffusionPolicy
+
+BACKENDS = ("pymunk", "mjx")
+
+
+@functools.cache
+def default_env(params: PhysicsParams | None = None) -> mp.MJXPushT:
+    """The twin with the given (default: tuned) physics, built once per process."""
+    return mp.make_env(params)
+
+
+def episode_inputs(
+    seeds: np.ndarray, noise: NoiseConfig, max_steps: int, action_dim: int
+) -> tuple[jax.Array, nj.NoiseDraws]:
+    """Start states and noise draws of the episodes on `seeds`, identical to the pymunk env's."""
+    init = jax.numpy.asarray(mp.initial_states(seeds), jax.numpy.float32)
+    # The chunked scan may take up to n_action_steps − 1 steps past the limit; draw a margin of 16.
+    return init, nj.host_draws(noise, seeds, max_steps + 16, action_dim)
+
+
+def evaluate_policy_mjx(
+    policy: DiffusionPolicy,
+    params: Any,
+    task: str,
+    num_episodes: int,
+    noise: NoiseConfig,
+    seed: int = 0,
+    context_source: str = "commanded",
+    num_steps: int | None = None,
+    method: str | None = None,
+    num_candidates: int | None = None,
+    mode_coef: float = 0.5,
+    env: mp.MJXPushT | None = None,
+) -> dict[str, Any]:
+    """`eval.run.evaluate_policy` on the twin: the same seeds, noise streams, keys and summary."""
+    if task != "pusht":
+        raise ValueError(f"the MJX backend only has Push-T, got task {task!r}")
+    env = env or default_env()
+    spec = task_spec(task)
+    seeds = eval_seeds(task, num_episodes)
+    init, draws = episode_inputs(seeds, noise, env.max_steps, policy.spec.action_dim)
+    if num_candidates:
+        factory = lambda p: teacher_decide(policy, p, num_candidates, mode_coef, 3, num_steps, method)
+    else:
+        factory = lambda p: student_decide(policy, p, num_steps, method)
+    run = make_rollout_fn(env, factory, policy, noise, context_source, spec.action_high - spec.action_low)
+    final, _ = jax.device_get(run(params, init, draws, jax.random.key(seed)))
+    out = summarize(final.score, final.success, final.steps, seeds)
+    out["noise"] = {"kind": noise.kind, "level": noise.level}
+    out["context_source"] = context_source
+    out["backend"] = "mjx"
+    return out

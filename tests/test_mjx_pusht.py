@@ -1,0 +1,189 @@
+"""The MJX twin of Push-T: jit/vmap API, reward, reset distribution, JAX noise, jitted rollouts."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from experiments.configs import pusht_s2l, pusht_teacher
+from s2l_jax.data.normalizer import min_max
+from s2l_jax.envs import NoiseConfig, make_batched_env
+from s2l_jax.envs import mjx_pusht as mp
+from s2l_jax.envs import noise_jax as nj
+from s2l_jax.envs import pusht_geometry as geom
+from s2l_jax.envs import pusht_geometry_jax as gj
+from s2l_jax.envs.mjx_host import MJXHostEnv
+from s2l_jax.envs.noise import NoisyEnv
+from s2l_jax.eval.jax_rollout import make_rollout_fn, student_decide, teacher_decide
+from s2l_jax.eval.rollout import make_act_fn, rollout
+from s2l_jax.policies.diffusion_policy import make_policy
+
+SEEDS = np.array([100000, 100001, 100002])
+RANGE = np.full(2, 512.0)
+
+
+@pytest.fixture(scope="module")
+def env():
+    return mp.make_env(max_steps=12)
+
+
+def _circle_actions(steps: int, b: int = 3) -> np.ndarray:
+    t = np.arange(steps)[:, None]
+    i = np.arange(b)[None]
+    return np.stack([256 + 90 * np.cos(t / 4 + i), 256 + 90 * np.sin(t / 4 + i)], -1).astype(np.float32)
+
+
+def _run(env, init, actions):
+    state = mp.batch_reset_jit(env, jnp.asarray(init, jnp.float32))
+    states = [state]
+    for a in actions:
+        state = mp.batch_step_jit(env, state, jnp.asarray(a))
+        states.append(state)
+    return states
+
+
+def test_jit_vmap_shapes_no_nan_deterministic(env):
+    init = mp.initial_states(SEEDS)
+    acts = _circle_actions(12)
+    a, b = _run(env, init, acts), _run(env, init, acts)
+    last = a[-1]
+    assert last.obs.shape == (3, 20) and last.obs.dtype == jnp.float32
+    assert last.reward.shape == (3,) and last.done.dtype == jnp.bool_
+    assert not np.isnan(np.stack([np.asarray(s.obs) for s in a])).any()
+    np.testing.assert_array_equal(np.asarray(last.obs), np.asarray(b[-1].obs))
+    # the time limit ends every episode at 12 steps, and a finished env is frozen
+    np.testing.assert_array_equal(np.asarray(last.steps), 12)
+    assert np.asarray(last.done).all()
+    frozen = mp.batch_step_jit(env, last, jnp.asarray(acts[0]))
+    np.testing.assert_array_equal(np.asarray(frozen.obs), np.asarray(last.obs))
+    # the agent follows the PD law exactly (kinematic): same position as the pymunk env's agent
+    host = make_batched_env("pusht", 3)
+    host.reset(SEEDS)
+    for act in acts:
+        obs, _, _, _ = host.step(act)
+    np.testing.assert_allclose(np.asarray(last.obs)[:, 18:], obs[:, 18:], atol=1e-2)
+
+
+def test_reset_matches_pymunk_initial_obs(env):
+    host = make_batched_env("pusht", 3)
+    obs = host.reset(SEEDS)
+    state = mp.batch_reset_jit(env, jnp.asarray(mp.initial_states(SEEDS), jnp.float32))
+    np.testing.assert_allclose(np.asarray(state.obs), obs, atol=2e-4)
+    cov = np.array([geom.coverage(p) for p in mp.initial_states(SEEDS)[:, 2:]])
+    np.testing.assert_allclose(np.asarray(state.coverage), cov, atol=1e-5)
+
+
+def test_reward_is_one_at_goal_and_coverage_matches_shapely():
+    goal = jnp.asarray(geom.GOAL_POSE, jnp.float32)
+    assert float(jax.jit(gj.reward_from_coverage)(jax.jit(gj.coverage)(goal))) == 1.0
+    rng = np.random.default_rng(0)
+    poses = np.concatenate(
+        [
+            geom.GOAL_POSE + rng.normal(0, [8, 8, 0.2], (200, 3)),
+            np.stack([rng.uniform(120, 390, 200), rng.uniform(120, 390, 200), rng.uniform(-4, 4, 200)], 1),
+        ]
+    )
+    ref = np.array([geom.coverage(p) for p in poses])
+    got = np.asarray(jax.jit(jax.vmap(gj.coverage))(jnp.asarray(poses, jnp.float32)))
+    assert np.abs(got - ref).max() < 5e-6
+    assert (ref > 0.5).sum() > 100 and (ref == 0).sum() > 20  # both regimes are exercised
+
+
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        NoiseConfig(kind="bid", level=2.0, seed=5, window=4),
+        NoiseConfig(kind="gaussian", level=0.02, seed=1),
+        NoiseConfig(kind="gaussian", level=0.02, seed=1, ou_theta=0.3),
+        NoiseConfig(kind="bid", level=0.0),
+    ],
+)
+def test_jax_noise_equals_numpy_noise(cfg):
+    class Recorder:  # a BatchedEnv stand-in that only records what it is asked to execute
+        batch_size, seeds, envs = 3, SEEDS, []
+        done = np.zeros(3, bool)
+
+        def reset(self, seeds):
+            self.seeds = np.asarray(seeds)
+            return np.zeros((3, 20))
+
+        def step(self, actions):
+            return np.zeros((3, 20)), np.zeros(3), self.done, {}
+
+    host = NoisyEnv(Recorder(), cfg, np.zeros(2), RANGE)
+    host.reset(SEEDS)
+    acts = _circle_actions(13)
+    want = np.stack([host.step(a)[3].get("executed_action", a) for a in acts])
+    draws = nj.host_draws(cfg, SEEDS, 13, 2)
+    state = jax.vmap(lambda _: nj.init_state(2))(jnp.arange(3))
+    apply = jax.jit(jax.vmap(lambda d, s, a: nj.apply_action_noise(cfg, d, s, a, jnp.asarray(RANGE))))
+    got = []
+    for a in acts:
+        ex, state = apply(draws, state, jnp.asarray(a))
+        got.append(np.asarray(ex))
+    np.testing.assert_allclose(np.stack(got), want, atol=2e-3)  # float32 vs float64 on 512-px values
+    if cfg.level == 0:
+        np.testing.assert_array_equal(np.stack(got), acts)
+    else:
+        assert np.abs(want - acts).max() > 1.0
+
+
+def test_displace_block_matches_pymunk():
+    from s2l_jax.envs.pusht import PushTEnv, block_pose
+
+    host = PushTEnv()
+    host.reset(seed=3)
+    host.displace_object(12.0, -7.0, 0.3)
+    env = mp.make_env()
+    state = mp.reset(env, jnp.asarray(mp.initial_states([3])[0], jnp.float32))
+    moved = mp.displace_block(state, jnp.array([12.0, -7.0, 0.3]))
+    np.testing.assert_allclose(np.asarray(mp.block_pose(moved)), block_pose(host.bodies), atol=2e-3)
+
+
+def _tiny_policy(context: int = 0):
+    c = pusht_teacher.get_config("smoke")
+    if context:
+        c = pusht_s2l.student_from(c)
+    obs_norm = min_max(np.stack([np.zeros(20), np.full(20, 512.0)]))
+    act_norm = min_max(np.stack([np.zeros(2), np.full(2, 512.0)]))
+    policy = make_policy(c, obs_norm, act_norm)
+    return policy, policy.init_params(jax.random.key(0))
+
+
+@pytest.mark.slow
+def test_student_scan_equals_host_loop(env):
+    policy, params = _tiny_policy(context=8)
+    noise = NoiseConfig(kind="bid", level=1.0, seed=2)
+    init = mp.initial_states(SEEDS)
+    draws = nj.host_draws(noise, SEEDS, env.max_steps + 16, 2)
+    run = make_rollout_fn(env, lambda p: student_decide(policy, p, 2, "ddim"), policy, noise, "executed")
+    final, traces = run(params, jnp.asarray(init, jnp.float32), draws, jax.random.key(4))
+    host = NoisyEnv(MJXHostEnv(env, 3), noise, np.zeros(2), RANGE)
+    out = rollout(
+        host,
+        make_act_fn(policy, params, num_steps=2, method="ddim"),
+        SEEDS,
+        jax.random.key(4),
+        2,
+        2,
+        context=8,
+        context_source="executed",
+    )
+    np.testing.assert_allclose(np.asarray(final.score), out["scores"], atol=1e-4)
+    np.testing.assert_allclose(np.asarray(final.obs), host.env.obs, atol=1e-2)
+    assert traces["action"].shape == (3, 12, 2) and np.asarray(traces["active"]).all()
+
+
+@pytest.mark.slow
+def test_teacher_scan_with_mode_seeking_runs(env):
+    policy, params = _tiny_policy()
+    noise = NoiseConfig()
+    init = jnp.asarray(mp.initial_states(SEEDS[:2]), jnp.float32)
+    draws = nj.host_draws(noise, SEEDS[:2], env.max_steps + 16, 2)
+    run = make_rollout_fn(env, lambda p: teacher_decide(policy, p, 16, 0.5, 3, 2, "ddim"), policy, noise)
+    final, traces = run(params, init, draws, jax.random.key(0))
+    assert traces["action"].shape == (2, 12, 2) and not np.isnan(np.asarray(traces["block_pose"])).any()
+    np.testing.assert_array_equal(np.asarray(final.steps), 12)
+    # each decision's 8 actions are one chunk's executed part: consecutive decisions differ
+    acts = np.asarray(traces["action"])
+    assert np.abs(acts[:, 8] - acts[:, 7]).max() > 0
