@@ -53,15 +53,20 @@ def _rect_box(name: str, vertices: np.ndarray) -> str:
 
 
 def _walls() -> list[str]:
-    # pymunk's walls are segments of radius 2 along the four sides of the square [5, 506]².
-    mid, half_len = (WALL_LO + WALL_HI) / 2, (WALL_HI - WALL_LO) / 2 + WALL_RADIUS
-    spans = {
-        "wall_left": ((WALL_LO, mid), (WALL_RADIUS, half_len)),
-        "wall_right": ((WALL_HI, mid), (WALL_RADIUS, half_len)),
-        "wall_bottom": ((mid, WALL_LO), (half_len, WALL_RADIUS)),
-        "wall_top": ((mid, WALL_HI), (half_len, WALL_RADIUS)),
+    # pymunk's walls are segments of radius 2 along the sides of [5, 506]²; the block only ever meets
+    # their inner faces, so each wall is a half-space (a plane; plane–box contacts are cheap in MJX).
+    lo, hi = WALL_LO + WALL_RADIUS, WALL_HI - WALL_RADIUS
+    planes = {
+        "wall_left": ((lo, 0.0), (1, 0)),
+        "wall_right": ((hi, 0.0), (-1, 0)),
+        "wall_bottom": ((0.0, lo), (0, 1)),
+        "wall_top": ((0.0, hi), (0, -1)),
     }
-    return [_box(n, np.array(c), np.array(h)) for n, (c, h) in spans.items()]
+    return [
+        f'<geom name="{n}" type="plane" pos="{p[0]:g} {p[1]:g} 0" zaxis="{z[0]} {z[1]} 0" size="0 0 1" '
+        'contype="0" conaffinity="0"/>'
+        for n, (p, z) in planes.items()
+    ]
 
 
 def pusht_xml(p: PhysicsParams) -> str:

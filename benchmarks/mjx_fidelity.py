@@ -1,0 +1,286 @@
+"""How far the MJX twin of Push-T is from the pymunk env: open-loop replay and closed-loop policy scores.
+
+    python benchmarks/mjx_fidelity.py --out results/mjx_fidelity.json                 # open loop only
+    python benchmarks/mjx_fidelity.py --checkpoint RUN/ckpt --episodes 100 --out F.json  # + closed loop
+    python benchmarks/mjx_fidelity.py --sweep --seeds 10 --out sweep.json             # contact-parameter grid
+
+Open loop: the scripted expert's episodes (s2l_jax/experts) are recorded on pymunk, and their command
+sequences are replayed in both backends from the same start state; the block pose error over time is
+written to the JSON and plotted next to it. Closed loop: the same policy, keys and seeds on both
+backends (the pymunk env through `eval.run.evaluate_policy`, the twin through one jitted scan).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from s2l_jax.envs import NoiseConfig, pusht
+from s2l_jax.envs import mjx_pusht as mp
+from s2l_jax.envs import pusht_geometry as geom
+from s2l_jax.experts.pusht_expert import run_expert_episode
+
+
+def expert_commands(seeds: np.ndarray, steps: int, action_noise: float) -> np.ndarray:
+    """(B, steps, 2) expert command sequences, padded by holding the last command."""
+    out = np.zeros((len(seeds), steps, 2), np.float32)
+    for i, s in enumerate(seeds):
+        a = run_expert_episode(int(s), action_noise=action_noise)["action"][:steps]
+        out[i, : len(a)] = a
+        out[i, len(a) :] = a[-1]
+    return out
+
+
+def pymunk_replay(seeds: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Block poses (B, T, 3) after each step of `actions` on the pymunk env (no early stop), and the
+    state before each step (B, T, 7) = [agent_xy, agent_velocity, block pose]."""
+    poses = np.zeros((*actions.shape[:2], 3))
+    before = np.zeros((*actions.shape[:2], 7))
+    for i, s in enumerate(seeds):
+        env = pusht.PushTEnv()
+        env.reset(seed=int(s))
+        b = env.bodies
+        for t, a in enumerate(actions[i]):
+            before[i, t] = [*b.agent.position, *b.agent.velocity, *pusht.block_pose(b)]
+            pusht.pd_substeps(b, a)
+            poses[i, t] = pusht.block_pose(b)
+    return poses, before
+
+
+def _replay_fn():
+    @jax.jit
+    def replay(env, init_Bx5, actions_BxTx2):
+        def body(data, a_Bx2):
+            data = jax.vmap(mp.physics_step, in_axes=(None, 0, 0))(env, data, a_Bx2)
+            return data, data.qpos[:, 2:5]
+
+        data = mp.batch_reset(env, init_Bx5).data
+        _, poses = jax.lax.scan(body, data, jnp.swapaxes(actions_BxTx2, 0, 1))
+        return jnp.swapaxes(poses, 0, 1)
+
+    return replay
+
+
+def pose_errors(ref_BxTx3: np.ndarray, got_BxTx3: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-step position (px), angle (rad) and mean keypoint (px) errors and coverage differences."""
+    pos = np.linalg.norm(got_BxTx3[..., :2] - ref_BxTx3[..., :2], axis=-1)
+    ang = np.abs((got_BxTx3[..., 2] - ref_BxTx3[..., 2] + np.pi) % (2 * np.pi) - np.pi)
+    kp = np.linalg.norm(geom.keypoints(got_BxTx3) - geom.keypoints(ref_BxTx3), axis=-1).mean(-1)
+    cov = lambda p: np.array([geom.coverage(q) for q in p.reshape(-1, 3)]).reshape(p.shape[:2])
+    return {
+        "position": pos,
+        "angle": ang,
+        "keypoint": kp,
+        "coverage": np.abs(cov(got_BxTx3) - cov(ref_BxTx3)),
+    }
+
+
+def _curve(x_BxT: np.ndarray) -> dict[str, list[float]]:
+    return {
+        "mean": x_BxT.mean(0).tolist(),
+        "median": np.median(x_BxT, 0).tolist(),
+        "p90": np.quantile(x_BxT, 0.9, 0).tolist(),
+    }
+
+
+def reference(seeds: np.ndarray, steps: int, action_noise: float) -> tuple[np.ndarray, np.ndarray]:
+    """The expert's command sequences and the pymunk block poses (and pre-step states) they produce."""
+    actions = expert_commands(seeds, steps, action_noise)
+    return actions, pymunk_replay(seeds, actions)
+
+
+def _one_step_fn():
+    @jax.jit
+    def one_step(env, before_Nx7, actions_Nx2):
+        def single(b7, a2):
+            data = mp.reset(env, jnp.concatenate([b7[:2], b7[4:]])).data
+            data = data.replace(qvel=data.qvel.at[:2].set(b7[2:4]))
+            return mp.physics_step(env, data, a2).qpos[2:5]
+
+        return jax.vmap(single)(before_Nx7, actions_Nx2)
+
+    return one_step
+
+
+def one_step_error(env: mp.MJXPushT, actions: np.ndarray, ref, one_step=None) -> dict[str, float]:
+    """Teacher-forced error: from every pymunk state along the replays, one control step on the twin.
+
+    Free of the chaotic growth of open-loop error, it measures the local model mismatch; reported over
+    the steps where pymunk moved the block (contact steps) and as a ratio to pymunk's own motion.
+    """
+    poses, before = ref
+    one_step = one_step or _one_step_fn()
+    n = actions.shape[0] * actions.shape[1]
+    b7 = jnp.asarray(before.reshape(n, 7), jnp.float32)
+    got = np.asarray(one_step(env, b7, jnp.asarray(actions.reshape(n, 2))), np.float64)
+    want, start = poses.reshape(n, 3), before.reshape(n, 7)[:, 4:]
+    kp = lambda p: geom.keypoints(p)
+    err = np.linalg.norm(kp(got) - kp(want), axis=-1).mean(-1)
+    motion = np.linalg.norm(kp(want) - kp(start), axis=-1).mean(-1)
+    moving = motion > 1e-3
+    return {
+        "contact_steps": int(moving.sum()),
+        "keypoint_error_mean_px": float(err[moving].mean()),
+        "keypoint_error_median_px": float(np.median(err[moving])),
+        "keypoint_error_p90_px": float(np.quantile(err[moving], 0.9)),
+        "pymunk_motion_mean_px": float(motion[moving].mean()),
+        "relative_error": float(err[moving].sum() / motion[moving].sum()),
+        "idle_step_error_max_px": float(err[~moving].max()) if (~moving).any() else 0.0,
+    }
+
+
+def open_loop(env: mp.MJXPushT, seeds: np.ndarray, actions: np.ndarray, ref, replay=None) -> dict[str, Any]:
+    """Open-loop replay errors of the twin `env` against the pymunk poses `ref` for `actions`."""
+    steps = actions.shape[1]
+    ref = ref[0]
+    replay = replay or _replay_fn()
+    init = jnp.asarray(mp.initial_states(seeds), jnp.float32)
+    t0 = time.time()
+    got = np.asarray(jax.block_until_ready(replay(env, init, jnp.asarray(actions))), np.float64)
+    err = pose_errors(ref, got)
+    summary = {
+        k: {f"mean_at_{t}": float(v[:, t - 1].mean()) for t in (10, 50, 100, 200, steps) if t <= steps}
+        for k, v in err.items()
+    }
+    for k, v in err.items():
+        summary[k]["mean_over_episode"] = float(v.mean())
+    return {
+        "seeds": [int(s) for s in seeds],
+        "steps": steps,
+        "replay_seconds": time.time() - t0,
+        "summary": summary,
+        "curves": {k: _curve(v) for k, v in err.items()},
+    }
+
+
+def sweep(env: mp.MJXPushT, seeds: np.ndarray, actions: np.ndarray, ref) -> list[dict[str, Any]]:
+    """One-step and open-loop errors over a grid of contact time constants, damping ratios, impedances.
+
+    These are model arrays, not static settings, so one compiled replay serves the whole grid.
+    """
+    replay, one_step, rows = _replay_fn(), _one_step_fn(), []
+    npair = env.model.npair
+    for tc, dr, d in itertools.product((0.02, 0.03, 0.05), (0.5, 1.0, 2.0), (0.9, 0.99, 0.9999)):
+        model = env.model.replace(
+            pair_solref=jnp.tile(jnp.array([tc, dr], jnp.float32), (npair, 1)),
+            pair_solimp=jnp.tile(jnp.array([d, d, 0.001, 0.5, 2.0], jnp.float32), (npair, 1)),
+        )
+        twin = env.replace(model=model)
+        res = open_loop(twin, seeds, actions, ref, replay)
+        one = one_step_error(twin, actions, ref, one_step)
+        rows.append(
+            {"solref": [tc, dr], "solimp_d": d, "one_step": one, "open_loop": res["summary"]["keypoint"]}
+        )
+        print(
+            f"solref ({tc}, {dr}) d {d}: one-step keypoint error {one['keypoint_error_mean_px']:.4f} px "
+            f"({100 * one['relative_error']:.2f}% of the motion), open loop "
+            f"{res['summary']['keypoint']['mean_over_episode']:.2f} px"
+        )
+    return sorted(rows, key=lambda r: r["one_step"]["keypoint_error_mean_px"])
+
+
+def closed_loop(checkpoint: str, episodes: int, seed: int) -> dict[str, Any]:
+    """The policy's score on the same test seeds in both backends."""
+    from s2l_jax.eval.mjx_eval import evaluate_policy_mjx
+    from s2l_jax.eval.run import evaluate_policy
+    from s2l_jax.train.checkpoint import load_policy
+
+    policy, params, config = load_policy(checkpoint)
+    out: dict[str, Any] = {"checkpoint": checkpoint, "context": policy.spec.context}
+    for name, fn in (("pymunk", evaluate_policy), ("mjx", evaluate_policy_mjx)):
+        t0 = time.time()
+        res = fn(policy, params, config.task, episodes, NoiseConfig(), seed=seed)
+        res["seconds"] = time.time() - t0
+        out[name] = res
+    a, b = np.array(out["pymunk"]["scores"]), np.array(out["mjx"]["scores"])
+    out["score_gap"] = float(b.mean() - a.mean())
+    out["per_seed_score_correlation"] = float(np.corrcoef(a, b)[0, 1]) if a.std() and b.std() else None
+    out["per_seed_abs_score_diff_mean"] = float(np.abs(a - b).mean())
+    return out
+
+
+def plot(res: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.2))
+    for ax, key, unit in zip(axes, ("position", "angle", "keypoint"), ("px", "rad", "px")):
+        c = res["open_loop"]["curves"][key]
+        t = np.arange(1, len(c["mean"]) + 1)
+        for stat in ("mean", "median", "p90"):
+            ax.plot(t, c[stat], label=stat)
+        ax.set_xlabel("control step")
+        ax.set_ylabel(f"{key} error ({unit})")
+        ax.set_yscale("symlog", linthresh=0.1 if unit == "px" else 1e-3)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"MJX twin vs pymunk, open-loop expert replay ({len(res['open_loop']['seeds'])} seeds)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", required=True, help="JSON path (a .png plot is written beside it)")
+    ap.add_argument("--seeds", type=int, default=20, help="open-loop expert episodes (test seeds 100000+i)")
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--action-noise", type=float, default=0.0, help="px std on the expert's commands")
+    ap.add_argument("--checkpoint", default=None, help="a policy checkpoint for the closed-loop check")
+    ap.add_argument("--episodes", type=int, default=100, help="closed-loop episodes (test seeds)")
+    ap.add_argument("--seed", type=int, default=0, help="policy sampling key")
+    ap.add_argument("--sweep", action="store_true", help="grid over contact parameters (open loop)")
+    args = ap.parse_args()
+
+    env = mp.make_env()
+    seeds = 100_000 + np.arange(args.seeds)
+    res: dict[str, Any] = {"device": str(jax.devices()[0])}
+    res["physics"] = {k: getattr(env.params, k) for k in env.params.__dataclass_fields__}
+    t0 = time.time()
+    actions, ref = reference(seeds, args.steps, args.action_noise)
+    res["reference_seconds"] = time.time() - t0
+    res["open_loop"] = open_loop(env, seeds, actions, ref)
+    res["open_loop"]["action_noise"] = args.action_noise
+    res["one_step"] = one_step_error(env, actions, ref)
+    if args.sweep:
+        res["sweep"] = sweep(env, seeds, actions, ref)
+    if args.checkpoint:
+        res["closed_loop"] = closed_loop(args.checkpoint, args.episodes, args.seed)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=1))
+    plot(res, out.with_suffix(".png"))
+    s = res["open_loop"]["summary"]
+    print(f"device: {res['device']}")
+    print(f"{'open loop (mean over seeds)':<30} | " + " | ".join(f"{k:>10}" for k in s["keypoint"]))
+    for k, v in s.items():
+        print(f"{k:<30} | " + " | ".join(f"{x:10.3f}" for x in v.values()))
+    o = res["one_step"]
+    print(
+        f"one-step (teacher-forced) keypoint error over {o['contact_steps']} contact steps: mean "
+        f"{o['keypoint_error_mean_px']:.4f} px, p90 {o['keypoint_error_p90_px']:.4f} px, "
+        f"{100 * o['relative_error']:.2f}% of pymunk's motion ({o['pymunk_motion_mean_px']:.2f} px/step)"
+    )
+    if args.checkpoint:
+        c = res["closed_loop"]
+        for name in ("pymunk", "mjx"):
+            r = c[name]
+            print(
+                f"closed loop {name:<7}: score {r['mean_score']:.3f} ± {r['mean_score_ci95']:.3f}, "
+                f"success {r['success_rate']:.2f}, n {r['n_episodes']}, {r['seconds']:.1f} s"
+            )
+        print(f"score gap (mjx − pymunk): {c['score_gap']:+.3f}")
+    print(f"wrote {out} and {out.with_suffix('.png')}")
+
+
+if __name__ == "__main__":
+    main()
