@@ -168,7 +168,7 @@ def sweep(env: mp.MJXPushT, seeds: np.ndarray, actions: np.ndarray, ref) -> list
     """
     replay, one_step, rows = _replay_fn(), _one_step_fn(), []
     npair = env.model.npair
-    for tc, dr, d in itertools.product((0.02, 0.03, 0.05), (0.5, 1.0, 2.0), (0.9, 0.99, 0.9999)):
+    for tc, dr, d in itertools.product((0.02, 0.03), (1.0, 2.0, 5.0), (0.8, 0.9, 0.99)):
         model = env.model.replace(
             pair_solref=jnp.tile(jnp.array([tc, dr], jnp.float32), (npair, 1)),
             pair_solimp=jnp.tile(jnp.array([d, d, 0.001, 0.5, 2.0], jnp.float32), (npair, 1)),

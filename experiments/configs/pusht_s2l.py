@@ -69,6 +69,7 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
     c.eval = ml_collections.ConfigDict(
         {"num_episodes": 100, "noise_kind": "bid", "noise_levels": (0.0, 1.0, 2.0)}
     )
+    c.env = ml_collections.ConfigDict({"backend": "pymunk"})  # evaluation env: "pymunk" or "mjx"
     if arg == "cpu":
         c.teacher.train.num_steps, c.teacher.train.eval_every = 10_000, 2500
         c.collect.num_episodes = 200

@@ -64,6 +64,8 @@ def base_config() -> ml_collections.ConfigDict:
             "ckpt_every": 1000,
         }
     )
+    # "pymunk" (DP's env, default) or "mjx" (the MJX twin, evaluated as one jitted scan)
+    c.env = ml_collections.ConfigDict({"backend": "pymunk"})
     c.eval = ml_collections.ConfigDict(
         {
             "val_episodes": 20,

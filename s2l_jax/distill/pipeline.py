@@ -41,7 +41,7 @@ def _train_stage(cfg: ml_collections.ConfigDict, data_path: Path, workdir: Path,
 
 
 def _eval_stage(
-    name: str, ckpt: Path, ev: ml_collections.ConfigDict, task: str, out: Path, log
+    name: str, ckpt: Path, ev: ml_collections.ConfigDict, task: str, out: Path, log, backend: str = "pymunk"
 ) -> list[dict]:
     """Evaluates one policy at each noise level (and both context sources for a student in noise)."""
     policy, params, _ = load_policy(ckpt)
@@ -57,7 +57,9 @@ def _eval_stage(
             else:
                 noise = NoiseConfig(kind=ev.noise_kind if level else "none", level=float(level))
                 t0 = time.time()
-                res = evaluate_policy(policy, params, task, ev.num_episodes, noise, context_source=source)
+                res = evaluate_policy(
+                    policy, params, task, ev.num_episodes, noise, context_source=source, backend=backend
+                )
                 res["seconds"] = time.time() - t0
                 write_json_atomic(path, res)
             res["noise"]["level"] = float(level)  # "none" at level 0 is reported on the noise axis as 0
@@ -117,8 +119,9 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
         "demos": demos,
         "rollouts": rollouts,
     }
+    backend = config.get("env", {}).get("backend", "pymunk")
     report["eval"] = {
-        name: _eval_stage(name, ckpt, ev, config.task, run / "eval", log)
+        name: _eval_stage(name, ckpt, ev, config.task, run / "eval", log, backend)
         for name, ckpt in (("teacher", teacher_ckpt), ("student", run / "student" / "ckpt"))
     }
     times["eval"] = time.time() - t0

@@ -33,8 +33,20 @@ def evaluate_policy(
     method: str | None = None,
     gif_episodes: int = 0,
     gif_dir: Path | None = None,
+    backend: str = "pymunk",
 ) -> dict[str, Any]:
-    """Mean score / success (with CIs) of `policy` over the task's first `num_episodes` test seeds."""
+    """Mean score / success (with CIs) of `policy` over the task's first `num_episodes` test seeds.
+
+    `backend="mjx"` runs the episodes on the MJX twin as one jitted scan (no GIFs).
+    """
+    if backend == "mjx":
+        from s2l_jax.eval.mjx_eval import evaluate_policy_mjx
+
+        return evaluate_policy_mjx(
+            policy, params, task, num_episodes, noise, seed, context_source, num_steps, method
+        )
+    if backend != "pymunk":
+        raise ValueError(f"unknown env backend {backend!r}; expected 'pymunk' or 'mjx'")
     seeds = eval_seeds(task, num_episodes)
     env = make_batched_env(task, num_episodes, noise)
     s = policy.spec
@@ -68,6 +80,7 @@ def evaluate_checkpoint(
     policy, params, config = load_policy(checkpoint)
     ev = ml_collections.ConfigDict(config.eval.to_dict())
     ev.update(overrides.get("eval", {}))
+    backend = overrides.get("env", {}).get("backend") or config.get("env", {}).get("backend", "pymunk")
     out_dir = Path(out_dir)
     results = []
     for level in ev.noise_levels:
@@ -80,6 +93,7 @@ def evaluate_checkpoint(
             noise,
             gif_episodes=ev.get("gif_episodes", 0),
             gif_dir=out_dir,
+            backend=backend,
         )
         results.append(res)
     rows = [f"{'noise':>14} | {'mean score':>16} | {'success':>8} | n"]
@@ -91,6 +105,7 @@ def evaluate_checkpoint(
     report = {
         "checkpoint": str(checkpoint),
         "task": config.task,
+        "backend": backend,
         "results": results,
         "table": "\n".join(rows),
     }
