@@ -26,6 +26,7 @@ import numpy as np
 from s2l_jax.envs import NoiseConfig, pusht
 from s2l_jax.envs import mjx_pusht as mp
 from s2l_jax.envs import pusht_geometry as geom
+from s2l_jax.envs.mjx_pusht_model import PhysicsParams
 from s2l_jax.experts.pusht_expert import run_expert_episode
 
 
@@ -41,15 +42,21 @@ def expert_commands(seeds: np.ndarray, steps: int, action_noise: float) -> np.nd
 
 def pymunk_replay(seeds: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Block poses (B, T, 3) after each step of `actions` on the pymunk env (no early stop), and the
-    state before each step (B, T, 7) = [agent_xy, agent_velocity, block pose]."""
+    state before each step (B, T, 10) = [agent_xy, agent_velocity, block pose, block origin velocity, ω]."""
     poses = np.zeros((*actions.shape[:2], 3))
-    before = np.zeros((*actions.shape[:2], 7))
+    before = np.zeros((*actions.shape[:2], 10))
     for i, s in enumerate(seeds):
         env = pusht.PushTEnv()
         env.reset(seed=int(s))
         b = env.bodies
         for t, a in enumerate(actions[i]):
-            before[i, t] = [*b.agent.position, *b.agent.velocity, *pusht.block_pose(b)]
+            # pymunk's body velocity is the centre of gravity's; the twin's slide joints move the origin.
+            w = b.block.angular_velocity
+            r = np.asarray(b.block.local_to_world(tuple(geom.T_CENTER_OF_GRAVITY))) - np.asarray(
+                b.block.position
+            )
+            v_origin = np.asarray(b.block.velocity) + w * np.array([r[1], -r[0]])
+            before[i, t] = [*b.agent.position, *b.agent.velocity, *pusht.block_pose(b), *v_origin, w]
             pusht.pd_substeps(b, a)
             poses[i, t] = pusht.block_pose(b)
     return poses, before
@@ -99,13 +106,13 @@ def reference(seeds: np.ndarray, steps: int, action_noise: float) -> tuple[np.nd
 
 def _one_step_fn():
     @jax.jit
-    def one_step(env, before_Nx7, actions_Nx2):
-        def single(b7, a2):
-            data = mp.reset(env, jnp.concatenate([b7[:2], b7[4:]])).data
-            data = data.replace(qvel=data.qvel.at[:2].set(b7[2:4]))
+    def one_step(env, before_Nx10, actions_Nx2):
+        def single(b10, a2):
+            data = mp.reset(env, jnp.concatenate([b10[:2], b10[4:7]])).data
+            data = data.replace(qvel=jnp.concatenate([b10[2:4], b10[7:10]]))
             return mp.physics_step(env, data, a2).qpos[2:5]
 
-        return jax.vmap(single)(before_Nx7, actions_Nx2)
+        return jax.vmap(single)(before_Nx10, actions_Nx2)
 
     return one_step
 
@@ -119,9 +126,9 @@ def one_step_error(env: mp.MJXPushT, actions: np.ndarray, ref, one_step=None) ->
     poses, before = ref
     one_step = one_step or _one_step_fn()
     n = actions.shape[0] * actions.shape[1]
-    b7 = jnp.asarray(before.reshape(n, 7), jnp.float32)
-    got = np.asarray(one_step(env, b7, jnp.asarray(actions.reshape(n, 2))), np.float64)
-    want, start = poses.reshape(n, 3), before.reshape(n, 7)[:, 4:]
+    b10 = jnp.asarray(before.reshape(n, 10), jnp.float32)
+    got = np.asarray(one_step(env, b10, jnp.asarray(actions.reshape(n, 2))), np.float64)
+    want, start = poses.reshape(n, 3), before.reshape(n, 10)[:, 4:7]
     kp = lambda p: geom.keypoints(p)
     err = np.linalg.norm(kp(got) - kp(want), axis=-1).mean(-1)
     motion = np.linalg.norm(kp(want) - kp(start), axis=-1).mean(-1)
@@ -239,9 +246,10 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=100, help="closed-loop episodes (test seeds)")
     ap.add_argument("--seed", type=int, default=0, help="policy sampling key")
     ap.add_argument("--sweep", action="store_true", help="grid over contact parameters (open loop)")
+    ap.add_argument("--pymunk-order", action="store_true", help="PhysicsParams.pymunk_order=True")
     args = ap.parse_args()
 
-    env = mp.make_env()
+    env = mp.make_env(PhysicsParams(pymunk_order=args.pymunk_order))
     seeds = 100_000 + np.arange(args.seeds)
     res: dict[str, Any] = {"device": str(jax.devices()[0])}
     res["physics"] = {k: getattr(env.params, k) for k in env.params.__dataclass_fields__}

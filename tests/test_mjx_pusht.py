@@ -187,3 +187,26 @@ def test_teacher_scan_with_mode_seeking_runs(env):
     # each decision's 8 actions are one chunk's executed part: consecutive decisions differ
     acts = np.asarray(traces["action"])
     assert np.abs(acts[:, 8] - acts[:, 7]).max() > 0
+
+
+def test_backend_switch_rejects_unknown_backend_and_eval_config_loads():
+    from experiments.configs import eval as eval_config
+    from s2l_jax.eval.run import evaluate_policy
+
+    assert eval_config.get_config("mjx").env.backend == "mjx"
+    assert pusht_teacher.get_config("smoke").env.backend == "pymunk"
+    policy, params = _tiny_policy()
+    with pytest.raises(ValueError, match="unknown env backend"):
+        evaluate_policy(policy, params, "pusht", 1, NoiseConfig(), backend="bullet")
+
+
+@pytest.mark.slow
+def test_evaluate_policy_on_mjx_backend():
+    from s2l_jax.eval.run import evaluate_policy
+
+    policy, params = _tiny_policy(context=8)
+    res = evaluate_policy(
+        policy, params, "pusht", 2, NoiseConfig(), num_steps=2, method="ddim", backend="mjx"
+    )
+    assert res["backend"] == "mjx" and res["n_episodes"] == 2 and res["seeds"] == [100000, 100001]
+    assert all(0.0 <= s <= 1.0 for s in res["scores"]) and res["lengths"] == [300, 300]

@@ -99,6 +99,13 @@ def _substep(env: MJXPushT, data: mjx.Data, target_2: jax.Array) -> mjx.Data:
     dt = env.params.timestep
     pos, vel = data.qpos[:2], data.qvel[:2]
     vel = vel + dt * (pusht.K_P * (target_2 - pos) + pusht.K_V * (0.0 - vel))
+    if env.params.pymunk_order:
+        # Move first (agent with its new velocity, block with the one solved last substep), then solve
+        # at the new positions; MuJoCo's own position update is discarded and its velocity kept.
+        moved = jnp.concatenate([pos + dt * vel, data.qpos[2:5] + dt * data.qvel[2:5]])
+        data = data.replace(qpos=moved, qvel=jnp.concatenate([vel, jnp.zeros(3, data.qvel.dtype)]))
+        solved = mjx.step(env.model, data)
+        return data.replace(qvel=solved.qvel.at[:2].set(vel))
     # The block starts every substep at rest (pymunk's damping 0); the agent gets its PD velocity.
     data = data.replace(qvel=jnp.concatenate([vel, jnp.zeros(3, data.qvel.dtype)]))
     data = mjx.step(env.model, data)

@@ -31,6 +31,11 @@ class PhysicsParams:
     ls_iterations: int = 4
     agent_mass: float = 1e4  # >> block mass 1: the block cannot push the agent back within a substep
     margin: float = 0.0  # contact detection margin in pixels
+    # pymunk integrates positions with the previous substep's velocities before it detects contacts and
+    # solves; True replays that order (the block coasts one substep on its last solved velocity), False
+    # uses MuJoCo's semi-implicit Euler (solve, then move with the new velocity).
+    pymunk_order: bool = False
+    refsafe: bool = True  # MuJoCo's floor on the contact time constant (2 timesteps); False lifts it
 
     @property
     def substeps(self) -> int:
@@ -85,7 +90,7 @@ def pusht_xml(p: PhysicsParams) -> str:
 <mujoco model="pusht">
   <option timestep="{p.timestep:g}" gravity="0 0 0" integrator="Euler" solver="Newton"
           iterations="{p.iterations}" ls_iterations="{p.ls_iterations}">
-    <flag frictionloss="disable" limit="disable" equality="disable"/>
+    <flag frictionloss="disable" limit="disable" equality="disable" refsafe="{"enable" if p.refsafe else "disable"}"/>
   </option>
   <worldbody>
     {" ".join(_walls())}
