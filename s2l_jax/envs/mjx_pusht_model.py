@@ -25,7 +25,9 @@ class PhysicsParams:
     """The knobs that decide how close MuJoCo's soft contacts come to pymunk's impulses."""
 
     timestep: float = 0.01  # seconds per physics step (pymunk: 0.01)
-    solref: tuple[float, float] = (0.02, 1.0)  # contact time constant and damping ratio
+    # Tuned on the one-step (teacher-forced) block error against pymunk over expert replays, see
+    # benchmarks/mjx_fidelity.py: time constant 2·timestep (MuJoCo's floor) and a high damping ratio.
+    solref: tuple[float, float] = (0.02, 5.0)  # contact time constant and damping ratio
     solimp: tuple[float, float, float] = (0.99, 0.99, 0.001)
     iterations: int = 10
     ls_iterations: int = 4
@@ -34,7 +36,7 @@ class PhysicsParams:
     # pymunk integrates positions with the previous substep's velocities before it detects contacts and
     # solves; True replays that order (the block coasts one substep on its last solved velocity), False
     # uses MuJoCo's semi-implicit Euler (solve, then move with the new velocity).
-    pymunk_order: bool = False
+    pymunk_order: bool = True
     refsafe: bool = True  # MuJoCo's floor on the contact time constant (2 timesteps); False lifts it
 
     @property
