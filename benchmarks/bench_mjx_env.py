@@ -81,14 +81,13 @@ def _pymunk_worker(args: tuple[int, int, int]) -> float:
 
 def bench_pymunk(batch: int, steps: int, workers: int) -> dict[str, float]:
     """Steps/s of `workers` processes, each stepping a batched pymunk env of `batch` envs."""
-    t0 = time.perf_counter()
     if workers == 1:
         per = [_pymunk_worker((batch, steps, 0))]
     else:
         with mp_proc.get_context("spawn").Pool(workers) as pool:
-            t0 = time.perf_counter()
-            per = pool.map(_pymunk_worker, [(batch, steps, 1000 * i) for i in range(workers)])
-    wall = time.perf_counter() - t0
+            # Each worker times its own loop, so process start-up and imports are not counted.
+            per = pool.map(_pymunk_worker, [(batch, steps, 1000 * i) for i in range(workers)], chunksize=1)
+    wall = max(per)
     return {
         "batch_per_worker": batch,
         "workers": workers,
@@ -126,7 +125,7 @@ def bench_eval(checkpoint: str | None, episodes: int) -> dict[str, Any]:
     t0 = time.perf_counter()
     res = evaluate_policy(policy, params, "pusht", episodes, NoiseConfig())
     out["pymunk"] = {"wall_s": time.perf_counter() - t0, "mean_score": res["mean_score"]}
-    for run in ("first_call", "second_call"):  # the first call includes compilation
+    for run in ("first_call", "second_call"):  # the first call includes compilation, the second not
         t0 = time.perf_counter()
         res = evaluate_policy_mjx(policy, params, "pusht", episodes, NoiseConfig())
         out[f"mjx_{run}"] = {"wall_s": time.perf_counter() - t0, "mean_score": res["mean_score"]}

@@ -8,6 +8,7 @@ host loop driving the same env.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -178,3 +179,55 @@ def make_rollout_fn(
         )
 
     return lambda params, init_Bx5, draws, key: run(env, params, init_Bx5, draws, key)
+
+
+@functools.partial(
+    jax.jit,
+    static_argnames=(
+        "noise",
+        "context_source",
+        "num_candidates",
+        "mode_coef",
+        "n_modes",
+        "num_steps",
+        "method",
+        "action_range",
+    ),
+)
+def policy_rollout(
+    env: mp.MJXPushT,
+    policy: DiffusionPolicy,
+    params: Any,
+    init_Bx5: jax.Array,
+    draws: nj.NoiseDraws,
+    key: jax.Array,
+    noise: NoiseConfig,
+    context_source: str = "commanded",
+    num_candidates: int | None = None,
+    mode_coef: float = 0.5,
+    n_modes: int = 3,
+    num_steps: int | None = None,
+    method: str | None = None,
+    action_range: tuple[float, ...] = (512.0, 512.0),
+) -> tuple[mp.State, dict[str, jax.Array]]:
+    """`rollout_scan` of a student (or, with `num_candidates`, a mode-seeking teacher), jitted once per
+    policy structure and settings, so repeated evaluations reuse the compiled program."""
+    if num_candidates:
+        decide = teacher_decide(policy, params, num_candidates, mode_coef, n_modes, num_steps, method)
+    else:
+        decide = student_decide(policy, params, num_steps, method)
+    s = policy.spec
+    return rollout_scan(
+        env,
+        decide,
+        init_Bx5,
+        draws,
+        key,
+        noise,
+        s.n_obs_steps,
+        s.n_action_steps,
+        s.action_dim,
+        s.context,
+        context_source,
+        np.asarray(action_range),
+    )

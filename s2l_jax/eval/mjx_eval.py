@@ -13,7 +13,7 @@ from s2l_jax.envs import mjx_pusht as mp
 from s2l_jax.envs import noise_jax as nj
 from s2l_jax.envs.mjx_pusht_model import PhysicsParams
 from s2l_jax.envs.noise import NoiseConfig
-from s2l_jax.eval.jax_rollout import make_rollout_fn, student_decide, teacher_decide
+from s2l_jax.eval.jax_rollout import policy_rollout
 from s2l_jax.eval.metrics import summarize
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy
 
@@ -56,12 +56,23 @@ def evaluate_policy_mjx(
     spec = task_spec(task)
     seeds = eval_seeds(task, num_episodes)
     init, draws = episode_inputs(seeds, noise, env.max_steps, policy.spec.action_dim)
-    if num_candidates:
-        factory = lambda p: teacher_decide(policy, p, num_candidates, mode_coef, 3, num_steps, method)
-    else:
-        factory = lambda p: student_decide(policy, p, num_steps, method)
-    run = make_rollout_fn(env, factory, policy, noise, context_source, spec.action_high - spec.action_low)
-    final, _ = jax.device_get(run(params, init, draws, jax.random.key(seed)))
+    final, _ = policy_rollout(
+        env,
+        policy,
+        params,
+        init,
+        draws,
+        jax.random.key(seed),
+        noise,
+        context_source,
+        num_candidates,
+        mode_coef,
+        3,
+        num_steps,
+        method,
+        tuple(float(r) for r in spec.action_high - spec.action_low),
+    )
+    final = jax.device_get(final)
     out = summarize(final.score, final.success, final.steps, seeds)
     out["noise"] = {"kind": noise.kind, "level": noise.level}
     out["context_source"] = context_source
