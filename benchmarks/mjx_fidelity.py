@@ -13,6 +13,7 @@ backends (the pymunk env through `eval.run.evaluate_policy`, the twin through on
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import json
 import time
@@ -246,10 +247,16 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=100, help="closed-loop episodes (test seeds)")
     ap.add_argument("--seed", type=int, default=0, help="policy sampling key")
     ap.add_argument("--sweep", action="store_true", help="grid over contact parameters (open loop)")
-    ap.add_argument("--pymunk-order", action="store_true", help="PhysicsParams.pymunk_order=True")
+    ap.add_argument(
+        "--semi-implicit", action="store_true", help="PhysicsParams.pymunk_order=False (MuJoCo's order)"
+    )
+    ap.add_argument("--solref", type=float, nargs=2, default=None, help="contact time constant, damping ratio")
     args = ap.parse_args()
 
-    env = mp.make_env(PhysicsParams(pymunk_order=args.pymunk_order))
+    physics = PhysicsParams(pymunk_order=not args.semi_implicit)
+    if args.solref:
+        physics = dataclasses.replace(physics, solref=tuple(args.solref))
+    env = mp.make_env(physics)
     seeds = 100_000 + np.arange(args.seeds)
     res: dict[str, Any] = {"device": str(jax.devices()[0])}
     res["physics"] = {k: getattr(env.params, k) for k in env.params.__dataclass_fields__}
