@@ -250,7 +250,9 @@ def main() -> None:
     ap.add_argument(
         "--semi-implicit", action="store_true", help="PhysicsParams.pymunk_order=False (MuJoCo's order)"
     )
-    ap.add_argument("--solref", type=float, nargs=2, default=None, help="contact time constant, damping ratio")
+    ap.add_argument(
+        "--solref", type=float, nargs=2, default=None, help="contact time constant, damping ratio"
+    )
     args = ap.parse_args()
 
     physics = PhysicsParams(pymunk_order=not args.semi_implicit)

@@ -29,10 +29,7 @@ def test_update_readme_replaces_only_the_marked_block(tmp_path):
     body = update_readme(readme, tmp_path / "results")
     text = readme.read_text()
     assert text.startswith("intro\n") and text.endswith("outro\n") and "stale" not in text
-    assert (
-        "| run_a (CPU) | teacher (mlp, 10 steps) | none 0 | - | 0.500 ± 0.100 | 0.25 [0.10, 0.40] | 4 |"
-        in body
-    )
+    assert "| run_a (CPU) | teacher (mlp, 10 steps) | none 0 | - | 0.500 ± 0.100 | 0.25 [0.10, 0.40] | 4 |" in body
 
 
 def test_update_readme_needs_markers(tmp_path):
