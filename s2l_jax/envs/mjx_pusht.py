@@ -3,7 +3,8 @@
 The pymunk env's semantics are kept: the agent follows DP's PD law kinematically (10 substeps of 0.01 s
 per 0.1 s control step), the block is quasi-static (pymunk's `space.damping = 0` multiplies every
 velocity by 0^dt = 0 before each solve, so the block moves only while it is pushed: its velocity is
-zeroed before every substep here), contacts are frictionless, and the 20-D keypoint observation, the
+zeroed before every solve here too; see `PhysicsParams.pymunk_order` for when it moves), contacts are
+frictionless, and the 20-D keypoint observation, the
 coverage reward, success (coverage > 0.95) and the 300-step limit are the same. Episode bookkeeping
 follows `BatchedEnv`: a finished env is frozen and keeps its last values. Single-env functions; batch
 them with `jax.vmap` (see `batch_reset` / `batch_step`).
