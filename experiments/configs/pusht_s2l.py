@@ -75,6 +75,7 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
             "student_ddim_steps": (),  # extra static-env evaluations of the student with k-step DDIM
         }
     )
+    c.env = ml_collections.ConfigDict({"backend": "pymunk"})  # evaluation env: "pymunk" or "mjx"
     if arg == "cpu":
         c.teacher.train.num_steps, c.teacher.train.eval_every = 10_000, 2500
         c.collect.num_episodes = 200

@@ -50,6 +50,7 @@ def _eval_stage(
     method: str | None = None,
     num_steps: int | None = None,
     levels: tuple[float, ...] | None = None,
+    backend: str = "pymunk",
 ) -> list[dict]:
     """Evaluates one policy at each noise level (and both context sources for a student in noise).
 
@@ -78,6 +79,7 @@ def _eval_stage(
                     context_source=source,
                     num_steps=num_steps,
                     method=method,
+                    backend=backend,
                 )
                 res["sampler"] = {
                     "method": method or policy.spec.sampler,
@@ -160,8 +162,9 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
         "demos": demos,
         "rollouts": rollouts,
     }
+    backend = config.get("env", {}).get("backend", "pymunk")
     report["eval"] = {
-        name: _eval_stage(name, ckpt, ev, config.task, run / "eval", log)
+        name: _eval_stage(name, ckpt, ev, config.task, run / "eval", log, backend=backend)
         for name, ckpt in (("teacher", teacher_ckpt), ("student", run / "student" / "ckpt"))
     }
     times["eval"] = time.time() - t0
@@ -178,6 +181,7 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
             method="ddim",
             num_steps=int(k),
             levels=(0.0,),
+            backend=backend,
         )
         times["eval"] = time.time() - t0
         _write_report(report, times, run, config)
