@@ -53,18 +53,24 @@ class BatchedEnv:
             raise ValueError(f"got {seeds.shape[0]} seeds for a batch of {self.batch_size} envs")
         self.seeds = seeds
         self._reset_bookkeeping()
-        self.obs = np.stack([env.reset(seed=int(s)) for env, s in zip(self.envs, seeds)])
+        self.obs = np.stack(self._reset_envs([int(s) for s in seeds]))
         return self.obs.copy()
+
+    def _reset_envs(self, seeds: list[int]) -> list[np.ndarray]:
+        """Resets env i to seeds[i] (a subclass may do it in worker processes)."""
+        return [env.reset(seed=s) for env, s in zip(self.envs, seeds)]
+
+    def _step_envs(self, indices: list[int], actions: np.ndarray) -> list[tuple[np.ndarray, float, bool, dict]]:
+        """Steps envs `indices` with `actions` (len(indices), A); one (obs, reward, done, info) each."""
+        return [self.envs[i].step(a) for i, a in zip(indices, actions)]
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """Steps every env that is not done; returns obs (B, O), reward (B,), done (B,), info arrays."""
         actions = np.asarray(actions)
         if actions.ndim != 2 or actions.shape[0] != self.batch_size:
             raise ValueError(f"actions must be (B={self.batch_size}, A), got shape {actions.shape}")
-        for i, env in enumerate(self.envs):
-            if self.done[i]:
-                continue
-            obs, reward, done, info = env.step(actions[i])
+        live = [i for i in range(self.batch_size) if not self.done[i]]
+        for i, (obs, reward, done, info) in zip(live, self._step_envs(live, actions[live])):
             self.obs[i] = obs
             self.last_reward[i] = reward
             self.last_info[i] = info

@@ -26,7 +26,7 @@ class NoiseConfig:
     seed: int = 0  # salt combined with each episode's env seed
     window: int = 8  # bid: the seed vector is redrawn and the sum restarted every `window` steps
     ou_theta: float = 0.0  # gaussian: 0 → i.i.d.; in (0, 1] → OU with x ← (1−θ)x + sqrt(1−(1−θ)²)·ε
-    push_distance: float = 20.0  # push: displacement length in pixels (env units)
+    push_distance: float = 20.0  # push: displacement length in task push units (Push-T px, robomimic mm)
     push_angle: float = 0.2  # push: max |rotation| in radians, drawn uniformly
 
     def __post_init__(self):
@@ -39,12 +39,29 @@ class NoiseConfig:
 
 
 class NoisyEnv:
-    """Wraps a `BatchedEnv`; `step` returns info['executed_action'] (the actions after the noise)."""
+    """Wraps a `BatchedEnv`; `step` returns info['executed_action'] (the actions after the noise).
 
-    def __init__(self, env: BatchedEnv, config: NoiseConfig, action_low: np.ndarray, action_high: np.ndarray):
+    `noise_dims` limits `bid` and `gaussian` noise to those action dimensions (robot arms: the position
+    part); `push_unit` converts `push_distance` into env units (1 for Push-T pixels, 1e-3 for metres).
+    """
+
+    def __init__(
+        self,
+        env: BatchedEnv,
+        config: NoiseConfig,
+        action_low: np.ndarray,
+        action_high: np.ndarray,
+        noise_dims: tuple[int, ...] | None = None,
+        push_unit: float = 1.0,
+    ):
         self.env = env
         self.config = config
         self.action_range = np.asarray(action_high, np.float64) - np.asarray(action_low, np.float64)
+        self.noise_mask = np.ones(self.action_range.shape[0])
+        if noise_dims is not None:
+            self.noise_mask = np.zeros(self.action_range.shape[0])
+            self.noise_mask[list(noise_dims)] = 1.0
+        self.push_unit = push_unit
         self._rngs: list[np.random.Generator] = []
 
     def __getattr__(self, name: str) -> Any:
@@ -89,7 +106,7 @@ class NoisyEnv:
         for i, rng in enumerate(self._rngs):
             hit, direction, turn = rng.random(), rng.random() * 2 * np.pi, rng.uniform(-1, 1)
             if hit < cfg.level and not self.env.done[i]:
-                d = cfg.push_distance
+                d = cfg.push_distance * self.push_unit
                 self.env.envs[i].displace_object(
                     d * np.cos(direction), d * np.sin(direction), turn * cfg.push_angle
                 )
@@ -102,6 +119,8 @@ class NoisyEnv:
             executed = self._bid(actions)
         elif cfg.kind == "gaussian":
             executed = self._gaussian(actions)
+        if not self.noise_mask.all():
+            executed = actions + self.noise_mask * (executed - actions)
         if cfg.level == 0:
             executed = actions  # level 0 is the identity, bit for bit
         self._prev = actions
@@ -115,8 +134,15 @@ class NoisyEnv:
         return obs, reward, done, info
 
 
-def wrap(env: BatchedEnv, config: NoiseConfig, action_low: np.ndarray, action_high: np.ndarray):
+def wrap(
+    env: BatchedEnv,
+    config: NoiseConfig,
+    action_low: np.ndarray,
+    action_high: np.ndarray,
+    noise_dims: tuple[int, ...] | None = None,
+    push_unit: float = 1.0,
+):
     """Returns `env` itself for kind 'none', else a `NoisyEnv`."""
     if config.kind == "none":
         return env
-    return NoisyEnv(env, config, action_low, action_high)
+    return NoisyEnv(env, config, action_low, action_high, noise_dims, push_unit)

@@ -25,6 +25,10 @@ class TaskSpec:
     max_steps: int
     test_seed_start: int
     make: Callable[..., HostEnv]
+    make_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)  # fixed constructor arguments
+    noise_dims: tuple[int, ...] | None = None  # action dims that bid/gaussian noise perturbs (None: all)
+    push_unit: float = 1.0  # env units per unit of NoiseConfig.push_distance
+    in_workers: bool = False  # slow sims: step the B envs in worker processes
 
 
 _TASKS: dict[str, TaskSpec] = {
@@ -41,6 +45,36 @@ _TASKS: dict[str, TaskSpec] = {
 }
 
 
+def _robomimic_specs() -> list[TaskSpec]:
+    """lift / can / square with 7-D delta actions, and `<task>_abs` with 10-D absolute actions."""
+    from s2l_jax.envs import robomimic_tasks as rt
+
+    specs = []
+    for task in rt.TASKS.values():
+        for mode, suffix in (("delta", ""), ("abs", "_abs")):
+            low, high = rt.action_bounds(mode)
+            specs.append(
+                TaskSpec(
+                    name=task.name + suffix,
+                    obs_dim=task.obs_dim,
+                    action_dim=rt.action_dim(mode),
+                    action_low=low,
+                    action_high=high,
+                    max_steps=rt.MAX_STEPS,
+                    test_seed_start=task.test_seed_start,
+                    make=rt.make_env,
+                    make_kwargs={"task": task.name, "action_mode": mode},
+                    noise_dims=(0, 1, 2),
+                    push_unit=1e-3,  # push_distance in mm
+                    in_workers=True,
+                )
+            )
+    return specs
+
+
+_TASKS.update({spec.name: spec for spec in _robomimic_specs()})
+
+
 def register(spec: TaskSpec) -> None:
     """Adds a task (used by optional task families such as robomimic)."""
     _TASKS[spec.name] = spec
@@ -53,11 +87,29 @@ def task_spec(name: str) -> TaskSpec:
     return _TASKS[name]
 
 
-def make_batched_env(name: str, batch_size: int, noise: NoiseConfig | None = None, **env_kwargs: Any):
-    """A batched env of `batch_size` copies of task `name`, wrapped in its stochastic noise if given."""
+def make_batched_env(
+    name: str,
+    batch_size: int,
+    noise: NoiseConfig | None = None,
+    num_workers: int | None = None,
+    **env_kwargs: Any,
+):
+    """A batched env of `batch_size` copies of task `name`, wrapped in its stochastic noise if given.
+
+    Tasks marked `in_workers` (robosuite) run in `num_workers` processes (default: one per core, at most
+    B); close the env (`env.close()`) to stop them. `num_workers=0` keeps every env in this process.
+    """
     spec = task_spec(name)
-    env = BatchedEnv(lambda: spec.make(**env_kwargs), batch_size)
-    return wrap(env, noise or NoiseConfig(), spec.action_low, spec.action_high)
+    kwargs = {**spec.make_kwargs, **env_kwargs}
+    if spec.in_workers and num_workers != 0:
+        from s2l_jax.envs.worker_pool import ProcessBatchedEnv
+
+        env: BatchedEnv = ProcessBatchedEnv(
+            spec.make, batch_size, kwargs, num_workers, action_dim=spec.action_dim, max_steps=spec.max_steps
+        )
+    else:
+        env = BatchedEnv(lambda: spec.make(**kwargs), batch_size)
+    return wrap(env, noise or NoiseConfig(), spec.action_low, spec.action_high, spec.noise_dims, spec.push_unit)
 
 
 def eval_seeds(name: str, n: int) -> np.ndarray:
