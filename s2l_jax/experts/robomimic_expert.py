@@ -40,7 +40,7 @@ def gripper_rotation(yaw: float) -> np.ndarray:
 
 def delta_action(
     eef_pos: np.ndarray, eef_rot: np.ndarray, pos: np.ndarray, rot: np.ndarray, grip: float,
-    max_step: float, max_turn: float = 0.15,
+    max_step: float, max_turn: float = 0.25,
 ) -> np.ndarray:  # fmt: skip
     """7-D OSC delta that moves the eef toward (pos, rot) by at most `max_step` m and `max_turn` rad."""
     d = np.asarray(pos) - eef_pos
@@ -71,7 +71,8 @@ class Scene:
 class Phase:
     """One waypoint: a target eef pose (a function of the scene and the episode memory) and a gripper command.
 
-    The phase ends when the position error is below `tol` (after at least `min_steps`), when the error has
+    The phase ends when the position error is below `tol` and the heading error below `rot_tol` (after at
+    least `min_steps`), when the position error has
     stopped shrinking for `patience` steps (contact or the arm's reach), or after `max_steps`; `hold`
     phases (gripper actuation) simply run `min_steps`.
     """
@@ -85,6 +86,7 @@ class Phase:
     max_steps: int = 80
     hold: bool = False
     patience: int = 10
+    rot_tol: float = 0.08
 
 
 def read_scene(env: Any) -> Scene:
@@ -125,6 +127,7 @@ class WaypointExpert:
         rot = gripper_rotation(yaw)
         self.steps_in_phase += 1
         err = float(np.linalg.norm(pos - scene.eef_pos))
+        rot_err = float(np.linalg.norm(Rotation.from_matrix(rot @ scene.eef_rot.T).as_rotvec()))
         if err < self._best - 1e-3:
             self._best, self._since_best = err, 0
         else:
@@ -133,7 +136,8 @@ class WaypointExpert:
         if phase.hold:
             finished = enough
         else:
-            finished = enough and (err < phase.tol or self._since_best >= phase.patience)
+            aligned = rot_err < phase.rot_tol
+            finished = enough and aligned and (err < phase.tol or self._since_best >= phase.patience)
         if (finished or self.steps_in_phase >= phase.max_steps) and self.index < len(self.phases) - 1:
             self.index += 1
             self.steps_in_phase = 0

@@ -9,7 +9,7 @@ import numpy as np
 from s2l_jax.experts.robomimic_expert import CLOSED, OPEN, Phase, Scene, WaypointExpert, wrap_angle
 
 TABLE_Z = {"lift": 0.8, "square": 0.82}  # table-top heights (m) of the robosuite arenas
-NUT_HANDLE_OFFSET = 0.054  # handle site distance from the square nut's centre (m), along its local x
+PEG_TOP_Z = 0.95  # top of the square peg (m)
 
 
 def _z(v: np.ndarray, z: float) -> np.ndarray:
@@ -83,23 +83,24 @@ def square_plan(seed: int, scene: Scene, style: dict[str, Any] | None = None) ->
     s = {
         "approach": float(rng.uniform(0.05, 0.10)),
         "depth": float(rng.uniform(-0.004, 0.002)),
-        "along": float(rng.uniform(-0.008, 0.008)),  # grasp point along the handle
+        "along": float(rng.uniform(0.002, 0.012)),  # grasp point along the handle, away from the ring
         "speed": float(rng.uniform(0.03, 0.042)),
         "carry_z": float(rng.uniform(1.0, 1.05)),
         "turn": int(rng.integers(2)),  # which of the two nearest square orientations to turn the nut to
         "close_steps": int(rng.integers(7, 11)),
+        "insert_speed": float(rng.uniform(0.008, 0.014)),
         **(style or {}),
     }
     theta = scene.obj_yaw
     # the fingers close across the handle (the nut's local y): gripper yaw ≡ nut yaw (mod π)
     yaw0 = wrap_angle(theta, np.pi)
-    # after the grasp the nut turns with the gripper; end at a nut yaw that is a multiple of π/2
-    lo = np.floor(theta / (np.pi / 2)) * (np.pi / 2)
-    target_theta = lo + s["turn"] * (np.pi / 2)
+    # after the grasp the nut turns with the gripper; end at a nut yaw that is a multiple of π/2, but not 0:
+    # with the handle pointing away from the robot the eef would have to reach past the peg
+    candidates = [k * np.pi / 2 + np.round(theta / (2 * np.pi)) * 2 * np.pi for k in range(-3, 4)]
+    candidates = [c for c in candidates if abs(wrap_angle(c)) > 0.1]
+    candidates = sorted(candidates, key=lambda c: abs(yaw0 + c - theta))[:2]
+    target_theta = candidates[s["turn"]] if abs(yaw0 + candidates[s["turn"]] - theta) < 2.6 else candidates[0]
     yaw1 = yaw0 + (target_theta - theta)
-    if abs(yaw1) > np.pi * 0.85:  # keep the wrist in range: take the other square orientation
-        target_theta = lo + (1 - s["turn"]) * (np.pi / 2)
-        yaw1 = yaw0 + (target_theta - theta)
     s["name"] = f"turn{'+' if yaw1 >= yaw0 else '-'}"
     axis = np.array([np.cos(theta), np.sin(theta), 0.0])
     grasp = lambda sc: sc.extra["handle"] + s["along"] * axis
@@ -110,13 +111,15 @@ def square_plan(seed: int, scene: Scene, style: dict[str, Any] | None = None) ->
         return np.array([sc.extra["peg"][0] + offset[0], sc.extra["peg"][1] + offset[1], z])
 
     low_z = TABLE_Z["square"] + 0.025
+    hang = lambda sc: float(sc.eef_pos[2] - sc.obj_pos[2])  # eef height above the nut's centre
     phases = [
         Phase("above", lambda sc, m: (_up(grasp(sc), s["approach"]), yaw0), OPEN, s["speed"], 0.012),
         Phase("descend", lambda sc, m: (_up(grasp(sc), s["depth"]), yaw0), OPEN, 0.5 * s["speed"], 0.005),
         Phase("close", lambda sc, m: (_up(grasp(sc), s["depth"]), yaw0), CLOSED, min_steps=s["close_steps"], hold=True),
         Phase("up", lambda sc, m: (_z(sc.eef_pos, s["carry_z"]), yaw1), CLOSED, s["speed"], 0.015, min_steps=10),
         Phase("carry", lambda sc, m: (over_peg(sc, s["carry_z"]), yaw1), CLOSED, s["speed"], 0.004, min_steps=10, max_steps=150),
-        Phase("lower", lambda sc, m: (over_peg(sc, low_z + (sc.eef_pos - sc.obj_pos)[2]), yaw1), CLOSED, 0.025, 0.008),
+        Phase("align", lambda sc, m: (over_peg(sc, PEG_TOP_Z + 0.025 + hang(sc)), yaw1), CLOSED, 0.02, 0.004, min_steps=4),
+        Phase("insert", lambda sc, m: (over_peg(sc, low_z + hang(sc)), yaw1), CLOSED, s["insert_speed"], 0.008),
         Phase("open", lambda sc, m: (sc.eef_pos, yaw1), OPEN, min_steps=6, hold=True),
         Phase("away", lambda sc, m: (_z(sc.eef_pos, s["carry_z"]), yaw1), OPEN, s["speed"], 0.01, max_steps=400),
     ]  # fmt: skip
