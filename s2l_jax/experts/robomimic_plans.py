@@ -82,7 +82,7 @@ def square_plan(seed: int, scene: Scene, style: dict[str, Any] | None = None) ->
     rng = np.random.default_rng([seed, 13])
     s = {
         "approach": float(rng.uniform(0.05, 0.10)),
-        "depth": float(rng.uniform(-0.004, 0.002)),
+        "depth": float(rng.uniform(0.0, 0.006)),  # lower and the fingertips drag on the table
         "along": float(rng.uniform(0.002, 0.012)),  # grasp point along the handle, away from the ring
         "speed": float(rng.uniform(0.03, 0.042)),
         "carry_z": float(rng.uniform(1.0, 1.05)),
@@ -114,6 +114,7 @@ def square_plan(seed: int, scene: Scene, style: dict[str, Any] | None = None) ->
     hang = lambda sc: float(sc.eef_pos[2] - sc.obj_pos[2])  # eef height above the nut's centre
     phases = [
         Phase("above", lambda sc, m: (_up(grasp(sc), s["approach"]), yaw0), OPEN, s["speed"], 0.012),
+        Phase("pregrasp", lambda sc, m: (_up(grasp(sc), 0.025), yaw0), OPEN, 0.5 * s["speed"], 0.004),
         Phase("descend", lambda sc, m: (_up(grasp(sc), s["depth"]), yaw0), OPEN, 0.5 * s["speed"], 0.005),
         Phase("close", lambda sc, m: (_up(grasp(sc), s["depth"]), yaw0), CLOSED, min_steps=s["close_steps"], hold=True),
         Phase("up", lambda sc, m: (_z(sc.eef_pos, s["carry_z"]), yaw1), CLOSED, s["speed"], 0.015, min_steps=10),
