@@ -16,10 +16,15 @@ def _need(config: ml_collections.ConfigDict | None, command: str, example: str) 
 
 
 def collect_demos(config, checkpoint, out) -> None:
-    from s2l_jax.experts.collect import collect_expert_demos
-
     config = _need(config, "collect_demos", "experiments/configs/pusht.py:default")
-    summary = collect_expert_demos(config.demos, out or config.run_dir)
+    if config.task in ("lift", "can", "square"):
+        from s2l_jax.experts.robomimic_collect import collect_robomimic_demos
+
+        summary = collect_robomimic_demos(config.task, config.demos, out or config.run_dir)
+    else:
+        from s2l_jax.experts.collect import collect_expert_demos
+
+        summary = collect_expert_demos(config.demos, out or config.run_dir)
     print(json.dumps({k: v for k, v in summary.items() if not isinstance(v, list)}, indent=2))
 
 

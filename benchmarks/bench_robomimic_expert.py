@@ -1,0 +1,136 @@
+"""RoboMimic scripted experts: success and throughput over N seeds per task, and the B=8 worker speed-up.
+
+    PYTHONPATH=. nice -n 5 python benchmarks/bench_robomimic_expert.py --tasks lift,can,square \
+        --seeds 100000:100100 --workers 2 --out results/cpu_2core/robomimic_expert.json
+
+Speed-up: env steps/s of one in-process env vs a B=8 `ProcessBatchedEnv` (one worker per core, and one
+per env) stepping the same smooth open-loop actions; resets and worker start-up are not timed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import os
+import time
+
+import numpy as np
+
+from s2l_jax.envs import make_batched_env
+from s2l_jax.envs import robomimic_tasks as rt
+from s2l_jax.experts.robomimic_collect import expert_episodes
+from s2l_jax.train.checkpoint import write_json_atomic
+
+
+def wiggle(t: int, b: int) -> np.ndarray:
+    """(b, 7) smooth delta actions that keep the arm moving without leaving the workspace."""
+    phase = np.arange(b)[:, None] + np.arange(3)[None, :]
+    pos = 0.3 * np.sin(t / 10.0 + phase)
+    return np.concatenate([pos, np.zeros((b, 3)), np.full((b, 1), np.sign(np.sin(t / 25.0)))], axis=1)
+
+
+def expert_stats(task: str, seeds: list[int], workers: int) -> dict:
+    start = time.perf_counter()
+    eps = [
+        {k: ep[k] for k in ("seed", "success", "length", "style", "last_phase", "seconds")}
+        for ep in expert_episodes(task, seeds, workers)
+    ]
+    wall = time.perf_counter() - start
+    lengths = np.array([e["length"] for e in eps])
+    success = np.array([e["success"] for e in eps])
+    steps = int(lengths.sum())
+    busy = float(sum(e["seconds"] for e in eps))  # per-episode time inside the workers
+    return {
+        "n_episodes": len(eps),
+        "success_rate": float(success.mean()),
+        "mean_length": float(lengths.mean()),
+        "mean_success_length": float(lengths[success].mean()) if success.any() else None,
+        "styles": dict(collections.Counter(e["style"] for e in eps)),
+        "success_by_style": {
+            k: float(np.mean([e["success"] for e in eps if e["style"] == k])) for k in sorted({e["style"] for e in eps})
+        },
+        "failed_seeds": [e["seed"] for e in eps if not e["success"]],
+        "failed_last_phase": dict(collections.Counter(e["last_phase"] for e in eps if not e["success"])),
+        "workers": workers,
+        "wall_s": wall,
+        "env_steps": steps,
+        "env_steps_per_s_wall": steps / wall,
+        "env_steps_per_s_per_worker": steps / busy,
+        "episodes_per_min_wall": 60 * len(eps) / wall,
+    }
+
+
+def _batched_rate(task: str, batch: int, workers: int | None, steps: int, warmup: int = 10) -> tuple[float, int]:
+    env = make_batched_env(task, batch, num_workers=workers)
+    try:
+        env.reset(np.arange(batch))
+        for t in range(warmup):
+            env.step(wiggle(t, batch))
+        start = time.perf_counter()
+        for t in range(steps):
+            env.step(wiggle(warmup + t, batch))
+        return batch * steps / (time.perf_counter() - start), env.num_workers
+    finally:
+        env.close()
+
+
+def speedup(task: str, batch: int, steps: int, warmup: int = 10) -> dict:
+    single = rt.make_env(task)
+    single.reset(seed=0)
+    for t in range(warmup):
+        single.step(wiggle(t, 1)[0])
+    start = time.perf_counter()
+    for t in range(steps):
+        single.step(wiggle(warmup + t, 1)[0])
+    single_rate = steps / (time.perf_counter() - start)
+    out = {"single_env_steps_per_s": single_rate, "batch": batch, "steps": steps}
+    for label, b, workers in (("one_worker", 1, 1), ("per_core", batch, None), ("per_env", batch, batch)):
+        rate, n_workers = _batched_rate(task, b, workers, steps, warmup)
+        out[label] = {"batch": b, "workers": n_workers, "env_steps_per_s": rate, "speedup": rate / single_rate}
+    return out
+
+
+def table(results: dict) -> str:
+    lines = [
+        "| task | episodes | success | mean length | steps/s (wall, all workers) | steps/s per worker "
+        "| 1 env steps/s | B=8 steps/s (per core) | speed-up | B=8 steps/s (per env) | speed-up |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for task, r in results["tasks"].items():
+        e, s = r["expert"], r["speedup"]
+        lines.append(
+            f"| {task} | {e['n_episodes']} | {e['success_rate']:.2f} | {e['mean_length']:.1f} "
+            f"| {e['env_steps_per_s_wall']:.1f} | {e['env_steps_per_s_per_worker']:.1f} "
+            f"| {s['single_env_steps_per_s']:.1f} | {s['per_core']['env_steps_per_s']:.1f} "
+            f"| {s['per_core']['speedup']:.2f}x | {s['per_env']['env_steps_per_s']:.1f} | {s['per_env']['speedup']:.2f}x |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tasks", default="lift,can,square")
+    ap.add_argument("--seeds", default="100000:100100")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--speed_steps", type=int, default=200)
+    ap.add_argument("--out", default="results/cpu_2core/robomimic_expert.json")
+    args = ap.parse_args()
+    a, b = (int(v) for v in args.seeds.split(":"))
+    seeds = list(range(a, b))
+    results: dict = {"seeds": args.seeds, "cpu_count": os.cpu_count(), "tasks": {}}
+    for task in args.tasks.split(","):
+        results["tasks"][task] = {
+            "expert": expert_stats(task, seeds, args.workers),
+            "speedup": speedup(task, args.batch, args.speed_steps),
+        }
+        write_json_atomic(args.out, results)  # partial results survive an interrupted run
+        print(f"{task}: {json.dumps(results['tasks'][task]['expert']['success_rate'])} success", flush=True)
+    results["table"] = table(results)
+    write_json_atomic(args.out, results)
+    print(results["table"])
+
+
+if __name__ == "__main__":
+    main()
