@@ -89,6 +89,7 @@ class RobomimicEnv:
         self._object_dof = int(self.sim.model.jnt_dofadr[joint])
         self.steps = 0
         self.success = False
+        self._grip = -1.0
 
     # -- episode
 
@@ -102,6 +103,7 @@ class RobomimicEnv:
                 self._obs = self.env.reset()
         self.steps = 0
         self.success = False
+        self._grip = -1.0
         return self.observation()
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, dict[str, Any]]:
@@ -112,6 +114,7 @@ class RobomimicEnv:
                 f"got {action.shape}"
             )
         self._obs, _, _, _ = self.env.step(self.to_robosuite_action(action))
+        self._grip = float(action[-1])  # the gripper command (robosuite keeps only its own ramped state)
         self.steps += 1
         self.success = bool(self.env._check_success())
         done = self.success or self.steps >= self.max_steps
@@ -165,9 +168,7 @@ class RobomimicEnv:
             origin_ori = np.array(c.origin_ori)
             pos = np.array(c.origin_pos) + origin_ori @ np.array(c.goal_pos)
             rot = origin_ori @ np.array(c.goal_ori)
-        gripper = self.env.robots[0].gripper["right"].current_action
-        grip = float(np.asarray(gripper).reshape(-1)[0]) if gripper is not None else -1.0
-        return np.concatenate([pos, rt.matrix_to_rot6d(rot), [grip]])
+        return np.concatenate([pos, rt.matrix_to_rot6d(rot), [self._grip]])
 
     def object_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """World position (3,) and quaternion (w, x, y, z) of the task's object body (MuJoCo order)."""
