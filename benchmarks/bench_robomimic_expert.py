@@ -116,15 +116,28 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--speed_steps", type=int, default=200)
     ap.add_argument("--out", default="results/cpu_2core/robomimic_expert.json")
+    ap.add_argument("--speedup_only", action="store_true", help="rerun only the speed-up, keep --out's expert stats")
     args = ap.parse_args()
     a, b = (int(v) for v in args.seeds.split(":"))
     seeds = list(range(a, b))
-    results: dict = {"seeds": args.seeds, "cpu_count": os.cpu_count(), "tasks": {}}
+    if args.speedup_only:
+        with open(args.out) as f:
+            results = json.load(f)
+        for task in args.tasks.split(","):
+            results["tasks"][task]["speedup"] = speedup(task, args.batch, args.speed_steps)
+            results["tasks"][task]["speedup"]["load_average"] = os.getloadavg()
+            write_json_atomic(args.out, results)
+        results["table"] = table(results)
+        write_json_atomic(args.out, results)
+        print(results["table"])
+        return
+    results = {"seeds": args.seeds, "cpu_count": os.cpu_count(), "tasks": {}}
     for task in args.tasks.split(","):
         results["tasks"][task] = {
             "expert": expert_stats(task, seeds, args.workers),
             "speedup": speedup(task, args.batch, args.speed_steps),
         }
+        results["tasks"][task]["speedup"]["load_average"] = os.getloadavg()
         write_json_atomic(args.out, results)  # partial results survive an interrupted run
         print(f"{task}: {json.dumps(results['tasks'][task]['expert']['success_rate'])} success", flush=True)
     results["table"] = table(results)

@@ -80,6 +80,19 @@ class BatchedEnv:
             self.done[i] = done
         return self.obs.copy(), self.last_reward.copy(), self.done.copy(), self.info_arrays()
 
+    def close(self) -> None:
+        """Closes the envs that can be closed (worker-backed subclasses also stop their processes)."""
+        for env in self.envs:
+            close = getattr(env, "close", None)
+            if close is not None:
+                close()
+
+    def __enter__(self) -> BatchedEnv:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def info_arrays(self) -> dict[str, np.ndarray]:
         """The per-env info dicts stacked into arrays, plus the episode bookkeeping."""
         out: dict[str, np.ndarray] = {

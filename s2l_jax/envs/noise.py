@@ -67,6 +67,12 @@ class NoisyEnv:
     def __getattr__(self, name: str) -> Any:
         return getattr(self.env, name)
 
+    def __enter__(self) -> NoisyEnv:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.env.close()
+
     def reset(self, seeds: np.ndarray) -> np.ndarray:
         obs = self.env.reset(seeds)
         b, a = self.env.batch_size, self.action_range.shape[0]

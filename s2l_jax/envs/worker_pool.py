@@ -189,12 +189,6 @@ class ProcessBatchedEnv(BatchedEnv):
             conn.close()
         self._conns, self._procs = [], []
 
-    def __enter__(self) -> ProcessBatchedEnv:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
     def __del__(self) -> None:
         if getattr(self, "_conns", None):
             self.close()
