@@ -4,7 +4,8 @@
         --seeds 100000:100100 --workers 2 --out results/cpu_2core/robomimic_expert.json
 
 Speed-up: env steps/s of one in-process env vs a B=8 `ProcessBatchedEnv` (one worker per core, and one
-per env) stepping the same smooth open-loop actions; resets and worker start-up are not timed.
+per env), all stepping the same smooth open-loop actions in alternating timed blocks (medians over the
+rounds); resets and worker start-up are not timed. `--speedup_only` reruns just that part.
 """
 
 from __future__ import annotations
@@ -23,11 +24,10 @@ from s2l_jax.experts.robomimic_collect import expert_episodes
 from s2l_jax.train.checkpoint import write_json_atomic
 
 
-def wiggle(t: int, b: int) -> np.ndarray:
-    """(b, 7) smooth delta actions that keep the arm moving without leaving the workspace."""
-    phase = np.arange(b)[:, None] + np.arange(3)[None, :]
-    pos = 0.3 * np.sin(t / 10.0 + phase)
-    return np.concatenate([pos, np.zeros((b, 3)), np.full((b, 1), np.sign(np.sin(t / 25.0)))], axis=1)
+def wiggle(t: int) -> np.ndarray:
+    """A smooth 7-D delta action that keeps the arm moving in free space (every env gets the same one)."""
+    pos = 0.3 * np.sin(t / 10.0 + np.arange(3))
+    return np.concatenate([pos, np.zeros(3), [np.sign(np.sin(t / 25.0))]])
 
 
 def expert_stats(task: str, seeds: list[int], workers: int) -> dict:
@@ -61,33 +61,44 @@ def expert_stats(task: str, seeds: list[int], workers: int) -> dict:
     }
 
 
-def _batched_rate(task: str, batch: int, workers: int | None, steps: int, warmup: int = 10) -> tuple[float, int]:
-    env = make_batched_env(task, batch, num_workers=workers)
-    try:
-        env.reset(np.arange(batch))
-        for t in range(warmup):
-            env.step(wiggle(t, batch))
-        start = time.perf_counter()
-        for t in range(steps):
-            env.step(wiggle(warmup + t, batch))
-        return batch * steps / (time.perf_counter() - start), env.num_workers
-    finally:
-        env.close()
+def speedup(task: str, batch: int, steps: int, rounds: int = 5, warmup: int = 10) -> dict:
+    """Median env steps/s of one env and of B-env worker pools, measured in alternating blocks of `steps`.
 
-
-def speedup(task: str, batch: int, steps: int, warmup: int = 10) -> dict:
+    Alternating blocks keep slow drifts of a shared machine's load from favouring either side.
+    """
     single = rt.make_env(task)
     single.reset(seed=0)
-    for t in range(warmup):
-        single.step(wiggle(t, 1)[0])
-    start = time.perf_counter()
-    for t in range(steps):
-        single.step(wiggle(warmup + t, 1)[0])
-    single_rate = steps / (time.perf_counter() - start)
-    out = {"single_env_steps_per_s": single_rate, "batch": batch, "steps": steps}
-    for label, b, workers in (("one_worker", 1, 1), ("per_core", batch, None), ("per_env", batch, batch)):
-        rate, n_workers = _batched_rate(task, b, workers, steps, warmup)
-        out[label] = {"batch": b, "workers": n_workers, "env_steps_per_s": rate, "speedup": rate / single_rate}
+    pools = {"one_worker": (1, 1), "per_core": (batch, None), "per_env": (batch, batch)}
+    envs = {k: make_batched_env(task, b, num_workers=w) for k, (b, w) in pools.items()}
+    rates: dict[str, list[float]] = {k: [] for k in ["single", *pools]}
+    t = 0
+    try:
+        for env in envs.values():
+            env.reset(np.arange(env.batch_size))
+        for r in range(rounds + 1):
+            for k in rates:
+                n = warmup if r == 0 else steps
+                start = time.perf_counter()
+                for i in range(n):
+                    a = wiggle(t + i)
+                    if k == "single":
+                        single.step(a)
+                    else:
+                        envs[k].step(np.repeat(a[None], envs[k].batch_size, axis=0))
+                elapsed = time.perf_counter() - start
+                if r > 0:  # round 0 warms up every pool
+                    rates[k].append((1 if k == "single" else envs[k].batch_size) * n / elapsed)
+            t += steps
+    finally:
+        for env in envs.values():
+            env.close()
+    base = float(np.median(rates["single"]))
+    out: dict = {"single_env_steps_per_s": base, "batch": batch, "steps_per_block": steps, "rounds": rounds}
+    out["single_env_rounds"] = rates["single"]
+    for k, env in envs.items():
+        med = float(np.median(rates[k]))
+        out[k] = {"batch": env.batch_size, "workers": env.num_workers, "env_steps_per_s": med,
+                  "speedup": med / base, "rounds": rates[k]}  # fmt: skip
     return out
 
 
@@ -114,7 +125,8 @@ def main() -> None:
     ap.add_argument("--seeds", default="100000:100100")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--batch", type=int, default=8)
-    ap.add_argument("--speed_steps", type=int, default=200)
+    ap.add_argument("--speed_steps", type=int, default=40, help="env steps per timed block")
+    ap.add_argument("--speed_rounds", type=int, default=5)
     ap.add_argument("--out", default="results/cpu_2core/robomimic_expert.json")
     ap.add_argument("--speedup_only", action="store_true", help="rerun only the speed-up, keep --out's expert stats")
     args = ap.parse_args()
@@ -124,7 +136,7 @@ def main() -> None:
         with open(args.out) as f:
             results = json.load(f)
         for task in args.tasks.split(","):
-            results["tasks"][task]["speedup"] = speedup(task, args.batch, args.speed_steps)
+            results["tasks"][task]["speedup"] = speedup(task, args.batch, args.speed_steps, args.speed_rounds)
             results["tasks"][task]["speedup"]["load_average"] = os.getloadavg()
             write_json_atomic(args.out, results)
         results["table"] = table(results)
@@ -135,7 +147,7 @@ def main() -> None:
     for task in args.tasks.split(","):
         results["tasks"][task] = {
             "expert": expert_stats(task, seeds, args.workers),
-            "speedup": speedup(task, args.batch, args.speed_steps),
+            "speedup": speedup(task, args.batch, args.speed_steps, args.speed_rounds),
         }
         results["tasks"][task]["speedup"]["load_average"] = os.getloadavg()
         write_json_atomic(args.out, results)  # partial results survive an interrupted run
