@@ -101,9 +101,9 @@ def _check_workers_equal_serial(parallel: ProcessBatchedEnv) -> None:
 
 def test_forked_workers_equal_serial_envs_and_shut_down():
     # fork reuses this process's imports, so the workers start in a second (spawn: see the slow test)
-    _check_workers_equal_serial(
-        ProcessBatchedEnv(rt.make_env, 2, {"task": "can"}, num_workers=2, action_dim=7, start_method="fork")
-    )
+    env = ProcessBatchedEnv(rt.make_env, 2, {"task": "can"}, num_workers=2, action_dim=7, start_method="fork")
+    assert env.max_steps == 400  # read from the worker's env
+    _check_workers_equal_serial(env)
 
 
 @pytest.mark.slow

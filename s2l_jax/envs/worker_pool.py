@@ -41,6 +41,9 @@ def _serve(conn: Connection, make_env: Callable[..., HostEnv], kwargs: dict[str,
             elif cmd == "call":  # (local index, method name, args) → the method's result
                 j, name, args = payload
                 out = getattr(envs[j], name)(*args)
+            elif cmd == "getattr":  # (local index, attribute name) → its value
+                j, name = payload
+                out = getattr(envs[j], name)
             else:
                 raise ValueError(f"unknown worker command {cmd!r}")
             conn.send(("ok", out))
@@ -114,7 +117,9 @@ class ProcessBatchedEnv(BatchedEnv):
     @property
     def max_steps(self) -> int:
         if self._max_steps is None:
-            self._max_steps = int(self.call(0, "__max_steps__"))
+            w, j = self._owner[0]
+            self._conns[w].send(("getattr", (j, "max_steps")))
+            self._max_steps = int(self._receive(w))
         return self._max_steps
 
     def _receive(self, w: int) -> Any:
@@ -167,10 +172,7 @@ class ProcessBatchedEnv(BatchedEnv):
         if not self._conns:
             raise ValueError("ProcessBatchedEnv is closed")
         w, j = self._owner[i]
-        if name == "__max_steps__":
-            self._conns[w].send(("call", (j, "__getattribute__", ("max_steps",))))
-        else:
-            self._conns[w].send(("call", (j, name, args)))
+        self._conns[w].send(("call", (j, name, args)))
         return self._receive(w)
 
     def close(self) -> None:

@@ -1,0 +1,71 @@
+"""ProcessBatchedEnv with toy envs: bookkeeping like BatchedEnv, worker errors surface, clean shutdown."""
+
+import numpy as np
+import pytest
+
+from s2l_jax.envs.batched import BatchedEnv
+from s2l_jax.envs.worker_pool import ProcessBatchedEnv, WorkerError
+
+
+class CounterEnv:
+    """obs = [seed, t]; done after `seed % 3 + 2` steps; an action of 99 raises."""
+
+    max_steps = 10
+
+    def reset(self, seed=None):
+        self.seed, self.t = int(seed), 0
+        return np.array([self.seed, 0.0])
+
+    def step(self, action):
+        if action[0] == 99:
+            raise RuntimeError("boom in the env")
+        self.t += 1
+        done = self.t >= self.seed % 3 + 2
+        return np.array([self.seed, self.t + action[0]]), float(done), done, {"success": done}
+
+    def observation(self):
+        return np.array([self.seed, float(self.t)])
+
+
+def _pool(batch=5, workers=2):
+    return ProcessBatchedEnv(CounterEnv, batch, num_workers=workers, action_dim=1, start_method="fork")
+
+
+def test_pool_matches_in_process_batched_env():
+    seeds = [0, 1, 2, 3, 4]
+    serial = BatchedEnv(CounterEnv, 5)
+    with _pool() as pool:
+        assert pool.num_workers == 2 and pool.max_steps == 10
+        np.testing.assert_array_equal(pool.reset(seeds), serial.reset(seeds))
+        for t in range(5):
+            a = np.full((5, 1), 0.5 * t)
+            for x, y in zip(pool.step(a), serial.step(a)):
+                if isinstance(x, dict):
+                    assert x.keys() == y.keys() and all(np.array_equal(x[k], y[k]) for k in x)
+                else:
+                    np.testing.assert_array_equal(x, y)
+        assert pool.length.tolist() == [2, 3, 4, 2, 3]  # each env froze when it was done
+        np.testing.assert_array_equal(pool.envs[2].observation(), [2.0, 4.0])
+
+
+def test_worker_errors_surface_and_the_pool_stays_usable():
+    with _pool(batch=4, workers=2) as pool:
+        pool.reset([0, 1, 2, 3])
+        actions = np.zeros((4, 1))
+        actions[3] = 99
+        with pytest.raises(WorkerError, match="boom in the env"):
+            pool.step(actions)
+        np.testing.assert_array_equal(pool.reset([5, 6, 7, 8])[:, 0], [5, 6, 7, 8])
+        with pytest.raises(ValueError, match=r"actions must be \(B=4, A=1\)"):
+            pool.step(np.zeros((4, 2)))
+        procs = list(pool._procs)
+    assert not any(p.is_alive() for p in procs)
+    pool.close()  # idempotent
+
+
+def test_a_failing_constructor_is_reported():
+    def broken():
+        raise ValueError("cannot build this env")
+
+    with pytest.raises(WorkerError, match="cannot build this env"):
+        ProcessBatchedEnv(broken, 2, num_workers=2, start_method="fork")
