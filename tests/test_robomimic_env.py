@@ -99,17 +99,18 @@ def _check_workers_equal_serial(parallel: ProcessBatchedEnv) -> None:
         parallel.step(np.zeros((2, 7)))
 
 
-def test_forked_workers_equal_serial_envs_and_shut_down():
-    # fork reuses this process's imports, so the workers start in a second (spawn: see the slow test)
-    env = ProcessBatchedEnv(rt.make_env, 2, {"task": "can"}, num_workers=2, action_dim=7, start_method="fork")
+def test_forkserver_workers_equal_serial_envs_and_shut_down():
+    env = ProcessBatchedEnv(rt.make_env, 2, {"task": "can"}, num_workers=2, action_dim=7, start_method="forkserver")
     assert env.max_steps == 400  # read from the worker's env
     _check_workers_equal_serial(env)
 
 
 @pytest.mark.slow
 def test_spawned_workers_equal_serial_envs_and_shut_down():
-    # each spawned worker imports robosuite afresh: ~10 s idle, minutes on a loaded 2-core machine
-    _check_workers_equal_serial(make_batched_env("can", 2, num_workers=2))
+    # each spawned worker imports everything afresh: ~10 s idle, a minute or more on a loaded 2-core machine
+    _check_workers_equal_serial(
+        ProcessBatchedEnv(rt.make_env, 2, {"task": "can"}, num_workers=2, action_dim=7, start_method="spawn")
+    )
 
 
 def test_noise_perturbs_only_the_position_and_push_moves_the_object():

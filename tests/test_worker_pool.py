@@ -28,7 +28,7 @@ class CounterEnv:
 
 
 def _pool(batch=5, workers=2):
-    return ProcessBatchedEnv(CounterEnv, batch, num_workers=workers, action_dim=1, start_method="fork")
+    return ProcessBatchedEnv(CounterEnv, batch, num_workers=workers, action_dim=1, start_method="forkserver")
 
 
 def test_pool_matches_in_process_batched_env():
@@ -63,9 +63,10 @@ def test_worker_errors_surface_and_the_pool_stays_usable():
     pool.close()  # idempotent
 
 
-def test_a_failing_constructor_is_reported():
-    def broken():
-        raise ValueError("cannot build this env")
+def broken_env():
+    raise ValueError("cannot build this env")
 
+
+def test_a_failing_constructor_is_reported():
     with pytest.raises(WorkerError, match="cannot build this env"):
-        ProcessBatchedEnv(broken, 2, num_workers=2, start_method="fork")
+        ProcessBatchedEnv(broken_env, 2, num_workers=2, start_method="forkserver")

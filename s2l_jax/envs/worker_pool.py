@@ -1,4 +1,4 @@
-"""`BatchedEnv` whose B envs live in worker processes (spawn, pipes), so slow CPU sims step in parallel."""
+"""`BatchedEnv` whose B envs live in worker processes (forkserver or spawn, pipes), so CPU sims step in parallel."""
 
 from __future__ import annotations
 
@@ -73,6 +73,8 @@ class ProcessBatchedEnv(BatchedEnv):
 
     Same interface and bookkeeping as `BatchedEnv`; `envs[i].method(*args)` is forwarded to env i. Close it
     (or use it as a context manager) to stop the workers; they also exit when this process goes away.
+    Workers start from a clean server process ("forkserver", the default) or a fresh interpreter ("spawn"),
+    never by forking this one, which may hold JAX's threads.
     """
 
     def __init__(
@@ -83,7 +85,7 @@ class ProcessBatchedEnv(BatchedEnv):
         num_workers: int | None = None,
         action_dim: int | None = None,
         max_steps: int | None = None,
-        start_method: str = "spawn",
+        start_method: str = "forkserver",
     ):
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
