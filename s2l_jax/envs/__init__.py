@@ -1,4 +1,4 @@
-"""Environments: Push-T (pymunk), stochastic wrappers, rendering."""
+"""Environments: Push-T (pymunk), RoboMimic (robosuite), batched and worker-process APIs, noise, rendering."""
 
 from s2l_jax.envs.batched import BatchedEnv
 from s2l_jax.envs.noise import NoiseConfig, NoisyEnv
