@@ -2,9 +2,9 @@
 
     python -m experiments collect_demos --config experiments/configs/can.py:default
 
-Variants: `smoke` (2 episodes), `default` (200 episodes, seeds 0..199; expert benchmark on 100 test seeds:
-100% success, mean 154.3 steps), `large` (1000). Writes `<run_dir>/demos.zarr` (data/obs, data/action = 7-D
-delta, data/abs_action = 10-D absolute) and `<run_dir>/summary.json`. Measured numbers:
+Variants: `smoke` (2 episodes), `default` (200 episodes, seeds 0..199; 200/200 successes, mean 156.6 steps,
+464 s with 2 workers on the shared 2-core machine), `large` (1000). Writes `<run_dir>/demos.zarr` (data/obs,
+data/action = 7-D delta, data/abs_action = 10-D absolute) and `<run_dir>/summary.json`. Measured numbers:
 benchmarks/bench_robomimic_expert.py.
 """
 

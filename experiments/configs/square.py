@@ -2,10 +2,10 @@
 
     python -m experiments collect_demos --config experiments/configs/square.py:default
 
-Variants: `smoke` (2 episodes), `default` (200 episodes, seeds 0..199; expert benchmark on 100 test seeds:
-100% success, mean 194.8 steps), `large` (1000). Writes `<run_dir>/demos.zarr` (data/obs, data/action = 7-D
-delta, data/abs_action = 10-D absolute) and `<run_dir>/summary.json`. Measured numbers:
-benchmarks/bench_robomimic_expert.py.
+Variants: `smoke` (2 episodes), `default` (200 episodes, seeds 0..199; 199/200 successes (seed 123 fails),
+mean 196.2 steps, 493 s with 2 workers on the shared 2-core machine), `large` (1000). Writes
+`<run_dir>/demos.zarr` (data/obs, data/action = 7-D delta, data/abs_action = 10-D absolute) and
+`<run_dir>/summary.json`. Measured numbers: benchmarks/bench_robomimic_expert.py.
 """
 
 import ml_collections
