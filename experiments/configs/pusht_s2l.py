@@ -4,7 +4,7 @@
 
 Stages (cached in `run_dir`): scripted-expert demos → chunk teacher (c=0, 16-step chunks, 8 executed)
 → mode-seeking teacher collection (N=16 candidates, 3 modes, d=0.5) → context student (c=8 previous
-commanded actions, h=1, context noise σ=0.2, few-step DDIM) → evaluation of both at env noise 0 and in
+commanded actions, h=1, context noise σ=0.2, 100 DDPM steps) → evaluation of both at env noise 0 and in
 the `bid` stochastic env → report.json, report.md, report.png.
 
 Variants:
@@ -24,7 +24,7 @@ VARIANTS = ("cpu", "gpu", "smoke")
 
 
 def student_from(teacher: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
-    """The context student: same denoiser family, c=8 context, h=1, executes 1 action, DDIM inference."""
+    """The context student: same denoiser family, c=8 context, h=1, executes 1 action, 100 DDPM steps."""
     s = ml_collections.ConfigDict(teacher.to_dict())
     s.policy.update(
         {
@@ -36,8 +36,9 @@ def student_from(teacher: ml_collections.ConfigDict) -> ml_collections.ConfigDic
             "action_offset": 0,
         }
     )
-    s.diffusion.sampler = "ddim"
-    s.diffusion.num_inference_steps = 3
+    # The paper samples the student with 100 DDPM steps. Few-step DDIM is evaluated separately
+    # (eval.student_ddim_steps): on CPU an MLP student scored 0.46 with DDPM-100 but 0.14 with DDIM-3
+    # (20 test seeds, trained on the H200 teacher's rollouts).
     s.data.min_score = 0.0
     return s
 
@@ -80,7 +81,7 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.teacher.train.num_steps, c.teacher.train.eval_every = 10_000, 2500
         c.collect.num_episodes = 200
         c.collect.num_envs = 50
-        c.collect.method, c.collect.num_steps = "ddim", 10  # CPU: 10 DDIM steps instead of 100 DDPM
+        # the teacher's own 100 DDPM steps: a CPU MLP policy loses much of its score with few DDIM steps
         c.eval.noise_levels = (0.0, 1.0)
     elif arg == "smoke":
         c.demos.num_episodes = 4
@@ -94,8 +95,6 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # U-Net's two stride-2 levels need a horizon divisible by 4, so it predicts the next 4 commanded
         # actions and executes the first (one decision per env step, h=1 executed).
         c.student.policy.horizon = 4
-        c.student.diffusion.sampler = "ddpm"
-        c.student.diffusion.num_inference_steps = 100
         c.eval.student_ddim_steps = (1, 3, 8, 15)
         c.demos.workers = 8
     if arg == "cpu":

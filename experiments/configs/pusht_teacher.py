@@ -53,7 +53,7 @@ def base_config() -> ml_collections.ConfigDict:
             "width": 512,
             "num_blocks": 4,
             "step_embed_dim": 128,
-            "encode_cond": False,
+            "encode_cond": True,  # condition MLP feeding the input layer too: val 0.36 vs 0.20 at 5k steps
             "dtype": "float32",
         }
     )
