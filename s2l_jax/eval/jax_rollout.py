@@ -20,6 +20,7 @@ from s2l_jax.distill.mode_seeking import select_batch
 from s2l_jax.envs import mjx_pusht as mp
 from s2l_jax.envs import noise_jax as nj
 from s2l_jax.envs.noise import NoiseConfig
+from s2l_jax.eval.rollout import decision_fn
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy
 
 # (obs_hist (B, To, O), context (B, c, A), context_mask (B, c), key) -> actions to execute (B, n, A)
@@ -30,21 +31,7 @@ def student_decide(
     policy: DiffusionPolicy, params: Any, num_steps: int | None = None, method: str | None = None
 ) -> DecideFn:
     """One closed-loop decision: sample a chunk (conditioned on the context if the policy has one)."""
-
-    def decide(obs, ctx, mask, key):
-        use_ctx = policy.spec.context > 0
-        chunk = policy.predict(
-            params,
-            obs,
-            key,
-            ctx if use_ctx else None,
-            mask if use_ctx else None,
-            num_steps=num_steps,
-            method=method,
-        )
-        return policy.executed(chunk)
-
-    return decide
+    return decision_fn(policy, params, num_steps, method)
 
 
 def teacher_decide(

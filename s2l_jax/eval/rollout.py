@@ -16,13 +16,13 @@ from s2l_jax.policies.diffusion_policy import DiffusionPolicy
 ActFn = Callable[[np.ndarray, np.ndarray, np.ndarray, jax.Array], np.ndarray]
 
 
-def make_act_fn(
+def decision_fn(
     policy: DiffusionPolicy, params: Any, num_steps: int | None = None, method: str | None = None
-) -> ActFn:
-    """The jitted decision function of `policy`: sample a chunk and return its executed part."""
+) -> Callable[[jax.Array, jax.Array, jax.Array, jax.Array], jax.Array]:
+    """One closed-loop decision (pure, unjitted): sample a chunk, conditioned on the context if the
+    policy has one, and return its executed part (B, n, A)."""
 
-    @jax.jit
-    def act(obs, ctx, mask, key):
+    def decide(obs, ctx, mask, key):
         use_ctx = policy.spec.context > 0
         chunk = policy.predict(
             params,
@@ -35,6 +35,14 @@ def make_act_fn(
         )
         return policy.executed(chunk)
 
+    return decide
+
+
+def make_act_fn(
+    policy: DiffusionPolicy, params: Any, num_steps: int | None = None, method: str | None = None
+) -> ActFn:
+    """The jitted decision function of `policy` for host rollouts (NumPy in and out)."""
+    act = jax.jit(decision_fn(policy, params, num_steps, method))
     return lambda obs, ctx, mask, key: np.asarray(act(obs, ctx, mask, key))
 
 
