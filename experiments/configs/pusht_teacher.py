@@ -3,9 +3,10 @@
     python -m experiments train --config experiments/configs/pusht_teacher.py:cpu
 
 Variants:
-  cpu    residual-MLP denoiser (3M params, ~38 ms per step on 2 cores, so 20k steps ≈ 13 min of training);
-         measured: test score 0.502 ± 0.074 (5% success, 100 seeds) after the 20k steps, 1247 s wall
-         while other jobs shared the cores (results/cpu_2core/teacher_cpu_20k_eval.json).
+  cpu    residual-MLP denoiser with a condition encoder (encode_cond). Measured before the encoder was
+         added: test score 0.502 ± 0.074 (5% success, 100 seeds) after 20k steps, 1247 s wall on shared
+         cores (results/cpu_2core/teacher_cpu_20k_eval.json); with it, 10k steps in the CPU pipeline
+         scored 0.414 ± 0.065 (results/cpu_2core/report.json).
   gpu    DP's 65.8M-parameter U-Net in bf16 compute; measured on one H100: 12k steps in 159 s, test score
          0.885 ± 0.049 (72% success, 100 seeds).
   paper  DP's exact hyperparameters (U-Net fp32, batch 256, lr 1e-4, 3000 epochs' worth of steps).
