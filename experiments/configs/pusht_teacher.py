@@ -8,7 +8,7 @@ Variants:
          cores (results/cpu_2core/teacher_cpu_20k_eval.json); with it, 10k steps in the CPU pipeline
          scored 0.414 ± 0.065 (results/cpu_2core/report.json).
   gpu    DP's 65.8M-parameter U-Net in bf16 compute; measured on one H100: 12k steps in 159 s, test score
-         0.885 ± 0.049 (72% success, 100 seeds).
+         0.885 ± 0.049 (72% success, 100 seeds); on one H200, the configured 30k steps in 303 s: 0.906 ± 0.046.
   paper  DP's exact hyperparameters (U-Net fp32, batch 256, lr 1e-4, 3000 epochs' worth of steps).
   smoke  a tiny MLP for tests (seconds).
 Reads demos from `data.path` (make them with `collect_demos`); writes checkpoints, metrics.jsonl and
