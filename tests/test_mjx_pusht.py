@@ -14,7 +14,7 @@ from s2l_jax.envs import pusht_geometry as geom
 from s2l_jax.envs import pusht_geometry_jax as gj
 from s2l_jax.envs.mjx_host import MJXHostEnv
 from s2l_jax.envs.noise import NoisyEnv
-from s2l_jax.eval.jax_rollout import make_rollout_fn, student_decide, teacher_decide
+from s2l_jax.eval.jax_rollout import policy_rollout
 from s2l_jax.eval.rollout import make_act_fn, rollout
 from s2l_jax.policies.diffusion_policy import make_policy
 
@@ -156,8 +156,18 @@ def test_student_scan_equals_host_loop(env):
     noise = NoiseConfig(kind="bid", level=1.0, seed=2)
     init = mp.initial_states(SEEDS)
     draws = nj.host_draws(noise, SEEDS, env.max_steps + 16, 2)
-    run = make_rollout_fn(env, lambda p: student_decide(policy, p, 2, "ddim"), policy, noise, "executed")
-    final, traces = run(params, jnp.asarray(init, jnp.float32), draws, jax.random.key(4))
+    final, traces = policy_rollout(
+        env,
+        policy,
+        params,
+        jnp.asarray(init, jnp.float32),
+        draws,
+        jax.random.key(4),
+        noise,
+        "executed",
+        num_steps=2,
+        method="ddim",
+    )
     host = NoisyEnv(MJXHostEnv(env, 3), noise, np.zeros(2), RANGE)
     out = rollout(
         host,
@@ -180,8 +190,20 @@ def test_teacher_scan_with_mode_seeking_runs(env):
     noise = NoiseConfig()
     init = jnp.asarray(mp.initial_states(SEEDS[:2]), jnp.float32)
     draws = nj.host_draws(noise, SEEDS[:2], env.max_steps + 16, 2)
-    run = make_rollout_fn(env, lambda p: teacher_decide(policy, p, 16, 0.5, 3, 2, "ddim"), policy, noise)
-    final, traces = run(params, init, draws, jax.random.key(0))
+    final, traces = policy_rollout(
+        env,
+        policy,
+        params,
+        init,
+        draws,
+        jax.random.key(0),
+        noise,
+        num_candidates=16,
+        mode_coef=0.5,
+        n_modes=3,
+        num_steps=2,
+        method="ddim",
+    )
     assert traces["action"].shape == (2, 12, 2) and not np.isnan(np.asarray(traces["block_pose"])).any()
     np.testing.assert_array_equal(np.asarray(final.steps), 12)
     # each decision's 8 actions are one chunk's executed part: consecutive decisions differ

@@ -136,38 +136,6 @@ def rollout_scan(
     return env_carry[0], traces
 
 
-def make_rollout_fn(
-    env: mp.MJXPushT,
-    decide_factory: Callable[[Any], DecideFn],
-    policy: DiffusionPolicy,
-    noise: NoiseConfig,
-    context_source: str = "commanded",
-    action_range: np.ndarray | None = None,
-) -> Callable[[Any, jax.Array, nj.NoiseDraws, jax.Array], tuple[mp.State, dict[str, jax.Array]]]:
-    """`fn(params, init_Bx5, draws, key)`, jitted, for a policy whose decision is `decide_factory(params)`."""
-    s = policy.spec
-
-    # The env is an argument, not a closure, so its arrays are not baked into the program as constants.
-    @jax.jit
-    def run(env, params, init_Bx5, draws, key):
-        return rollout_scan(
-            env,
-            decide_factory(params),
-            init_Bx5,
-            draws,
-            key,
-            noise,
-            s.n_obs_steps,
-            s.n_action_steps,
-            s.action_dim,
-            s.context,
-            context_source,
-            action_range,
-        )
-
-    return lambda params, init_Bx5, draws, key: run(env, params, init_Bx5, draws, key)
-
-
 @functools.partial(
     jax.jit,
     static_argnames=(
