@@ -6,8 +6,8 @@
 Bare env: env steps per second of a jitted `lax.scan` over control steps for B envs (random targets
 drawn inside the scan), compile time reported apart; pymunk: `make_batched_env` stepped on one core,
 and one such batch per worker process on all cores. Evaluation: 100 episodes × 300 steps of a student
-policy (the `--checkpoint`, or an untrained smoke-size student: the timing does not depend on the
-weights) through `eval.run.evaluate_policy` (pymunk) and `eval.mjx_eval.evaluate_policy_mjx`.
+policy (the `--checkpoint`, or untrained students of the `--students` configs of `pusht_s2l`, e.g.
+`smoke` (small MLP) and `gpu` (DP U-Net): the timing does not depend on the weights) through `eval.run.evaluate_policy` (pymunk) and `eval.mjx_eval.evaluate_policy_mjx`.
 """
 
 from __future__ import annotations
@@ -98,7 +98,7 @@ def bench_pymunk(batch: int, steps: int, workers: int) -> dict[str, float]:
     }
 
 
-def _student(checkpoint: str | None):
+def _student(checkpoint: str | None, variant: str = "smoke"):
     from s2l_jax.train.checkpoint import load_policy
 
     if checkpoint:
@@ -108,19 +108,20 @@ def _student(checkpoint: str | None):
     from s2l_jax.data.normalizer import min_max
     from s2l_jax.policies.diffusion_policy import make_policy
 
-    cfg = pusht_s2l.get_config("smoke").student
+    cfg = pusht_s2l.get_config(variant).student
     obs_norm = min_max(np.stack([np.zeros(20), np.full(20, 512.0)]))
     act_norm = min_max(np.stack([np.zeros(2), np.full(2, 512.0)]))
     policy = make_policy(cfg, obs_norm, act_norm)
-    return policy, policy.init_params(jax.random.key(0)), "untrained smoke student"
+    name = f"untrained {variant} student ({cfg.model.kind}, {cfg.diffusion.sampler} {cfg.diffusion.num_inference_steps})"
+    return policy, policy.init_params(jax.random.key(0)), name
 
 
-def bench_eval(checkpoint: str | None, episodes: int) -> dict[str, Any]:
+def bench_eval(checkpoint: str | None, episodes: int, variant: str = "smoke") -> dict[str, Any]:
     """Wall time of evaluating a student on `episodes` test seeds × 300 steps in each backend."""
     from s2l_jax.eval.mjx_eval import evaluate_policy_mjx
     from s2l_jax.eval.run import evaluate_policy
 
-    policy, params, name = _student(checkpoint)
+    policy, params, name = _student(checkpoint, variant)
     out: dict[str, Any] = {"policy": name, "episodes": episodes, "context": policy.spec.context}
     t0 = time.perf_counter()
     res = evaluate_policy(policy, params, "pusht", episodes, NoiseConfig())
@@ -129,6 +130,7 @@ def bench_eval(checkpoint: str | None, episodes: int) -> dict[str, Any]:
         t0 = time.perf_counter()
         res = evaluate_policy_mjx(policy, params, "pusht", episodes, NoiseConfig())
         out[f"mjx_{run}"] = {"wall_s": time.perf_counter() - t0, "mean_score": res["mean_score"]}
+    out["speedup_second_call"] = out["pymunk"]["wall_s"] / out["mjx_second_call"]["wall_s"]
     return out
 
 
@@ -140,6 +142,11 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=None, help="control steps per timed scan")
     ap.add_argument("--checkpoint", default=None, help="student checkpoint for the evaluation timing")
     ap.add_argument("--episodes", type=int, default=None, help="evaluation episodes (default 100)")
+    ap.add_argument(
+        "--students",
+        default="smoke",
+        help="comma-separated pusht_s2l variants timed untrained (no --checkpoint)",
+    )
     ap.add_argument("--skip-eval", action="store_true")
     args = ap.parse_args()
     batches = [int(b) for b in (args.batches or ("1,16,64" if args.quick else "1,64,1024,4096")).split(",")]
@@ -162,7 +169,13 @@ def main() -> None:
         "all_cores": bench_pymunk(pb, steps, cores),
     }
     if not args.skip_eval:
-        res["eval"] = bench_eval(args.checkpoint, episodes)
+        variants = [None] if args.checkpoint else args.students.split(",")
+        res["eval"] = []
+        for v in variants:
+            res["eval"].append(bench_eval(args.checkpoint, episodes, v or "smoke"))
+            out = Path(args.out)  # written after each evaluation, so a run cut short keeps its numbers
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(json.dumps(res, indent=1))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=1))
@@ -178,11 +191,11 @@ def main() -> None:
         print(
             f"{label:<24} | {r['batch_per_worker'] * r['workers']:>6} | {r['steps_per_s']:>12,.0f} | {'-':>9} ({k})"
         )
-    if "eval" in res:
-        e = res["eval"]
+    for e in res.get("eval", []):
         print(f"evaluation, {e['episodes']} episodes x 300 steps ({e['policy']}):")
         for k in ("pymunk", "mjx_first_call", "mjx_second_call"):
             print(f"  {k:<16} {e[k]['wall_s']:8.1f} s   mean score {e[k]['mean_score']:.3f}")
+        print(f"  MJX speed-up (second call): {e['speedup_second_call']:.1f}x")
     print(f"wrote {out}")
 
 

@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # One device call: denoiser benchmarks (optional), then (or resuming) the S2L pipeline on the GPU.
 # Results land in $OUT. Usage (on the GPU machine, from the repo root, with cp312 wheels in .whl/):
-#   BENCH=1 BUDGET_S=580 bash benchmarks/gpu_session.sh [extra --config.* overrides for the pipeline]
+#   BENCH=1 MJX=1 FID=1 PIPE=1 BUDGET_S=580 bash benchmarks/gpu_session.sh [extra --config.* overrides]
+# BENCH: denoiser + latency benchmarks; MJX: MJX env benchmark (needs .whl_mjx/); FID: MJX closed-loop
+# fidelity of the pipeline's teacher (once trained); PIPE (default 1): the pipeline with the time left.
 # The pipeline caches every stage under runs/pusht_s2l_gpu, so a second call on the same (warm) machine
 # resumes where the first was cut off.
 set -uo pipefail
@@ -11,23 +13,29 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
 export PYTHONPATH=/tmp/site:$PWD
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
 if [ "${BENCH:-0}" = 1 ]; then
-  timeout 150 python3 benchmarks/bench_denoisers.py --variants unet_bf16,unet_fp32,unet_bf16_xla,unet_fp32_xla \
-    --iters 20 --sample-iters 5 --out "$OUT/bench_denoisers.json" 2>&1 | grep -v "^  " | tail -9
-  timeout 120 python3 benchmarks/bench_denoisers.py --variants unet_bf16 --unroll 1,5,25 --iters 5 --sample-iters 5 \
-    --out "$OUT/bench_denoisers_unroll.json" 2>&1 | grep "unroll=" 
+  # U-Net at DP size: plain vs FiLM-precomputed sampling, scan unroll, then CUDA-graph (command buffer) flags
+  timeout 220 python3 benchmarks/bench_denoisers.py --variants unet_bf16,unet_bf16_film,unet_fp32_film \
+    --unroll 1,5 --iters 20 --sample-iters 5 --out "$OUT/bench_denoisers.json" 2>&1 | grep -v "^  " | tail -12
   XLA_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE --xla_gpu_graph_min_graph_size=1" \
-    timeout 100 python3 benchmarks/bench_denoisers.py --variants unet_bf16 --unroll 1,25 --iters 20 --sample-iters 5 \
-    --out "$OUT/bench_denoisers_cmdbuf.json" 2>&1 | grep -E "unroll=|train step" 
+    timeout 110 python3 benchmarks/bench_denoisers.py --variants unet_bf16_film --unroll 1,25 --iters 20 --sample-iters 5 \
+    --out "$OUT/bench_denoisers_cmdbuf.json" 2>&1 | grep -v "^  " | tail -6
+  timeout 100 python3 benchmarks/bench_latency.py --out "$OUT/bench_latency.json" 2>&1 | tail -8
 fi
-if [ "${MJX:-0}" = 1 ] && [ -d .whl_mjx ]; then
-  # MJX twin: env throughput, pymunk-vs-MJX evaluation wall time, and closed-loop fidelity of the teacher
+if [ -d .whl_mjx ] && { [ "${MJX:-0}" = 1 ] || [ "${FID:-0}" = 1 ]; }; then
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site .whl_mjx/*.whl || exit 1
-  S=runs/pusht_s2l_gpu/student/ckpt; T=runs/pusht_s2l_gpu/teacher/ckpt
-  timeout ${MJX_BENCH_S:-200} python3 benchmarks/bench_mjx_env.py $( [ -d $S ] && echo --checkpoint $S ) \
-    --out "$OUT/bench_mjx_env.json" 2>&1 | tail -15
-  [ -d $T ] && timeout ${MJX_FID_S:-150} python3 benchmarks/mjx_fidelity.py --checkpoint $T --episodes 100 \
+fi
+if [ "${MJX:-0}" = 1 ]; then
+  # MJX twin: bare env throughput and pymunk-vs-MJX evaluation wall time (untrained students: timing only)
+  timeout ${MJX_BENCH_S:-240} python3 benchmarks/bench_mjx_env.py --students ${MJX_STUDENTS:-smoke,gpu} \
+    --out "$OUT/bench_mjx_env.json" 2>&1 | tail -16
+fi
+T=runs/pusht_s2l_gpu/teacher/ckpt
+if [ "${FID:-0}" = 1 ] && [ -f $T/policy.json ]; then
+  # closed-loop fidelity of the trained teacher: the same 100 test seeds on pymunk and on the MJX twin
+  timeout ${MJX_FID_S:-200} python3 benchmarks/mjx_fidelity.py --checkpoint $T --episodes 100 \
     --out "$OUT/mjx_fidelity.json" 2>&1 | tail -12
 fi
+[ "${PIPE:-1}" = 1 ] || exit 0
 left=$(( ${BUDGET_S:-580} - SECONDS )); echo "pipeline gets ${left}s"
 timeout "$left" python3 -m experiments pipeline --config experiments/configs/pusht_s2l.py:gpu \
   --out runs/pusht_s2l_gpu "$@" >> "$OUT/pipeline.log" 2>&1
