@@ -10,12 +10,14 @@ pytest.importorskip("robosuite")
 
 from s2l_jax.data.replay_store import load_replay
 from s2l_jax.envs import robomimic_tasks as rt
+from s2l_jax.experts.collect import collect_expert_demos
 from s2l_jax.experts.robomimic_collect import collect_robomimic_demos
 from s2l_jax.experts.robomimic_expert import (
     R_DOWN,
     Scene,
     delta_action,
     gripper_rotation,
+    read_scene,
     run_expert_episode,
     yaw_of,
 )
@@ -88,12 +90,32 @@ def test_collect_demos_writes_a_resumable_store(tmp_path):
     replay = load_replay(tmp_path / "demos.zarr")
     assert replay.num_episodes == 2 and summary["success_rate"] == 1.0
     assert [e["seed"] for e in replay.episodes] == [5, 6]
-    assert {k: v.shape[1:] for k, v in replay.data.items()} == {"obs": (19,), "action": (7,), "abs_action": (10,)}
+    assert {k: v.shape[1:] for k, v in replay.data.items()} == {
+        "obs": (19,),
+        "action": (7,),
+        "abs_action": (10,),
+    }
     assert summary["num_steps"] == replay.num_steps == sum(e["length"] for e in replay.episodes)
     assert json.loads((tmp_path / "summary.json").read_text())["mean_length"] == summary["mean_length"]
-    d.num_episodes = 3  # resumes: only seed 7 is new
-    collect_robomimic_demos("lift", d, tmp_path)
+    d.num_episodes = 3  # resumes: only seed 7 is new (through the task-dispatching entry point)
+    assert collect_expert_demos(d, tmp_path, task="lift")["num_episodes"] == 3
     assert [e["seed"] for e in load_replay(tmp_path / "demos.zarr").episodes] == [5, 6, 7]
+
+
+@pytest.mark.parametrize("task", ["lift", "can", "square"])
+def test_progress_rises_over_an_expert_episode(task):
+    env = rt.make_env(task)
+    env.reset(seed=100_000)
+    start = best = env.progress()
+    assert env.get_state().shape == (1 + env.sim.model.nq + env.sim.model.nv,)
+    expert = make_expert(task, 100_000, read_scene(env))
+    done = False
+    while not done:
+        _, _, done, info = env.step(expert.act(read_scene(env)))
+        best = max(best, info["progress"])
+    assert info["success"] and start < -0.1 and best - start > 0.1
+    if task == "lift":  # grasped and lifted to the success height: both distances are about 0
+        assert info["progress"] == pytest.approx(0.0, abs=0.01)
 
 
 @pytest.mark.slow

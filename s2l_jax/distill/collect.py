@@ -47,8 +47,12 @@ def make_propose_and_select(
 
 
 def _progress(info: dict[str, np.ndarray]) -> np.ndarray:
-    """Task progress used by the stall rule: Push-T coverage (higher is better)."""
-    return np.asarray(info.get("coverage", info.get("score")), np.float64)
+    """Task progress used by the stall rule (higher is better): the env's own `progress` if it reports one
+    (robomimic: −(eef-to-object + object-to-goal distance) in m), else Push-T coverage, else the score."""
+    for key in ("progress", "coverage", "score"):
+        if key in info:
+            return np.asarray(info[key], np.float64)
+    raise KeyError(f"no progress measure among the env's info keys {sorted(info)}")
 
 
 def collect_batch(
@@ -59,12 +63,26 @@ def collect_batch(
     cfg: ml_collections.ConfigDict,
     task: str,
 ) -> list[dict[str, Any]]:
-    """Rolls the teacher out on `seeds` (one env each) and returns one episode dict per seed."""
+    """Rolls the teacher out on `seeds` (one env each) and returns one episode dict per seed.
+
+    Stall rule: an episode whose progress has not risen by more than `cfg.stall_min_improvement` (default
+    1e-6, in the task's progress units) for `cfg.stall_patience` decisions is stopped and flagged;
+    `stall_patience` 0 disables it. `cfg.max_steps` (0 = the task's own limit) caps the episode length.
+    """
+    env = make_batched_env(
+        task, len(seeds), NoiseConfig(kind=cfg.get("noise_kind", "none"), level=cfg.get("noise_level", 0.0))
+    )
+    try:
+        return _roll_out(env, propose, policy, seeds, key, cfg)
+    finally:
+        env.close()  # worker-backed envs (robosuite) hold processes
+
+
+def _roll_out(env, propose, policy: DiffusionPolicy, seeds: np.ndarray, key: jax.Array, cfg) -> list[dict]:
     s = policy.spec
     b = len(seeds)
-    env = make_batched_env(
-        task, b, NoiseConfig(kind=cfg.get("noise_kind", "none"), level=cfg.get("noise_level", 0.0))
-    )
+    max_steps = min(env.max_steps, cfg.get("max_steps", 0) or env.max_steps)
+    patience, min_gain = cfg.stall_patience, cfg.get("stall_min_improvement", 1e-6)
     obs = env.reset(seeds)
     hist = np.repeat(obs[:, None], s.n_obs_steps, axis=1)
     rec: list[dict[str, list]] = [
@@ -75,7 +93,7 @@ def collect_batch(
     since_best = np.zeros(b, np.int64)
     stalled = np.zeros(b, bool)
     t = 0
-    while t < env.max_steps and not env.done.all():
+    while t < max_steps and not env.done.all():
         key, sub = jax.random.split(key)
         chosen, idx, z, cands = jax.device_get(propose(hist, sub, cfg.mode_coef))
         execute = np.asarray(policy.executed(chosen))
@@ -87,7 +105,7 @@ def collect_batch(
             if cfg.store_candidates:
                 rec[i]["cands"].append(cands[i])
         for j in range(execute.shape[1]):
-            if t >= env.max_steps or env.done.all():
+            if t >= max_steps or env.done.all():
                 break
             for i in np.flatnonzero(~env.done):
                 rec[i]["obs"].append(env.obs[i].copy())
@@ -97,12 +115,13 @@ def collect_batch(
             hist = np.concatenate([hist[:, 1:], obs[:, None]], axis=1)
             t += 1
         progress = _progress(env.info_arrays())
-        improved = progress > best + 1e-6
+        improved = progress > best + min_gain
         best = np.where(improved, progress, best)
         since_best = np.where(improved, 0, since_best + 1)
-        newly = was_active & ~env.done & (since_best >= cfg.stall_patience)
-        stalled |= newly
-        env.done[newly] = True  # early stop: a stalled episode ends here and is flagged
+        if patience > 0:
+            newly = was_active & ~env.done & (since_best >= patience)
+            stalled |= newly
+            env.done[newly] = True  # early stop: a stalled episode ends here and is flagged
     episodes = []
     for i in range(b):
         r = rec[i]

@@ -6,6 +6,7 @@ interrupted one (the demo and rollout stores skip committed seeds, training resu
 
 from __future__ import annotations
 
+import gc
 import json
 import time
 from pathlib import Path
@@ -87,23 +88,33 @@ def _eval_stage(
                 }
                 res["seconds"] = time.time() - t0
                 write_json_atomic(path, res)
+                gc.collect()  # frees the batched env now: worker-backed ones (robosuite) hold processes
             res["noise"]["level"] = float(level)  # "none" at level 0 is reported on the noise axis as 0
             log(
-                f"{name} {ev.noise_kind}={level:g} ({source}): score {res['mean_score']:.3f} ± {res['mean_score_ci95']:.3f}"
+                f"{name} {ev.noise_kind}={level:g} ({source}): score {res['mean_score']:.3f} ± "
+                f"{res['mean_score_ci95']:.3f}, success {res['success_rate']:.2f}"
             )
             results.append(res)
     return results
 
 
+def _interval(result: dict[str, Any]) -> str:
+    ci = result.get("success_rate_ci95")
+    return f"[{ci[0]:.2f}, {ci[1]:.2f}]" if ci else ""
+
+
 def format_table(report: dict[str, Any]) -> str:
-    """Markdown table: policy × noise level → mean score ± CI and success rate."""
-    rows = ["| policy | noise | context | mean score (95% CI) | success | n |", "|---|---|---|---|---|---|"]
+    """Markdown table: policy × noise level → mean score ± CI and success rate [Wilson 95% CI]."""
+    rows = [
+        "| policy | noise | context | mean score (95% CI) | success [95% CI] | n |",
+        "|---|---|---|---|---|---|",
+    ]
     for name, results in report["eval"].items():
         for r in results:
             ctx = r.get("context_source", "-") if name.startswith("student") else "-"
             rows.append(
                 f"| {name} | {r['noise']['kind']} {r['noise']['level']:g} | {ctx} | {r['mean_score']:.3f} ± "
-                f"{r['mean_score_ci95']:.3f} | {r['success_rate']:.2f} | {r['n_episodes']} |"
+                f"{r['mean_score_ci95']:.3f} | {r['success_rate']:.2f} {_interval(r)} | {r['n_episodes']} |"
             )
     return "\n".join(rows)
 
@@ -133,7 +144,7 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
     times: dict[str, float] = {}
 
     t0 = time.time()
-    demos = collect_expert_demos(config.demos, run / "demos")
+    demos = collect_expert_demos(config.demos, run / "demos", task=config.task)
     times["demos"] = time.time() - t0
     log(f"demos: {demos['num_episodes']} episodes, success {demos['success_rate']:.2f}")
 

@@ -128,7 +128,28 @@ class RobomimicEnv:
         return np.concatenate([action[:3], rotvec, action[9:10]])
 
     def info(self) -> dict[str, Any]:
-        return {"success": self.success, "abs_action": self.controller_target()}
+        return {"success": self.success, "abs_action": self.controller_target(), "progress": self.progress()}
+
+    def progress(self) -> float:
+        """Task progress for early stopping (SPEC §4), higher is better, 0 at the goal: −(reach + place) in m.
+
+        reach = distance from the eef to the grasp point (the object's centre; Square: the nut's handle);
+        place = Lift: how far the cube is below the success height (table + 4 cm), Can: horizontal distance
+        of the can to its target spot in the goal bin, Square: horizontal distance of the nut to the peg.
+        """
+        raw = self.env
+        obj_pos, _ = self.object_pose()
+        data, model = self.sim.data, self.sim.model
+        grasp = obj_pos
+        if self.task.name == "lift":
+            place = max(0.0, float(raw.model.mujoco_arena.table_offset[2]) + 0.04 - obj_pos[2])
+        elif self.task.name == "can":
+            place = float(np.linalg.norm(obj_pos[:2] - raw.target_bin_placements[raw.object_id][:2]))
+        else:
+            grasp = np.array(data.site_xpos[model.site_name2id("SquareNut_handle_site")])
+            place = float(np.linalg.norm(obj_pos[:2] - np.array(data.body_xpos[raw.peg1_body_id])[:2]))
+        reach = float(np.linalg.norm(self.eef_pose()[0] - grasp))
+        return -(reach + place)
 
     # -- state
 
@@ -137,6 +158,10 @@ class RobomimicEnv:
         obs = self._obs
         parts = [obs[k] for k in self.task.object_keys] + [obs[k] for k in rt.ROBOT_KEYS]
         return np.concatenate(parts).astype(np.float64)
+
+    def get_state(self) -> np.ndarray:
+        """The flattened MuJoCo state (time, qpos, qvel), as robomimic's hdf5 `states` store it."""
+        return np.asarray(self.sim.get_state().flatten(), np.float64)
 
     def refresh_observation(self) -> np.ndarray:
         """Recomputes the observation from the sim (after the state was changed outside `step`)."""

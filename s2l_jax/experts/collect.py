@@ -12,6 +12,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from s2l_jax.data.replay_store import ReplayWriter, load_replay
+from s2l_jax.envs import robomimic_tasks
 from s2l_jax.train.checkpoint import write_json_atomic
 
 STEP_KEYS = ("action", "state", "keypoint", "n_contacts")
@@ -47,11 +48,21 @@ def demo_summary(path: str | Path) -> dict[str, Any]:
     }
 
 
-def collect_expert_demos(d: ml_collections.ConfigDict, run_dir: str | Path) -> dict[str, Any]:
-    """Runs the expert on seeds `d.seed_start + i` (i < d.num_episodes), skipping seeds already stored.
+def collect_expert_demos(
+    d: ml_collections.ConfigDict, run_dir: str | Path, task: str = "pusht"
+) -> dict[str, Any]:
+    """Runs the expert of `task` on seeds `d.seed_start + i` (i < d.num_episodes), skipping seeds already stored.
 
     `d` is a config's `demos` block; the store is `<run_dir>/demos.zarr`, the summary `<run_dir>/summary.json`.
+    RoboMimic tasks (`lift`, `can`, `square`, with or without `_abs`) go to `collect_robomimic_demos`, whose
+    store holds both the delta and the absolute actions.
     """
+    if task.removesuffix("_abs") in robomimic_tasks.TASKS:
+        from s2l_jax.experts.robomimic_collect import collect_robomimic_demos
+
+        return collect_robomimic_demos(task.removesuffix("_abs"), d, run_dir)
+    if task != "pusht":
+        raise ValueError(f"no scripted expert for task {task!r}")
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     seeds = d.seed_start + np.arange(d.num_episodes)

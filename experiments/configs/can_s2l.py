@@ -1,0 +1,16 @@
+"""Short-to-Long Distillation on RoboMimic Can (PickPlaceCan); built like lift_s2l.py (not run yet).
+
+    python -m experiments pipeline --config experiments/configs/can_s2l.py:cpu --out runs/can_s2l_cpu
+
+Same stages, variants and stochastic env as lift_s2l.py. The stall rule's progress is −(eef-to-can distance
++ horizontal can-to-target distance in the goal bin), with a patience of 15 decisions. The `cpu` variant's
+numbers are Lift's; Can's expert episodes are three times longer (156.6 steps), so expect it to take longer.
+"""
+
+import ml_collections
+
+from experiments.configs.lift_s2l import robomimic_s2l_config
+
+
+def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
+    return robomimic_s2l_config("can", arg)

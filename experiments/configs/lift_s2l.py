@@ -1,0 +1,122 @@
+"""Short-to-Long Distillation on RoboMimic Lift, end to end (robosuite on the CPU).
+
+    python -m experiments pipeline --config experiments/configs/lift_s2l.py:cpu --out runs/lift_s2l_cpu
+
+Stages (cached in `run_dir`, as in pusht_s2l.py): scripted-expert demos (7-D delta actions) → chunk
+teacher (c=0, 16-step chunks, 8 executed, 100 DDPM steps) → mode-seeking teacher collection (N=16, 3 modes,
+d=0.5) → context student (c=8, h=1, σ=0.2) → evaluation of both on the 100 test seeds at env noise 0 and
+in the `gaussian` stochastic env → report.json, report.md, report.png. Lift's score is its success (0/1).
+
+Stochastic env: i.i.d. `gaussian` noise on the position part of the delta action, std 0.2 × the action
+range (0.4 units = 2 cm of commanded motion per step). The scripted expert, which replans every step,
+still succeeds at that level (10/10 seeds, mean 64.7 steps against 53.7 without noise); at 0.4 it drops to
+8/10.
+
+Early stopping in collection: the env's `progress` (−(eef-to-cube distance + how far the cube is below the
+success height), in m) must rise by 5 mm within 10 decisions (80 steps). The expert's longest stretch
+without such a gain is 8 steps (the gripper closing), but the CPU teacher pauses over the cube: with a
+patience of 5 decisions 46% of its episodes were stopped, while its successful ones had paused for up to
+5 decisions. Episodes keep robosuite's 400-step limit.
+
+Variants:
+  cpu    residual-MLP teacher (512 wide, 3000 steps) and student (256 wide, 4000 steps), encode_cond,
+         100 demos, 150 teacher episodes; meant to fit a 2-core CPU in 45 minutes (measured time and
+         numbers: the run's report.json).
+  gpu    the paper's settings (Tables 1–2) with DP's U-Net for teacher and student, as pusht_s2l.py:gpu:
+         200 demos, 500 teacher episodes, student predicts 4 actions and executes 1, k-step DDIM extras.
+  smoke  every stage at toy size (2 demos, tiny MLPs, 2 test seeds) for tests: ~80 s on 2 cores, most of
+         it robosuite stepping untrained policies through full 400-step test episodes.
+
+`can_s2l.py` and `square_s2l.py` are built by the same `robomimic_s2l_config` (not run yet).
+"""
+
+import ml_collections
+
+from experiments.configs import pusht_s2l, pusht_teacher
+from experiments.configs.robomimic_demos import demo_config
+
+VARIANTS = ("cpu", "gpu", "smoke")
+# (stall patience in decisions, minimum progress gain in m): longer tasks pause longer (Square's expert
+# goes 53 steps without a 5 mm gain while it turns the nut over the peg)
+STALL = {"lift": (10, 0.005), "can": (15, 0.005), "square": (15, 0.005)}
+
+
+def robomimic_teacher(task: str, arg: str) -> ml_collections.ConfigDict:
+    """The chunk teacher of `task`: pusht_teacher's DP defaults and denoisers, robomimic data and test seeds."""
+    c = pusht_teacher.get_config("gpu" if arg == "gpu" else arg)
+    c.task = task
+    c.run_dir = f"runs/{task}_teacher_{arg}"
+    c.data.path = f"runs/{task}_demos_default/demos.zarr"  # the pipeline points it at its own demos
+    c.eval.noise_kind, c.eval.noise_levels = "gaussian", (0.0, 0.2)
+    c.env.backend = "pymunk"  # host envs (robosuite in worker processes); "mjx" exists only for Push-T
+    return c
+
+
+def robomimic_s2l_config(task: str, arg: str) -> ml_collections.ConfigDict:
+    """The S2L pipeline config of a RoboMimic task (lift, can, square) with delta actions."""
+    if arg not in VARIANTS:
+        raise ValueError(f"unknown variant {arg!r}; valid: {VARIANTS}")
+    c = ml_collections.ConfigDict()
+    c.task = task
+    c.run_dir = f"runs/{task}_s2l_{arg}"
+    c.demos = demo_config(task, "default").demos
+    c.teacher = robomimic_teacher(task, arg)
+    patience, min_gain = STALL[task]
+    c.collect = ml_collections.ConfigDict(
+        {
+            "num_episodes": 500,
+            "seed_start": 10_000,  # disjoint from expert (0..), validation (200000..) and test (100000..) seeds
+            "num_envs": 100,
+            "num_candidates": 16,
+            "n_modes": 3,
+            "mode_coef": 0.5,
+            "stall_patience": patience,
+            "stall_min_improvement": min_gain,
+            "max_steps": 0,  # 0 = the task's 400 steps
+            "store_candidates": False,
+            "method": "",  # "" = the teacher's own sampler (DDPM, 100 steps)
+            "num_steps": 0,
+            "seed": 0,
+            "noise_kind": "none",
+            "noise_level": 0.0,
+        }
+    )
+    c.eval = ml_collections.ConfigDict(
+        {
+            "num_episodes": 100,
+            "noise_kind": "gaussian",
+            "noise_levels": (0.0, 0.2),
+            "student_ddim_steps": (),
+        }
+    )
+    c.env = ml_collections.ConfigDict({"backend": "pymunk"})  # host envs; see robomimic_teacher
+    if arg == "cpu":
+        c.demos.num_episodes = 100  # Lift: 100/100 expert successes, 52 steps each (5.2k windows)
+        # 70 ms a step here; validation (20 seeds) scored 1.00 after 3000 steps in a 6000-step trial run
+        c.teacher.train.num_steps, c.teacher.train.eval_every = 3000, 1500
+        c.teacher.eval.val_episodes = 20
+        c.collect.num_episodes, c.collect.num_envs = 150, 50
+    elif arg == "smoke":
+        c.demos.num_episodes, c.demos.workers = 2, 1
+        c.teacher.eval.val_episodes = 0  # no validation rollouts: the latest checkpoint is used
+        c.collect.num_episodes, c.collect.num_envs = 2, 2
+        c.collect.method, c.collect.num_steps = "ddim", 2
+        c.eval.num_episodes = 2
+    c.student = pusht_s2l.student_from(c.teacher)
+    if arg == "gpu":
+        c.student.policy.horizon = 4  # the U-Net's two stride-2 levels need a multiple of 4 (pusht_s2l.py)
+        c.eval.student_ddim_steps = (1, 3, 8, 15)
+        c.demos.workers = 8
+    elif arg == "cpu":
+        c.student.train.num_steps, c.student.train.eval_every = 4000, 2000
+        # the student decides every step (400 decisions for a failing test episode): a 512-wide MLP took
+        # 0.98 s per DDPM-100 decision for 100 envs here, a 256-wide one 0.45 s
+        c.student.model.width = 256
+    c.student.run_dir = ""
+    c.teacher.run_dir = ""
+    c.teacher.checkpoint = ""  # a checkpoint folder replaces teacher training
+    return c
+
+
+def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
+    return robomimic_s2l_config("lift", arg)
