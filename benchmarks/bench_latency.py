@@ -54,7 +54,13 @@ def main() -> None:
 
     student = make_policy(cfg.student, obs_norm, act_norm)
     sp = student.init_params(jax.random.key(1))
-    out["student"] = {"model": dict(cfg.student.model), "context": 8, "horizon": 1, "ms": {}}
+    out["student"] = {
+        "model": dict(cfg.student.model),
+        "context": student.spec.context,
+        "predicted_horizon": student.spec.horizon,
+        "executed": student.spec.n_action_steps,
+        "ms": {},
+    }
     for k in (1, 3, 100):
         fn = jax.jit(lambda o, c, m, kk, k=k: student.predict(sp, o, kk, c, m, num_steps=k, method="ddim"))
         out["student"]["ms"][str(k)] = _median_ms(lambda fn=fn: fn(obs, ctx, mask, key), args.iters)

@@ -29,10 +29,40 @@ def test_update_readme_replaces_only_the_marked_block(tmp_path):
     body = update_readme(readme, tmp_path / "results")
     text = readme.read_text()
     assert text.startswith("intro\n") and text.endswith("outro\n") and "stale" not in text
-    assert "| run_a (CPU) | teacher (mlp, 10 steps) | none 0 | - | 0.500 ± 0.100 | 0.25 [0.10, 0.40] | 4 |" in body
+    assert (
+        "| run_a (CPU) | teacher (mlp, 10 steps) | none 0 | - | 0.500 ± 0.100 | 0.25 [0.10, 0.40] | 4 |"
+        in body
+    )
 
 
 def test_update_readme_needs_markers(tmp_path):
     (tmp_path / "README.md").write_text("no markers")
     with pytest.raises(ValueError, match="markers"):
         update_readme(tmp_path / "README.md", tmp_path)
+
+
+def test_mjx_benchmark_and_fidelity_lines(tmp_path):
+    run = tmp_path / "results" / "gpu"
+    run.mkdir(parents=True)
+    bench = {
+        "device_kind": "H100", "cpu_count": 16, "jax": "0.0",
+        "mjx": [{"batch": 4096, "steps_per_s": 335_000.0, "compile_s": 8.0}],
+        "pymunk": {"one_core": {"workers": 1, "batch_per_worker": 64, "steps_per_s": 3300.0}},
+        "eval": [{"policy": "p", "episodes": 100, "pymunk": {"wall_s": 12.0},
+                  "mjx_first_call": {"wall_s": 9.0}, "mjx_second_call": {"wall_s": 3.0}}],
+    }  # fmt: skip
+    side = {"n_episodes": 100, "mean_score_ci95": 0.05, "success_rate": 0.6}
+    fid = {
+        "device": "cuda:0",
+        "open_loop": {"seeds": [1, 2], "summary": {"keypoint": {f"mean_at_{s}": 0.5 for s in (10, 50, 100, 300)}}},
+        "closed_loop": {"checkpoint": "ck", "pymunk": {**side, "mean_score": 0.80}, "mjx": {**side, "mean_score": 0.81},
+                        "score_gap": 0.01, "per_seed_score_correlation": 0.97},
+    }  # fmt: skip
+    (run / "bench_mjx_env.json").write_text(json.dumps(bench))
+    (run / "mjx_fidelity.json").write_text(json.dumps(fid))
+    readme = tmp_path / "README.md"
+    readme.write_text(f"{START}\n{END}\n")
+    body = update_readme(readme, tmp_path / "results")
+    assert "| MJX twin, jitted scan | 4096 | 335,000 | 8.0 |" in body
+    assert "pymunk 12.0 s" in body and "4.0× faster" in body
+    assert "pymunk 0.800 ± 0.050 (success 0.60), MJX 0.810 ± 0.050" in body and "score gap +0.010" in body

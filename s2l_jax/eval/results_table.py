@@ -45,8 +45,61 @@ def benchmark_rows(bench: dict[str, Any]) -> list[str]:
         # the floor is an H100 HBM figure, so the ratio only means something on a GPU
         on_gpu = bench.get("platform") == "gpu" and "floor_ratio_b1" in r
         ratio = f"{r['floor_ratio_b1']:.1f}" if on_gpu else "-"
+        # batch-1 sampling at each tried scan unroll: the best one, e.g. "27.5 (5)"
+        by_unroll = {u: ms["1"] for u, ms in r.get("sample_ms_by_unroll", {}).items() if "1" in ms}
+        best = min(by_unroll.items(), key=lambda kv: kv[1]) if by_unroll else None
+        cells.append(f"{best[1]:.1f} ({best[0]})" if best else "-")
         rows.append(f"| {r['variant']} | {r['params']:,} | " + " | ".join(cells) + f" | {ratio} |")
     return rows
+
+
+def mjx_bench_lines(path: Path, bench: dict[str, Any]) -> list[str]:
+    """The MJX-vs-pymunk throughput table and the evaluation wall times of `bench_mjx_env.py`."""
+    out = [
+        f"MJX Push-T throughput, {bench['device_kind']}, {bench['cpu_count']} CPU cores, jax {bench['jax']} "
+        f"(`{path.as_posix()}`): control steps per second (each control step is the env's physics substeps).",
+        "",
+        "| env | B | steps/s | compile s |",
+        "|---|---|---|---|",
+    ]
+    out += [
+        f"| MJX twin, jitted scan | {r['batch']} | {r['steps_per_s']:,.0f} | {r['compile_s']:.1f} |"
+        for r in bench["mjx"]
+    ]
+    for r in bench.get("pymunk", {}).values():
+        out.append(
+            f"| pymunk, {r['workers']} process(es) | {r['batch_per_worker'] * r['workers']} | {r['steps_per_s']:,.0f} | - |"
+        )
+    evals = bench.get("eval", [])
+    for e in [evals] if isinstance(evals, dict) else evals:
+        out += [
+            "",
+            f"Evaluation of {e['policy']}, {e['episodes']} episodes × 300 steps: pymunk {e['pymunk']['wall_s']:.1f} s, "
+            f"MJX {e['mjx_first_call']['wall_s']:.1f} s (first call, with compilation) / "
+            f"{e['mjx_second_call']['wall_s']:.1f} s (second call): "
+            f"{e['pymunk']['wall_s'] / e['mjx_second_call']['wall_s']:.1f}× faster.",
+        ]
+    return [*out, ""]
+
+
+def fidelity_lines(path: Path, fid: dict[str, Any]) -> list[str]:
+    """Open-loop pose error and the closed-loop score gap of `mjx_fidelity.py`."""
+    kp = fid["open_loop"]["summary"]["keypoint"]
+    out = [
+        f"MJX fidelity (`{path.as_posix()}`, {fid['device']}): open loop, expert commands replayed on "
+        f"{len(fid['open_loop']['seeds'])} seeds, mean keypoint error {kp['mean_at_10']:.2f} / {kp['mean_at_50']:.2f} / "
+        f"{kp['mean_at_100']:.2f} / {kp['mean_at_300']:.2f} px at steps 10 / 50 / 100 / 300."
+    ]
+    c = fid.get("closed_loop")
+    if c:
+        pm, mj = c["pymunk"], c["mjx"]
+        out[0] += (
+            f" Closed loop, `{c['checkpoint']}` on the same {pm['n_episodes']} test seeds: pymunk "
+            f"{pm['mean_score']:.3f} ± {pm['mean_score_ci95']:.3f} (success {pm['success_rate']:.2f}), MJX "
+            f"{mj['mean_score']:.3f} ± {mj['mean_score_ci95']:.3f} (success {mj['success_rate']:.2f}); score gap "
+            f"{c['score_gap']:+.3f}, per-seed correlation {c['per_seed_score_correlation']:.3f}."
+        )
+    return [*out, ""]
 
 
 def render(results_dir: str | Path) -> str:
@@ -75,23 +128,30 @@ def render(results_dir: str | Path) -> str:
     for note in sorted(results_dir.glob("*/NOTE.md")):
         if not (note.parent / "report.json").exists():
             out += [f"**{note.parent.name}:** " + note.read_text().strip(), ""]
-    for path in sorted(results_dir.glob("*/bench_denoisers.json")):
+    for path in sorted(results_dir.glob("*/bench_denoisers*.json")):
         bench = _load(path)
+        flags = f", XLA_FLAGS `{bench['xla_flags']}`" if bench.get("xla_flags") else ""
         out += [
-            f"Denoiser benchmark, {bench['device_kind']}, jax {bench['jax_version']} (`{path.as_posix()}`); "
+            f"Denoiser benchmark, {bench['device_kind']}, jax {bench['jax_version']}{flags} (`{path.as_posix()}`); "
             f"DP's PyTorch U-Net on an H100: train {DP_TORCH_MS['train']:g} ms, 100-step sample "
             f"{DP_TORCH_MS['1']:g} / {DP_TORCH_MS['16']:g} / {DP_TORCH_MS['1600']:g} ms at batch 1 / 16 / 1600.",
             "",
-            "| denoiser | params | train step ms (b=256) | sample ms b=1 | b=16 | b=1600 | b=1 / H100 bandwidth floor |",
-            "|---|---|---|---|---|---|---|",
+            "| denoiser | params | train step ms (b=256) | sample ms b=1 | b=16 | b=1600 | b=1, best scan unroll (u) | b=1 / H100 bandwidth floor |",
+            "|---|---|---|---|---|---|---|---|",
             *benchmark_rows(bench),
             "",
         ]
+    for path in sorted(results_dir.glob("*/bench_mjx_env*.json")):
+        out += mjx_bench_lines(path, _load(path))
+    for path in sorted(results_dir.glob("*/mjx_fidelity*.json")):
+        out += fidelity_lines(path, _load(path))
     for path in sorted(results_dir.glob("*/bench_latency.json")):
         lat = _load(path)
         s, t = lat["student"]["ms"], lat["teacher"]
+        pred = lat["student"].get("predicted_horizon")
+        pred = f", predicts {pred}" if pred else ""
         out += [
-            f"Decision latency, {lat['device_kind']} (`{path.as_posix()}`): student (c=8, h=1, "
+            f"Decision latency, {lat['device_kind']} (`{path.as_posix()}`): student (c=8, executes 1{pred}, "
             f"{lat['student']['model']['kind']}) {s['1']:.2f} / {s['3']:.2f} / {s['100']:.2f} ms per env step at "
             f"k = 1 / 3 / 100 DDIM steps; teacher ({t['model']['kind']}, N=16 candidates × 100 DDPM steps + "
             f"selection) {t['ms_per_chunk']:.1f} ms per chunk = {t['ms_per_env_step']:.2f} ms per env step.",
