@@ -98,7 +98,12 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.eval.student_ddim_steps = (1, 3, 8, 15)
         c.demos.workers = 8
     if arg == "cpu":
-        c.student.train.num_steps, c.student.train.eval_every = 10_000, 2500
+        # two validations (20 episodes each): a DDPM-100 closed-loop student validation is the costly part
+        c.student.train.num_steps, c.student.train.eval_every = 10_000, 5000
+    # Rollouts stopped by the stall rule end in `stall_patience` decisions without coverage progress: the
+    # student trains on what came before (on the CPU teacher's rollouts 62% of episodes stalled).
+    c.student.data.stall_tail_steps = c.collect.stall_patience * c.teacher.policy.n_action_steps
+    c.student.data.min_episode_steps = 16
     c.student.run_dir = ""
     c.teacher.run_dir = ""
     c.teacher.checkpoint = ""  # a checkpoint folder (e.g. from `import_dp`) replaces teacher training

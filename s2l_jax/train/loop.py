@@ -28,7 +28,10 @@ def load_demos(config: ml_collections.ConfigDict) -> tuple[np.ndarray, np.ndarra
     """(obs (N, O), actions (N, A), episode_ends) of the configured store's selected episodes.
 
     `data.format` picks the reader (see `load_training_replay`). `data.min_score` keeps episodes whose
-    recorded score reaches it; `data.max_episodes` keeps the first n.
+    recorded score reaches it; `data.max_episodes` keeps the first n. `data.stall_tail_steps` drops that
+    many final steps of every episode flagged `stalled` (teacher rollouts stopped by the stall rule end in
+    exactly `stall_patience` decisions without progress, which a student should not imitate); an
+    episode left shorter than `data.min_episode_steps` is dropped.
     """
     replay = load_training_replay(config.data)
     obs, actions = replay.data["obs"], replay.data["action"]
@@ -41,6 +44,16 @@ def load_demos(config: ml_collections.ConfigDict) -> tuple[np.ndarray, np.ndarra
     if len(keep) == 0:
         raise ValueError(f"no episodes of {config.data.path} pass the data filters (min_score={min_score})")
     slices = [replay.episode_slice(int(i)) for i in keep]
+    tail = int(config.data.get("stall_tail_steps", 0) or 0)
+    if tail:
+        min_len = int(config.data.get("min_episode_steps", 1) or 1)
+        stalled = [bool(replay.episodes[int(i)].get("stalled", False)) for i in keep]
+        slices = [slice(sl.start, sl.stop - tail) if st else sl for sl, st in zip(slices, stalled)]
+        slices = [sl for sl in slices if sl.stop - sl.start >= min_len]
+        if not slices:
+            raise ValueError(
+                f"no episodes of {config.data.path} are left after trimming stalled tails ({tail} steps)"
+            )
     ends = np.cumsum([sl.stop - sl.start for sl in slices])
     return np.concatenate([obs[sl] for sl in slices]), np.concatenate([actions[sl] for sl in slices]), ends
 
