@@ -6,13 +6,14 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
+import pytest
 
 from experiments.configs import pusht_s2l, pusht_sweep, pusht_teacher
 from s2l_jax.data.normalizer import min_max
 from s2l_jax.data.training_set import build_training_set
 from s2l_jax.distill.collect import collect_batch, make_propose_and_select
 from s2l_jax.distill.pipeline import run_pipeline
-from s2l_jax.distill.sweep import run_student_sweep
+from s2l_jax.distill.sweep import apply_sweep_value, run_student_sweep
 from s2l_jax.policies.diffusion_policy import make_policy
 from s2l_jax.train.checkpoint import load_policy
 
@@ -139,3 +140,12 @@ def test_prefix_context_mode_trains_and_samples():
         jnp.ones((1, 8), bool),
     )
     assert chunk.shape == (1, 1, 2)
+
+
+def test_sweep_sets_tied_fields():
+    sw = pusht_sweep.get_config("diffusion_steps,cpu")
+    student = ml_collections.ConfigDict(sw.student.to_dict())
+    apply_sweep_value(student, sw.sweep.field, 20)
+    assert (student.diffusion.num_train_steps, student.diffusion.num_inference_steps) == (20, 20)
+    with pytest.raises(KeyError, match="no 'nope'"):
+        apply_sweep_value(student, "diffusion.nope+policy.context", 1)

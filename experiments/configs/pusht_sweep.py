@@ -12,6 +12,7 @@ Variants:
   context        c ∈ {0, 2, 4, 8, 16}              (Fig. 2a's context axis)
   context_mode   film (the paper's) vs prefix      (how the context enters the denoiser)
   horizon        predicted actions h ∈ {1, 2, 4, 8} with one executed
+  diffusion_steps  a student trained and sampled (DDPM) with T ∈ {10, 20, 100} diffusion steps
 """
 
 import ml_collections
@@ -23,6 +24,7 @@ SWEEPS = {
     "context": ("policy.context", (0, 2, 4, 8, 16)),
     "context_mode": ("policy.context_mode", ("film", "prefix")),
     "horizon": ("policy.horizon", (1, 2, 4, 8)),
+    "diffusion_steps": ("diffusion.num_train_steps+diffusion.num_inference_steps", (10, 20, 100)),
 }
 
 

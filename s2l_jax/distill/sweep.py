@@ -28,9 +28,17 @@ def _set_field(cfg: ml_collections.ConfigDict, dotted: str, value: Any) -> None:
             raise KeyError(f"sweep field {dotted!r}: the student config has no {name!r}")
         node = node[name]
     if leaf not in node:
-        raise KeyError(f"sweep field {dotted!r}: the student config has no {leaf!r} under {'.'.join(parents)}")
+        raise KeyError(
+            f"sweep field {dotted!r}: the student config has no {leaf!r} under {'.'.join(parents)}"
+        )
     with node.unlocked():
         node[leaf] = type(node[leaf])(value) if node[leaf] is not None else value
+
+
+def apply_sweep_value(cfg: ml_collections.ConfigDict, field: str, value: Any) -> None:
+    """Sets every dotted path of `field` ("a.b" or "a.b+c.d") in `cfg` to `value`."""
+    for dotted in field.split("+"):
+        _set_field(cfg, dotted, value)
 
 
 def _slug(value: Any) -> str:
@@ -41,7 +49,8 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     """Trains and evaluates one student per value of ``config.sweep.field`` on cached teacher rollouts.
 
     ``config`` is a pipeline config (``experiments/configs/pusht_s2l.py``) plus ``sweep.field`` (a dotted
-    path inside ``config.student``), ``sweep.grid`` and optionally ``sweep.num_steps`` (student training
+    path inside ``config.student``, or several joined by "+" that all take the value, e.g.
+    ``diffusion.num_train_steps+diffusion.num_inference_steps``), ``sweep.grid`` and optionally ``sweep.num_steps`` (student training
     steps; 0 keeps the student's own).
     """
     run = Path(config.run_dir)
@@ -59,7 +68,7 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     curves = {}
     for value in values:
         cfg = ml_collections.ConfigDict(config.student.to_dict())
-        _set_field(cfg, field, value)
+        apply_sweep_value(cfg, field, value)
         if config.sweep.get("num_steps", 0):
             n = int(config.sweep.num_steps)
             t = cfg.train
@@ -69,9 +78,11 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
         workdir = out / _slug(value)
         log(f"sweep {field}={value}: training in {workdir}")
         summary = _train_stage(cfg, store, workdir / "student", log)
-        evals = _eval_stage("student", workdir / "student" / "ckpt", config.eval, config.task, workdir / "eval", log)
+        evals = _eval_stage(
+            "student", workdir / "student" / "ckpt", config.eval, config.task, workdir / "eval", log
+        )
         results["runs"][str(value)] = {"train": summary, "eval": evals}
-        curves[f"{field.split('.')[-1]}={value}"] = [
+        curves[f"{field.split('+')[0].split('.')[-1]}={value}"] = [
             r for r in evals if r.get("context_source", "commanded") == "commanded"
         ]
     write_json_atomic(out / "sweep.json", results)
