@@ -232,3 +232,45 @@ def test_evaluate_policy_on_mjx_backend():
     )
     assert res["backend"] == "mjx" and res["n_episodes"] == 2 and res["seeds"] == [100000, 100001]
     assert all(0.0 <= s <= 1.0 for s in res["scores"]) and res["lengths"] == [300, 300]
+
+
+def _collect_cfg(**kw):
+    cfg = pusht_s2l.get_config("smoke").collect
+    cfg.update(
+        {"num_episodes": 3, "num_envs": 2, "num_candidates": 4, "method": "ddim", "num_steps": 2, **kw}
+    )
+    return cfg
+
+
+@pytest.mark.slow
+def test_mjx_teacher_collection_store_and_stall_rule(tmp_path):
+    from s2l_jax.data.replay_store import load_replay
+    from s2l_jax.distill.collect_mjx import collect_teacher_rollouts_mjx
+
+    env40 = mp.make_env(max_steps=40)  # 5 decisions of 8 steps
+    policy, params = _tiny_policy()
+    # a gain of 0.5 coverage never happens: every episode stalls after 1 + patience decisions
+    cfg = _collect_cfg(seed_start=100000, stall_patience=2, stall_min_improvement=0.5)
+    summary = collect_teacher_rollouts_mjx(policy, params, cfg, "pusht", tmp_path / "r", env=env40)
+    assert summary["num_episodes"] == 3 and summary["stall_rate"] == 1.0 and summary["backend"] == "mjx"
+    replay = load_replay(tmp_path / "r" / "rollouts.zarr")
+    assert replay.episode_lengths.tolist() == [24, 24, 24]
+    for i, seed in enumerate(SEEDS):
+        ep = replay.episode(i)
+        meta = replay.episodes[i]
+        assert meta["seed"] == seed and meta["stalled"] and meta["length"] == 24
+        start = mp.initial_states([seed])[0]
+        start[4] %= 2 * np.pi  # the stored state is DP's, angle mod 2π, like the pymunk env's get_state
+        np.testing.assert_allclose(ep["state"][0], start, atol=1e-3)
+        np.testing.assert_allclose(ep["obs"][0], host_obs(seed), atol=1e-2)
+        # the executed actions are the chosen chunks' executed slice (DP's offset 1, 8 steps)
+        assert ep["chunk"].shape == (3, 16, 2) and ep["density"].shape == (3, 4)
+        np.testing.assert_allclose(ep["action"], ep["chunk"][:, 1:9].reshape(24, 2), atol=1e-5)
+    # resuming skips the committed seeds
+    again = collect_teacher_rollouts_mjx(policy, params, cfg, "pusht", tmp_path / "r", env=env40)
+    assert again["num_episodes"] == 3
+
+
+def host_obs(seed: int) -> np.ndarray:
+    env = make_batched_env("pusht", 1)
+    return env.reset([seed])[0]

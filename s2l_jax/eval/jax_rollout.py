@@ -23,7 +23,8 @@ from s2l_jax.envs.noise import NoiseConfig
 from s2l_jax.eval.rollout import decision_fn
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy
 
-# (obs_hist (B, To, O), context (B, c, A), context_mask (B, c), key) -> actions to execute (B, n, A)
+# (obs_hist (B, To, O), context (B, c, A), context_mask (B, c), key) -> actions to execute (B, n, A),
+# or (actions, aux) where aux is a dict of per-decision arrays (B, ...) traced under "decisions"
 DecideFn = Callable[[jax.Array, jax.Array, jax.Array, jax.Array], jax.Array]
 
 
@@ -42,19 +43,27 @@ def teacher_decide(
     n_modes: int = 3,
     num_steps: int | None = None,
     method: str | None = None,
+    with_aux: bool = False,
 ) -> DecideFn:
-    """A chunked decision with mode seeking: N candidates, kNN densities in normalized units, one pick."""
+    """A chunked decision with mode seeking: N candidates, kNN densities in normalized units, one pick.
+
+    The keys are split as in `distill.collect.make_propose_and_select`. `with_aux` also returns the
+    chosen chunk (B, H, A), the densities z (B, N) and the chosen one's (B,), as teacher collection stores.
+    """
 
     def decide(obs, ctx, mask, key):
         key_sample, key_select = jax.random.split(key)
         cands = policy.predict(
             params, obs, key_sample, num_candidates=num_candidates, num_steps=num_steps, method=method
         )
-        idx, _, _ = select_batch(
+        idx, _, z = select_batch(
             policy.action_norm.normalize(cands), key_select, jnp.float32(mode_coef), n_modes
         )
         chosen = jnp.take_along_axis(cands, idx[:, None, None, None], axis=1)[:, 0]
-        return policy.executed(chosen)
+        if not with_aux:
+            return policy.executed(chosen)
+        chosen_z = jnp.take_along_axis(z, idx[:, None], axis=1)[:, 0]
+        return policy.executed(chosen), {"chunk": chosen, "z": z, "chosen_z": chosen_z}
 
     return decide
 
@@ -76,12 +85,20 @@ def rollout_scan(
     context: int = 0,
     context_source: str = "commanded",
     action_range: np.ndarray | None = None,
+    stall_patience: int = 0,
+    stall_min_improvement: float = 1e-6,
 ) -> tuple[mp.State, dict[str, jax.Array]]:
     """Runs one episode per start state; returns the final env state and per-step traces (B, T, ...).
 
-    Traces: `action` (commanded), `executed`, `reward`, `block_pose` after each step, and `active`
-    (whether the env was still running when the step was taken). Jit it with `decide` and the
-    static settings closed over (see `make_rollout_fn`).
+    Traces: `obs` and `state` (DP's 5-D state) before each step, `action` (commanded), `executed`,
+    `reward`, `block_pose` after each step, and `active` (whether the env was still running when the
+    step was taken). With a `decide` that returns aux arrays, `traces["decisions"]` holds them per
+    decision (B, D, ...) with `active` (the env was running when the decision was made).
+
+    `stall_patience` > 0 applies teacher collection's stall rule (`distill.collect.collect_batch`):
+    an env whose coverage has not risen by more than `stall_min_improvement` for that many decisions
+    is stopped, and `traces["stalled"]` (B,) flags it. Jit it with `decide` and the static settings
+    closed over (see `policy_rollout`).
     """
     if context_source not in ("commanded", "executed"):
         raise ValueError(f"context_source must be 'commanded' or 'executed', got {context_source!r}")
@@ -100,6 +117,7 @@ def rollout_scan(
             noise, draws, nstate, action_BxA, rng
         )
         active = ~state.done
+        before = {"obs": state.obs, "state": _dp_state(state)}
         state = mp.batch_step(env, state, executed)
         hit, delta = jax.vmap(nj.push_displacement, in_axes=(None, 0, 0))(noise, draws, t)
         if noise.kind == "push" and noise.level > 0:
@@ -110,6 +128,7 @@ def rollout_scan(
             ctx = _shift_in(ctx, executed if context_source == "executed" else action_BxA)
             mask = _shift_in(mask, jnp.ones(b, bool))
         trace = {
+            **before,
             "action": action_BxA,
             "executed": executed,
             "reward": state.reward,
@@ -119,21 +138,42 @@ def rollout_scan(
         return (state, nstate, hist, ctx, mask), trace
 
     def decision(carry, _):
-        env_carry, key = carry
+        env_carry, key, (best, since, stalled) = carry
         key, sub = jax.random.split(key)
-        _, _, hist, ctx, mask = env_carry
-        actions = decide(hist, ctx, mask, sub)[:, :n_action_steps]
-        env_carry, trace = jax.lax.scan(env_step, env_carry, jnp.swapaxes(actions, 0, 1))
-        return (env_carry, key), trace
+        state, _, hist, ctx, mask = env_carry
+        was_active = ~state.done
+        out = decide(hist, ctx, mask, sub)
+        actions, aux = out if isinstance(out, tuple) else (out, {})
+        env_carry, trace = jax.lax.scan(env_step, env_carry, jnp.swapaxes(actions[:, :n_action_steps], 0, 1))
+        if stall_patience:
+            state = env_carry[0]
+            improved = state.coverage > best + stall_min_improvement
+            best = jnp.where(improved, state.coverage, best)
+            since = jnp.where(improved, 0, since + 1)
+            newly = was_active & ~state.done & (since >= stall_patience)
+            stalled = stalled | newly
+            env_carry = (state.replace(done=state.done | newly), *env_carry[1:])
+        return (env_carry, key, (best, since, stalled)), (trace, {**aux, "active": was_active})
 
     n_decisions = -(-env.max_steps // n_action_steps)
-    carry = ((state, nstate, hist, ctx, mask), key)
-    (env_carry, _), traces = jax.lax.scan(decision, carry, None, n_decisions)
+    stall = (jnp.full(b, -jnp.inf, jnp.float32), jnp.zeros(b, jnp.int32), jnp.zeros(b, bool))
+    carry = ((state, nstate, hist, ctx, mask), key, stall)
+    (env_carry, _, (_, _, stalled)), (traces, per_decision) = jax.lax.scan(decision, carry, None, n_decisions)
     # (decisions, steps per decision, B, ...) -> (B, T, ...), cut to the episode limit.
     traces = jax.tree.map(
         lambda x: jnp.moveaxis(x.reshape((-1, *x.shape[2:])), 0, 1)[:, : env.max_steps], traces
     )
+    if len(per_decision) > 1:  # the decide fn returned aux arrays: (D, B, ...) -> (B, D, ...)
+        traces["decisions"] = jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1), per_decision)
+    if stall_patience:
+        traces["stalled"] = stalled
     return env_carry[0], traces
+
+
+def _dp_state(state: mp.State) -> jax.Array:
+    """(B, 5) agent (x, y), block (x, y), block angle mod 2π: the pymunk env's `get_state`."""
+    q = state.data.qpos[..., :5]
+    return jnp.concatenate([q[..., :4], jnp.mod(q[..., 4:5], 2 * jnp.pi)], axis=-1)
 
 
 @functools.partial(
@@ -147,6 +187,9 @@ def rollout_scan(
         "num_steps",
         "method",
         "action_range",
+        "with_aux",
+        "stall_patience",
+        "stall_min_improvement",
     ),
 )
 def policy_rollout(
@@ -164,11 +207,17 @@ def policy_rollout(
     num_steps: int | None = None,
     method: str | None = None,
     action_range: tuple[float, ...] = (512.0, 512.0),
+    with_aux: bool = False,
+    stall_patience: int = 0,
+    stall_min_improvement: float = 1e-6,
 ) -> tuple[mp.State, dict[str, jax.Array]]:
     """`rollout_scan` of a student (or, with `num_candidates`, a mode-seeking teacher), jitted once per
-    policy structure and settings, so repeated evaluations reuse the compiled program."""
+    policy structure and settings, so repeated evaluations reuse the compiled program. `with_aux` traces
+    the teacher's chosen chunks and densities; `stall_patience` applies the collection stall rule."""
     if num_candidates:
-        decide = teacher_decide(policy, params, num_candidates, mode_coef, n_modes, num_steps, method)
+        decide = teacher_decide(
+            policy, params, num_candidates, mode_coef, n_modes, num_steps, method, with_aux=with_aux
+        )
     else:
         decide = student_decide(policy, params, num_steps, method)
     s = policy.spec
@@ -185,4 +234,6 @@ def policy_rollout(
         s.context,
         context_source,
         np.asarray(action_range),
+        stall_patience,
+        stall_min_improvement,
     )
