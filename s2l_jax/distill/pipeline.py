@@ -158,7 +158,13 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
 
     t0 = time.time()
     policy, params, _ = load_policy(teacher_ckpt)
-    rollouts = collect_teacher_rollouts(policy, params, config.collect, config.task, run / "rollouts")
+    backend = config.get("env", {}).get("backend", "pymunk")
+    if backend == "mjx":  # the whole collection as jitted scans on the MJX twin
+        from s2l_jax.distill.collect_mjx import collect_teacher_rollouts_mjx
+
+        rollouts = collect_teacher_rollouts_mjx(policy, params, config.collect, config.task, run / "rollouts")
+    else:
+        rollouts = collect_teacher_rollouts(policy, params, config.collect, config.task, run / "rollouts")
     times["collect"] = time.time() - t0
     log(f"teacher rollouts: {rollouts['num_episodes']} episodes, score {rollouts['mean_score']:.3f}")
 
@@ -173,7 +179,6 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
         "demos": demos,
         "rollouts": rollouts,
     }
-    backend = config.get("env", {}).get("backend", "pymunk")
     report["eval"] = {
         name: _eval_stage(name, ckpt, ev, config.task, run / "eval", log, backend=backend)
         for name, ckpt in (("teacher", teacher_ckpt), ("student", run / "student" / "ckpt"))
