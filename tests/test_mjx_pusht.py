@@ -180,7 +180,15 @@ def test_student_scan_equals_host_loop(env):
         context_source="executed",
     )
     np.testing.assert_allclose(np.asarray(final.score), out["scores"], atol=1e-4)
-    np.testing.assert_allclose(np.asarray(final.obs), host.env.obs, atol=1e-2)
+    # The scan and the host loop fuse float32 ops differently, and contacts + policy amplify rounding:
+    # the obs may differ by as much as a start-state change of a few float32 ulps (1e-4 px) makes the
+    # scan itself differ (measured: 0.012 px after 12 steps, against 0.0135 between scan and host).
+    nudged, _ = policy_rollout(
+        env, policy, params, jnp.asarray(init + 1e-4, jnp.float32), draws, jax.random.key(4), noise,
+        "executed", num_steps=2, method="ddim",
+    )  # fmt: skip
+    sensitivity = np.abs(np.asarray(nudged.obs) - np.asarray(final.obs)).max()
+    assert np.abs(np.asarray(final.obs) - host.env.obs).max() <= max(1e-2, 2 * sensitivity)
     assert traces["action"].shape == (3, 12, 2) and np.asarray(traces["active"]).all()
 
 
