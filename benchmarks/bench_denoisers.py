@@ -118,6 +118,7 @@ def bench_variant(
     result["sample_ms_by_unroll"] = {}
     for unroll in unrolls:
         for batch in batches if unroll == 1 else batches[:1]:  # unrolling matters where launches dominate
+
             def sample(p, c, key, batch=batch, unroll=unroll):
                 denoise = lambda x, t, cc: model.apply({"params": p}, x, t, cc)
                 if film:
@@ -134,7 +135,9 @@ def bench_variant(
             if unroll == 1:
                 result["sample_ms"][str(batch)] = ms
                 result["sample_compile_s"][str(batch)] = round(first_s, 3)
-            print(f"  {name}: sample b={batch} unroll={unroll}: {ms:.1f} ms (first {first_s:.1f} s)", flush=True)
+            print(
+                f"  {name}: sample b={batch} unroll={unroll}: {ms:.1f} ms (first {first_s:.1f} s)", flush=True
+            )
 
     floor_ms = param_bytes * NUM_STEPS / H100_BANDWIDTH * 1e3
     result["inference_param_bytes"] = param_bytes

@@ -48,7 +48,8 @@ def expert_stats(task: str, seeds: list[int], workers: int) -> dict:
         "mean_success_length": float(lengths[success].mean()) if success.any() else None,
         "styles": dict(collections.Counter(e["style"] for e in eps)),
         "success_by_style": {
-            k: float(np.mean([e["success"] for e in eps if e["style"] == k])) for k in sorted({e["style"] for e in eps})
+            k: float(np.mean([e["success"] for e in eps if e["style"] == k]))
+            for k in sorted({e["style"] for e in eps})
         },
         "failed_seeds": [e["seed"] for e in eps if not e["success"]],
         "failed_last_phase": dict(collections.Counter(e["last_phase"] for e in eps if not e["success"])),
@@ -128,7 +129,9 @@ def main() -> None:
     ap.add_argument("--speed_steps", type=int, default=40, help="env steps per timed block")
     ap.add_argument("--speed_rounds", type=int, default=5)
     ap.add_argument("--out", default="results/cpu_2core/robomimic_expert.json")
-    ap.add_argument("--speedup_only", action="store_true", help="rerun only the speed-up, keep --out's expert stats")
+    ap.add_argument(
+        "--speedup_only", action="store_true", help="rerun only the speed-up, keep --out's expert stats"
+    )
     args = ap.parse_args()
     a, b = (int(v) for v in args.seeds.split(":"))
     seeds = list(range(a, b))

@@ -100,7 +100,9 @@ def _check_workers_equal_serial(parallel: ProcessBatchedEnv) -> None:
 
 
 def test_forkserver_workers_equal_serial_envs_and_shut_down():
-    env = ProcessBatchedEnv(rt.make_env, 2, {"task": "can"}, num_workers=2, action_dim=7, start_method="forkserver")
+    env = ProcessBatchedEnv(
+        rt.make_env, 2, {"task": "can"}, num_workers=2, action_dim=7, start_method="forkserver"
+    )
     assert env.max_steps == 400  # read from the worker's env
     _check_workers_equal_serial(env)
 
@@ -122,7 +124,9 @@ def test_noise_perturbs_only_the_position_and_push_moves_the_object():
     _, _, _, info = noisy.step(action)
     diff = info["executed_action"] - action
     assert np.abs(diff[0, :3]).min() > 1e-4 and np.abs(diff[0, 3:]).max() == 0.0
-    pushed = make_batched_env("lift", 1, NoiseConfig(kind="push", level=1.0, push_distance=20.0), num_workers=0)
+    pushed = make_batched_env(
+        "lift", 1, NoiseConfig(kind="push", level=1.0, push_distance=20.0), num_workers=0
+    )
     pushed.reset([4])
     after, _, _, _ = pushed.step(np.zeros((1, 7)))
     reference, _, _, _ = plain.step(np.zeros((1, 7)))

@@ -104,6 +104,8 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
     # student trains on what came before (on the CPU teacher's rollouts 62% of episodes stalled).
     c.student.data.stall_tail_steps = c.collect.stall_patience * c.teacher.policy.n_action_steps
     c.student.data.min_episode_steps = 16
+    if arg == "smoke":
+        c.student.data.stall_tail_steps = 0  # an untrained teacher stalls in every (short) smoke episode
     c.student.run_dir = ""
     c.teacher.run_dir = ""
     c.teacher.checkpoint = ""  # a checkpoint folder (e.g. from `import_dp`) replaces teacher training

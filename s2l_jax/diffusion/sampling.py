@@ -170,13 +170,28 @@ def sample(
     """Dispatches to ``ddpm_sample`` or ``ddim_sample``; num_steps=None means all T steps."""
     if method == "ddpm":
         return ddpm_sample(
-            denoise_fn, cond, key, shape, schedule, clip=clip, num_steps=num_steps, spacing=spacing,
+            denoise_fn,
+            cond,
+            key,
+            shape,
+            schedule,
+            clip=clip,
+            num_steps=num_steps,
+            spacing=spacing,
             unroll=unroll,
         )
     if method == "ddim":
         num_steps = schedule.num_train_steps if num_steps is None else num_steps
         return ddim_sample(
-            denoise_fn, cond, key, shape, schedule, num_steps, eta=eta, clip=clip, spacing=spacing,
+            denoise_fn,
+            cond,
+            key,
+            shape,
+            schedule,
+            num_steps,
+            eta=eta,
+            clip=clip,
+            spacing=spacing,
             unroll=unroll,
         )
     raise ValueError(f"unknown sampling method {method!r}; valid: {', '.join(METHODS)}")

@@ -60,7 +60,9 @@ class BatchedEnv:
         """Resets env i to seeds[i] (a subclass may do it in worker processes)."""
         return [env.reset(seed=s) for env, s in zip(self.envs, seeds)]
 
-    def _step_envs(self, indices: list[int], actions: np.ndarray) -> list[tuple[np.ndarray, float, bool, dict]]:
+    def _step_envs(
+        self, indices: list[int], actions: np.ndarray
+    ) -> list[tuple[np.ndarray, float, bool, dict]]:
         """Steps envs `indices` with `actions` (len(indices), A); one (obs, reward, done, info) each."""
         return [self.envs[i].step(a) for i, a in zip(indices, actions)]
 

@@ -109,7 +109,9 @@ def make_batched_env(
         )
     else:
         env = BatchedEnv(lambda: spec.make(**kwargs), batch_size)
-    return wrap(env, noise or NoiseConfig(), spec.action_low, spec.action_high, spec.noise_dims, spec.push_unit)
+    return wrap(
+        env, noise or NoiseConfig(), spec.action_low, spec.action_high, spec.noise_dims, spec.push_unit
+    )
 
 
 def eval_seeds(name: str, n: int) -> np.ndarray:

@@ -40,13 +40,18 @@ class RobomimicTask:
 TASKS: dict[str, RobomimicTask] = {
     "lift": RobomimicTask("lift", "Lift", ("cube_pos", "cube_quat", "gripper_to_cube_pos"), 10, "cube_main"),
     "can": RobomimicTask(
-        "can", "PickPlaceCan", ("Can_pos", "Can_quat", "Can_to_robot0_eef_pos", "Can_to_robot0_eef_quat"),
-        14, "Can_main",
+        "can",
+        "PickPlaceCan",
+        ("Can_pos", "Can_quat", "Can_to_robot0_eef_pos", "Can_to_robot0_eef_quat"),
+        14,
+        "Can_main",
     ),
     "square": RobomimicTask(
-        "square", "NutAssemblySquare",
+        "square",
+        "NutAssemblySquare",
         ("SquareNut_pos", "SquareNut_quat", "SquareNut_to_robot0_eef_pos", "SquareNut_to_robot0_eef_quat"),
-        14, "SquareNut_main",
+        14,
+        "SquareNut_main",
     ),
 }
 

@@ -103,7 +103,9 @@ class ProcessBatchedEnv(BatchedEnv):
             for w in range(workers):
                 n_envs = sum(1 for owner, _ in self._owner if owner == w)
                 parent, child = ctx.Pipe()
-                proc = ctx.Process(target=_serve, args=(child, make_env, env_kwargs or {}, n_envs), daemon=True)
+                proc = ctx.Process(
+                    target=_serve, args=(child, make_env, env_kwargs or {}, n_envs), daemon=True
+                )
                 proc.start()
                 child.close()
                 self._conns.append(parent)
@@ -158,7 +160,9 @@ class ProcessBatchedEnv(BatchedEnv):
     def _reset_envs(self, seeds: list[int]) -> list[np.ndarray]:
         return self._scatter("reset", range(self.batch_size), seeds)
 
-    def _step_envs(self, indices: list[int], actions: np.ndarray) -> list[tuple[np.ndarray, float, bool, dict]]:
+    def _step_envs(
+        self, indices: list[int], actions: np.ndarray
+    ) -> list[tuple[np.ndarray, float, bool, dict]]:
         return self._scatter("step", indices, list(actions))
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:

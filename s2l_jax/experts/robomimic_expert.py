@@ -97,13 +97,20 @@ def read_scene(env: Any) -> Scene:
     extra: dict[str, np.ndarray] = {}
     name = env.task.name
     if name == "square":
-        extra["handle"] = np.array(raw.sim.data.site_xpos[raw.sim.model.site_name2id("SquareNut_handle_site")])
+        extra["handle"] = np.array(
+            raw.sim.data.site_xpos[raw.sim.model.site_name2id("SquareNut_handle_site")]
+        )
         extra["peg"] = np.array(raw.sim.data.body_xpos[raw.peg1_body_id])
     elif name == "can":
         # corner of the can's quadrant of the goal bin nearest the robot (robosuite's `not_in_bin` bounds)
         i, (sx, sy) = raw.object_id, raw.bin_size[:2]
-        extra["bin_low"] = np.array(raw.bin2_pos[:2]) - [sx / 2 if i in (0, 2) else 0.0, sy / 2 if i < 2 else 0.0]
-    return Scene(eef_pos, eef_rot, obj_pos, yaw_of(obj_quat), np.array(env._obs["robot0_gripper_qpos"]), extra)
+        extra["bin_low"] = np.array(raw.bin2_pos[:2]) - [
+            sx / 2 if i in (0, 2) else 0.0,
+            sy / 2 if i < 2 else 0.0,
+        ]
+    return Scene(
+        eef_pos, eef_rot, obj_pos, yaw_of(obj_quat), np.array(env._obs["robot0_gripper_qpos"]), extra
+    )
 
 
 class WaypointExpert:
