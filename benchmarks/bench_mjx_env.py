@@ -27,11 +27,12 @@ import numpy as np
 
 from s2l_jax.envs import NoiseConfig, make_batched_env
 from s2l_jax.envs import mjx_pusht as mp
+from s2l_jax.envs.mjx_pusht_model import PhysicsParams
 
 
-def bench_mjx(batch: int, steps: int, reps: int) -> dict[str, float]:
+def bench_mjx(batch: int, steps: int, reps: int, physics: dict[str, Any] | None = None) -> dict[str, float]:
     """Steps/s of the twin at batch `batch`: one jitted scan of `steps` control steps."""
-    env = mp.make_env()
+    env = mp.make_env(PhysicsParams(**(physics or {})))
     init = jnp.asarray(mp.initial_states(100_000 + np.arange(min(batch, 64))), jnp.float32)
     init = jnp.tile(init, (-(-batch // init.shape[0]), 1))[:batch]
 
@@ -148,6 +149,11 @@ def main() -> None:
         help="comma-separated pusht_s2l variants timed untrained (no --checkpoint)",
     )
     ap.add_argument("--skip-eval", action="store_true")
+    ap.add_argument(
+        "--physics",
+        default="",
+        help="PhysicsParams overrides for the bare-env timing, e.g. 'iterations=4,timestep=0.02' (speed vs fidelity)",
+    )
     args = ap.parse_args()
     batches = [int(b) for b in (args.batches or ("1,16,64" if args.quick else "1,64,1024,4096")).split(",")]
     steps = args.steps or (20 if args.quick else 100)
@@ -162,7 +168,12 @@ def main() -> None:
         "jax": jax.__version__,
         "quick": args.quick,
     }
-    res["mjx"] = [bench_mjx(b, steps, reps=2 if args.quick else 3) for b in batches]
+    physics = {
+        k: type(getattr(PhysicsParams(), k))(v)
+        for k, v in (kv.split("=") for kv in args.physics.split(",") if kv)
+    }
+    res["physics_overrides"] = physics
+    res["mjx"] = [bench_mjx(b, steps, reps=2 if args.quick else 3, physics=physics) for b in batches]
     pb = 16 if args.quick else 64
     res["pymunk"] = {
         "one_core": bench_pymunk(pb, steps, 1),
