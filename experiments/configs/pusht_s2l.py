@@ -4,7 +4,8 @@
 
 Stages (cached in `run_dir`): scripted-expert demos → chunk teacher (c=0, 16-step chunks, 8 executed)
 → mode-seeking teacher collection (N=16 candidates, 3 modes, d=0.5) → context student (c=8 previous
-commanded actions, h=1, context noise σ=0.2, 100 DDPM steps) → evaluation of both at env noise 0 and in
+commanded actions, h=1, context noise σ=0.2, 100 DDPM steps; trained on the rollouts minus the last
+stall_patience × 8 steps of stalled episodes) → evaluation of both at env noise 0 and in
 the `bid` stochastic env → report.json, report.md, report.png.
 
 Variants:
