@@ -67,33 +67,8 @@ def robomimic_s2l_config(task: str, arg: str) -> ml_collections.ConfigDict:
     c.demos = demo_config(task, "default").demos
     c.teacher = robomimic_teacher(task, arg)
     patience, min_gain = STALL[task]
-    c.collect = ml_collections.ConfigDict(
-        {
-            "num_episodes": 500,
-            "seed_start": 10_000,  # disjoint from expert (0..), validation (200000..) and test (100000..) seeds
-            "num_envs": 100,
-            "num_candidates": 16,
-            "n_modes": 3,
-            "mode_coef": 0.5,
-            "stall_patience": patience,
-            "stall_min_improvement": min_gain,
-            "max_steps": 0,  # 0 = the task's 400 steps
-            "store_candidates": False,
-            "method": "",  # "" = the teacher's own sampler (DDPM, 100 steps)
-            "num_steps": 0,
-            "seed": 0,
-            "noise_kind": "none",
-            "noise_level": 0.0,
-        }
-    )
-    c.eval = ml_collections.ConfigDict(
-        {
-            "num_episodes": 100,
-            "noise_kind": "gaussian",
-            "noise_levels": (0.0, 0.2),
-            "student_ddim_steps": (),
-        }
-    )
+    c.collect = pusht_s2l.collect_config(patience, stall_min_improvement=min_gain)
+    c.eval = pusht_s2l.eval_config("gaussian", (0.0, 0.2))
     c.env = ml_collections.ConfigDict({"backend": "pymunk"})  # host envs; see robomimic_teacher
     if arg == "cpu":
         c.demos.num_episodes = 100  # Lift: 100/100 expert successes, 52 steps each (5.2k windows)

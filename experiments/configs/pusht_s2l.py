@@ -44,15 +44,9 @@ def student_from(teacher: ml_collections.ConfigDict) -> ml_collections.ConfigDic
     return s
 
 
-def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
-    if arg not in VARIANTS:
-        raise ValueError(f"unknown variant {arg!r}; valid: {VARIANTS}")
-    c = ml_collections.ConfigDict()
-    c.task = "pusht"
-    c.run_dir = f"runs/pusht_s2l_{arg}"
-    c.demos = pusht.get_config("default").demos
-    c.teacher = pusht_teacher.get_config("gpu" if arg == "gpu" else arg)
-    c.collect = ml_collections.ConfigDict(
+def collect_config(stall_patience: int, **overrides) -> ml_collections.ConfigDict:
+    """Mode-seeking teacher collection (N=16, 3 modes, d=0.5, 500 episodes); `overrides` replace fields."""
+    c = ml_collections.ConfigDict(
         {
             "num_episodes": 500,
             "seed_start": 10_000,  # disjoint from expert seeds (0..), validation (200000..) and test (100000..)
@@ -60,7 +54,9 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
             "num_candidates": 16,
             "n_modes": 3,
             "mode_coef": 0.5,
-            "stall_patience": 15,  # decisions (x8 steps) without coverage progress; 8 stopped 32% of a 0.885 teacher's episodes
+            "stall_patience": stall_patience,  # decisions without progress; 0 turns the stall rule off
+            "stall_min_improvement": 1e-6,  # the progress gain that counts, in the task's progress units
+            "max_steps": 0,  # 0 = the task's own episode limit
             "store_candidates": False,
             "method": "",  # "" = the teacher's own sampler (DDPM, 100 steps)
             "num_steps": 0,
@@ -69,14 +65,33 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
             "noise_level": 0.0,
         }
     )
-    c.eval = ml_collections.ConfigDict(
+    c.update(overrides)
+    return c
+
+
+def eval_config(noise_kind: str, noise_levels: tuple[float, ...]) -> ml_collections.ConfigDict:
+    """Final evaluation: 100 test seeds at each env-noise level of `noise_kind`."""
+    return ml_collections.ConfigDict(
         {
             "num_episodes": 100,
-            "noise_kind": "bid",
-            "noise_levels": (0.0, 1.0, 2.0),
+            "noise_kind": noise_kind,
+            "noise_levels": noise_levels,
             "student_ddim_steps": (),  # extra static-env evaluations of the student with k-step DDIM
         }
     )
+
+
+def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
+    if arg not in VARIANTS:
+        raise ValueError(f"unknown variant {arg!r}; valid: {VARIANTS}")
+    c = ml_collections.ConfigDict()
+    c.task = "pusht"
+    c.run_dir = f"runs/pusht_s2l_{arg}"
+    c.demos = pusht.get_config("default").demos
+    c.teacher = pusht_teacher.get_config("gpu" if arg == "gpu" else arg)
+    # decisions (x8 steps) without coverage progress; 8 stopped 32% of a 0.885 teacher's episodes
+    c.collect = collect_config(stall_patience=15)
+    c.eval = eval_config("bid", (0.0, 1.0, 2.0))
     c.env = ml_collections.ConfigDict({"backend": "pymunk"})  # evaluation env: "pymunk" or "mjx"
     if arg == "cpu":
         c.teacher.train.num_steps, c.teacher.train.eval_every = 10_000, 2500

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -169,18 +170,36 @@ def collect_teacher_rollouts(
         cfg.get("num_steps") or None,
         cfg.get("method") or None,
     )
+    return collect_into_store(
+        cfg, out_dir, lambda seeds, key: collect_batch(propose, policy, seeds, key, cfg, task)
+    )
+
+
+def collect_into_store(
+    cfg: ml_collections.ConfigDict,
+    out_dir: Path,
+    run_batch: Callable[[np.ndarray, jax.Array], list[dict[str, Any]]],
+    desc: str = "teacher rollouts",
+    summary_extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The resumable collection driver shared by the host and MJX backends.
+
+    Seeds `cfg.seed_start + i` not yet committed in `out_dir/rollouts.zarr` go to `run_batch(seeds, key)`
+    in batches of `cfg.num_envs` (the key folded with the batch's first seed); its episodes are appended
+    as they come. Writes and returns `out_dir/summary.json` (`rollout_summary` plus `summary_extra`).
+    """
     seeds = cfg.seed_start + np.arange(cfg.num_episodes)
     with ReplayWriter(out_dir / "rollouts.zarr") as writer:
         todo = np.array([s for s in seeds if int(s) not in writer.completed_seeds()], np.int64)
-        bar = tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc="teacher rollouts", unit="ep")
+        bar = tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc=desc, unit="ep")
         for start in range(0, len(todo), cfg.num_envs):
             batch = todo[start : start + cfg.num_envs]
             key = jax.random.fold_in(jax.random.key(cfg.seed), int(batch[0]))
-            for ep in collect_batch(propose, policy, batch, key, cfg, task):
+            for ep in run_batch(batch, key):
                 writer.append(ep["steps"], ep["meta"], extras=ep["extras"])
                 bar.update(1)
         bar.close()
-    summary = rollout_summary(out_dir / "rollouts.zarr")
+    summary = {**rollout_summary(out_dir / "rollouts.zarr"), **(summary_extra or {})}
     write_json_atomic(out_dir / "summary.json", summary)
     return summary
 

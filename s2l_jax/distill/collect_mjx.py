@@ -14,16 +14,12 @@ from typing import Any
 import jax
 import ml_collections
 import numpy as np
-from tqdm.auto import tqdm
 
-from s2l_jax.data.replay_store import ReplayWriter
-from s2l_jax.distill.collect import rollout_summary
-from s2l_jax.envs import NoiseConfig, task_spec
+from s2l_jax.distill.collect import collect_into_store
+from s2l_jax.envs import NoiseConfig
 from s2l_jax.envs import mjx_pusht as mp
-from s2l_jax.eval.jax_rollout import policy_rollout
-from s2l_jax.eval.mjx_eval import default_env, episode_inputs
+from s2l_jax.eval.mjx_eval import rollout_on_seeds
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy
-from s2l_jax.train.checkpoint import write_json_atomic
 
 
 def collect_batch_mjx(
@@ -37,29 +33,22 @@ def collect_batch_mjx(
 ) -> list[dict[str, Any]]:
     """Rolls the teacher out on `seeds` in one scan and returns one episode dict per seed (as
     `distill.collect.collect_batch` does on the host). `env` defaults to the tuned 300-step twin."""
-    if task != "pusht":
-        raise ValueError(f"the MJX backend only has Push-T, got task {task!r}")
     if cfg.get("store_candidates", False):
         raise ValueError("store_candidates is not supported on the MJX backend; collect on pymunk")
-    env = env or default_env()
-    spec = task_spec(task)
     noise = NoiseConfig(kind=cfg.get("noise_kind", "none"), level=cfg.get("noise_level", 0.0))
-    init, draws = episode_inputs(seeds, noise, env.max_steps, policy.spec.action_dim)
-    final, traces = policy_rollout(
-        env,
+    final, traces = rollout_on_seeds(
         policy,
         params,
-        init,
-        draws,
-        key,
+        task,
+        seeds,
         noise,
-        "commanded",
-        int(cfg.num_candidates),
-        float(cfg.mode_coef),
-        int(cfg.n_modes),
-        cfg.get("num_steps") or None,
-        cfg.get("method") or None,
-        tuple(float(r) for r in spec.action_high - spec.action_low),
+        key,
+        env,
+        num_candidates=int(cfg.num_candidates),
+        mode_coef=float(cfg.mode_coef),
+        n_modes=int(cfg.n_modes),
+        num_steps=cfg.get("num_steps") or None,
+        method=cfg.get("method") or None,
         with_aux=True,
         stall_patience=int(cfg.stall_patience),
         stall_min_improvement=float(cfg.get("stall_min_improvement", 1e-6)),
@@ -111,17 +100,10 @@ def collect_teacher_rollouts_mjx(
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    seeds = cfg.seed_start + np.arange(cfg.num_episodes)
-    with ReplayWriter(out_dir / "rollouts.zarr") as writer:
-        todo = np.array([s for s in seeds if int(s) not in writer.completed_seeds()], np.int64)
-        bar = tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc="teacher rollouts (mjx)", unit="ep")
-        for start in range(0, len(todo), cfg.num_envs):
-            batch = todo[start : start + cfg.num_envs]
-            key = jax.random.fold_in(jax.random.key(cfg.seed), int(batch[0]))
-            for ep in collect_batch_mjx(policy, params, batch, key, cfg, task, env):
-                writer.append(ep["steps"], ep["meta"], extras=ep["extras"])
-                bar.update(1)
-        bar.close()
-    summary = {**rollout_summary(out_dir / "rollouts.zarr"), "backend": "mjx"}
-    write_json_atomic(out_dir / "summary.json", summary)
-    return summary
+    return collect_into_store(
+        cfg,
+        out_dir,
+        lambda seeds, key: collect_batch_mjx(policy, params, seeds, key, cfg, task, env),
+        desc="teacher rollouts (mjx)",
+        summary_extra={"backend": "mjx"},
+    )

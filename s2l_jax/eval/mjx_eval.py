@@ -35,6 +35,31 @@ def episode_inputs(
     return init, nj.host_draws(noise, seeds, max_steps + 16, action_dim)
 
 
+def rollout_on_seeds(
+    policy: DiffusionPolicy,
+    params: Any,
+    task: str,
+    seeds: np.ndarray,
+    noise: NoiseConfig,
+    key: jax.Array,
+    env: mp.MJXPushT | None = None,
+    **rollout_kwargs: Any,
+) -> tuple[mp.State, dict[str, jax.Array]]:
+    """`policy_rollout` over the episodes of `seeds` (start states and noise as the pymunk env's).
+
+    `rollout_kwargs` go to `policy_rollout` (context_source, num_candidates, mode_coef, num_steps, ...).
+    """
+    if task != "pusht":
+        raise ValueError(f"the MJX backend only has Push-T, got task {task!r}")
+    env = env or default_env()
+    spec = task_spec(task)
+    init, draws = episode_inputs(seeds, noise, env.max_steps, policy.spec.action_dim)
+    action_range = tuple(float(r) for r in spec.action_high - spec.action_low)
+    return policy_rollout(
+        env, policy, params, init, draws, key, noise, action_range=action_range, **rollout_kwargs
+    )
+
+
 def evaluate_policy_mjx(
     policy: DiffusionPolicy,
     params: Any,
@@ -50,27 +75,20 @@ def evaluate_policy_mjx(
     env: mp.MJXPushT | None = None,
 ) -> dict[str, Any]:
     """`eval.run.evaluate_policy` on the twin: the same seeds, noise streams, keys and summary."""
-    if task != "pusht":
-        raise ValueError(f"the MJX backend only has Push-T, got task {task!r}")
-    env = env or default_env()
-    spec = task_spec(task)
     seeds = eval_seeds(task, num_episodes)
-    init, draws = episode_inputs(seeds, noise, env.max_steps, policy.spec.action_dim)
-    final, _ = policy_rollout(
-        env,
+    final, _ = rollout_on_seeds(
         policy,
         params,
-        init,
-        draws,
-        jax.random.key(seed),
+        task,
+        seeds,
         noise,
-        context_source,
-        num_candidates,
-        mode_coef,
-        3,
-        num_steps,
-        method,
-        tuple(float(r) for r in spec.action_high - spec.action_low),
+        jax.random.key(seed),
+        env,
+        context_source=context_source,
+        num_candidates=num_candidates,
+        mode_coef=mode_coef,
+        num_steps=num_steps,
+        method=method,
     )
     final = jax.device_get(final)
     out = summarize(final.score, final.success, final.steps, seeds)
