@@ -27,12 +27,12 @@ import numpy as np
 
 from s2l_jax.envs import NoiseConfig, make_batched_env
 from s2l_jax.envs import mjx_pusht as mp
-from s2l_jax.envs.mjx_pusht_model import PhysicsParams
+from s2l_jax.envs.mjx_pusht_model import PhysicsParams, parse_physics
 
 
-def bench_mjx(batch: int, steps: int, reps: int, physics: dict[str, Any] | None = None) -> dict[str, float]:
+def bench_mjx(batch: int, steps: int, reps: int, physics: PhysicsParams | None = None) -> dict[str, float]:
     """Steps/s of the twin at batch `batch`: one jitted scan of `steps` control steps."""
-    env = mp.make_env(PhysicsParams(**(physics or {})))
+    env = mp.make_env(physics or PhysicsParams())
     init = jnp.asarray(mp.initial_states(100_000 + np.arange(min(batch, 64))), jnp.float32)
     init = jnp.tile(init, (-(-batch // init.shape[0]), 1))[:batch]
 
@@ -154,6 +154,11 @@ def main() -> None:
         default="",
         help="PhysicsParams overrides for the bare-env timing, e.g. 'iterations=4,timestep=0.02' (speed vs fidelity)",
     )
+    ap.add_argument(
+        "--physics-variants",
+        default="",
+        help="';'-separated override sets timed side by side with the defaults, e.g. 'iterations=4;timestep=0.02'",
+    )
     args = ap.parse_args()
     batches = [int(b) for b in (args.batches or ("1,16,64" if args.quick else "1,64,1024,4096")).split(",")]
     steps = args.steps or (20 if args.quick else 100)
@@ -168,12 +173,16 @@ def main() -> None:
         "jax": jax.__version__,
         "quick": args.quick,
     }
-    physics = {
-        k: type(getattr(PhysicsParams(), k))(v)
-        for k, v in (kv.split("=") for kv in args.physics.split(",") if kv)
-    }
-    res["physics_overrides"] = physics
-    res["mjx"] = [bench_mjx(b, steps, reps=2 if args.quick else 3, physics=physics) for b in batches]
+    reps = 2 if args.quick else 3
+    res["physics_overrides"] = args.physics
+    res["mjx"] = [bench_mjx(b, steps, reps, physics=parse_physics(args.physics)) for b in batches]
+    if args.physics_variants:
+        # the same batches with other physics, in this process: speed against the default model's
+        res["mjx_physics_variants"] = {args.physics or "default": res["mjx"]}
+        for v in args.physics_variants.split(";"):
+            res["mjx_physics_variants"][v] = [
+                bench_mjx(b, steps, reps, physics=parse_physics(v)) for b in batches
+            ]
     pb = 16 if args.quick else 64
     res["pymunk"] = {
         "one_core": bench_pymunk(pb, steps, 1),
@@ -197,6 +206,9 @@ def main() -> None:
         print(
             f"{'mjx (jitted scan)':<24} | {r['batch']:>6} | {r['steps_per_s']:>12,.0f} | {r['compile_s']:>9.1f}"
         )
+    for v, rows in res.get("mjx_physics_variants", {}).items():
+        for r in rows:
+            print(f"{'mjx ' + v:<24} | {r['batch']:>6} | {r['steps_per_s']:>12,.0f} | {r['compile_s']:>9.1f}")
     for k, r in res["pymunk"].items():
         label = f"pymunk ({r['workers']} proc)"
         print(

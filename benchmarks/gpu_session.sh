@@ -2,8 +2,11 @@
 # One device call: denoiser benchmarks (optional), then (or resuming) the S2L pipeline on the GPU.
 # Results land in $OUT. Usage (on the GPU machine, from the repo root, with cp312 wheels in .whl/):
 #   BENCH=1 MJX=1 FID=1 PIPE=1 BUDGET_S=580 bash benchmarks/gpu_session.sh [extra --config.* overrides]
-# BENCH: denoiser + latency benchmarks; MJX: MJX env benchmark (needs .whl_mjx/); FID: MJX closed-loop
-# fidelity of the pipeline's teacher (once trained); PIPE (default 1): the pipeline with the time left.
+# BENCH: denoiser + latency benchmarks; MJX: MJX env benchmark (needs .whl_mjx/); PHYS: MJX bare-env
+# speed of coarser physics (PHYS_VARIANTS) beside the default model; FID: MJX closed-loop fidelity of the
+# pipeline's teacher (once trained; FID_PHYSICS picks the twin's physics); SEARCH: the CPU-teacher search
+# (benchmarks/teacher_search.py) in parallel processes while the pipeline runs in the background;
+# PIPE (default 1): the pipeline with the time left.
 # The pipeline caches every stage under runs/pusht_s2l_gpu, so a second call on the same (warm) machine
 # resumes where the first was cut off.
 set -uo pipefail
@@ -21,7 +24,7 @@ if [ "${BENCH:-0}" = 1 ]; then
     --out "$OUT/bench_denoisers_cmdbuf.json" 2>&1 | grep -v "^  " | tail -6
   timeout 100 python3 benchmarks/bench_latency.py --out "$OUT/bench_latency.json" 2>&1 | tail -8
 fi
-if [ -d .whl_mjx ] && { [ "${MJX:-0}" = 1 ] || [ "${FID:-0}" = 1 ]; }; then
+if [ -d .whl_mjx ]; then
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site .whl_mjx/*.whl || exit 1
 fi
 if [ "${MJX:-0}" = 1 ]; then
@@ -29,16 +32,50 @@ if [ "${MJX:-0}" = 1 ]; then
   timeout ${MJX_BENCH_S:-240} python3 benchmarks/bench_mjx_env.py --students ${MJX_STUDENTS:-smoke,gpu} \
     --out "$OUT/bench_mjx_env.json" 2>&1 | tail -16
 fi
+if [ "${PHYS:-0}" = 1 ]; then
+  timeout ${PHYS_S:-100} python3 benchmarks/bench_mjx_env.py --batches ${PHYS_BATCHES:-4096} --skip-eval \
+    --physics-variants "${PHYS_VARIANTS:-timestep=0.02;timestep=0.05}" \
+    --out "$OUT/bench_mjx_physics.json" 2>&1 | grep -v "^\s" | tail -12
+fi
 T=runs/pusht_s2l_gpu/teacher/ckpt
 if [ "${FID:-0}" = 1 ] && [ -f $T/policy.json ]; then
   # closed-loop fidelity of the trained teacher: the same 100 test seeds on pymunk and on the MJX twin
   timeout ${MJX_FID_S:-200} python3 benchmarks/mjx_fidelity.py --checkpoint $T --episodes 100 \
-    --out "$OUT/mjx_fidelity.json" 2>&1 | tail -12
+    --physics "${FID_PHYSICS:-}" --out "$OUT/mjx_fidelity${FID_TAG:-}.json" 2>&1 | tail -12
 fi
 [ "${PIPE:-1}" = 1 ] || exit 0
 left=$(( ${BUDGET_S:-580} - SECONDS )); echo "pipeline gets ${left}s"
-timeout "$left" python3 -m experiments pipeline --config experiments/configs/pusht_s2l.py:gpu \
-  --out runs/pusht_s2l_gpu "$@" >> "$OUT/pipeline.log" 2>&1
+if [ "${SEARCH:-0}" = 1 ]; then
+  # the pipeline in the background (60% of the GPU memory), the CPU-teacher search beside it
+  XLA_PYTHON_CLIENT_MEM_FRACTION=0.6 timeout "$left" python3 -m experiments pipeline \
+    --config experiments/configs/pusht_s2l.py:gpu --out runs/pusht_s2l_gpu "$@" >> "$OUT/pipeline.log" 2>&1 &
+  pipe_pid=$!
+  export XLA_PYTHON_CLIENT_PREALLOCATE=false TQDM_DISABLE=1
+  slimit=$(( ${BUDGET_S:-580} - SECONDS - 25 ))
+  search_set() {  # DEMO_SET WORKERS EXTRA_FLAGS VARIANT...: collect that demo set, then train its variants
+    local d=$1 w=$2 flags=$3; shift 3
+    local D=runs/search_demos/$d variant=default; [ "$d" = large ] && variant=large
+    python3 -m experiments collect_demos --config experiments/configs/pusht.py:$variant \
+      --config.demos.workers=$w $flags --config.run_dir=$D > /dev/null 2>&1
+    for v in "$@"; do
+      timeout $slimit python3 benchmarks/teacher_search.py train --variant $v --demos $D/demos.zarr \
+        --workdir runs/teacher_search >> "$OUT/search.log" 2>&1 &
+    done
+    wait
+  }
+  search_set default 4 "" ${SEARCH_DEFAULT:-base_20k base_60k w256_60k bs64_60k lr1e-3_20k blocks2_40k} &
+  p1=$!
+  search_set style0 2 "--config.demos.style=0" ${SEARCH_STYLE0:-style0_20k} &
+  p2=$!
+  search_set large 7 "" ${SEARCH_LARGE:-large_20k large_60k} &
+  p3=$!
+  wait $p1 $p2 $p3
+  python3 benchmarks/teacher_search.py merge --workdir runs/teacher_search --out "$OUT/teacher_search.json"
+  wait $pipe_pid
+else
+  timeout "$left" python3 -m experiments pipeline --config experiments/configs/pusht_s2l.py:gpu \
+    --out runs/pusht_s2l_gpu "$@" >> "$OUT/pipeline.log" 2>&1
+fi
 echo "pipeline exit: $?"
 grep -v -E "it/s\]|step/s|ep/s|s/it\]" "$OUT/pipeline.log" | tail -25
 R=runs/pusht_s2l_gpu
@@ -50,3 +87,6 @@ cp $R/rollouts/summary.json "$OUT/rollouts_summary.json" 2>/dev/null
 # the teacher's rollouts are small: bring them home so students can be iterated on without the teacher
 [ -d $R/rollouts/rollouts.zarr ] && tar czf "$OUT/rollouts.tgz" -C $R/rollouts rollouts.zarr
 ls $R $R/eval 2>/dev/null | head -30
+# at most 8 files come back: everything but the rollouts in one bundle
+(cd "$OUT" && ls | grep -v -E '^(rollouts.tgz|bundle.tgz)$' | tar czf bundle.tgz --remove-files -T -) 2>/dev/null
+ls -la "$OUT"

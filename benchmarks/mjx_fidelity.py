@@ -27,7 +27,7 @@ import numpy as np
 from s2l_jax.envs import NoiseConfig, pusht
 from s2l_jax.envs import mjx_pusht as mp
 from s2l_jax.envs import pusht_geometry as geom
-from s2l_jax.envs.mjx_pusht_model import PhysicsParams
+from s2l_jax.envs.mjx_pusht_model import parse_physics
 from s2l_jax.experts.pusht_expert import run_expert_episode
 
 
@@ -195,7 +195,7 @@ def sweep(env: mp.MJXPushT, seeds: np.ndarray, actions: np.ndarray, ref) -> list
     return sorted(rows, key=lambda r: r["one_step"]["keypoint_error_mean_px"])
 
 
-def closed_loop(checkpoint: str, episodes: int, seed: int) -> dict[str, Any]:
+def closed_loop(checkpoint: str, episodes: int, seed: int, env: mp.MJXPushT | None = None) -> dict[str, Any]:
     """The policy's score on the same test seeds in both backends."""
     from s2l_jax.eval.mjx_eval import evaluate_policy_mjx
     from s2l_jax.eval.run import evaluate_policy
@@ -205,7 +205,8 @@ def closed_loop(checkpoint: str, episodes: int, seed: int) -> dict[str, Any]:
     out: dict[str, Any] = {"checkpoint": checkpoint, "context": policy.spec.context}
     for name, fn in (("pymunk", evaluate_policy), ("mjx", evaluate_policy_mjx)):
         t0 = time.time()
-        res = fn(policy, params, config.task, episodes, NoiseConfig(), seed=seed)
+        extra = {"env": env} if name == "mjx" and env is not None else {}
+        res = fn(policy, params, config.task, episodes, NoiseConfig(), seed=seed, **extra)
         res["seconds"] = time.time() - t0
         out[name] = res
     a, b = np.array(out["pymunk"]["scores"]), np.array(out["mjx"]["scores"])
@@ -253,9 +254,12 @@ def main() -> None:
     ap.add_argument(
         "--solref", type=float, nargs=2, default=None, help="contact time constant, damping ratio"
     )
+    ap.add_argument(
+        "--physics", default="", help="PhysicsParams overrides, e.g. 'timestep=0.02,iterations=4'"
+    )
     args = ap.parse_args()
 
-    physics = PhysicsParams(pymunk_order=not args.semi_implicit)
+    physics = dataclasses.replace(parse_physics(args.physics), pymunk_order=not args.semi_implicit)
     if args.solref:
         physics = dataclasses.replace(physics, solref=tuple(args.solref))
     env = mp.make_env(physics)
@@ -271,7 +275,7 @@ def main() -> None:
     if args.sweep:
         res["sweep"] = sweep(env, seeds, actions, ref)
     if args.checkpoint:
-        res["closed_loop"] = closed_loop(args.checkpoint, args.episodes, args.seed)
+        res["closed_loop"] = closed_loop(args.checkpoint, args.episodes, args.seed, env)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=1))

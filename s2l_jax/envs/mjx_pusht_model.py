@@ -48,6 +48,30 @@ class PhysicsParams:
         return n
 
 
+def parse_physics(overrides: str) -> PhysicsParams:
+    """PhysicsParams from "key=value,..." (e.g. "timestep=0.02,iterations=4"); "" or "default" = defaults.
+
+    Tuple fields take "/"-separated values ("solref=0.04/5").
+    """
+    base = PhysicsParams()
+    fields = {f.name for f in dataclasses.fields(base)}
+    kwargs = {}
+    for item in overrides.split(",") if overrides not in ("", "default") else ():
+        key, sep, value = item.partition("=")
+        if not sep or key not in fields:
+            raise ValueError(
+                f"bad physics override {item!r}: expected key=value with key in {sorted(fields)}"
+            )
+        old = getattr(base, key)
+        if isinstance(old, tuple):
+            kwargs[key] = tuple(float(v) for v in value.split("/"))
+        elif isinstance(old, bool):
+            kwargs[key] = value.lower() in ("1", "true", "yes")
+        else:
+            kwargs[key] = type(old)(value)
+    return dataclasses.replace(base, **kwargs)
+
+
 def _box(name: str, centre: np.ndarray, half: np.ndarray) -> str:
     c = " ".join(f"{v:g}" for v in (*centre, 0.0))
     h = " ".join(f"{v:g}" for v in (*half, _HALF_Z))
