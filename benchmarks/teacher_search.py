@@ -46,6 +46,21 @@ VARIANTS: dict[str, tuple[dict[str, Any], str]] = {
     "style0_20k": ({}, "style0"),
     "large_20k": ({}, "large"),
     "large_60k": ({"train.num_steps": 60_000, "train.eval_every": 10_000}, "large"),
+    # actions relative to the agent's position (obs dims 18, 19)
+    "rel_20k": ({"policy.action_origin": (18, 19)}, "default"),
+    "rel_60k": (
+        {"policy.action_origin": (18, 19), "train.num_steps": 60_000, "train.eval_every": 10_000},
+        "default",
+    ),
+    "rel_w256_60k": (
+        {
+            "policy.action_origin": (18, 19),
+            "model.width": 256,
+            "train.num_steps": 60_000,
+            "train.eval_every": 10_000,
+        },
+        "default",
+    ),
 }
 
 

@@ -35,6 +35,7 @@ def student_from(teacher: ml_collections.ConfigDict) -> ml_collections.ConfigDic
             "horizon": 1,
             "n_action_steps": 1,
             "action_offset": 0,
+            "action_origin": (),  # the student's actions (and context) stay absolute
         }
     )
     # The paper samples the student with 100 DDPM steps. Few-step DDIM is evaluated separately

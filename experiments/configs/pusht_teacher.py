@@ -37,6 +37,8 @@ def base_config() -> ml_collections.ConfigDict:
             "context": 0,
             "context_mode": "film",
             "context_noise": 0.0,
+            # obs dims the chunk is predicted relative to ((18, 19) = Push-T's agent position); () = absolute
+            "action_origin": (),
         }
     )
     c.diffusion = ml_collections.ConfigDict(

@@ -63,6 +63,13 @@ def context_training_set(
     }
 
 
+def relative_to_origin(windows: dict[str, np.ndarray], origin: tuple[int, ...]) -> np.ndarray:
+    """Chunk actions (M, H, A) minus the newest obs frame's `origin` dims (PolicySpec.action_origin)."""
+    if not origin:
+        return windows["action"]
+    return windows["action"] - windows["obs"][:, -1:, list(origin)]
+
+
 def build_training_set(
     obs: np.ndarray,
     actions: np.ndarray,
@@ -87,6 +94,7 @@ def build_training_set(
         data = chunk_training_set(
             obs, actions, episode_ends, spec.n_obs_steps, spec.horizon, spec.n_action_steps
         )
+        data["action"] = relative_to_origin(data, spec.action_origin)
     data["obs"] = np.asarray(obs_norm.normalize(data["obs"]), np.float32)
     data["action"] = np.asarray(action_norm.normalize(data["action"]), np.float32)
     return data

@@ -49,8 +49,16 @@ class PolicySpec:
     # U-Net only: compute every block's FiLM once per sample instead of at every denoising step
     # (models.unet.film_tables; same numbers up to float rounding, fewer kernels per step).
     precompute_film: bool = True
+    # Obs dims (of the newest obs frame) subtracted from every action of the chunk, e.g. (18, 19) = Push-T's
+    # agent position: the denoiser then predicts where to go relative to where the agent is. () = absolute.
+    action_origin: tuple[int, ...] = ()
 
     def __post_init__(self):
+        if self.action_origin and (len(self.action_origin) != self.action_dim or self.context):
+            raise ValueError(
+                f"action_origin {self.action_origin} needs one obs dim per action dim ({self.action_dim}) "
+                f"and a policy without action context (context={self.context})"
+            )
         if self.context_mode not in CONTEXT_MODES:
             raise ValueError(f"unknown context_mode {self.context_mode!r}; valid: {CONTEXT_MODES}")
         if self.action_offset + self.n_action_steps > self.horizon:
@@ -74,6 +82,8 @@ class PolicySpec:
     def from_config(cls, config: ml_collections.ConfigDict, obs_dim: int, action_dim: int) -> PolicySpec:
         fields = {f.name for f in dataclasses.fields(cls)} - {"obs_dim", "action_dim"}
         kwargs = {k: v for k, v in config.items() if k in fields}
+        if "action_origin" in kwargs:
+            kwargs["action_origin"] = tuple(int(i) for i in kwargs["action_origin"])
         return cls(obs_dim=obs_dim, action_dim=action_dim, **kwargs)
 
 
@@ -195,10 +205,17 @@ class DiffusionPolicy:
         if self.spec.context and ctx_n is None:
             raise ValueError(f"this policy needs a context of {self.spec.context} actions")
         run = lambda k: self.sample_normalized(params, obs_n, k, ctx_n, context_mask, num_steps, method)
+        origin = self.action_origin_of(obs)  # (B, 1, A); zeros for absolute actions
         if num_candidates is None:
-            return self.action_norm.unnormalize(run(key))
+            return self.action_norm.unnormalize(run(key)) + origin
         chunks = jax.vmap(run)(jax.random.split(key, num_candidates))  # (N, B, H, A)
-        return self.action_norm.unnormalize(jnp.swapaxes(chunks, 0, 1))
+        return self.action_norm.unnormalize(jnp.swapaxes(chunks, 0, 1)) + origin[:, None]
+
+    def action_origin_of(self, obs: jax.Array) -> jax.Array:
+        """(B, 1, A) env-unit offset added to the denoised chunk (spec.action_origin of the newest frame)."""
+        if not self.spec.action_origin:
+            return jnp.zeros((obs.shape[0], 1, self.spec.action_dim), obs.dtype)
+        return obs[:, -1:, jnp.asarray(self.spec.action_origin)]
 
     def executed(self, chunk: jax.Array) -> jax.Array:
         """The part of a chunk (..., H, A) that is executed: DP's oa_step_convention slice."""

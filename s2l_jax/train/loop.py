@@ -15,7 +15,12 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from s2l_jax.data.dataset_formats import load_training_replay, normalizer_family
-from s2l_jax.data.training_set import build_training_set, fit_normalizers
+from s2l_jax.data.training_set import (
+    build_training_set,
+    chunk_training_set,
+    fit_normalizers,
+    relative_to_origin,
+)
 from s2l_jax.envs import NoiseConfig, make_batched_env
 from s2l_jax.eval.rollout import make_act_fn, rollout
 from s2l_jax.parallel import data_sharding, mesh_from_config, place_for_training
@@ -96,6 +101,12 @@ def train_and_evaluate(
     obs, actions, ends = load_demos(config)
     abs_action = bool(config.data.get("abs_action", False))
     obs_norm, action_norm = fit_normalizers(obs, actions, normalizer_family(config), abs_action)
+    origin = tuple(config.policy.get("action_origin", ()))
+    if origin:  # the denoiser's actions are relative to an obs position: fit their normalizer on those
+        p = config.policy
+        windows = chunk_training_set(obs, actions, ends, p.n_obs_steps, p.horizon, p.n_action_steps)
+        rel = relative_to_origin(windows, origin).reshape(-1, actions.shape[-1])
+        _, action_norm = fit_normalizers(obs, rel, normalizer_family(config), abs_action)
     policy = make_policy(config, obs_norm, action_norm)
     data_np = build_training_set(obs, actions, ends, policy.spec, obs_norm, action_norm)
     data = jax.tree.map(jnp.asarray, data_np)
