@@ -69,3 +69,52 @@ def test_checkpoint_restore_and_eval(circle_demos, tmp_path):
 def test_missing_checkpoint_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError, match=r"policy\.json is missing"):
         load_policy(tmp_path / "nothing")
+
+
+def test_relative_actions_train_and_predict_around_the_agent(circle_demos, tmp_path):
+    """action_origin=(18, 19): windows are stored relative to the newest frame's agent position, the
+    normalizer is fitted on those, and predict adds the agent position back (shifting the agent by d px
+    shifts a chunk sampled with the same key by exactly d px)."""
+    from s2l_jax.data.training_set import chunk_training_set, relative_to_origin
+
+    c = _smoke_config(circle_demos)
+    c.policy.action_origin = (18, 19)
+    train_and_evaluate(c, tmp_path / "run")
+    policy, params, _ = load_policy(tmp_path / "run" / "ckpt")
+    assert policy.spec.action_origin == (18, 19)
+
+    obs = np.random.default_rng(0).uniform(100, 400, (4, 20)).astype(np.float32)
+    act = obs[:, 18:20] + np.array([[3.0, -5.0]], np.float32)  # always 3 px right, 5 px up of the agent
+    w = chunk_training_set(obs, act, np.array([4]), 2, 4, 2)
+    rel = relative_to_origin(w, (18, 19))
+    # the first window's slots hold actions of different steps, but each is relative to the newest frame
+    np.testing.assert_allclose(rel[:, 1], act[np.minimum(np.arange(len(rel)), 3)] - w["obs"][:, -1, 18:20])
+    assert relative_to_origin(w, ()) is w["action"]
+
+    o = jnp.asarray(np.random.default_rng(1).uniform(100, 400, (2, 2, 20)), jnp.float32)
+    key = jax.random.key(3)
+    chunk = policy.predict(params, o, key)
+    denoised = policy.action_norm.unnormalize(
+        policy.sample_normalized(params, policy.obs_norm.normalize(o), key)
+    )
+    np.testing.assert_allclose(np.asarray(chunk), np.asarray(denoised + o[:, -1:, 18:20]), rtol=1e-6)
+    # the action normalizer is the one fitted on the relative windows of the demos
+    from s2l_jax.data.training_set import fit_normalizers
+    from s2l_jax.train.loop import load_demos
+
+    d_obs, d_act, ends = load_demos(c)
+    rel_all = relative_to_origin(chunk_training_set(d_obs, d_act, ends, 2, 16, 8), (18, 19))
+    _, expected = fit_normalizers(d_obs, rel_all.reshape(-1, 2), "pusht")
+    for x in (np.zeros(2), np.array([-30.0, 55.0])):
+        np.testing.assert_allclose(policy.action_norm.normalize(x), expected.normalize(x), rtol=1e-6)
+    cands = policy.predict(params, o, key, num_candidates=3)
+    assert cands.shape == (2, 3, policy.spec.horizon, 2)
+
+
+def test_relative_actions_reject_a_student():
+    from s2l_jax.policies.diffusion_policy import PolicySpec
+
+    with pytest.raises(ValueError, match="action_origin"):
+        PolicySpec(obs_dim=20, action_dim=2, context=8, action_origin=(18, 19))
+    with pytest.raises(ValueError, match="one obs dim per action dim"):
+        PolicySpec(obs_dim=20, action_dim=2, action_origin=(18,))
