@@ -43,19 +43,22 @@ if [ "${FID:-0}" = 1 ] && [ -f $T/policy.json ]; then
   timeout ${MJX_FID_S:-200} python3 benchmarks/mjx_fidelity.py --checkpoint $T --episodes 100 \
     --physics "${FID_PHYSICS:-}" --out "$OUT/mjx_fidelity${FID_TAG:-}.json" 2>&1 | tail -12
 fi
-[ "${PIPE:-1}" = 1 ] || exit 0
-left=$(( ${BUDGET_S:-580} - SECONDS )); echo "pipeline gets ${left}s"
+left=$(( ${BUDGET_S:-580} - SECONDS )); echo "pipeline/search get ${left}s"
+pipe_run() {
+  timeout "$left" python3 -m experiments pipeline --config experiments/configs/pusht_s2l.py:gpu \
+    --out runs/pusht_s2l_gpu "$@" >> "$OUT/pipeline.log" 2>&1
+}
 if [ "${SEARCH:-0}" = 1 ]; then
-  # the pipeline in the background (60% of the GPU memory), the CPU-teacher search beside it
-  XLA_PYTHON_CLIENT_MEM_FRACTION=0.6 timeout "$left" python3 -m experiments pipeline \
-    --config experiments/configs/pusht_s2l.py:gpu --out runs/pusht_s2l_gpu "$@" >> "$OUT/pipeline.log" 2>&1 &
-  pipe_pid=$!
+  # the pipeline (if PIPE=1) in the background on 60% of the GPU memory, the CPU-teacher search beside it;
+  # every variant resumes from its checkpoint when a later call on the same machine runs it again
+  pipe_pid=""
+  if [ "${PIPE:-1}" = 1 ]; then XLA_PYTHON_CLIENT_MEM_FRACTION=0.6 pipe_run "$@" & pipe_pid=$!; fi
   export XLA_PYTHON_CLIENT_PREALLOCATE=false TQDM_DISABLE=1
   slimit=$(( ${BUDGET_S:-580} - SECONDS - 25 ))
   search_set() {  # DEMO_SET WORKERS EXTRA_FLAGS VARIANT...: collect that demo set, then train its variants
     local d=$1 w=$2 flags=$3; shift 3
     local D=runs/search_demos/$d variant=default; [ "$d" = large ] && variant=large
-    python3 -m experiments collect_demos --config experiments/configs/pusht.py:$variant \
+    [ -f $D/summary.json ] || python3 -m experiments collect_demos --config experiments/configs/pusht.py:$variant \
       --config.demos.workers=$w $flags --config.run_dir=$D > /dev/null 2>&1
     for v in "$@"; do
       timeout $slimit python3 benchmarks/teacher_search.py train --variant $v --demos $D/demos.zarr \
@@ -63,19 +66,19 @@ if [ "${SEARCH:-0}" = 1 ]; then
     done
     wait
   }
-  search_set default 4 "" ${SEARCH_DEFAULT:-base_20k base_60k w256_60k bs64_60k lr1e-3_20k blocks2_40k rel_20k rel_60k rel_w256_60k} &
+  search_set default 4 "" ${SEARCH_DEFAULT:-base_60k w256_60k bs64_60k rel_20k rel_60k rel_w256_60k rel_lr1e-3_20k} &
   p1=$!
-  search_set style0 2 "--config.demos.style=0" ${SEARCH_STYLE0:-style0_20k} &
+  search_set style0 2 "--config.demos.style=0" ${SEARCH_STYLE0:-style0_20k rel_style0_20k} &
   p2=$!
-  search_set large 7 "" ${SEARCH_LARGE:-large_20k large_60k} &
+  search_set large 7 "" ${SEARCH_LARGE:-large_60k rel_large_60k} &
   p3=$!
   wait $p1 $p2 $p3
   python3 benchmarks/teacher_search.py merge --workdir runs/teacher_search --out "$OUT/teacher_search.json"
-  wait $pipe_pid
-else
-  timeout "$left" python3 -m experiments pipeline --config experiments/configs/pusht_s2l.py:gpu \
-    --out runs/pusht_s2l_gpu "$@" >> "$OUT/pipeline.log" 2>&1
+  [ -n "$pipe_pid" ] && wait $pipe_pid
+elif [ "${PIPE:-1}" = 1 ]; then
+  pipe_run "$@"
 fi
+[ "${PIPE:-1}" = 1 ] || { (cd "$OUT" && ls | grep -v -E '^bundle.tgz$' | tar czf bundle.tgz --remove-files -T -) 2>/dev/null; ls -la "$OUT"; exit 0; }
 echo "pipeline exit: $?"
 grep -v -E "it/s\]|step/s|ep/s|s/it\]" "$OUT/pipeline.log" | tail -25
 R=runs/pusht_s2l_gpu

@@ -61,6 +61,12 @@ VARIANTS: dict[str, tuple[dict[str, Any], str]] = {
         },
         "default",
     ),
+    "rel_lr1e-3_20k": ({"policy.action_origin": (18, 19), "train.lr": 1e-3}, "default"),
+    "rel_style0_20k": ({"policy.action_origin": (18, 19)}, "style0"),
+    "rel_large_60k": (
+        {"policy.action_origin": (18, 19), "train.num_steps": 60_000, "train.eval_every": 10_000},
+        "large",
+    ),
 }
 
 
