@@ -66,7 +66,7 @@ if [ "${SEARCH:-0}" = 1 ]; then
     done
     wait
   }
-  search_set default 4 "" ${SEARCH_DEFAULT:-base_60k w256_60k bs64_60k rel_20k rel_60k rel_w256_60k rel_lr1e-3_20k} &
+  search_set default 4 "" ${SEARCH_DEFAULT:-pipe_10k rel_pipe_10k base_60k rel_60k w256_60k rel_w256_60k rel_lr1e-3_20k} &
   p1=$!
   search_set style0 2 "--config.demos.style=0" ${SEARCH_STYLE0:-style0_20k rel_style0_20k} &
   p2=$!

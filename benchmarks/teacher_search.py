@@ -61,6 +61,12 @@ VARIANTS: dict[str, tuple[dict[str, Any], str]] = {
         },
         "default",
     ),
+    # the main job's teacher stage (pusht_s2l.py:cpu: 10k steps, validated every 2500), absolute vs relative
+    "pipe_10k": ({"train.num_steps": 10_000, "train.eval_every": 2500}, "default"),
+    "rel_pipe_10k": (
+        {"policy.action_origin": (18, 19), "train.num_steps": 10_000, "train.eval_every": 2500},
+        "default",
+    ),
     "rel_lr1e-3_20k": ({"policy.action_origin": (18, 19), "train.lr": 1e-3}, "default"),
     "rel_style0_20k": ({"policy.action_origin": (18, 19)}, "style0"),
     "rel_large_60k": (
