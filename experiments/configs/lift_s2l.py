@@ -20,13 +20,12 @@ patience of 5 decisions 46% of its episodes were stopped, while its successful o
 
 Variants:
   cpu    residual-MLP teacher (512 wide, 3000 steps) and student (256 wide, 4000 steps), encode_cond,
-         100 demos, 150 teacher episodes. Measured on the shared 2-core machine while three other CPU jobs
-         ran (load average 4–6): 54.7 min wall, over the 45-minute target (demos 26 s, teacher 294 s,
-         collection 609 s, student 361 s, evaluation 1988 s; the uncontended time is not measured).
-         Success on 100 test seeds [Wilson 95%]: teacher 0.92 [0.85, 0.96] static, 0.58 [0.48, 0.67] at
-         gaussian 0.2; student 0.97 [0.92, 0.99] static, 0.42 [0.33, 0.52] at gaussian 0.2 with its
-         commanded context, 0.28 [0.20, 0.37] with the executed one. Teacher collection: 0.57 success,
-         0.43 stalled.
+         100 demos, 150 teacher episodes; the student drops the last stall patience × 8 steps of stalled
+         rollouts. Measured alone on the 2-core machine: 37.1 min wall (demos 37 s, teacher 279 s,
+         collection 390 s, student 249 s, evaluation 1264 s; results/cpu_2core_lift_v2). Success on 100
+         test seeds [Wilson 95%]: teacher 0.92 [0.85, 0.96] static, 0.58 [0.48, 0.67] at gaussian 0.2;
+         student 1.00 [0.96, 1.00] static, 0.43 [0.34, 0.53] at gaussian 0.2 with its commanded context,
+         0.27 [0.19, 0.36] with the executed one. Teacher collection: 0.57 success, 0.43 stalled.
   gpu    the paper's settings (Tables 1–2) with DP's U-Net for teacher and student, as pusht_s2l.py:gpu:
          200 demos, 500 teacher episodes, student predicts 4 actions and executes 1, k-step DDIM extras.
   smoke  every stage at toy size (2 demos, tiny MLPs, 2 test seeds) for tests: ~80 s on 2 cores, most of
