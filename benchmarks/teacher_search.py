@@ -31,7 +31,7 @@ from s2l_jax.distill.sweep import apply_sweep_value
 from s2l_jax.train.checkpoint import write_json_atomic
 
 # name -> (config overrides, demo set); demo sets: "default" (200 per-seed-style demos), "style0" (200
-# demos of one expert style), "large" (1000 demos)
+# demos of one expert style), "large" (1000 demos), "noise10" (200 demos, `demos.action_noise` = 10)
 VARIANTS: dict[str, tuple[dict[str, Any], str]] = {
     "base_20k": ({}, "default"),
     "base_60k": ({"train.num_steps": 60_000, "train.eval_every": 10_000}, "default"),
@@ -67,6 +67,10 @@ VARIANTS: dict[str, tuple[dict[str, Any], str]] = {
         {"policy.action_origin": (18, 19), "train.num_steps": 10_000, "train.eval_every": 2500},
         "default",
     ),
+    # the same teacher stage on other demo sets: one expert style; noise-injected demos (std 10 px on the
+    # executed target, the expert's own command recorded)
+    "pipe_10k_style0": ({"train.num_steps": 10_000, "train.eval_every": 2500}, "style0"),
+    "pipe_10k_noise10": ({"train.num_steps": 10_000, "train.eval_every": 2500}, "noise10"),
     "rel_lr1e-3_20k": ({"policy.action_origin": (18, 19), "train.lr": 1e-3}, "default"),
     "rel_style0_20k": ({"policy.action_origin": (18, 19)}, "style0"),
     "rel_large_60k": (

@@ -117,6 +117,10 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
     if arg == "cpu":
         # two validations (20 episodes each): a DDPM-100 closed-loop student validation is the costly part
         c.student.train.num_steps, c.student.train.eval_every = 10_000, 5000
+        # a student decides every env step with 100 DDPM steps: its sampling dominates the CPU evaluation
+        # (270 s per 100 test episodes at width 512), and the cost grows with width², so it is 256 wide
+        # (the Lift student's width); `sweep ...:width,cpu` compares widths on a run's rollouts
+        c.student.model.width = 256
     # Rollouts stopped by the stall rule end in `stall_patience` decisions without coverage progress: the
     # student trains on what came before (on the CPU teacher's rollouts 62% of episodes stalled).
     c.student.data.stall_tail_steps = c.collect.stall_patience * c.teacher.policy.n_action_steps

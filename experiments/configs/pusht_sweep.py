@@ -13,6 +13,7 @@ Variants:
   context_mode   film (the paper's) vs prefix      (how the context enters the denoiser)
   horizon        predicted actions h ∈ {1, 2, 4, 8} with one executed
   diffusion_steps  a student trained and sampled (DDPM) with T ∈ {10, 20, 100} diffusion steps
+  width          MLP student width ∈ {128, 256, 512} (CPU configs: sampling cost grows with width²)
 """
 
 import ml_collections
@@ -25,6 +26,7 @@ SWEEPS = {
     "context_mode": ("policy.context_mode", ("film", "prefix")),
     "horizon": ("policy.horizon", (1, 2, 4, 8)),
     "diffusion_steps": ("diffusion.num_train_steps+diffusion.num_inference_steps", (10, 20, 100)),
+    "width": ("model.width", (128, 256, 512)),
 }
 
 
