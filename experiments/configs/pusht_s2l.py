@@ -95,8 +95,10 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
     c.eval = eval_config("bid", (0.0, 1.0, 2.0))
     c.env = ml_collections.ConfigDict({"backend": "pymunk"})  # evaluation env: "pymunk" or "mjx"
     if arg == "cpu":
-        c.teacher.train.num_steps, c.teacher.train.eval_every = 10_000, 2500
-        c.collect.num_episodes = 200
+        # 7.5k teacher steps and 150 teacher episodes: 10k and 200 took 33.0 min in all on 2 cores
+        # (results/cpu_2core_w256; the teacher's best validation was at 7.5k steps there)
+        c.teacher.train.num_steps, c.teacher.train.eval_every = 7500, 2500
+        c.collect.num_episodes = 150
         c.collect.num_envs = 50
         # the teacher's own 100 DDPM steps: a CPU MLP policy loses much of its score with few DDIM steps
         c.eval.noise_levels = (0.0, 1.0)
