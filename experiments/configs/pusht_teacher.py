@@ -6,7 +6,10 @@ Variants:
   cpu    residual-MLP denoiser with a condition encoder (encode_cond). Measured before the encoder was
          added: test score 0.502 ± 0.074 (5% success, 100 seeds) after 20k steps, 1247 s wall on shared
          cores (results/cpu_2core/teacher_cpu_20k_eval.json); with it, 10k steps in the CPU pipeline
-         scored 0.414 ± 0.065 (results/cpu_2core/report.json).
+         scored 0.414 ± 0.065 (results/cpu_2core/report.json). Tried in the pipeline's 10k-step schedule
+         (validation at 5k steps, results/cpu_2core/teacher_search_ab.json): chunks relative to the agent
+         (policy.action_origin=(18, 19)) 0.228, one expert style 0.364, noise-injected demos 0.319,
+         against 0.323 for this config: none is kept.
   gpu    DP's 65.8M-parameter U-Net in bf16 compute; measured on one H100: 12k steps in 159 s, test score
          0.885 ± 0.049 (72% success, 100 seeds); on one H200, the configured 30k steps in 303 s: 0.906 ± 0.046.
   paper  DP's exact hyperparameters (U-Net fp32, batch 256, lr 1e-4, 3000 epochs' worth of steps).
