@@ -43,7 +43,12 @@ if [ "${FID:-0}" = 1 ] && [ -f $T/policy.json ]; then
   timeout ${MJX_FID_S:-200} python3 benchmarks/mjx_fidelity.py --checkpoint $T --episodes 100 \
     --physics "${FID_PHYSICS:-}" --out "$OUT/mjx_fidelity${FID_TAG:-}.json" 2>&1 | tail -12
 fi
+bundle_out() {  # at most 8 files come back: everything but the rollouts in one bundle
+  (cd "$OUT" && ls | grep -v -E '^(rollouts.tgz|bundle.tgz)$' | tar czf bundle.tgz --remove-files -T -) 2>/dev/null
+  ls -la "$OUT"
+}
 left=$(( ${BUDGET_S:-580} - SECONDS )); echo "pipeline/search get ${left}s"
+pipe_rc=0
 pipe_run() {
   timeout "$left" python3 -m experiments pipeline --config experiments/configs/pusht_s2l.py:gpu \
     --out runs/pusht_s2l_gpu "$@" >> "$OUT/pipeline.log" 2>&1
@@ -74,12 +79,12 @@ if [ "${SEARCH:-0}" = 1 ]; then
   p3=$!
   wait $p1 $p2 $p3
   python3 benchmarks/teacher_search.py merge --workdir runs/teacher_search --out "$OUT/teacher_search.json"
-  [ -n "$pipe_pid" ] && wait $pipe_pid
+  if [ -n "$pipe_pid" ]; then wait $pipe_pid; pipe_rc=$?; fi
 elif [ "${PIPE:-1}" = 1 ]; then
-  pipe_run "$@"
+  pipe_run "$@"; pipe_rc=$?
 fi
-[ "${PIPE:-1}" = 1 ] || { (cd "$OUT" && ls | grep -v -E '^bundle.tgz$' | tar czf bundle.tgz --remove-files -T -) 2>/dev/null; ls -la "$OUT"; exit 0; }
-echo "pipeline exit: $?"
+[ "${PIPE:-1}" = 1 ] || { bundle_out; exit 0; }
+echo "pipeline exit: $pipe_rc"
 grep -v -E "it/s\]|step/s|ep/s|s/it\]" "$OUT/pipeline.log" | tail -25
 R=runs/pusht_s2l_gpu
 for f in report.json report.md report.png; do cp "$R/$f" "$OUT/" 2>/dev/null; done
@@ -90,6 +95,4 @@ cp $R/rollouts/summary.json "$OUT/rollouts_summary.json" 2>/dev/null
 # the teacher's rollouts are small: bring them home so students can be iterated on without the teacher
 [ -d $R/rollouts/rollouts.zarr ] && tar czf "$OUT/rollouts.tgz" -C $R/rollouts rollouts.zarr
 ls $R $R/eval 2>/dev/null | head -30
-# at most 8 files come back: everything but the rollouts in one bundle
-(cd "$OUT" && ls | grep -v -E '^(rollouts.tgz|bundle.tgz)$' | tar czf bundle.tgz --remove-files -T -) 2>/dev/null
-ls -la "$OUT"
+bundle_out

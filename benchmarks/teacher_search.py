@@ -32,6 +32,8 @@ from s2l_jax.train.checkpoint import write_json_atomic
 
 # name -> (config overrides, demo set); demo sets: "default" (200 per-seed-style demos), "style0" (200
 # demos of one expert style), "large" (1000 demos), "noise10" (200 demos, `demos.action_noise` = 10)
+REL = {"policy.action_origin": (18, 19)}  # actions relative to the agent's position (obs dims 18, 19)
+PIPE_10K = {"train.num_steps": 10_000, "train.eval_every": 2500}  # pusht_s2l.py:cpu's former teacher stage
 VARIANTS: dict[str, tuple[dict[str, Any], str]] = {
     "base_20k": ({}, "default"),
     "base_60k": ({"train.num_steps": 60_000, "train.eval_every": 10_000}, "default"),
@@ -46,37 +48,22 @@ VARIANTS: dict[str, tuple[dict[str, Any], str]] = {
     "style0_20k": ({}, "style0"),
     "large_20k": ({}, "large"),
     "large_60k": ({"train.num_steps": 60_000, "train.eval_every": 10_000}, "large"),
-    # actions relative to the agent's position (obs dims 18, 19)
-    "rel_20k": ({"policy.action_origin": (18, 19)}, "default"),
-    "rel_60k": (
-        {"policy.action_origin": (18, 19), "train.num_steps": 60_000, "train.eval_every": 10_000},
-        "default",
-    ),
+    "rel_20k": (REL, "default"),
+    "rel_60k": ({**REL, "train.num_steps": 60_000, "train.eval_every": 10_000}, "default"),
     "rel_w256_60k": (
-        {
-            "policy.action_origin": (18, 19),
-            "model.width": 256,
-            "train.num_steps": 60_000,
-            "train.eval_every": 10_000,
-        },
+        {**REL, "model.width": 256, "train.num_steps": 60_000, "train.eval_every": 10_000},
         "default",
     ),
-    # the main job's teacher stage (pusht_s2l.py:cpu: 10k steps, validated every 2500), absolute vs relative
-    "pipe_10k": ({"train.num_steps": 10_000, "train.eval_every": 2500}, "default"),
-    "rel_pipe_10k": (
-        {"policy.action_origin": (18, 19), "train.num_steps": 10_000, "train.eval_every": 2500},
-        "default",
-    ),
+    # the main job's former teacher stage, absolute vs relative
+    "pipe_10k": (PIPE_10K, "default"),
+    "rel_pipe_10k": ({**REL, **PIPE_10K}, "default"),
     # the same teacher stage on other demo sets: one expert style; noise-injected demos (std 10 px on the
     # executed target, the expert's own command recorded)
-    "pipe_10k_style0": ({"train.num_steps": 10_000, "train.eval_every": 2500}, "style0"),
-    "pipe_10k_noise10": ({"train.num_steps": 10_000, "train.eval_every": 2500}, "noise10"),
-    "rel_lr1e-3_20k": ({"policy.action_origin": (18, 19), "train.lr": 1e-3}, "default"),
-    "rel_style0_20k": ({"policy.action_origin": (18, 19)}, "style0"),
-    "rel_large_60k": (
-        {"policy.action_origin": (18, 19), "train.num_steps": 60_000, "train.eval_every": 10_000},
-        "large",
-    ),
+    "pipe_10k_style0": (PIPE_10K, "style0"),
+    "pipe_10k_noise10": (PIPE_10K, "noise10"),
+    "rel_lr1e-3_20k": ({**REL, "train.lr": 1e-3}, "default"),
+    "rel_style0_20k": (REL, "style0"),
+    "rel_large_60k": ({**REL, "train.num_steps": 60_000, "train.eval_every": 10_000}, "large"),
 }
 
 
