@@ -1,10 +1,11 @@
-"""Short-to-Long Distillation on RoboMimic Can (PickPlaceCan); built like lift_s2l.py (not run yet).
+"""Short-to-Long Distillation on RoboMimic Can (PickPlaceCan); built like lift_s2l.py.
 
     python -m experiments pipeline --config experiments/configs/can_s2l.py:cpu --out runs/can_s2l_cpu
 
 Same stages, variants and stochastic env as lift_s2l.py. The stall rule's progress is −(eef-to-can distance
-+ horizontal can-to-target distance in the goal bin), with a patience of 15 decisions. The `cpu` variant's
-numbers are Lift's; Can's expert episodes are three times longer (156.6 steps), so expect it to take longer.
++ horizontal can-to-target distance in the goal bin), with a patience of 15 decisions. The `cpu` variant
+is Lift's with twice the teacher steps (6000, validated every 2000): Can's expert episodes are three times
+longer (156.6 steps).
 """
 
 import ml_collections

@@ -31,7 +31,8 @@ Variants:
   smoke  every stage at toy size (2 demos, tiny MLPs, 2 test seeds) for tests: ~80 s on 2 cores, most of
          it robosuite stepping untrained policies through full 400-step test episodes.
 
-`can_s2l.py` and `square_s2l.py` are built by the same `robomimic_s2l_config` (not run yet).
+`can_s2l.py` and `square_s2l.py` are built by the same `robomimic_s2l_config` (their `cpu` teachers train
+6000 steps).
 """
 
 import ml_collections
@@ -73,6 +74,8 @@ def robomimic_s2l_config(task: str, arg: str) -> ml_collections.ConfigDict:
         c.demos.num_episodes = 100  # Lift: 100/100 expert successes, 52 steps each (5.2k windows)
         # 70 ms a step here; validation (20 seeds) scored 1.00 after 3000 steps in a 6000-step trial run
         c.teacher.train.num_steps, c.teacher.train.eval_every = 3000, 1500
+        if task != "lift":  # 3-4x longer expert episodes (15.7k / 19.6k windows): twice the steps
+            c.teacher.train.num_steps, c.teacher.train.eval_every = 6000, 2000
         c.teacher.eval.val_episodes = 20
         c.collect.num_episodes, c.collect.num_envs = 150, 50
     elif arg == "smoke":

@@ -1,11 +1,12 @@
-"""Short-to-Long Distillation on RoboMimic Square (NutAssemblySquare); built like lift_s2l.py (not run yet).
+"""Short-to-Long Distillation on RoboMimic Square (NutAssemblySquare); built like lift_s2l.py.
 
     python -m experiments pipeline --config experiments/configs/square_s2l.py:cpu --out runs/square_s2l_cpu
 
 Same stages, variants and stochastic env as lift_s2l.py. The stall rule's progress is −(eef-to-handle
 distance + horizontal nut-to-peg distance), with a patience of 15 decisions (the expert goes 53 steps
-without a 5 mm gain while it turns the nut). The `cpu` variant's numbers are Lift's; Square's expert
-episodes are almost four times longer (196.2 steps).
+without a 5 mm gain while it turns the nut). The `cpu` variant is Lift's with twice the
+teacher steps (6000, validated every 2000): Square's expert episodes are almost four times longer (196.2
+steps).
 """
 
 import ml_collections
