@@ -14,6 +14,7 @@ Variants:
   horizon        predicted actions h ∈ {1, 2, 4, 8} with one executed
   diffusion_steps  a student trained and sampled (DDPM) with T ∈ {10, 20, 100} diffusion steps
   width          MLP student width ∈ {128, 256, 512} (CPU configs: sampling cost grows with width²)
+  min_score      the student trains only on teacher rollouts scoring ≥ {0, 0.3, 0.5} (score filtering)
 """
 
 import ml_collections
@@ -27,6 +28,7 @@ SWEEPS = {
     "horizon": ("policy.horizon", (1, 2, 4, 8)),
     "diffusion_steps": ("diffusion.num_train_steps+diffusion.num_inference_steps", (10, 20, 100)),
     "width": ("model.width", (128, 256, 512)),
+    "min_score": ("data.min_score", (0.0, 0.3, 0.5)),
 }
 
 
