@@ -6,7 +6,8 @@
 # speed of coarser physics (PHYS_VARIANTS) beside the default model; FID: MJX closed-loop fidelity of the
 # pipeline's teacher (once trained; FID_PHYSICS picks the twin's physics); SEARCH: the CPU-teacher search
 # (benchmarks/teacher_search.py) in parallel processes while the pipeline runs in the background;
-# PIPE (default 1): the pipeline with the time left.
+# SWEEPS: student sweeps on a carried run folder's rollouts (see below); PIPE (default 1): the pipeline
+# with the time left.
 # The pipeline caches every stage under runs/pusht_s2l_gpu, so a second call on the same (warm) machine
 # resumes where the first was cut off.
 set -uo pipefail
@@ -36,6 +37,22 @@ if [ "${PHYS:-0}" = 1 ]; then
   timeout ${PHYS_S:-100} python3 benchmarks/bench_mjx_env.py --batches ${PHYS_BATCHES:-4096} --skip-eval \
     --physics-variants "${PHYS_VARIANTS:-timestep=0.02;timestep=0.05}" \
     --out "$OUT/bench_mjx_physics.json" 2>&1 | grep -v "^\s" | tail -12
+fi
+if [ -n "${SWEEPS:-}" ]; then
+  # student sweeps (static env only) on a carried run folder's teacher rollouts, all sweeps in parallel:
+  # SWEEPS="context_noise:0.0,0.2,0.4 horizon:2,4" SWEEP_RUN=runs/pusht_s2l_cpu_v5 SWEEP_VARIANT=cpu
+  export XLA_PYTHON_CLIENT_PREALLOCATE=false
+  for s in $SWEEPS; do
+    timeout ${SWEEP_S:-400} python3 -m experiments sweep \
+      --config experiments/configs/pusht_sweep.py:${s%%:*},${SWEEP_VARIANT:-cpu} \
+      --config.sweep.grid="(${s#*:},)" --config.eval.noise_levels='(0.0,)' --out "$SWEEP_RUN" \
+      > "$OUT/sweep_${s%%:*}.log" 2>&1 &
+  done
+  wait
+  for d in "$SWEEP_RUN"/sweep_*; do cp "$d/sweep.json" "$OUT/$(basename "$d").json" 2>/dev/null; done
+  # per-value results too, in case a sweep was cut off before writing its sweep.json
+  (cd "$SWEEP_RUN" && tar czf "$OUT/sweep_values.tgz" sweep_*/*/eval sweep_*/*/student/metrics.jsonl 2>/dev/null)
+  cat "$SWEEP_RUN"/sweep_*/sweep.md 2>/dev/null
 fi
 T=runs/pusht_s2l_gpu/teacher/ckpt
 if [ "${FID:-0}" = 1 ] && [ -f $T/policy.json ]; then
