@@ -70,3 +70,16 @@ def broken_env():
 def test_a_failing_constructor_is_reported():
     with pytest.raises(WorkerError, match="cannot build this env"):
         ProcessBatchedEnv(broken_env, 2, num_workers=2, start_method="forkserver")
+
+
+def test_a_killed_worker_is_named_with_the_likely_cause():
+    import os
+    import signal
+
+    with _pool(batch=4, workers=2) as pool:
+        pool.reset([0, 1, 2, 3])
+        os.kill(pool._procs[1].pid, signal.SIGKILL)  # what the out-of-memory killer does
+        with pytest.raises(
+            WorkerError, match=r"env worker 1 died \(exit code -9\): killed by SIGKILL.*held 2 envs"
+        ):
+            pool.step(np.zeros((4, 1)))

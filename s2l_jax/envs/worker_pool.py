@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import signal
 import traceback
 from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
@@ -129,11 +130,24 @@ class ProcessBatchedEnv(BatchedEnv):
     def _receive(self, w: int) -> Any:
         try:
             status, out = self._conns[w].recv()
-        except EOFError:
-            raise WorkerError(f"env worker {w} died (exit code {self._procs[w].exitcode})") from None
+        except (EOFError, OSError):  # EOF, or a reset connection when the worker was killed
+            raise WorkerError(self._death_message(w)) from None
         if status == "error":
             raise WorkerError(f"env worker {w} failed:\n{out}")
         return out
+
+    def _death_message(self, w: int) -> str:
+        proc = self._procs[w]
+        proc.join(timeout=5.0)  # the pipe closes before the process is reaped: wait for its exit code
+        code = proc.exitcode
+        msg = f"env worker {w} died (exit code {code})"
+        if code == -signal.SIGKILL:
+            n = sum(1 for owner, _ in self._owner if owner == w)
+            msg += (
+                f": killed by SIGKILL, most often the kernel's out-of-memory killer; this worker held {n} "
+                "envs. Run fewer envs at once (fewer episodes per batch) or fewer jobs side by side."
+            )
+        return msg
 
     def _scatter(self, cmd: str, indices: Sequence[int], values: Sequence[Any]) -> list[Any]:
         """Sends each worker its share, then gathers the answers back into `indices` order."""
@@ -144,7 +158,10 @@ class ProcessBatchedEnv(BatchedEnv):
             w, j = self._owner[i]
             jobs.setdefault(w, []).append((pos, j, v))
         for w, job in jobs.items():
-            self._conns[w].send((cmd, [(j, v) for _, j, v in job]))
+            try:
+                self._conns[w].send((cmd, [(j, v) for _, j, v in job]))
+            except OSError:  # broken pipe: the worker is gone (its exit code is reported below)
+                pass
         out: list[Any] = [None] * len(indices)
         errors = []
         for w, job in jobs.items():  # drain every worker even if one failed, so the pipes stay in sync
