@@ -78,6 +78,7 @@ def eval_config(noise_kind: str, noise_levels: tuple[float, ...]) -> ml_collecti
             "noise_kind": noise_kind,
             "noise_levels": noise_levels,
             "student_ddim_steps": (),  # extra static-env evaluations of the student with k-step DDIM
+            "max_envs": 0,  # host envs at once (0 = all episodes); a robosuite env holds ~120 MB
         }
     )
 

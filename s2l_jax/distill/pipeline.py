@@ -6,7 +6,6 @@ interrupted one (the demo and rollout stores skip committed seeds, training resu
 
 from __future__ import annotations
 
-import gc
 import json
 import time
 from pathlib import Path
@@ -81,6 +80,7 @@ def _eval_stage(
                     num_steps=num_steps,
                     method=method,
                     backend=backend,
+                    max_envs=ev.get("max_envs", 0),
                 )
                 res["sampler"] = {
                     "method": method or policy.spec.sampler,
@@ -88,7 +88,6 @@ def _eval_stage(
                 }
                 res["seconds"] = time.time() - t0
                 write_json_atomic(path, res)
-                gc.collect()  # frees the batched env now: worker-backed ones (robosuite) hold processes
             res["noise"]["level"] = float(level)  # "none" at level 0 is reported on the noise axis as 0
             log(
                 f"{name} {ev.noise_kind}={level:g} ({source}): score {res['mean_score']:.3f} ± "

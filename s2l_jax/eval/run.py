@@ -12,6 +12,7 @@ import numpy as np
 from s2l_jax.envs import NoiseConfig, eval_seeds, make_batched_env
 from s2l_jax.envs.pusht import PushTEnv, block_pose
 from s2l_jax.envs.render import render_pusht, save_gif
+from s2l_jax.eval.metrics import summarize
 from s2l_jax.eval.rollout import make_act_fn, rollout
 from s2l_jax.train.checkpoint import load_policy, write_json_atomic
 
@@ -34,10 +35,13 @@ def evaluate_policy(
     gif_episodes: int = 0,
     gif_dir: Path | None = None,
     backend: str = "pymunk",
+    max_envs: int = 0,
 ) -> dict[str, Any]:
     """Mean score / success (with CIs) of `policy` over the task's first `num_episodes` test seeds.
 
-    `backend="mjx"` runs the episodes on the MJX twin as one jitted scan (no GIFs).
+    `backend="mjx"` runs the episodes on the MJX twin as one jitted scan (no GIFs). `max_envs` > 0 caps
+    how many host envs exist at once: the seeds run in consecutive batches of at most that many (each
+    with its own policy key), which bounds memory (a robosuite env holds ~120 MB).
     """
     if backend == "mjx":
         from s2l_jax.eval.mjx_eval import evaluate_policy_mjx
@@ -47,22 +51,36 @@ def evaluate_policy(
         )
     if backend != "pymunk":
         raise ValueError(f"unknown env backend {backend!r}; expected 'pymunk' or 'mjx'")
+    if max_envs < 0:
+        raise ValueError(f"max_envs must be >= 0 (0 = all episodes at once), got {max_envs}")
     seeds = eval_seeds(task, num_episodes)
-    env = make_batched_env(task, num_episodes, noise)
+    batch = num_episodes if max_envs == 0 else min(max_envs, num_episodes)
     s = policy.spec
-    out = rollout(
-        env,
-        make_act_fn(policy, params, num_steps=num_steps, method=method),
-        seeds,
-        jax.random.key(seed),
-        s.n_obs_steps,
-        s.action_dim,
-        context=s.context,
-        context_source=context_source,
-        render_fn=render_pusht_env if gif_episodes else None,
-        render_envs=gif_episodes,
-    )
-    frames = out.pop("frames", None)
+    act_fn = make_act_fn(policy, params, num_steps=num_steps, method=method)
+    parts, frames = [], None
+    for i, start in enumerate(range(0, num_episodes, batch)):
+        part_seeds = seeds[start : start + batch]
+        renders = min(gif_episodes, len(part_seeds)) if i == 0 else 0
+        with make_batched_env(task, len(part_seeds), noise) as env:
+            part = rollout(
+                env,
+                act_fn,
+                part_seeds,
+                jax.random.key(seed) if i == 0 else jax.random.fold_in(jax.random.key(seed), i),
+                s.n_obs_steps,
+                s.action_dim,
+                context=s.context,
+                context_source=context_source,
+                render_fn=render_pusht_env if renders else None,
+                render_envs=renders,
+            )
+        frames = part.pop("frames", None) if i == 0 else frames
+        parts.append(part)
+    if len(parts) == 1:
+        out = parts[0]
+    else:
+        cat = lambda k: np.concatenate([np.asarray(p[k]) for p in parts])
+        out = summarize(cat("scores"), cat("successes"), cat("lengths"), cat("seeds"))
     if frames and gif_dir is not None:
         out["gifs"] = [
             str(save_gif(f, gif_dir / f"seed{seeds[i]}_{noise.kind}{noise.level:g}.gif"))
@@ -94,6 +112,7 @@ def evaluate_checkpoint(
             gif_episodes=ev.get("gif_episodes", 0),
             gif_dir=out_dir,
             backend=backend,
+            max_envs=ev.get("max_envs", 0),
         )
         results.append(res)
     rows = [f"{'noise':>14} | {'mean score':>16} | {'success':>8} | n"]
