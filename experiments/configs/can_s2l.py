@@ -5,7 +5,9 @@
 Same stages, variants and stochastic env as lift_s2l.py. The stall rule's progress is −(eef-to-can distance
 + horizontal can-to-target distance in the goal bin), with a patience of 15 decisions. The `cpu` variant
 is Lift's with twice the teacher steps (6000, validated every 2000): Can's expert episodes are three times
-longer (156.6 steps).
+longer (156.6 steps). Measured on the 2-core machine beside other jobs (results/cpu_2core_can): success on
+100 test seeds, teacher 0.22 static / 0.06 at gaussian 0.2, student 0.13 / 0.04 (commanded context);
+mode-seeking collection succeeded in 38.7% of 150 episodes. The eval stage alone took 41 min.
 """
 
 import ml_collections
