@@ -44,6 +44,9 @@ VARIANTS = ("cpu", "gpu", "smoke")
 # (stall patience in decisions, minimum progress gain in m): longer tasks pause longer (Square's expert
 # goes 53 steps without a 5 mm gain while it turns the nut over the peg)
 STALL = {"lift": (10, 0.005), "can": (15, 0.005), "square": (15, 0.005)}
+# `cpu` teacher (train steps, validate every): Can's and Square's expert episodes are 3-4x longer than
+# Lift's (15.7k / 19.6k training windows against 5.2k), so they get twice the steps
+CPU_TEACHER_STEPS = {"lift": (3000, 1500), "can": (6000, 2000), "square": (6000, 2000)}
 
 
 def robomimic_teacher(task: str, arg: str) -> ml_collections.ConfigDict:
@@ -73,9 +76,7 @@ def robomimic_s2l_config(task: str, arg: str) -> ml_collections.ConfigDict:
     if arg == "cpu":
         c.demos.num_episodes = 100  # Lift: 100/100 expert successes, 52 steps each (5.2k windows)
         # 70 ms a step here; validation (20 seeds) scored 1.00 after 3000 steps in a 6000-step trial run
-        c.teacher.train.num_steps, c.teacher.train.eval_every = 3000, 1500
-        if task != "lift":  # 3-4x longer expert episodes (15.7k / 19.6k windows): twice the steps
-            c.teacher.train.num_steps, c.teacher.train.eval_every = 6000, 2000
+        c.teacher.train.num_steps, c.teacher.train.eval_every = CPU_TEACHER_STEPS[task]
         c.teacher.eval.val_episodes = 20
         c.collect.num_episodes, c.collect.num_envs = 150, 50
     elif arg == "smoke":

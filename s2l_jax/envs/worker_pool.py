@@ -102,7 +102,7 @@ class ProcessBatchedEnv(BatchedEnv):
         self._procs: list[Any] = []
         try:
             for w in range(workers):
-                n_envs = sum(1 for owner, _ in self._owner if owner == w)
+                n_envs = self._num_envs_of(w)
                 parent, child = ctx.Pipe()
                 proc = ctx.Process(
                     target=_serve, args=(child, make_env, env_kwargs or {}, n_envs), daemon=True
@@ -136,15 +136,18 @@ class ProcessBatchedEnv(BatchedEnv):
             raise WorkerError(f"env worker {w} failed:\n{out}")
         return out
 
+    def _num_envs_of(self, w: int) -> int:
+        return sum(1 for owner, _ in self._owner if owner == w)
+
     def _death_message(self, w: int) -> str:
         proc = self._procs[w]
         proc.join(timeout=5.0)  # the pipe closes before the process is reaped: wait for its exit code
         code = proc.exitcode
         msg = f"env worker {w} died (exit code {code})"
         if code == -signal.SIGKILL:
-            n = sum(1 for owner, _ in self._owner if owner == w)
             msg += (
-                f": killed by SIGKILL, most often the kernel's out-of-memory killer; this worker held {n} "
+                f": killed by SIGKILL, most often the kernel's out-of-memory killer; this worker held "
+                f"{self._num_envs_of(w)} "
                 "envs. Run fewer envs at once (fewer episodes per batch) or fewer jobs side by side."
             )
         return msg

@@ -57,10 +57,10 @@ def evaluate_policy(
     batch = num_episodes if max_envs == 0 else min(max_envs, num_episodes)
     s = policy.spec
     act_fn = make_act_fn(policy, params, num_steps=num_steps, method=method)
-    parts, frames = [], None
+    parts, frames = [], []
     for i, start in enumerate(range(0, num_episodes, batch)):
         part_seeds = seeds[start : start + batch]
-        renders = min(gif_episodes, len(part_seeds)) if i == 0 else 0
+        renders = min(gif_episodes, len(part_seeds)) if i == 0 else 0  # GIFs of the first seeds only
         with make_batched_env(task, len(part_seeds), noise) as env:
             part = rollout(
                 env,
@@ -74,13 +74,10 @@ def evaluate_policy(
                 render_fn=render_pusht_env if renders else None,
                 render_envs=renders,
             )
-        frames = part.pop("frames", None) if i == 0 else frames
+        frames += part.pop("frames", [])
         parts.append(part)
-    if len(parts) == 1:
-        out = parts[0]
-    else:
-        cat = lambda k: np.concatenate([np.asarray(p[k]) for p in parts])
-        out = summarize(cat("scores"), cat("successes"), cat("lengths"), cat("seeds"))
+    cat = lambda k: np.concatenate([np.asarray(p[k]) for p in parts])
+    out = summarize(cat("scores"), cat("successes"), cat("lengths"), cat("seeds"))
     if frames and gif_dir is not None:
         out["gifs"] = [
             str(save_gif(f, gif_dir / f"seed{seeds[i]}_{noise.kind}{noise.level:g}.gif"))
