@@ -6,8 +6,9 @@
 # speed of coarser physics (PHYS_VARIANTS) beside the default model; FID: MJX closed-loop fidelity of the
 # pipeline's teacher (once trained; FID_PHYSICS picks the twin's physics); SEARCH: the CPU-teacher search
 # (benchmarks/teacher_search.py) in parallel processes while the pipeline runs in the background;
-# SWEEPS: student sweeps on a carried run folder's rollouts (see below); PIPE (default 1): the pipeline
-# with the time left.
+# SWEEPS: student sweeps on a carried run folder's rollouts (see below); PROF: the U-Net train-step and
+# batch-1 sampling breakdown with a kernel-time profile (benchmarks/profile_unet.py), default XLA flags,
+# then without Triton GEMMs and with command buffers; PIPE (default 1): the pipeline with the time left.
 # The pipeline caches every stage under runs/pusht_s2l_gpu, so a second call on the same (warm) machine
 # resumes where the first was cut off.
 set -uo pipefail
@@ -24,6 +25,13 @@ if [ "${BENCH:-0}" = 1 ]; then
     timeout 110 python3 benchmarks/bench_denoisers.py --variants unet_bf16_film --unroll 1,25 --iters 20 --sample-iters 5 \
     --out "$OUT/bench_denoisers_cmdbuf.json" 2>&1 | grep -v "^  " | tail -6
   timeout 100 python3 benchmarks/bench_latency.py --out "$OUT/bench_latency.json" 2>&1 | tail -8
+fi
+if [ "${PROF:-0}" = 1 ]; then
+  timeout ${PROF_S:-240} python3 benchmarks/profile_unet.py --out "$OUT/profile_unet.json" 2>&1 | tail -40
+  XLA_FLAGS="--xla_gpu_enable_triton_gemm=false" timeout 100 python3 benchmarks/profile_unet.py \
+    --only step,scan,sample --out "$OUT/profile_unet_notriton.json" 2>&1 | tail -4
+  XLA_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE --xla_gpu_graph_min_graph_size=1" \
+    timeout 100 python3 benchmarks/profile_unet.py --only step,scan,trace --out "$OUT/profile_unet_cmdbuf.json" 2>&1 | tail -8
 fi
 if [ -d .whl_mjx ]; then
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site .whl_mjx/*.whl || exit 1

@@ -15,6 +15,7 @@ Variants:
   diffusion_steps  a student trained and sampled (DDPM) with T ∈ {10, 20, 100} diffusion steps
   width          MLP student width ∈ {128, 256, 512} (CPU configs: sampling cost grows with width²)
   min_score      the student trains only on teacher rollouts scoring ≥ {0, 0.3, 0.5} (score filtering)
+  train_steps    student training steps ∈ {5k, 10k, 20k, 40k} (validation every 5k)
 """
 
 import ml_collections
@@ -29,6 +30,7 @@ SWEEPS = {
     "diffusion_steps": ("diffusion.num_train_steps+diffusion.num_inference_steps", (10, 20, 100)),
     "width": ("model.width", (128, 256, 512)),
     "min_score": ("data.min_score", (0.0, 0.3, 0.5)),
+    "train_steps": ("train.num_steps", (5000, 10_000, 20_000, 40_000)),
 }
 
 
