@@ -117,19 +117,38 @@ def _student(checkpoint: str | None, variant: str = "smoke"):
     return policy, policy.init_params(jax.random.key(0)), name
 
 
-def bench_eval(checkpoint: str | None, episodes: int, variant: str = "smoke") -> dict[str, Any]:
-    """Wall time of evaluating a student on `episodes` test seeds × 300 steps in each backend."""
+def bench_eval(
+    checkpoint: str | None,
+    episodes: int,
+    variant: str = "smoke",
+    physics: str = "",
+    sampler: str = "",
+) -> dict[str, Any]:
+    """Wall time of evaluating a student on `episodes` test seeds × 300 steps in each backend.
+
+    `physics`: PhysicsParams overrides of the twin; `sampler`: "METHOD:STEPS" (e.g. "ddim:1") instead
+    of the policy's own sampler, in both backends.
+    """
     from s2l_jax.eval.mjx_eval import evaluate_policy_mjx
     from s2l_jax.eval.run import evaluate_policy
 
     policy, params, name = _student(checkpoint, variant)
-    out: dict[str, Any] = {"policy": name, "episodes": episodes, "context": policy.spec.context}
+    method, _, k = sampler.partition(":")
+    sampling = {"method": method, "num_steps": int(k)} if sampler else {}
+    out: dict[str, Any] = {
+        "policy": name,
+        "episodes": episodes,
+        "context": policy.spec.context,
+        "sampler": sampler or "policy's own",
+        "mjx_physics": physics or "default",
+    }
     t0 = time.perf_counter()
-    res = evaluate_policy(policy, params, "pusht", episodes, NoiseConfig())
+    res = evaluate_policy(policy, params, "pusht", episodes, NoiseConfig(), **sampling)
     out["pymunk"] = {"wall_s": time.perf_counter() - t0, "mean_score": res["mean_score"]}
+    env = mp.make_env(parse_physics(physics))
     for run in ("first_call", "second_call"):  # the first call includes compilation, the second not
         t0 = time.perf_counter()
-        res = evaluate_policy_mjx(policy, params, "pusht", episodes, NoiseConfig())
+        res = evaluate_policy_mjx(policy, params, "pusht", episodes, NoiseConfig(), env=env, **sampling)
         out[f"mjx_{run}"] = {"wall_s": time.perf_counter() - t0, "mean_score": res["mean_score"]}
     out["speedup_second_call"] = out["pymunk"]["wall_s"] / out["mjx_second_call"]["wall_s"]
     return out
@@ -149,6 +168,14 @@ def main() -> None:
         help="comma-separated pusht_s2l variants timed untrained (no --checkpoint)",
     )
     ap.add_argument("--skip-eval", action="store_true")
+    ap.add_argument(
+        "--eval-physics", default="", help="PhysicsParams overrides of the twin in the evaluation"
+    )
+    ap.add_argument(
+        "--eval-samplers",
+        default="",
+        help="comma-separated METHOD:STEPS samplers timed per student (e.g. 'ddim:1,ddim:8'; default: its own)",
+    )
     ap.add_argument(
         "--physics",
         default="",
@@ -191,11 +218,13 @@ def main() -> None:
     if not args.skip_eval:
         variants = [None] if args.checkpoint else args.students.split(",")
         res["eval"] = []
+        samplers = args.eval_samplers.split(",") if args.eval_samplers else [""]
         for v in variants:
-            res["eval"].append(bench_eval(args.checkpoint, episodes, v or "smoke"))
-            out = Path(args.out)  # written after each evaluation, so a run cut short keeps its numbers
-            out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_text(json.dumps(res, indent=1))
+            for sm in samplers:
+                res["eval"].append(bench_eval(args.checkpoint, episodes, v or "smoke", args.eval_physics, sm))
+                out = Path(args.out)  # written after each evaluation, so a run cut short keeps its numbers
+                out.parent.mkdir(parents=True, exist_ok=True)
+                out.write_text(json.dumps(res, indent=1))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=1))
@@ -215,7 +244,10 @@ def main() -> None:
             f"{label:<24} | {r['batch_per_worker'] * r['workers']:>6} | {r['steps_per_s']:>12,.0f} | {'-':>9} ({k})"
         )
     for e in res.get("eval", []):
-        print(f"evaluation, {e['episodes']} episodes x 300 steps ({e['policy']}):")
+        print(
+            f"evaluation, {e['episodes']} episodes x 300 steps ({e['policy']}, sampler {e['sampler']}, "
+            f"MJX physics {e['mjx_physics']}):"
+        )
         for k in ("pymunk", "mjx_first_call", "mjx_second_call"):
             print(f"  {k:<16} {e[k]['wall_s']:8.1f} s   mean score {e[k]['mean_score']:.3f}")
         print(f"  MJX speed-up (second call): {e['speedup_second_call']:.1f}x")

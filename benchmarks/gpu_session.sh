@@ -8,7 +8,8 @@
 # (benchmarks/teacher_search.py) in parallel processes while the pipeline runs in the background;
 # SWEEPS: student sweeps on a carried run folder's rollouts (see below); PROF: the U-Net train-step and
 # batch-1 sampling breakdown with a kernel-time profile (benchmarks/profile_unet.py), default XLA flags,
-# then without Triton GEMMs and with command buffers; PIPE (default 1): the pipeline with the time left.
+# then without Triton GEMMs and with command buffers (PROF_XLA=0: the first only); MJXFAST: MJX per-step
+# latency (solver iterations, command buffers) and a DDIM-1 student evaluation; PIPE (default 1): the pipeline with the time left.
 # The pipeline caches every stage under runs/pusht_s2l_gpu, so a second call on the same (warm) machine
 # resumes where the first was cut off.
 set -uo pipefail
@@ -28,9 +29,9 @@ if [ "${BENCH:-0}" = 1 ]; then
 fi
 if [ "${PROF:-0}" = 1 ]; then
   timeout ${PROF_S:-240} python3 benchmarks/profile_unet.py --out "$OUT/profile_unet.json" 2>&1 | tail -40
-  XLA_FLAGS="--xla_gpu_enable_triton_gemm=false" timeout 100 python3 benchmarks/profile_unet.py \
+  [ "${PROF_XLA:-1}" = 1 ] && XLA_FLAGS="--xla_gpu_enable_triton_gemm=false" timeout 100 python3 benchmarks/profile_unet.py \
     --only step,scan,sample --out "$OUT/profile_unet_notriton.json" 2>&1 | tail -4
-  XLA_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE --xla_gpu_graph_min_graph_size=1" \
+  [ "${PROF_XLA:-1}" = 1 ] && XLA_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE --xla_gpu_graph_min_graph_size=1" \
     timeout 100 python3 benchmarks/profile_unet.py --only step,scan,trace --out "$OUT/profile_unet_cmdbuf.json" 2>&1 | tail -8
 fi
 if [ -d .whl_mjx ]; then
@@ -61,6 +62,17 @@ if [ -n "${SWEEPS:-}" ]; then
   # per-value results too, in case a sweep was cut off before writing its sweep.json
   (cd "$SWEEP_RUN" && tar czf "$OUT/sweep_values.tgz" sweep_*/*/eval sweep_*/*/student/metrics.jsonl 2>/dev/null)
   cat "$SWEEP_RUN"/sweep_*/sweep.md 2>/dev/null
+fi
+if [ "${MJXFAST:-0}" = 1 ]; then
+  # where the twin's per-step latency goes: solver iterations (iterations=1 has no while loop), and the
+  # solver's while loops / conds kept on the device by command buffers; the smoke student with DDIM-1
+  CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE --xla_gpu_graph_min_graph_size=1"
+  timeout 110 python3 benchmarks/bench_mjx_env.py --batches 64,4096 --skip-eval \
+    --physics-variants "iterations=1;iterations=2;timestep=0.02" --out "$OUT/bench_mjx_iters.json" 2>&1 | grep -v "^\s" | tail -14
+  XLA_FLAGS="$CB" timeout 130 python3 benchmarks/bench_mjx_env.py --batches 64,4096 --physics-variants "iterations=1" \
+    --students smoke --eval-samplers ddim:1 --out "$OUT/bench_mjx_cmdbuf.json" 2>&1 | grep -v "^\s" | tail -14
+  timeout 80 python3 benchmarks/bench_mjx_env.py --batches 64 --students smoke --eval-samplers ddim:1 \
+    --eval-physics iterations=1 --out "$OUT/bench_mjx_eval_it1.json" 2>&1 | grep -v "^\s" | tail -8
 fi
 T=runs/pusht_s2l_gpu/teacher/ckpt
 if [ "${FID:-0}" = 1 ] && [ -f $T/policy.json ]; then
