@@ -16,6 +16,7 @@ Variants:
   width          MLP student width ∈ {128, 256, 512} (CPU configs: sampling cost grows with width²)
   min_score      the student trains only on teacher rollouts scoring ≥ {0, 0.3, 0.5} (score filtering)
   train_steps    student training steps ∈ {5k, 10k, 20k, 40k} (validation every 5k)
+  episodes       the student trains on the first {50, 100, 200} teacher rollouts (0 = all; data scaling)
 """
 
 import ml_collections
@@ -31,6 +32,7 @@ SWEEPS = {
     "width": ("model.width", (128, 256, 512)),
     "min_score": ("data.min_score", (0.0, 0.3, 0.5)),
     "train_steps": ("train.num_steps", (5000, 10_000, 20_000, 40_000)),
+    "episodes": ("data.max_episodes", (50, 100, 200)),
 }
 
 
