@@ -51,7 +51,7 @@ def test_nan_guard_names_the_step():
         _check_finite({"loss": float("nan"), "grad_norm": 1.0}, 7)
 
 
-def test_checkpoint_restore_and_eval(circle_demos, tmp_path):
+def test_checkpoint_restore_and_eval(circle_demos, tmp_path, monkeypatch):
     c = _smoke_config(circle_demos)
     c.eval.val_episodes = 2
     train_and_evaluate(c, tmp_path / "run")
@@ -64,6 +64,21 @@ def test_checkpoint_restore_and_eval(circle_demos, tmp_path):
     for r in report["results"]:
         assert r["n_episodes"] == 2 and 0.0 <= r["mean_score"] <= 1.0
     assert (tmp_path / "eval" / "eval.json").exists() and (tmp_path / "eval" / "eval.png").exists()
+    assert report["sampler"] == {"method": "ddpm", "num_steps": c.diffusion.num_inference_steps}
+
+    # another sampler by override reaches the policy's act function
+    import s2l_jax.eval.run as run
+
+    seen = []
+    real = run.make_act_fn
+    monkeypatch.setattr(run, "make_act_fn", lambda *a, **kw: seen.append(kw) or real(*a, **kw))
+    ddim = evaluate_checkpoint(
+        tmp_path / "run" / "ckpt",
+        tmp_path / "eval_ddim",
+        {"eval": {"num_episodes": 2, "noise_levels": (0.0,), "method": "ddim", "num_steps": 2}},
+    )
+    assert ddim["sampler"] == {"method": "ddim", "num_steps": 2}
+    assert seen == [{"num_steps": 2, "method": "ddim"}]
 
 
 def test_missing_checkpoint_is_a_clear_error(tmp_path):

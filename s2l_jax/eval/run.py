@@ -91,10 +91,15 @@ def evaluate_policy(
 def evaluate_checkpoint(
     checkpoint: str | Path, out_dir: str | Path, overrides: dict[str, Any]
 ) -> dict[str, Any]:
-    """Restores `checkpoint`, evaluates it at each configured noise level, writes eval.json and a plot."""
+    """Restores `checkpoint`, evaluates it at each configured noise level, writes eval.json and a plot.
+
+    `overrides["eval"]` replaces fields of the checkpoint's eval config; `method` ("ddpm" | "ddim") and
+    `num_steps` (> 0) sample with another sampler than the policy's own (e.g. a k-step DDIM student).
+    """
     policy, params, config = load_policy(checkpoint)
     ev = ml_collections.ConfigDict(config.eval.to_dict())
     ev.update(overrides.get("eval", {}))
+    method, num_steps = ev.get("method", "") or None, int(ev.get("num_steps", 0) or 0) or None
     backend = overrides.get("env", {}).get("backend") or config.get("env", {}).get("backend", "pymunk")
     out_dir = Path(out_dir)
     results = []
@@ -110,6 +115,8 @@ def evaluate_checkpoint(
             gif_dir=out_dir,
             backend=backend,
             max_envs=ev.get("max_envs", 0),
+            method=method,
+            num_steps=num_steps,
         )
         results.append(res)
     rows = [f"{'noise':>14} | {'mean score':>16} | {'success':>8} | n"]
@@ -122,6 +129,10 @@ def evaluate_checkpoint(
         "checkpoint": str(checkpoint),
         "task": config.task,
         "backend": backend,
+        "sampler": {
+            "method": method or policy.spec.sampler,
+            "num_steps": num_steps or policy.spec.num_inference_steps,
+        },
         "results": results,
         "table": "\n".join(rows),
     }
