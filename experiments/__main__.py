@@ -1,6 +1,16 @@
 """Entrypoint: `python -m experiments <command> --config experiments/configs/X.py:variant [--config.a.b=v]`.
 
-Commands: pipeline (the S2L main job), collect_demos, train, eval, render. Each one parses its config and calls into `s2l_jax`.
+Commands:
+  pipeline       the S2L main job: demos → teacher → mode-seeking collection → student → evaluation
+  collect_demos  scripted-expert demonstrations (Push-T, RoboMimic)
+  train          a diffusion policy (teacher) on a dataset
+  eval           a checkpoint (--checkpoint DIR) on the test seeds at the configured noise levels
+  render         a GIF of an expert or policy episode
+  sweep          student ablations on a finished pipeline run's cached rollouts
+  import_dp      a Diffusion Policy (PyTorch) checkpoint as one of ours
+  results        rebuilds the README's results table from results/*/
+Each one parses its config and calls into `s2l_jax`; a missing file (checkpoint, dataset) ends with a
+one-line error instead of a traceback.
 """
 
 import sys
@@ -31,7 +41,10 @@ def main(argv: list[str]) -> None:
     from s2l_jax.parallel import initialize_from_env
 
     initialize_from_env()  # multi-host jobs only (docs/multi_gpu.md); a no-op for a single process
-    commands.COMMANDS[argv[1]](FLAGS.config, FLAGS.checkpoint, FLAGS.out)
+    try:
+        commands.COMMANDS[argv[1]](FLAGS.config, FLAGS.checkpoint, FLAGS.out)
+    except FileNotFoundError as e:
+        raise SystemExit(f"error: {e}") from None
 
 
 if __name__ == "__main__":

@@ -133,3 +133,21 @@ def test_relative_actions_reject_a_student():
         PolicySpec(obs_dim=20, action_dim=2, context=8, action_origin=(18, 19))
     with pytest.raises(ValueError, match="one obs dim per action dim"):
         PolicySpec(obs_dim=20, action_dim=2, action_origin=(18,))
+
+
+def test_cli_missing_checkpoint_is_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    r = subprocess.run(
+        [sys.executable, "-m", "experiments", "eval", "--checkpoint", str(tmp_path / "none")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 1
+    assert (
+        r.stderr.strip().splitlines()[-1]
+        == f"error: no checkpoint at {tmp_path / 'none'}: policy.json is missing"
+    )
+    assert "Traceback" not in r.stderr
