@@ -28,7 +28,7 @@ if [ "${BENCH:-0}" = 1 ]; then
   timeout 100 python3 benchmarks/bench_latency.py --out "$OUT/bench_latency.json" 2>&1 | tail -8
 fi
 if [ "${PROF:-0}" = 1 ]; then
-  timeout ${PROF_S:-240} python3 benchmarks/profile_unet.py --out "$OUT/profile_unet.json" 2>&1 | tail -40
+  timeout ${PROF_S:-240} python3 benchmarks/profile_unet.py ${PROF_ONLY:+--only $PROF_ONLY} --out "$OUT/profile_unet.json" 2>&1 | tail -40
   [ "${PROF_XLA:-1}" = 1 ] && XLA_FLAGS="--xla_gpu_enable_triton_gemm=false" timeout 100 python3 benchmarks/profile_unet.py \
     --only step,scan,sample --out "$OUT/profile_unet_notriton.json" 2>&1 | tail -4
   [ "${PROF_XLA:-1}" = 1 ] && XLA_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE --xla_gpu_graph_min_graph_size=1" \
