@@ -70,6 +70,8 @@ def _device_time_by_kernel(trace_dir: str, top: int) -> dict:
                 "busy": total / span if span else None,
                 "top": [{"name": n[:160], "count": c, "ms": d / 1e6} for n, (c, d) in ranked],
             }
+    if not out:
+        out["error"] = f"no device plane; planes: {[p.name for p in data.planes]}"
     return out
 
 
@@ -207,13 +209,17 @@ def main() -> None:
         for what, fn, n in (("train_step", run_step, 5), ("sample_b1", lambda: sample_fn(infer, c1, key), 3)):
             d = os.path.join(trace_dir, what)
             jax.block_until_ready(fn())
-            with jax.profiler.trace(d):
-                for _ in range(n):
-                    jax.block_until_ready(fn())
-            report.setdefault("trace", {})[what] = {"calls": n, "lines": _device_time_by_kernel(d, args.top)}
+            try:
+                with jax.profiler.trace(d):
+                    for _ in range(n):
+                        jax.block_until_ready(fn())
+                lines = _device_time_by_kernel(d, args.top)
+            except Exception as e:  # e.g. no CUPTI in this install: keep the timings, say why
+                lines = {"error": f"{type(e).__name__}: {e}"}
+            report.setdefault("trace", {})[what] = {"calls": n, "lines": lines}
             write()
-            for line, s in report["trace"][what]["lines"].items():
-                if "top" in s:
+            for line, s in lines.items():
+                if isinstance(s, dict) and "top" in s:
                     print(
                         f"{what} {line}: {s['events']} events, {s['sum_ms']:.2f} ms summed over "
                         f"{s['span_ms']:.2f} ms (busy {s['busy'] or 0:.2f})",
