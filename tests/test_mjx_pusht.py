@@ -13,6 +13,7 @@ from s2l_jax.envs import noise_jax as nj
 from s2l_jax.envs import pusht_geometry as geom
 from s2l_jax.envs import pusht_geometry_jax as gj
 from s2l_jax.envs.mjx_host import MJXHostEnv
+from s2l_jax.envs.mjx_pusht_model import PhysicsParams
 from s2l_jax.envs.noise import NoisyEnv
 from s2l_jax.eval.jax_rollout import policy_rollout
 from s2l_jax.eval.rollout import make_act_fn, rollout
@@ -282,3 +283,14 @@ def test_mjx_teacher_collection_store_and_stall_rule(tmp_path):
 def host_obs(seed: int) -> np.ndarray:
     env = make_batched_env("pusht", 1)
     return env.reset([seed])[0]
+
+
+def test_env_physics_config_picks_the_twin():
+    from s2l_jax.eval.mjx_eval import twin
+    from s2l_jax.eval.run import evaluate_policy
+
+    assert twin("") is twin("") and twin("").params == PhysicsParams()
+    fast = twin("iterations=1")
+    assert fast.params.iterations == 1 and fast.params.timestep == PhysicsParams().timestep
+    with pytest.raises(ValueError, match="only applies to the mjx backend"):
+        evaluate_policy(None, None, "pusht", 1, NoiseConfig(), physics="iterations=1")

@@ -51,6 +51,7 @@ def _eval_stage(
     num_steps: int | None = None,
     levels: tuple[float, ...] | None = None,
     backend: str = "pymunk",
+    physics: str = "",
 ) -> list[dict]:
     """Evaluates one policy at each noise level (and both context sources for a student in noise).
 
@@ -81,6 +82,7 @@ def _eval_stage(
                     method=method,
                     backend=backend,
                     max_envs=ev.get("max_envs", 0),
+                    physics=physics,
                 )
                 res["sampler"] = {
                     "method": method or policy.spec.sampler,
@@ -158,10 +160,14 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
     t0 = time.time()
     policy, params, _ = load_policy(teacher_ckpt)
     backend = config.get("env", {}).get("backend", "pymunk")
+    physics = config.get("env", {}).get("physics", "")  # the MJX twin's PhysicsParams overrides
     if backend == "mjx":  # the whole collection as jitted scans on the MJX twin
         from s2l_jax.distill.collect_mjx import collect_teacher_rollouts_mjx
+        from s2l_jax.eval.mjx_eval import twin
 
-        rollouts = collect_teacher_rollouts_mjx(policy, params, config.collect, config.task, run / "rollouts")
+        rollouts = collect_teacher_rollouts_mjx(
+            policy, params, config.collect, config.task, run / "rollouts", env=twin(physics)
+        )
     else:
         rollouts = collect_teacher_rollouts(policy, params, config.collect, config.task, run / "rollouts")
     times["collect"] = time.time() - t0
@@ -179,7 +185,7 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
         "rollouts": rollouts,
     }
     report["eval"] = {
-        name: _eval_stage(name, ckpt, ev, config.task, run / "eval", log, backend=backend)
+        name: _eval_stage(name, ckpt, ev, config.task, run / "eval", log, backend=backend, physics=physics)
         for name, ckpt in (("teacher", teacher_ckpt), ("student", run / "student" / "ckpt"))
     }
     times["eval"] = time.time() - t0
@@ -197,6 +203,7 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
             num_steps=int(k),
             levels=(0.0,),
             backend=backend,
+            physics=physics,
         )
         times["eval"] = time.time() - t0
         _write_report(report, times, run, config)

@@ -11,7 +11,7 @@ import numpy as np
 from s2l_jax.envs import eval_seeds, task_spec
 from s2l_jax.envs import mjx_pusht as mp
 from s2l_jax.envs import noise_jax as nj
-from s2l_jax.envs.mjx_pusht_model import PhysicsParams
+from s2l_jax.envs.mjx_pusht_model import PhysicsParams, parse_physics
 from s2l_jax.envs.noise import NoiseConfig
 from s2l_jax.eval.jax_rollout import policy_rollout
 from s2l_jax.eval.metrics import summarize
@@ -24,6 +24,11 @@ BACKENDS = ("pymunk", "mjx")
 def default_env(params: PhysicsParams | None = None) -> mp.MJXPushT:
     """The twin with the given (default: tuned) physics, built once per process."""
     return mp.make_env(params)
+
+
+def twin(physics: str = "") -> mp.MJXPushT:
+    """The twin for a config's `env.physics`: PhysicsParams overrides such as "iterations=1" ("" = tuned)."""
+    return default_env(parse_physics(physics) if physics else None)
 
 
 def episode_inputs(

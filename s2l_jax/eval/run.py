@@ -36,19 +36,32 @@ def evaluate_policy(
     gif_dir: Path | None = None,
     backend: str = "pymunk",
     max_envs: int = 0,
+    physics: str = "",
 ) -> dict[str, Any]:
     """Mean score / success (with CIs) of `policy` over the task's first `num_episodes` test seeds.
 
     `backend="mjx"` runs the episodes on the MJX twin as one jitted scan (no GIFs). `max_envs` > 0 caps
     how many host envs exist at once: the seeds run in consecutive batches of at most that many (each
-    with its own policy key), which bounds memory (a robosuite env holds ~120 MB).
+    with its own policy key), which bounds memory (a robosuite env holds ~120 MB). `physics` overrides the
+    twin's PhysicsParams ("iterations=1", say; mjx only).
     """
     if backend == "mjx":
-        from s2l_jax.eval.mjx_eval import evaluate_policy_mjx
+        from s2l_jax.eval.mjx_eval import evaluate_policy_mjx, twin
 
         return evaluate_policy_mjx(
-            policy, params, task, num_episodes, noise, seed, context_source, num_steps, method
+            policy,
+            params,
+            task,
+            num_episodes,
+            noise,
+            seed,
+            context_source,
+            num_steps,
+            method,
+            env=twin(physics),
         )
+    if physics:
+        raise ValueError(f"env.physics={physics!r} only applies to the mjx backend, not {backend!r}")
     if backend != "pymunk":
         raise ValueError(f"unknown env backend {backend!r}; expected 'pymunk' or 'mjx'")
     if max_envs < 0:
@@ -101,6 +114,7 @@ def evaluate_checkpoint(
     ev.update(overrides.get("eval", {}))
     method, num_steps = ev.get("method", "") or None, int(ev.get("num_steps", 0) or 0) or None
     backend = overrides.get("env", {}).get("backend") or config.get("env", {}).get("backend", "pymunk")
+    physics = overrides.get("env", {}).get("physics") or config.get("env", {}).get("physics", "")
     out_dir = Path(out_dir)
     results = []
     for level in ev.noise_levels:
@@ -117,6 +131,7 @@ def evaluate_checkpoint(
             max_envs=ev.get("max_envs", 0),
             method=method,
             num_steps=num_steps,
+            physics=physics,
         )
         results.append(res)
     rows = [f"{'noise':>14} | {'mean score':>16} | {'success':>8} | n"]
@@ -129,6 +144,7 @@ def evaluate_checkpoint(
         "checkpoint": str(checkpoint),
         "task": config.task,
         "backend": backend,
+        "physics": physics or "default",
         "sampler": {
             "method": method or policy.spec.sampler,
             "num_steps": num_steps or policy.spec.num_inference_steps,
