@@ -67,11 +67,11 @@ if [ "${MJXFAST:-0}" = 1 ]; then
   # where the twin's per-step latency goes: solver iterations (iterations=1 has no while loop), and the
   # solver's while loops / conds kept on the device by command buffers; the smoke student with DDIM-1
   CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE --xla_gpu_graph_min_graph_size=1"
-  timeout 110 python3 benchmarks/bench_mjx_env.py --batches 64,4096 --skip-eval \
+  timeout ${MJXF_S1:-110} python3 benchmarks/bench_mjx_env.py --batches 64,4096 --skip-eval \
     --physics-variants "iterations=1;iterations=2;timestep=0.02" --out "$OUT/bench_mjx_iters.json" 2>&1 | grep -v "^\s" | tail -14
-  XLA_FLAGS="$CB" timeout 130 python3 benchmarks/bench_mjx_env.py --batches 64,4096 --physics-variants "iterations=1" \
+  XLA_FLAGS="$CB" timeout ${MJXF_S2:-130} python3 benchmarks/bench_mjx_env.py --batches 64,4096 --physics-variants "iterations=1" \
     --students smoke --eval-samplers ddim:1 --out "$OUT/bench_mjx_cmdbuf.json" 2>&1 | grep -v "^\s" | tail -14
-  timeout 80 python3 benchmarks/bench_mjx_env.py --batches 64 --students smoke --eval-samplers ddim:1 \
+  timeout ${MJXF_S3:-80} python3 benchmarks/bench_mjx_env.py --batches 64 --students smoke --eval-samplers ddim:1 \
     --eval-physics iterations=1 --out "$OUT/bench_mjx_eval_it1.json" 2>&1 | grep -v "^\s" | tail -8
 fi
 T=runs/pusht_s2l_gpu/teacher/ckpt
