@@ -94,8 +94,8 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
     # decisions (x8 steps) without coverage progress; 8 stopped 32% of a 0.885 teacher's episodes
     c.collect = collect_config(stall_patience=15)
     c.eval = eval_config("bid", (0.0, 1.0, 2.0))
-    # evaluation env: "pymunk" or "mjx"; physics: the MJX twin's PhysicsParams overrides, e.g.
-    # "iterations=1" (bit-identical on quasi-static pushing, 1.4-1.5x faster on CPU: results/mjx_cpu/NOTE.md)
+    # evaluation (and collection) env: "pymunk" or "mjx"; physics: the twin's PhysicsParams overrides,
+    # e.g. "iterations=1" (bit-identical on quasi-static pushing, 1.4-1.5x faster on CPU: results/mjx_cpu)
     c.env = ml_collections.ConfigDict({"backend": "pymunk", "physics": ""})
     if arg == "cpu":
         # 7.5k teacher steps and 150 teacher episodes: 10k and 200 took 33.0 min in all on 2 cores

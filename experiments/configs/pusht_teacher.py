@@ -80,9 +80,9 @@ def base_config() -> ml_collections.ConfigDict:
             "ckpt_every": 1000,
         }
     )
-    # "pymunk" (DP's env, default) or "mjx" (the MJX twin, evaluated as one jitted scan); physics: the
-    # twin's PhysicsParams overrides, e.g.
-    # "iterations=1" (bit-identical on quasi-static pushing, 1.4-1.5x faster on CPU: results/mjx_cpu/NOTE.md)
+    # backend: "pymunk" (DP's env, default) or "mjx" (the MJX twin, evaluated as one jitted scan);
+    # physics: the twin's PhysicsParams overrides, e.g. "iterations=1" (bit-identical on quasi-static
+    # pushing, 1.4-1.5x faster on CPU: results/mjx_cpu/NOTE.md)
     c.env = ml_collections.ConfigDict({"backend": "pymunk", "physics": ""})
     c.eval = ml_collections.ConfigDict(
         {
