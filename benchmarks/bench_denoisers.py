@@ -41,6 +41,11 @@ VARIANTS = {
 CPU_VARIANTS = ("unet_fp32", "unet_bf16", "mlp_fp32")
 
 
+def dp_adamw() -> optax.GradientTransformation:
+    """DP's optimizer: AdamW lr 1e-4, betas (0.95, 0.999), wd 1e-6 (constant lr: timing only)."""
+    return optax.adamw(1e-4, b1=0.95, b2=0.999, weight_decay=1e-6)
+
+
 def _timed(fn: Callable[[], jax.Array], warmup: int, iters: int) -> tuple[float, list[float]]:
     """Seconds of the first call (compile + run) and per-iteration ms after warm-up."""
     t0 = time.perf_counter()
@@ -83,8 +88,7 @@ def bench_variant(
     n_params = sum(int(np.prod(p.shape)) for p in jax.tree.leaves(params))
     result: dict = {"variant": name, **spec, "params": n_params}
 
-    # DP's optimizer: AdamW lr 1e-4, betas (0.95, 0.999), wd 1e-6.
-    tx = optax.adamw(1e-4, b1=0.95, b2=0.999, weight_decay=1e-6)
+    tx = dp_adamw()
 
     # Donating params and optimizer state lets XLA update them in place, as a real training loop would.
     @functools.partial(jax.jit, donate_argnums=(0, 1))

@@ -129,7 +129,7 @@ def bench_eval(
     `physics`: PhysicsParams overrides of the twin; `sampler`: "METHOD:STEPS" (e.g. "ddim:1") instead
     of the policy's own sampler, in both backends.
     """
-    from s2l_jax.eval.mjx_eval import evaluate_policy_mjx
+    from s2l_jax.eval.mjx_eval import evaluate_policy_mjx, twin
     from s2l_jax.eval.run import evaluate_policy
 
     policy, params, name = _student(checkpoint, variant)
@@ -145,7 +145,7 @@ def bench_eval(
     t0 = time.perf_counter()
     res = evaluate_policy(policy, params, "pusht", episodes, NoiseConfig(), **sampling)
     out["pymunk"] = {"wall_s": time.perf_counter() - t0, "mean_score": res["mean_score"]}
-    env = mp.make_env(parse_physics(physics))
+    env = twin(physics)
     for run in ("first_call", "second_call"):  # the first call includes compilation, the second not
         t0 = time.perf_counter()
         res = evaluate_policy_mjx(policy, params, "pusht", episodes, NoiseConfig(), env=env, **sampling)
@@ -215,6 +215,8 @@ def main() -> None:
         "one_core": bench_pymunk(pb, steps, 1),
         "all_cores": bench_pymunk(pb, steps, cores),
     }
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
     if not args.skip_eval:
         variants = [None] if args.checkpoint else args.students.split(",")
         res["eval"] = []
@@ -222,11 +224,7 @@ def main() -> None:
         for v in variants:
             for sm in samplers:
                 res["eval"].append(bench_eval(args.checkpoint, episodes, v or "smoke", args.eval_physics, sm))
-                out = Path(args.out)  # written after each evaluation, so a run cut short keeps its numbers
-                out.parent.mkdir(parents=True, exist_ok=True)
-                out.write_text(json.dumps(res, indent=1))
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+                out.write_text(json.dumps(res, indent=1))  # after each one: a run cut short keeps its numbers
     out.write_text(json.dumps(res, indent=1))
 
     print(f"device: {res['device']} ({res['device_kind']}), {cores} CPU cores")

@@ -27,7 +27,7 @@ THRESHOLDS_PX = (0.01, 0.1, 1.0, 10.0)
 
 
 def step_differences(variant: str, init: jax.Array, commands_fn, steps: int, key: jax.Array) -> dict:
-    """Per-step block pose |variant − default| from the default's states; `commands_fn(state, key)`."""
+    """Per-step block pose |variant − default| from the default's states; `commands_fn(state, t, key)`."""
     ref, var = mp.make_env(parse_physics("")), mp.make_env(parse_physics(variant))
 
     @jax.jit

@@ -26,7 +26,16 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 import optax
-from bench_denoisers import ACTION_DIM, COND_DIM, HORIZON, NUM_STEPS, TRAIN_BATCH, _random_params, _timed
+from bench_denoisers import (
+    ACTION_DIM,
+    COND_DIM,
+    HORIZON,
+    NUM_STEPS,
+    TRAIN_BATCH,
+    _random_params,
+    _timed,
+    dp_adamw,
+)
 
 from s2l_jax.diffusion import ddpm_sample, diffusion_loss, make_schedule
 from s2l_jax.models import make_denoiser
@@ -36,7 +45,7 @@ PARTS = ("fwd", "grad", "opt", "opt_flat", "step", "step_flat", "scan", "scan_fl
 
 
 def _adamw(flat: bool) -> optax.GradientTransformation:
-    tx = optax.adamw(1e-4, b1=0.95, b2=0.999, weight_decay=1e-6)  # DP's optimizer
+    tx = dp_adamw()
     return optax.flatten(tx) if flat else tx
 
 

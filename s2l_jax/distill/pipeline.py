@@ -15,7 +15,7 @@ import ml_collections
 
 from s2l_jax.distill.collect import collect_teacher_rollouts
 from s2l_jax.envs import NoiseConfig
-from s2l_jax.eval.run import evaluate_policy, plot_noise_curve
+from s2l_jax.eval.run import evaluate_policy, plot_noise_curve, sampler_info
 from s2l_jax.experts.collect import collect_expert_demos
 from s2l_jax.train.checkpoint import load_policy, write_json_atomic
 from s2l_jax.train.loop import train_and_evaluate
@@ -84,10 +84,7 @@ def _eval_stage(
                     max_envs=ev.get("max_envs", 0),
                     physics=physics,
                 )
-                res["sampler"] = {
-                    "method": method or policy.spec.sampler,
-                    "num_steps": num_steps or policy.spec.num_inference_steps,
-                }
+                res["sampler"] = sampler_info(policy, method, num_steps)
                 res["seconds"] = time.time() - t0
                 write_json_atomic(path, res)
             res["noise"]["level"] = float(level)  # "none" at level 0 is reported on the noise axis as 0

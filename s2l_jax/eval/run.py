@@ -101,6 +101,14 @@ def evaluate_policy(
     return out
 
 
+def sampler_info(policy, method: str | None, num_steps: int | None) -> dict[str, Any]:
+    """The sampler an evaluation used: the override, else the policy's own."""
+    return {
+        "method": method or policy.spec.sampler,
+        "num_steps": num_steps or policy.spec.num_inference_steps,
+    }
+
+
 def evaluate_checkpoint(
     checkpoint: str | Path, out_dir: str | Path, overrides: dict[str, Any]
 ) -> dict[str, Any]:
@@ -145,10 +153,7 @@ def evaluate_checkpoint(
         "task": config.task,
         "backend": backend,
         "physics": physics or "default",
-        "sampler": {
-            "method": method or policy.spec.sampler,
-            "num_steps": num_steps or policy.spec.num_inference_steps,
-        },
+        "sampler": sampler_info(policy, method, num_steps),
         "results": results,
         "table": "\n".join(rows),
     }
