@@ -8,7 +8,7 @@
 # (benchmarks/teacher_search.py) in parallel processes while the pipeline runs in the background;
 # SWEEPS: student sweeps on a carried run folder's rollouts (see below); PROF: the U-Net train-step and
 # batch-1 sampling breakdown with a kernel-time profile (benchmarks/profile_unet.py), default XLA flags,
-# then without Triton GEMMs and with command buffers (PROF_XLA=0: the first only); MJXFAST: MJX per-step
+# then without Triton GEMMs and with command buffers (PROF_XLA=0: the first only; PROF_MAIN=0: not the first); MJXFAST: MJX per-step
 # latency (solver iterations, command buffers) and a DDIM-1 student evaluation; PIPE (default 1): the
 # pipeline with the time left.
 # The pipeline caches every stage under runs/pusht_s2l_gpu, so a second call on the same (warm) machine
@@ -31,7 +31,7 @@ if [ "${BENCH:-0}" = 1 ]; then
   timeout 100 python3 benchmarks/bench_latency.py --out "$OUT/bench_latency.json" 2>&1 | tail -8
 fi
 if [ "${PROF:-0}" = 1 ]; then
-  timeout ${PROF_S:-240} python3 benchmarks/profile_unet.py ${PROF_ONLY:+--only $PROF_ONLY} --out "$OUT/profile_unet.json" 2>&1 | tail -40
+  [ "${PROF_MAIN:-1}" = 1 ] && timeout ${PROF_S:-240} python3 benchmarks/profile_unet.py ${PROF_ONLY:+--only $PROF_ONLY} --out "$OUT/profile_unet.json" 2>&1 | tail -40
   [ "${PROF_XLA:-1}" = 1 ] && XLA_FLAGS="--xla_gpu_enable_triton_gemm=false" timeout 100 python3 benchmarks/profile_unet.py \
     --only step,scan,sample --out "$OUT/profile_unet_notriton.json" 2>&1 | tail -4
   [ "${PROF_XLA:-1}" = 1 ] && XLA_FLAGS="$CB" \
@@ -67,14 +67,15 @@ if [ -n "${SWEEPS:-}" ]; then
   cat "$SWEEP_RUN"/sweep_*/sweep.md 2>/dev/null
 fi
 if [ "${MJXFAST:-0}" = 1 ]; then
-  # where the twin's per-step latency goes: solver iterations (iterations=1 has no while loop), and the
-  # solver's while loops / conds kept on the device by command buffers; the smoke student with DDIM-1
-  timeout ${MJXF_S1:-110} python3 benchmarks/bench_mjx_env.py --batches 64,4096 --skip-eval \
-    --physics-variants "iterations=1;iterations=2;timestep=0.02" --out "$OUT/bench_mjx_iters.json" 2>&1 | grep -v "^\s" | tail -14
-  XLA_FLAGS="$CB" timeout ${MJXF_S2:-130} python3 benchmarks/bench_mjx_env.py --batches 64,4096 --physics-variants "iterations=1" \
-    --students smoke --eval-samplers ddim:1 --out "$OUT/bench_mjx_cmdbuf.json" 2>&1 | grep -v "^\s" | tail -14
-  timeout ${MJXF_S3:-80} python3 benchmarks/bench_mjx_env.py --batches 64 --students smoke --eval-samplers ddim:1 \
-    --eval-physics iterations=1 --out "$OUT/bench_mjx_eval_it1.json" 2>&1 | grep -v "^\s" | tail -8
+  # where the twin's per-step latency goes: solver iterations (iterations=1: one Newton step) and line-search
+  # iterations, then the same kept on the device by command buffers; the smoke student with DDIM-1
+  V=${MJXF_VARIANTS:-iterations=1;iterations=1,ls_iterations=1;iterations=1,ls_iterations=2}
+  timeout ${MJXF_S1:-120} python3 benchmarks/bench_mjx_env.py --batches ${MJXF_B:-4096,8192} --skip-eval \
+    --physics-variants "$V" --out "$OUT/bench_mjx_iters.json" 2>&1 | grep -v "^\s\|warp" | tail -14
+  XLA_FLAGS="$CB" timeout ${MJXF_S2:-120} python3 benchmarks/bench_mjx_env.py --batches ${MJXF_B:-4096,8192} --skip-eval \
+    --physics-variants "$V" --out "$OUT/bench_mjx_iters_cmdbuf.json" 2>&1 | grep -v "^\s\|warp" | tail -14
+  timeout ${MJXF_S3:-120} python3 benchmarks/bench_mjx_env.py --batches 64 --students smoke --eval-samplers ddim:1 \
+    --eval-physics "${MJXF_EVAL_PHYSICS:-iterations=1}" --out "$OUT/bench_mjx_eval_fast.json" 2>&1 | grep -v "^\s\|warp" | tail -8
 fi
 T=runs/pusht_s2l_gpu/teacher/ckpt
 if [ "${FID:-0}" = 1 ] && [ -f $T/policy.json ]; then
