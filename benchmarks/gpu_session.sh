@@ -67,15 +67,15 @@ if [ -n "${SWEEPS:-}" ]; then
   cat "$SWEEP_RUN"/sweep_*/sweep.md 2>/dev/null
 fi
 if [ "${MJXFAST:-0}" = 1 ]; then
-  # where the twin's per-step latency goes: solver iterations (iterations=1: one Newton step) and line-search
-  # iterations, then the same kept on the device by command buffers; the smoke student with DDIM-1
-  V=${MJXF_VARIANTS:-iterations=1;iterations=1,ls_iterations=1;iterations=1,ls_iterations=2}
+  # where the twin's per-step latency goes: solver iterations (the default 1 against the former 10) and
+  # line-search iterations, then the same kept on the device by command buffers; the smoke student with DDIM-1
+  V=${MJXF_VARIANTS:-iterations=10;ls_iterations=1;ls_iterations=2}
   timeout ${MJXF_S1:-120} python3 benchmarks/bench_mjx_env.py --batches ${MJXF_B:-4096,8192} --skip-eval \
     --physics-variants "$V" --out "$OUT/bench_mjx_iters.json" 2>&1 | grep -v "^\s\|warp" | tail -14
   XLA_FLAGS="$CB" timeout ${MJXF_S2:-120} python3 benchmarks/bench_mjx_env.py --batches ${MJXF_B:-4096,8192} --skip-eval \
     --physics-variants "$V" --out "$OUT/bench_mjx_iters_cmdbuf.json" 2>&1 | grep -v "^\s\|warp" | tail -14
   timeout ${MJXF_S3:-120} python3 benchmarks/bench_mjx_env.py --batches 64 --students smoke --eval-samplers ddim:1 \
-    --eval-physics "${MJXF_EVAL_PHYSICS:-iterations=1}" --out "$OUT/bench_mjx_eval_fast.json" 2>&1 | grep -v "^\s\|warp" | tail -8
+    --eval-physics "${MJXF_EVAL_PHYSICS:-}" --out "$OUT/bench_mjx_eval_fast.json" 2>&1 | grep -v "^\s\|warp" | tail -8
 fi
 T=runs/pusht_s2l_gpu/teacher/ckpt
 if [ "${FID:-0}" = 1 ] && [ -f $T/policy.json ]; then

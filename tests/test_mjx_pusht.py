@@ -290,7 +290,7 @@ def test_env_physics_config_picks_the_twin():
     from s2l_jax.eval.run import evaluate_policy
 
     assert twin("") is twin("") and twin("").params == PhysicsParams()
-    fast = twin("iterations=1")
-    assert fast.params.iterations == 1 and fast.params.timestep == PhysicsParams().timestep
+    slow = twin("iterations=10")
+    assert slow.params.iterations == 10 and slow.params.timestep == PhysicsParams().timestep
     with pytest.raises(ValueError, match="only applies to the mjx backend"):
-        evaluate_policy(None, None, "pusht", 1, NoiseConfig(), physics="iterations=1")
+        evaluate_policy(None, None, "pusht", 1, NoiseConfig(), physics="iterations=10")

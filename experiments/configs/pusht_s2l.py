@@ -95,7 +95,7 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
     c.collect = collect_config(stall_patience=15)
     c.eval = eval_config("bid", (0.0, 1.0, 2.0))
     # evaluation (and collection) env: "pymunk" or "mjx"; physics: the twin's PhysicsParams overrides,
-    # e.g. "iterations=1" (bit-identical on quasi-static pushing, 1.4-1.5x faster on CPU: results/mjx_cpu)
+    # e.g. "iterations=10" (the twin's solver iterations; the default 1 is measured in results/mjx_cpu)
     c.env = ml_collections.ConfigDict({"backend": "pymunk", "physics": ""})
     if arg == "cpu":
         # 7.5k teacher steps and 150 teacher episodes: 10k and 200 took 33.0 min in all on 2 cores

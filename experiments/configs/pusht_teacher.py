@@ -81,8 +81,8 @@ def base_config() -> ml_collections.ConfigDict:
         }
     )
     # backend: "pymunk" (DP's env, default) or "mjx" (the MJX twin, evaluated as one jitted scan);
-    # physics: the twin's PhysicsParams overrides, e.g. "iterations=1" (bit-identical on quasi-static
-    # pushing, 1.4-1.5x faster on CPU: results/mjx_cpu/NOTE.md)
+    # physics: the twin's PhysicsParams overrides, e.g. "iterations=10" or "timestep=0.02" ("" = the
+    # tuned model, one solver iteration: results/mjx_cpu/NOTE.md)
     c.env = ml_collections.ConfigDict({"backend": "pymunk", "physics": ""})
     c.eval = ml_collections.ConfigDict(
         {

@@ -29,7 +29,11 @@ class PhysicsParams:
     # benchmarks/mjx_fidelity.py: time constant 2·timestep (MuJoCo's floor) and a high damping ratio.
     solref: tuple[float, float] = (0.02, 5.0)  # contact time constant and damping ratio
     solimp: tuple[float, float, float] = (0.99, 0.99, 0.001)
-    iterations: int = 10
+    # One Newton iteration: teacher-forced, bit-identical to 10 on the expert's pushes (5 of 6400 steps
+    # differ under random 40 px target jumps); closed loop, an MLP teacher's per-seed MJX scores equal
+    # 10 iterations' on 91 of 100 test seeds (0.432 vs 0.428); 2.5x the env steps/s at B=4096 on an
+    # H200 (results/mjx_cpu/NOTE.md). iterations=10 restores the earlier model.
+    iterations: int = 1
     ls_iterations: int = 4
     agent_mass: float = 1e4  # >> block mass 1: the block cannot push the agent back within a substep
     margin: float = 0.0  # contact detection margin in pixels
