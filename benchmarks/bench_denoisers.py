@@ -37,6 +37,8 @@ VARIANTS = {
     # sampling with every block's FiLM precomputed once per sample (models.unet.film_tables)
     "unet_bf16_film": {"kind": "unet", "dtype": "bfloat16", "film": True},
     "unet_fp32_film": {"kind": "unet", "dtype": "float32", "film": True},
+    # one matmul per conv and a fused shift-add instead of k shifted input copies (unet.Conv1d)
+    "unet_bf16_film_shift": {"kind": "unet", "dtype": "bfloat16", "film": True, "conv_impl": "shift"},
 }
 CPU_VARIANTS = ("unet_fp32", "unet_bf16", "mlp_fp32")
 

@@ -92,6 +92,7 @@ def main() -> None:
     parser.add_argument("--scan", type=int, default=4, help="train steps fused per call in the scan variants")
     parser.add_argument("--top", type=int, default=25, help="kernels listed per trace line")
     parser.add_argument("--quick", action="store_true", help="tiny U-Net and 3 iterations (CPU check)")
+    parser.add_argument("--conv-impl", default="matmul", help="unet.Conv1d impl: matmul | shift | xla")
     args = parser.parse_args()
     parts = args.only.split(",")
     unknown = sorted(set(parts) - set(PARTS))
@@ -102,7 +103,9 @@ def main() -> None:
     unet = {"down_dims": (16, 32, 64), "diffusion_step_embed_dim": 16} if args.quick else {}
     iters, batch = (3, 8) if args.quick else (args.iters, TRAIN_BATCH)
     dtype = "float32" if args.quick else "bfloat16"
-    model = make_denoiser(ml_collections.ConfigDict({"kind": "unet", "dtype": dtype, "unet": unet}))
+    model = make_denoiser(
+        ml_collections.ConfigDict({"kind": "unet", "dtype": dtype, "conv_impl": args.conv_impl, **unet})
+    )
     schedule = make_schedule(NUM_STEPS)
     rng = np.random.default_rng(0)
     x0 = jnp.asarray(rng.uniform(-1, 1, (batch, HORIZON, ACTION_DIM)), jnp.float32)
@@ -116,6 +119,7 @@ def main() -> None:
         "quick": args.quick,
         "train_batch": batch,
         "dtype": dtype,
+        "conv_impl": args.conv_impl,
         "ms": {},
     }
 

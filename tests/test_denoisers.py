@@ -71,7 +71,7 @@ def test_conv1d_impls_match_a_torch_style_loop():
     x_pad = np.pad(x, ((0, 0), (2, 2), (0, 0)))
     expected = b + sum(np.einsum("bti,io->bto", x_pad[:, j : j + 6], w[j]) for j in range(5))
     params = {"params": {"kernel": jnp.asarray(w), "bias": jnp.asarray(b)}}
-    for impl in ("matmul", "xla"):
+    for impl in ("matmul", "shift", "xla"):
         # "highest" so that a GPU's TF32 matmuls do not blur the comparison.
         with jax.default_matmul_precision("highest"):
             out = Conv1d(4, 5, impl).apply(params, jnp.asarray(x))

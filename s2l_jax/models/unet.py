@@ -46,7 +46,7 @@ Dtype = Any
 _torch_like_init = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
 
 
-CONV_IMPLS = ("matmul", "xla")
+CONV_IMPLS = ("matmul", "shift", "xla")
 
 
 class Conv1d(nn.Module):
@@ -55,7 +55,9 @@ class Conv1d(nn.Module):
     impl="xla" is lax.conv_general_dilated (what nn.Conv runs). impl="matmul" concatenates the k
     shifted copies of the padded input along channels and does one (B·T, k·in) × (k·in, out) matmul:
     the same sum, but XLA:CPU runs these wide, short convs ~75× faster as a matmul (measured: 2.8 s
-    vs 38 ms for B=16, T=4, 2048→512, k=5), and the copies are tiny at T ≤ 16.
+    vs 38 ms for B=16, T=4, 2048→512, k=5), and the copies are tiny at T ≤ 16. impl="shift" multiplies
+    the unshifted input by all k taps at once and sums the shifted products: no input copies, which saves
+    a kernel per conv where launches dominate (batch-1 sampling on a GPU).
     """
 
     features: int
@@ -81,6 +83,15 @@ class Conv1d(nn.Module):
             # lines the columns up with kernel.reshape(k·in, out).
             cols = jnp.concatenate([x_pad[:, j : j + length] for j in range(k)], axis=-1) if k > 1 else x_pad
             y = cols @ kernel.reshape(k * in_features, self.features)
+        elif self.impl == "shift":
+            # The same sum the other way round: one matmul gives every tap's contribution at every
+            # position, z[:, s, j] = x[s] · kernel[j]; then y[t] = Σ_j z[t + j − pad, j]. The shift-add
+            # is an elementwise slice sum that XLA fuses into its consumer, so no input copies exist.
+            length = x.shape[1]
+            z = x @ kernel.transpose(1, 0, 2).reshape(in_features, k * self.features)
+            z = z.reshape(*x.shape[:2], k, self.features)
+            z = jnp.pad(z, ((0, 0), (pad, pad), (0, 0), (0, 0))) if pad else z
+            y = sum(z[:, j : j + length, j] for j in range(k))
         else:
             raise ValueError(f"unknown conv impl {self.impl!r}; valid: {', '.join(CONV_IMPLS)}")
         return y + bias
