@@ -79,6 +79,21 @@ def test_checkpoint_restore_and_eval(circle_demos, tmp_path, monkeypatch):
     )
     assert ddim["sampler"] == {"method": "ddim", "num_steps": 2}
     assert seen == [{"num_steps": 2, "method": "ddim"}]
+    assert report["n_action_steps"] == ddim["n_action_steps"] == c.policy.n_action_steps
+
+    # executing another number of actions per chunk rebuilds the policy with it
+    policies = []
+    monkeypatch.setattr(run, "make_act_fn", lambda *a, **kw: policies.append(a[0]) or real(*a, **kw))
+    three = evaluate_checkpoint(
+        tmp_path / "run" / "ckpt",
+        tmp_path / "eval_n3",
+        {"eval": {"num_episodes": 2, "noise_levels": (0.0,), "n_action_steps": 3}},
+    )
+    assert three["n_action_steps"] == 3 and [p.spec.n_action_steps for p in policies] == [3]
+    with pytest.raises(ValueError, match="exceeds horizon"):
+        evaluate_checkpoint(
+            tmp_path / "run" / "ckpt", tmp_path / "eval_bad", {"eval": {"n_action_steps": c.policy.horizon}}
+        )
 
 
 def test_missing_checkpoint_is_a_clear_error(tmp_path):

@@ -91,9 +91,11 @@ def base_config() -> ml_collections.ConfigDict:
             "num_episodes": 100,
             "noise_kind": "bid",
             "noise_levels": (0.0, 1.0),
-            # `eval` only: another sampler than the policy's own ("" / 0 = its own), e.g. ddim and 3
+            # `eval` only: another sampler than the policy's own ("" / 0 = its own), e.g. ddim and 3, and
+            # another number of actions executed per chunk (0 = its own)
             "method": "",
             "num_steps": 0,
+            "n_action_steps": 0,
         }
     )
     # Data parallelism over a device mesh (docs/multi_gpu.md): data = devices on the `data` axis, -1 = all;

@@ -14,6 +14,7 @@ from s2l_jax.envs.pusht import PushTEnv, block_pose
 from s2l_jax.envs.render import render_pusht, save_gif
 from s2l_jax.eval.metrics import summarize
 from s2l_jax.eval.rollout import make_act_fn, rollout
+from s2l_jax.policies.diffusion_policy import make_policy
 from s2l_jax.train.checkpoint import load_policy, write_json_atomic
 
 
@@ -115,11 +116,16 @@ def evaluate_checkpoint(
     """Restores `checkpoint`, evaluates it at each configured noise level, writes eval.json and a plot.
 
     `overrides["eval"]` replaces fields of the checkpoint's eval config; `method` ("ddpm" | "ddim") and
-    `num_steps` (> 0) sample with another sampler than the policy's own (e.g. a k-step DDIM student).
+    `num_steps` (> 0) sample with another sampler than the policy's own (e.g. a k-step DDIM student);
+    `n_action_steps` (> 0) executes that many actions of each predicted chunk instead of the policy's own.
     """
     policy, params, config = load_policy(checkpoint)
     ev = ml_collections.ConfigDict(config.eval.to_dict())
     ev.update(overrides.get("eval", {}))
+    n_act = int(ev.get("n_action_steps", 0) or 0)
+    if n_act and n_act != policy.spec.n_action_steps:
+        config.policy.n_action_steps = n_act  # PolicySpec checks that it fits the chunk
+        policy = make_policy(config, policy.obs_norm, policy.action_norm)
     method, num_steps = ev.get("method", "") or None, int(ev.get("num_steps", 0) or 0) or None
     backend = overrides.get("env", {}).get("backend") or config.get("env", {}).get("backend", "pymunk")
     physics = overrides.get("env", {}).get("physics") or config.get("env", {}).get("physics", "")
@@ -154,6 +160,7 @@ def evaluate_checkpoint(
         "backend": backend,
         "physics": physics or "default",
         "sampler": sampler_info(policy, method, num_steps),
+        "n_action_steps": policy.spec.n_action_steps,
         "results": results,
         "table": "\n".join(rows),
     }
