@@ -1,0 +1,110 @@
+"""How a trained chunk teacher's test score depends on inference settings alone (no retraining).
+
+    python benchmarks/teacher_inference.py --checkpoint runs/pusht_s2l_cpu_v4/teacher/ckpt \\
+        --settings "nact=8;nact=4;nact=15;nact=8,fixed_noise=1;nact=8,candidates=16" --out F.json
+
+Each setting is a comma-separated set of:
+  nact=K         execute K actions of each predicted chunk (the policy's own: its n_action_steps)
+  method=M, steps=S   another sampler (ddpm | ddim) / number of denoising steps
+  fixed_noise=1  the same sampling key at every decision of an episode (each env keeps its own noise):
+                 a deterministic policy of the observation, to see whether fresh noise helps or hurts
+  candidates=N   N candidate chunks per decision and the mode-seeking pick (kNN density, d=0.5); runs
+                 on the MJX twin, where the selection lives (the others run on pymunk)
+All settings use the same 100 test seeds and evaluation key; the JSON holds score, CI, success, wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import ml_collections
+
+import s2l_jax.eval.run as run
+from s2l_jax.envs.noise import NoiseConfig
+from s2l_jax.eval.rollout import make_act_fn
+from s2l_jax.policies.diffusion_policy import make_policy
+from s2l_jax.train.checkpoint import load_policy, write_json_atomic
+
+KEYS = {"nact": int, "method": str, "steps": int, "fixed_noise": int, "candidates": int}
+
+
+def parse_setting(text: str) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in filter(None, text.split(",")):
+        key, sep, value = item.partition("=")
+        if not sep or key not in KEYS:
+            raise ValueError(f"bad setting {item!r}: expected key=value with key in {sorted(KEYS)}")
+        out[key] = KEYS[key](value)
+    return out
+
+
+def fixed_key_act_fn(key: jax.Array):
+    """make_act_fn whose decisions all use `key` (the rollout's per-decision keys are ignored)."""
+
+    def build(*args, **kwargs):
+        act = make_act_fn(*args, **kwargs)
+        return lambda obs, ctx, mask, _key: act(obs, ctx, mask, key)
+
+    return build
+
+
+def evaluate_setting(ckpt: str, setting: dict[str, Any], episodes: int) -> dict[str, Any]:
+    policy, params, config = load_policy(ckpt)
+    if "nact" in setting:
+        config = ml_collections.ConfigDict(config.to_dict())
+        config.policy.n_action_steps = setting["nact"]
+        policy = make_policy(config, policy.obs_norm, policy.action_norm)
+    method, steps = setting.get("method"), setting.get("steps")
+    t0 = time.perf_counter()
+    if setting.get("candidates", 0) > 1:
+        from s2l_jax.eval.mjx_eval import evaluate_policy_mjx
+
+        res = evaluate_policy_mjx(
+            policy, params, config.task, episodes, NoiseConfig(),
+            num_candidates=setting["candidates"], num_steps=steps, method=method,
+        )  # fmt: skip
+    else:
+        real = run.make_act_fn
+        if setting.get("fixed_noise"):
+            run.make_act_fn = fixed_key_act_fn(jax.random.key(123))
+        try:
+            res = run.evaluate_policy(
+                policy, params, config.task, episodes, NoiseConfig(), num_steps=steps, method=method
+            )
+        finally:
+            run.make_act_fn = real
+    keep = ("mean_score", "mean_score_ci95", "success_rate", "success_rate_ci95", "mean_length", "scores")
+    return {
+        **{k: res[k] for k in keep},
+        "backend": "mjx" if setting.get("candidates", 0) > 1 else "pymunk",
+        "n_action_steps": policy.spec.n_action_steps,
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--checkpoint", required=True)
+    ap.add_argument("--settings", required=True, help="';'-separated settings (see above)")
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args()
+    settings = [s.strip() for s in args.settings.split(";") if s.strip()]
+    parsed = [parse_setting(s) for s in settings]  # every setting is checked before the first runs
+    out: dict[str, Any] = {"checkpoint": args.checkpoint, "device": str(jax.devices()[0]), "settings": {}}
+    for text, setting in zip(settings, parsed, strict=True):
+        out["settings"][text] = evaluate_setting(args.checkpoint, setting, args.episodes)
+        write_json_atomic(Path(args.out), out)  # after each: a run cut short keeps its numbers
+        r = out["settings"][text]
+        print(f"{text:32s} {r['mean_score']:.3f} ± {r['mean_score_ci95']:.3f}  success {r['success_rate']:.2f}"
+              f"  ({r['backend']}, {r['wall_s']:.0f} s)", flush=True)  # fmt: skip
+    print(json.dumps({k: round(v["mean_score"], 3) for k, v in out["settings"].items()}))
+
+
+if __name__ == "__main__":
+    main()
