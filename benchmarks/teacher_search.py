@@ -1,4 +1,4 @@
-"""Which CPU teacher config learns Push-T fastest per CPU-second? Trains variants of `pusht_teacher.py:cpu`.
+"""Which CPU teacher config learns Push-T fastest per CPU-second? Trains variants of `pusht_teacher.py:cpu_mlp`.
 
     # on a fast device: validation score vs training step for every variant (one process per variant)
     python benchmarks/teacher_search.py train --variant base_20k --demos runs/pusht_demos_default/demos.zarr \\
@@ -71,7 +71,7 @@ def variant_config(name: str, demos: str = "") -> Any:
     if name not in VARIANTS:
         raise ValueError(f"unknown variant {name!r}; valid: {tuple(VARIANTS)}")
     overrides, _ = VARIANTS[name]
-    c = pusht_teacher.get_config("cpu")
+    c = pusht_teacher.get_config("cpu_mlp")
     for field, value in overrides.items():
         apply_sweep_value(c, field, value)
     c.eval.val_episodes = 50

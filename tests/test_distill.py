@@ -149,3 +149,19 @@ def test_sweep_sets_tied_fields():
     assert (student.diffusion.num_train_steps, student.diffusion.num_inference_steps) == (20, 20)
     with pytest.raises(KeyError, match="no 'nope'"):
         apply_sweep_value(student, "diffusion.nope+policy.context", 1)
+
+
+def test_pusht_pipeline_variants_pick_their_teacher():
+    # the CPU main job keeps the MLP teacher; cpu_unet distils the CPU U-Net teacher into an MLP student
+    kinds = {v: (pusht_s2l.get_config(v).teacher.model.kind, pusht_s2l.get_config(v).student.model.kind)
+             for v in pusht_s2l.VARIANTS}  # fmt: skip
+    assert kinds == {
+        "cpu": ("mlp", "mlp"),
+        "cpu_unet": ("unet", "mlp"),
+        "gpu": ("unet", "unet"),
+        "smoke": ("mlp", "mlp"),
+    }
+    assert pusht_teacher.get_config("cpu").model.down_dims == (32, 64, 128)
+    assert pusht_s2l.get_config("cpu_unet").student.model.width == 256
+    with pytest.raises(ValueError, match="unknown variant"):
+        pusht_s2l.get_config("cpu_mlp")

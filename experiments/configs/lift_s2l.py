@@ -51,7 +51,7 @@ CPU_TEACHER_STEPS = {"lift": (3000, 1500), "can": (6000, 2000), "square": (6000,
 
 def robomimic_teacher(task: str, arg: str) -> ml_collections.ConfigDict:
     """The chunk teacher of `task`: pusht_teacher's DP defaults and denoisers, robomimic data and test seeds."""
-    c = pusht_teacher.get_config("gpu" if arg == "gpu" else arg)
+    c = pusht_teacher.get_config(pusht_s2l.TEACHER_VARIANT.get(arg, arg))
     c.task = task
     c.run_dir = f"runs/{task}_teacher_{arg}"
     c.data.path = f"runs/{task}_demos_default/demos.zarr"  # the pipeline points it at its own demos

@@ -11,6 +11,8 @@ the `bid` stochastic env → report.json, report.md, report.png.
 Variants:
   cpu    residual-MLP teacher and student, scaled-down data; finishes on a 2-core CPU (see README for the
          measured time and numbers).
+  cpu_unet  the same with the CPU U-Net teacher (pusht_teacher.py:cpu, 8k steps; collects with DDIM-10)
+         and the MLP student: a stronger teacher, a longer run than the main job's 30 minutes.
   gpu    the paper's settings (Tables 1–2): DP U-Net teacher, 500 teacher episodes, c=8, h=1, σ=0.2, d=0.5,
          batch 256, lr 1e-4; the student is DP's U-Net too (FiLM context, predicts 4 actions, executes 1,
          100 DDPM steps; also evaluated with k-step DDIM); one H100.
@@ -21,7 +23,10 @@ import ml_collections
 
 from experiments.configs import pusht, pusht_teacher
 
-VARIANTS = ("cpu", "gpu", "smoke")
+VARIANTS = ("cpu", "cpu_unet", "gpu", "smoke")
+# pusht_teacher variant of each pipeline variant's teacher: the CPU main job keeps the residual-MLP teacher
+# (a U-Net's N=16-candidate collection would not fit its 30 minutes); cpu_unet uses the CPU U-Net teacher
+TEACHER_VARIANT = {"cpu": "cpu_mlp", "cpu_unet": "cpu"}
 
 
 def student_from(teacher: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
@@ -90,17 +95,22 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
     c.task = "pusht"
     c.run_dir = f"runs/pusht_s2l_{arg}"
     c.demos = pusht.get_config("default").demos
-    c.teacher = pusht_teacher.get_config("gpu" if arg == "gpu" else arg)
+    c.teacher = pusht_teacher.get_config(TEACHER_VARIANT.get(arg, arg))
     # decisions (x8 steps) without coverage progress; 8 stopped 32% of a 0.885 teacher's episodes
     c.collect = collect_config(stall_patience=15)
     c.eval = eval_config("bid", (0.0, 1.0, 2.0))
     # evaluation (and collection) env: "pymunk" or "mjx"; physics: the twin's PhysicsParams overrides,
     # e.g. "iterations=10" (the twin's solver iterations; the default 1 is measured in results/mjx_cpu)
     c.env = ml_collections.ConfigDict({"backend": "pymunk", "physics": ""})
-    if arg == "cpu":
+    if arg in ("cpu", "cpu_unet"):
         # 7.5k teacher steps and 150 teacher episodes: 10k and 200 took 33.0 min in all on 2 cores
         # (results/cpu_2core_w256; the teacher's best validation was at 7.5k steps there)
-        c.teacher.train.num_steps, c.teacher.train.eval_every = 7500, 2500
+        if arg == "cpu":
+            c.teacher.train.num_steps, c.teacher.train.eval_every = 7500, 2500
+        else:
+            # the U-Net teacher keeps its 8000 steps; it collects with 10 DDIM steps (0.731 on the test
+            # seeds against 0.817 with its 100 DDPM steps, 5x cheaper: results/cpu_2core_unet_teacher)
+            c.collect.method, c.collect.num_steps = "ddim", 10
         c.collect.num_episodes = 150
         c.collect.num_envs = 50
         # the teacher's own 100 DDPM steps: a CPU MLP policy loses much of its score with few DDIM steps
@@ -112,6 +122,8 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.collect.method, c.collect.num_steps = "ddim", 2
         c.eval.num_episodes, c.eval.noise_levels = 3, (0.0, 1.0)
     c.student = student_from(c.teacher)
+    if arg == "cpu_unet":
+        c.student.model = pusht_teacher.get_config("cpu_mlp").model  # an h=1 student has no time axis
     if arg == "gpu":
         # The paper's student is DP's U-Net with the context in its FiLM condition, 100 DDPM steps. The
         # U-Net's two stride-2 levels need a horizon divisible by 4, so it predicts the next 4 commanded
@@ -119,7 +131,7 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.student.policy.horizon = 4
         c.eval.student_ddim_steps = (1, 3, 8, 15)
         c.demos.workers = 8
-    if arg == "cpu":
+    if arg in ("cpu", "cpu_unet"):
         # two validations (20 episodes each): a DDPM-100 closed-loop student validation is the costly part
         c.student.train.num_steps, c.student.train.eval_every = 10_000, 5000
         # a student decides every env step with 100 DDPM steps: its sampling dominates the CPU evaluation

@@ -3,13 +3,17 @@
     python -m experiments train --config experiments/configs/pusht_teacher.py:cpu
 
 Variants:
-  cpu    residual-MLP denoiser with a condition encoder (encode_cond). Measured before the encoder was
-         added: test score 0.502 ± 0.074 (5% success, 100 seeds) after 20k steps, 1247 s wall on shared
-         cores (results/cpu_2core/teacher_cpu_20k_eval.json); with it, 10k steps in the CPU pipeline
-         scored 0.414 ± 0.065 (results/cpu_2core/report.json). Tried in the pipeline's 10k-step schedule
-         (validation at 5k steps, results/cpu_2core/teacher_search_ab.json): chunks relative to the agent
-         (policy.action_origin=(18, 19)) 0.228, one expert style 0.364, noise-injected demos 0.319,
-         against 0.323 for this config: none is kept.
+  cpu    DP's U-Net at 1/8 of its widths (down_dims 32/64/128, 1.39M parameters), lr 1e-3, 8000 steps:
+         test score 0.817 ± 0.060 (54% success, 100 seeds), 18:48 wall for the whole `train` command on
+         the 2-core CPU, alone (results/cpu_2core_unet_teacher/).
+  cpu_mlp  the former CPU teacher, a residual MLP with a condition encoder (encode_cond), 20k steps; it
+         stays the teacher of the CPU pipelines (pusht_s2l.py:cpu, lift/can/square_s2l.py:cpu), whose
+         N=16-candidate collection a U-Net would slow past their time budgets. Measured before the encoder
+         was added: 0.502 ± 0.074 (5% success) after 20k steps; with it, 10k steps in the CPU pipeline
+         scored 0.414 ± 0.065 (results/cpu_2core/report.json). A/B at 10k steps (test seeds,
+         results/cpu_2core_unet_teacher/): lr 1e-3 0.444, 1000 demos 0.438, horizon 32 (16 executed)
+         0.268; relative actions, one expert style and noise-injected demos did not help at 5k steps
+         (results/cpu_2core/teacher_search_ab.json).
   gpu    DP's 65.8M-parameter U-Net in bf16 compute; measured on one H100: 12k steps in 159 s, test score
          0.885 ± 0.049 (72% success, 100 seeds); on one H200, the configured 30k steps in 303 s: 0.906 ± 0.046.
   paper  DP's exact hyperparameters (U-Net fp32, batch 256, lr 1e-4, 3000 epochs' worth of steps).
@@ -20,7 +24,7 @@ train_summary.json under `run_dir`.
 
 import ml_collections
 
-VARIANTS = ("cpu", "gpu", "paper", "smoke")
+VARIANTS = ("cpu", "cpu_mlp", "gpu", "paper", "smoke")
 
 
 def base_config() -> ml_collections.ConfigDict:
@@ -104,24 +108,35 @@ def base_config() -> ml_collections.ConfigDict:
     return c
 
 
+def unet_model(down_dims: tuple[int, ...], step_embed_dim: int, dtype: str) -> ml_collections.ConfigDict:
+    """DP's ConditionalUnet1D (kernel 5, 8 groups) at the given widths."""
+    return ml_collections.ConfigDict(
+        {
+            "kind": "unet",
+            "down_dims": down_dims,
+            "kernel_size": 5,
+            "n_groups": 8,
+            "diffusion_step_embed_dim": step_embed_dim,
+            "dtype": dtype,
+        }
+    )
+
+
 def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
     if arg not in VARIANTS:
         raise ValueError(f"unknown variant {arg!r}; valid: {VARIANTS}")
     c = base_config()
     c.run_dir = f"runs/pusht_teacher_{arg}"
     if arg == "cpu":
+        # DP's U-Net at 1/8 of its widths (1.39M parameters, 0.14 s per batch-256 step on 2 cores): its
+        # temporal convolutions learn Push-T far faster per CPU-second than a residual MLP
+        c.model = unet_model((32, 64, 128), 128, "float32")
+        c.train.lr = 1e-3
+        c.train.num_steps, c.train.eval_every, c.train.steps_per_call = 8000, 4000, 50
+    elif arg == "cpu_mlp":
         c.train.lr = 3e-4  # the small MLP trains for far fewer steps than DP's U-Net; a higher lr pays
     elif arg in ("gpu", "paper"):
-        c.model = ml_collections.ConfigDict(
-            {
-                "kind": "unet",
-                "down_dims": (256, 512, 1024),
-                "kernel_size": 5,
-                "n_groups": 8,
-                "diffusion_step_embed_dim": 256,
-                "dtype": "bfloat16" if arg == "gpu" else "float32",
-            }
-        )
+        c.model = unet_model((256, 512, 1024), 256, "bfloat16" if arg == "gpu" else "float32")
         c.train.num_steps = 30_000 if arg == "gpu" else 300_000
         c.train.eval_every = 5000 if arg == "gpu" else 25_000
         c.eval.val_episodes = 50
