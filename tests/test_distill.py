@@ -152,16 +152,16 @@ def test_sweep_sets_tied_fields():
 
 
 def test_pusht_pipeline_variants_pick_their_teacher():
-    # the CPU main job keeps the MLP teacher; cpu_unet distils the CPU U-Net teacher into an MLP student
+    # the CPU main job keeps the MLP teacher; cpu_unet distils the CPU U-Net teacher into a U-Net student
     kinds = {v: (pusht_s2l.get_config(v).teacher.model.kind, pusht_s2l.get_config(v).student.model.kind)
              for v in pusht_s2l.VARIANTS}  # fmt: skip
     assert kinds == {
         "cpu": ("mlp", "mlp"),
-        "cpu_unet": ("unet", "mlp"),
+        "cpu_unet": ("unet", "unet"),
         "gpu": ("unet", "unet"),
         "smoke": ("mlp", "mlp"),
     }
     assert pusht_teacher.get_config("cpu").model.down_dims == (32, 64, 128)
-    assert pusht_s2l.get_config("cpu_unet").student.model.width == 256
+    assert pusht_s2l.get_config("cpu_unet").student.policy.horizon == 4
     with pytest.raises(ValueError, match="unknown variant"):
         pusht_s2l.get_config("cpu_mlp")

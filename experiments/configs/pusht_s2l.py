@@ -12,7 +12,7 @@ Variants:
   cpu    residual-MLP teacher and student, scaled-down data; finishes on a 2-core CPU (see README for the
          measured time and numbers).
   cpu_unet  the same with the CPU U-Net teacher (pusht_teacher.py:cpu, 8k steps; collects with DDIM-10)
-         and the MLP student: a stronger teacher, a longer run than the main job's 30 minutes.
+         and a U-Net student of the same size: a stronger teacher, a longer run than the main job's 30 min.
   gpu    the paper's settings (Tables 1–2): DP U-Net teacher, 500 teacher episodes, c=8, h=1, σ=0.2, d=0.5,
          batch 256, lr 1e-4; the student is DP's U-Net too (FiLM context, predicts 4 actions, executes 1,
          100 DDPM steps; also evaluated with k-step DDIM); one H100.
@@ -123,7 +123,10 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.eval.num_episodes, c.eval.noise_levels = 3, (0.0, 1.0)
     c.student = student_from(c.teacher)
     if arg == "cpu_unet":
-        c.student.model = pusht_teacher.get_config("cpu_mlp").model  # an h=1 student has no time axis
+        # the teacher's small U-Net as the student too (an MLP student scored 0.202 on this teacher's 0.750
+        # rollouts: results/cpu_2core_unet_pipeline); its stride-2 levels need a horizon divisible by 4, so
+        # it predicts 4 actions and executes 1, as the :gpu student does
+        c.student.policy.horizon = 4
     if arg == "gpu":
         # The paper's student is DP's U-Net with the context in its FiLM condition, 100 DDPM steps. The
         # U-Net's two stride-2 levels need a horizon divisible by 4, so it predicts the next 4 commanded
@@ -137,7 +140,8 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # a student decides every env step with 100 DDPM steps: its sampling dominates the CPU evaluation
         # (270 s per 100 test episodes at width 512), and the cost grows with width², so it is 256 wide
         # (the Lift student's width); `sweep ...:width,cpu` compares widths on a run's rollouts
-        c.student.model.width = 256
+        if arg == "cpu":
+            c.student.model.width = 256
     # Rollouts stopped by the stall rule end in `stall_patience` decisions without coverage progress: the
     # student trains on what came before (on the CPU teacher's rollouts 62% of episodes stalled).
     c.student.data.stall_tail_steps = c.collect.stall_patience * c.teacher.policy.n_action_steps
