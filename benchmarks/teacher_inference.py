@@ -22,12 +22,10 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import ml_collections
 
 import s2l_jax.eval.run as run
 from s2l_jax.envs.noise import NoiseConfig
 from s2l_jax.eval.rollout import make_act_fn
-from s2l_jax.policies.diffusion_policy import make_policy
 from s2l_jax.train.checkpoint import load_policy, write_json_atomic
 
 KEYS = {"nact": int, "method": str, "steps": int, "fixed_noise": int, "candidates": int}
@@ -53,12 +51,10 @@ def fixed_key_act_fn(key: jax.Array):
     return build
 
 
-def evaluate_setting(ckpt: str, setting: dict[str, Any], episodes: int) -> dict[str, Any]:
-    policy, params, config = load_policy(ckpt)
-    if "nact" in setting:
-        config = ml_collections.ConfigDict(config.to_dict())
-        config.policy.n_action_steps = setting["nact"]
-        policy = make_policy(config, policy.obs_norm, policy.action_norm)
+def evaluate_setting(restored: tuple, setting: dict[str, Any], episodes: int) -> dict[str, Any]:
+    """`restored` = load_policy's (policy, params, config), loaded once for all settings."""
+    policy, params, config = restored
+    policy = run.with_n_action_steps(policy, config, setting.get("nact", 0))
     method, steps = setting.get("method"), setting.get("steps")
     t0 = time.perf_counter()
     if setting.get("candidates", 0) > 1:
@@ -96,9 +92,10 @@ def main() -> None:
     args = ap.parse_args()
     settings = [s.strip() for s in args.settings.split(";") if s.strip()]
     parsed = [parse_setting(s) for s in settings]  # every setting is checked before the first runs
+    restored = load_policy(args.checkpoint)
     out: dict[str, Any] = {"checkpoint": args.checkpoint, "device": str(jax.devices()[0]), "settings": {}}
     for text, setting in zip(settings, parsed, strict=True):
-        out["settings"][text] = evaluate_setting(args.checkpoint, setting, args.episodes)
+        out["settings"][text] = evaluate_setting(restored, setting, args.episodes)
         write_json_atomic(Path(args.out), out)  # after each: a run cut short keeps its numbers
         r = out["settings"][text]
         print(f"{text:32s} {r['mean_score']:.3f} ± {r['mean_score_ci95']:.3f}  success {r['success_rate']:.2f}"

@@ -102,15 +102,15 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
     # evaluation (and collection) env: "pymunk" or "mjx"; physics: the twin's PhysicsParams overrides,
     # e.g. "iterations=10" (the twin's solver iterations; the default 1 is measured in results/mjx_cpu)
     c.env = ml_collections.ConfigDict({"backend": "pymunk", "physics": ""})
-    if arg in ("cpu", "cpu_unet"):
+    if arg == "cpu":
         # 7.5k teacher steps and 150 teacher episodes: 10k and 200 took 33.0 min in all on 2 cores
         # (results/cpu_2core_w256; the teacher's best validation was at 7.5k steps there)
-        if arg == "cpu":
-            c.teacher.train.num_steps, c.teacher.train.eval_every = 7500, 2500
-        else:
-            # the U-Net teacher keeps its 8000 steps; it collects with 10 DDIM steps (0.731 on the test
-            # seeds against 0.817 with its 100 DDPM steps, 5x cheaper: results/cpu_2core_unet_teacher)
-            c.collect.method, c.collect.num_steps = "ddim", 10
+        c.teacher.train.num_steps, c.teacher.train.eval_every = 7500, 2500
+    elif arg == "cpu_unet":
+        # the U-Net teacher keeps its 8000 steps; it collects with 10 DDIM steps (0.731 on the test
+        # seeds against 0.817 with its 100 DDPM steps, 5x cheaper: results/cpu_2core_unet_teacher)
+        c.collect.method, c.collect.num_steps = "ddim", 10
+    if arg in ("cpu", "cpu_unet"):
         c.collect.num_episodes = 150
         c.collect.num_envs = 50
         # the teacher's own 100 DDPM steps: a CPU MLP policy loses much of its score with few DDIM steps

@@ -110,6 +110,18 @@ def sampler_info(policy, method: str | None, num_steps: int | None) -> dict[str,
     }
 
 
+def with_n_action_steps(policy, config: ml_collections.ConfigDict, n: int):
+    """`policy` executing `n` actions of each chunk (0 = as it is); its params fit, the denoiser is the same.
+
+    PolicySpec checks that the executed actions fit the chunk.
+    """
+    if not n or n == policy.spec.n_action_steps:
+        return policy
+    config = ml_collections.ConfigDict(config.to_dict())
+    config.policy.n_action_steps = n
+    return make_policy(config, policy.obs_norm, policy.action_norm)
+
+
 def evaluate_checkpoint(
     checkpoint: str | Path, out_dir: str | Path, overrides: dict[str, Any]
 ) -> dict[str, Any]:
@@ -122,10 +134,7 @@ def evaluate_checkpoint(
     policy, params, config = load_policy(checkpoint)
     ev = ml_collections.ConfigDict(config.eval.to_dict())
     ev.update(overrides.get("eval", {}))
-    n_act = int(ev.get("n_action_steps", 0) or 0)
-    if n_act and n_act != policy.spec.n_action_steps:
-        config.policy.n_action_steps = n_act  # PolicySpec checks that it fits the chunk
-        policy = make_policy(config, policy.obs_norm, policy.action_norm)
+    policy = with_n_action_steps(policy, config, int(ev.get("n_action_steps", 0) or 0))
     method, num_steps = ev.get("method", "") or None, int(ev.get("num_steps", 0) or 0) or None
     backend = overrides.get("env", {}).get("backend") or config.get("env", {}).get("backend", "pymunk")
     physics = overrides.get("env", {}).get("physics") or config.get("env", {}).get("physics", "")
