@@ -26,9 +26,14 @@ from s2l_jax.envs.mjx_pusht_model import parse_physics
 THRESHOLDS_PX = (0.01, 0.1, 1.0, 10.0)
 
 
-def step_differences(variant: str, init: jax.Array, commands_fn, steps: int, key: jax.Array) -> dict:
-    """Per-step block pose |variant − default| from the default's states; `commands_fn(state, t, key)`."""
-    ref, var = mp.make_env(parse_physics("")), mp.make_env(parse_physics(variant))
+def step_differences(
+    variant: str, init: jax.Array, commands_fn, steps: int, key: jax.Array, reference: str = ""
+) -> dict:
+    """Per-step block pose |variant − reference| from the reference's states; `commands_fn(state, t, key)`.
+
+    `reference`: PhysicsParams overrides of the reference model ("" = the default PhysicsParams).
+    """
+    ref, var = mp.make_env(parse_physics(reference)), mp.make_env(parse_physics(variant))
 
     @jax.jit
     def run(init, key):
@@ -61,6 +66,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=8, help="expert episodes (test seeds 100000+i)")
     ap.add_argument("--random-envs", type=int, default=64)
     ap.add_argument("--random-steps", type=int, default=100)
+    ap.add_argument("--reference", default="", help="PhysicsParams overrides of the reference ('' = default)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
 
@@ -77,10 +83,14 @@ def main() -> None:
             args.random_steps,
         ),
     }
-    out = {"device": str(jax.devices()[0]), "reference": "default PhysicsParams", "variants": {}}
+    out = {
+        "device": str(jax.devices()[0]),
+        "reference": args.reference or "default PhysicsParams",
+        "variants": {},
+    }
     for v in args.variants.split(";"):
         out["variants"][v] = {
-            name: step_differences(v, init, fn, steps, jax.random.key(0))
+            name: step_differences(v, init, fn, steps, jax.random.key(0), args.reference)
             for name, (init, fn, steps) in streams.items()
         }
         for name, r in out["variants"][v].items():
