@@ -1,6 +1,8 @@
 """Decision latency: the context student (one env, c=8, h=1) at k DDIM steps vs the teacher's N=16 chunk.
 
-    python benchmarks/bench_latency.py --out latency.json [--teacher unet|mlp] [--device-note ...]
+    python benchmarks/bench_latency.py --out latency.json [--variant cpu|cpu_mlp|gpu] [--device-note ...]
+
+The teacher and student are those of a `pusht_s2l.py` variant (default: gpu on a GPU, cpu on a CPU).
 
 Both policies use random weights (latency does not depend on them). Each timing is the median of
 repeated jitted end-to-end calls (normalization, sampling, for the teacher also kNN selection) with
@@ -32,12 +34,12 @@ def _median_ms(fn, iters: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", default="bench_latency.json")
-    parser.add_argument("--teacher", default="", help="'unet' or 'mlp' (default: unet on GPU, mlp on CPU)")
+    parser.add_argument("--variant", default="", help="pusht_s2l.py variant (default: gpu on a GPU, else cpu)")
     parser.add_argument("--iters", type=int, default=10)
     parser.add_argument("--device-note", default="")
     args = parser.parse_args()
     on_gpu = jax.devices()[0].platform == "gpu"
-    variant = "gpu" if (args.teacher or ("unet" if on_gpu else "mlp")) == "unet" else "cpu"
+    variant = args.variant or ("gpu" if on_gpu else "cpu")
     cfg = pusht_s2l.get_config(variant)
     obs_norm = min_max(np.stack([np.zeros(20), np.full(20, 512.0)]))
     act_norm = min_max(np.stack([np.zeros(2), np.full(2, 512.0)]))
@@ -50,6 +52,7 @@ def main() -> None:
         "device_kind": jax.devices()[0].device_kind,
         "jax_version": jax.__version__,
         "note": args.device_note,
+        "variant": variant,
     }
 
     student = make_policy(cfg.student, obs_norm, act_norm)

@@ -8,7 +8,7 @@ import ml_collections
 import numpy as np
 import pytest
 
-from experiments.configs import pusht_s2l, pusht_sweep, pusht_teacher
+from experiments.configs import lift_s2l, pusht_s2l, pusht_sweep, pusht_teacher
 from s2l_jax.data.normalizer import min_max
 from s2l_jax.data.training_set import build_training_set
 from s2l_jax.distill.collect import collect_batch, make_propose_and_select
@@ -152,16 +152,23 @@ def test_sweep_sets_tied_fields():
 
 
 def test_pusht_pipeline_variants_pick_their_teacher():
-    # the CPU main job keeps the MLP teacher; cpu_unet distils the CPU U-Net teacher into a U-Net student
+    # the CPU main job distils the CPU U-Net teacher into a U-Net student; cpu_mlp keeps the former MLPs
     kinds = {v: (pusht_s2l.get_config(v).teacher.model.kind, pusht_s2l.get_config(v).student.model.kind)
              for v in pusht_s2l.VARIANTS}  # fmt: skip
     assert kinds == {
-        "cpu": ("mlp", "mlp"),
+        "cpu": ("unet", "unet"),
+        "cpu_mlp": ("mlp", "mlp"),
         "cpu_unet": ("unet", "unet"),
         "gpu": ("unet", "unet"),
         "smoke": ("mlp", "mlp"),
     }
     assert pusht_teacher.get_config("cpu").model.down_dims == (32, 64, 128)
-    assert pusht_s2l.get_config("cpu_unet").student.policy.horizon == 4
+    main, long = pusht_s2l.get_config("cpu"), pusht_s2l.get_config("cpu_unet")
+    assert main.student.policy.horizon == long.student.policy.horizon == 4
+    assert (main.teacher.train.num_steps, long.teacher.train.num_steps) == (4000, 8000)
+    assert (main.student.diffusion.sampler, main.student.diffusion.num_inference_steps) == ("ddim", 10)
+    assert (long.student.diffusion.sampler, long.student.diffusion.num_inference_steps) == ("ddpm", 100)
+    # the RoboMimic CPU pipelines keep the MLP teacher
+    assert lift_s2l.get_config("cpu").teacher.model.kind == "mlp"
     with pytest.raises(ValueError, match="unknown variant"):
-        pusht_s2l.get_config("cpu_mlp")
+        pusht_s2l.get_config("cpu_large")

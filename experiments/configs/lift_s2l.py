@@ -46,12 +46,15 @@ VARIANTS = ("cpu", "gpu", "smoke")
 STALL = {"lift": (10, 0.005), "can": (15, 0.005), "square": (15, 0.005)}
 # `cpu` teacher (train steps, validate every): Can's and Square's expert episodes are 3-4x longer than
 # Lift's (15.7k / 19.6k training windows against 5.2k), so they get twice the steps
+# pusht_teacher variant of each variant's teacher: on CPU the residual MLP (a U-Net's N=16-candidate
+# collection of these longer episodes would not fit the CPU pipelines' times)
+ROBOMIMIC_TEACHER_VARIANT = {"cpu": "cpu_mlp"}
 CPU_TEACHER_STEPS = {"lift": (3000, 1500), "can": (6000, 2000), "square": (6000, 2000)}
 
 
 def robomimic_teacher(task: str, arg: str) -> ml_collections.ConfigDict:
     """The chunk teacher of `task`: pusht_teacher's DP defaults and denoisers, robomimic data and test seeds."""
-    c = pusht_teacher.get_config(pusht_s2l.TEACHER_VARIANT.get(arg, arg))
+    c = pusht_teacher.get_config(ROBOMIMIC_TEACHER_VARIANT.get(arg, arg))
     c.task = task
     c.run_dir = f"runs/{task}_teacher_{arg}"
     c.data.path = f"runs/{task}_demos_default/demos.zarr"  # the pipeline points it at its own demos

@@ -9,10 +9,13 @@ stall_patience × 8 steps of stalled episodes) → evaluation of both at env noi
 the `bid` stochastic env → report.json, report.md, report.png.
 
 Variants:
-  cpu    residual-MLP teacher and student, scaled-down data; finishes on a 2-core CPU (see README for the
-         measured time and numbers).
-  cpu_unet  the same with the CPU U-Net teacher (pusht_teacher.py:cpu, 8k steps; collects with DDIM-10)
-         and a U-Net student of the same size: a stronger teacher, a longer run than the main job's 30 min.
+  cpu    the main job, on a 2-core CPU in under 30 minutes: the CPU U-Net teacher (pusht_teacher.py:cpu,
+         DP's U-Net at 1/8 width) trained for 4000 steps, 150 mode-seeking rollouts sampled with DDIM-10,
+         and a U-Net student of the same size sampled with DDIM-10 (see README for time and numbers).
+  cpu_mlp  the former main job: residual-MLP teacher (pusht_teacher.py:cpu_mlp, 7.5k steps) and a 256-wide
+         MLP student, both with 100 DDPM steps (results/cpu_2core_main).
+  cpu_unet  the U-Net teacher with its full 8k steps and a U-Net student sampled with DDPM-100: a
+         stronger teacher, a longer run than the main job's 30 min.
   gpu    the paper's settings (Tables 1–2): DP U-Net teacher, 500 teacher episodes, c=8, h=1, σ=0.2, d=0.5,
          batch 256, lr 1e-4; the student is DP's U-Net too (FiLM context, predicts 4 actions, executes 1,
          100 DDPM steps; also evaluated with k-step DDIM); one H100.
@@ -23,10 +26,11 @@ import ml_collections
 
 from experiments.configs import pusht, pusht_teacher
 
-VARIANTS = ("cpu", "cpu_unet", "gpu", "smoke")
-# pusht_teacher variant of each pipeline variant's teacher: the CPU main job keeps the residual-MLP teacher
-# (a U-Net's N=16-candidate collection would not fit its 30 minutes); cpu_unet uses the CPU U-Net teacher
-TEACHER_VARIANT = {"cpu": "cpu_mlp", "cpu_unet": "cpu"}
+VARIANTS = ("cpu", "cpu_mlp", "cpu_unet", "gpu", "smoke")
+# pusht_teacher variant of each pipeline variant's teacher: the CPU variants use the CPU U-Net teacher,
+# cpu_mlp the residual-MLP one
+TEACHER_VARIANT = {"cpu": "cpu", "cpu_mlp": "cpu_mlp", "cpu_unet": "cpu"}
+CPU_VARIANTS = ("cpu", "cpu_mlp", "cpu_unet")
 
 
 def student_from(teacher: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
@@ -102,18 +106,22 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
     # evaluation (and collection) env: "pymunk" or "mjx"; physics: the twin's PhysicsParams overrides,
     # e.g. "iterations=10" (the twin's solver iterations; the default 1 is measured in results/mjx_cpu)
     c.env = ml_collections.ConfigDict({"backend": "pymunk", "physics": ""})
-    if arg == "cpu":
+    if arg == "cpu_mlp":
         # 7.5k teacher steps and 150 teacher episodes: 10k and 200 took 33.0 min in all on 2 cores
         # (results/cpu_2core_w256; the teacher's best validation was at 7.5k steps there)
         c.teacher.train.num_steps, c.teacher.train.eval_every = 7500, 2500
-    elif arg == "cpu_unet":
-        # the U-Net teacher keeps its 8000 steps; it collects with 10 DDIM steps (0.731 on the test
-        # seeds against 0.817 with its 100 DDPM steps, 5x cheaper: results/cpu_2core_unet_teacher)
-        c.collect.method, c.collect.num_steps = "ddim", 10
+    if arg == "cpu":
+        # half the U-Net teacher's steps, one validation: 0.648 ± 0.073 on the test seeds after 4000 steps
+        # (590 s of training; results/cpu_2core_unet_teacher), where 8000 steps (0.817) take 19 minutes
+        c.teacher.train.num_steps, c.teacher.train.eval_every = 4000, 4000
     if arg in ("cpu", "cpu_unet"):
+        # the U-Net teacher collects with 10 DDIM steps (the 8k-step teacher: 0.731 on the test seeds
+        # against 0.817 with its 100 DDPM steps, 5x cheaper: results/cpu_2core_unet_teacher)
+        c.collect.method, c.collect.num_steps = "ddim", 10
+    if arg in CPU_VARIANTS:
         c.collect.num_episodes = 150
         c.collect.num_envs = 50
-        # the teacher's own 100 DDPM steps: a CPU MLP policy loses much of its score with few DDIM steps
+        # the teacher is evaluated with its own 100 DDPM steps
         c.eval.noise_levels = (0.0, 1.0)
     elif arg == "smoke":
         c.demos.num_episodes = 4
@@ -122,11 +130,16 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.collect.method, c.collect.num_steps = "ddim", 2
         c.eval.num_episodes, c.eval.noise_levels = 3, (0.0, 1.0)
     c.student = student_from(c.teacher)
-    if arg == "cpu_unet":
-        # the teacher's small U-Net as the student too (an MLP student scored 0.202 on this teacher's 0.750
-        # rollouts: results/cpu_2core_unet_pipeline); its stride-2 levels need a horizon divisible by 4, so
-        # it predicts 4 actions and executes 1, as the :gpu student does
+    if arg in ("cpu", "cpu_unet"):
+        # the teacher's small U-Net as the student too (an MLP student scored 0.202 on the 8k-step teacher's
+        # 0.750 rollouts, the U-Net student 0.474: results/cpu_2core_unet_pipeline{,_v2}); its stride-2
+        # levels need a horizon divisible by 4, so it predicts 4 actions and executes 1, as the :gpu student
         c.student.policy.horizon = 4
+    if arg == "cpu":
+        # the main job's student decides with 10 DDIM steps (validation and evaluation): cpu_unet's
+        # student, trained with 100 steps, scored 0.447 ± 0.077 with DDIM-10 against 0.474 ± 0.075 with
+        # DDPM-100 on the test seeds, at a tenth of the cost
+        c.student.diffusion.sampler, c.student.diffusion.num_inference_steps = "ddim", 10
     if arg == "gpu":
         # The paper's student is DP's U-Net with the context in its FiLM condition, 100 DDPM steps. The
         # U-Net's two stride-2 levels need a horizon divisible by 4, so it predicts the next 4 commanded
@@ -134,13 +147,13 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.student.policy.horizon = 4
         c.eval.student_ddim_steps = (1, 3, 8, 15)
         c.demos.workers = 8
-    if arg in ("cpu", "cpu_unet"):
+    if arg in CPU_VARIANTS:
         # two validations (20 episodes each): a DDPM-100 closed-loop student validation is the costly part
         c.student.train.num_steps, c.student.train.eval_every = 10_000, 5000
         # a student decides every env step with 100 DDPM steps: its sampling dominates the CPU evaluation
         # (270 s per 100 test episodes at width 512), and the cost grows with width², so it is 256 wide
-        # (the Lift student's width); `sweep ...:width,cpu` compares widths on a run's rollouts
-        if arg == "cpu":
+        # (the Lift student's width); `sweep ...:width,cpu_mlp` compares widths on a run's rollouts
+        if arg == "cpu_mlp":
             c.student.model.width = 256
     # Rollouts stopped by the stall rule end in `stall_patience` decisions without coverage progress: the
     # student trains on what came before (on the CPU teacher's rollouts 62% of episodes stalled).
