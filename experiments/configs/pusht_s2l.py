@@ -155,6 +155,10 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # (the Lift student's width); `sweep ...:width,cpu_mlp` compares widths on a run's rollouts
         if arg == "cpu_mlp":
             c.student.model.width = 256
+        if arg == "cpu":
+            # 8k steps keep the main job inside 30 min with a margin: with 10k it took 29:47 on 2 cores
+            # (teacher 704 s, collection 157 s, student 607 s, evaluation 281 s; results/cpu_2core_main_unet)
+            c.student.train.num_steps, c.student.train.eval_every = 8000, 4000
     # Rollouts stopped by the stall rule end in `stall_patience` decisions without coverage progress: the
     # student trains on what came before (on the CPU teacher's rollouts 62% of episodes stalled).
     c.student.data.stall_tail_steps = c.collect.stall_patience * c.teacher.policy.n_action_steps
