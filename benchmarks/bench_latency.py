@@ -34,7 +34,9 @@ def _median_ms(fn, iters: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", default="bench_latency.json")
-    parser.add_argument("--variant", default="", help="pusht_s2l.py variant (default: gpu on a GPU, else cpu)")
+    parser.add_argument(
+        "--variant", default="", help="pusht_s2l.py variant (default: gpu on a GPU, else cpu)"
+    )
     parser.add_argument("--iters", type=int, default=10)
     parser.add_argument("--device-note", default="")
     args = parser.parse_args()

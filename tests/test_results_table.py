@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from s2l_jax.eval.results_table import END, START, update_readme
+from s2l_jax.eval.results_table import END, START, pipeline_rows, update_readme
 
 
 def _report():
@@ -33,6 +33,16 @@ def test_update_readme_replaces_only_the_marked_block(tmp_path):
         "| run_a (CPU) | teacher (mlp, 10 steps) | none 0 | - | 0.500 ± 0.100 | 0.25 [0.10, 0.40] | 4 |"
         in body
     )
+
+
+def test_pipeline_rows_name_the_recorded_sampler():
+    report = _report()
+    report["eval"]["student"] = [
+        dict(report["eval"]["student"][0], sampler={"method": "ddim", "num_steps": 10})
+    ]
+    rows = pipeline_rows("run_b", report)
+    assert rows[0].startswith("| run_b | teacher (mlp, 10 steps) |")  # no sampler recorded: none named
+    assert rows[1].startswith("| run_b | student (mlp, 10 steps, DDIM-10) |")
 
 
 def test_update_readme_needs_markers(tmp_path):

@@ -27,8 +27,10 @@ def pipeline_rows(name: str, report: dict[str, Any]) -> list[str]:
         for r in results:
             ctx = r.get("context_source", "-") if cfg[base]["policy"]["context"] else "-"
             lo, hi = r["success_rate_ci95"]
+            smp = r.get("sampler")  # recorded since 2026-12-13; older reports sampled with the policy's own
+            how = f", {smp['method'].upper()}-{smp['num_steps']}" if smp else ""
             rows.append(
-                f"| {name} | {policy} ({model}, {steps} steps) | {r['noise']['kind']} {r['noise']['level']:g} | {ctx} | "
+                f"| {name} | {policy} ({model}, {steps} steps{how}) | {r['noise']['kind']} {r['noise']['level']:g} | {ctx} | "
                 f"{r['mean_score']:.3f} ± {r['mean_score_ci95']:.3f} | {r['success_rate']:.2f} [{lo:.2f}, {hi:.2f}] | "
                 f"{r['n_episodes']} |"
             )
