@@ -130,6 +130,7 @@ def bench_eval(
     of the policy's own sampler, in both backends.
     """
     from s2l_jax.eval.mjx_eval import evaluate_policy_mjx, twin
+    from s2l_jax.eval.rollout import make_act_fn
     from s2l_jax.eval.run import evaluate_policy
 
     policy, params, name = _student(checkpoint, variant)
@@ -142,9 +143,14 @@ def bench_eval(
         "sampler": sampler or "policy's own",
         "mjx_physics": physics or "default",
     }
-    t0 = time.perf_counter()
-    res = evaluate_policy(policy, params, "pusht", episodes, NoiseConfig(), **sampling)
-    out["pymunk"] = {"wall_s": time.perf_counter() - t0, "mean_score": res["mean_score"]}
+    # pymunk too is timed twice with one decision function, so that neither backend's number includes
+    # compilation (the first pymunk call compiles the policy for the batch of envs)
+    act_fn = make_act_fn(policy, params, **sampling)
+    for run in ("first_call", "second_call"):
+        t0 = time.perf_counter()
+        res = evaluate_policy(policy, params, "pusht", episodes, NoiseConfig(), act_fn=act_fn)
+        out[f"pymunk_{run}"] = {"wall_s": time.perf_counter() - t0, "mean_score": res["mean_score"]}
+    out["pymunk"] = out["pymunk_second_call"]  # earlier runs: the first call, compile included
     env = twin(physics)
     for run in ("first_call", "second_call"):  # the first call includes compilation, the second not
         t0 = time.perf_counter()
@@ -246,9 +252,9 @@ def main() -> None:
             f"evaluation, {e['episodes']} episodes x 300 steps ({e['policy']}, sampler {e['sampler']}, "
             f"MJX physics {e['mjx_physics']}):"
         )
-        for k in ("pymunk", "mjx_first_call", "mjx_second_call"):
-            print(f"  {k:<16} {e[k]['wall_s']:8.1f} s   mean score {e[k]['mean_score']:.3f}")
-        print(f"  MJX speed-up (second call): {e['speedup_second_call']:.1f}x")
+        for k in ("pymunk_first_call", "pymunk_second_call", "mjx_first_call", "mjx_second_call"):
+            print(f"  {k:<18} {e[k]['wall_s']:8.1f} s   mean score {e[k]['mean_score']:.3f}")
+        print(f"  MJX speed-up (second calls): {e['speedup_second_call']:.1f}x")
     print(f"wrote {out}")
 
 

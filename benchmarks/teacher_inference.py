@@ -41,14 +41,10 @@ def parse_setting(text: str) -> dict[str, Any]:
     return out
 
 
-def fixed_key_act_fn(key: jax.Array):
-    """make_act_fn whose decisions all use `key` (the rollout's per-decision keys are ignored)."""
-
-    def build(*args, **kwargs):
-        act = make_act_fn(*args, **kwargs)
-        return lambda obs, ctx, mask, _key: act(obs, ctx, mask, key)
-
-    return build
+def fixed_key_act_fn(policy, params, key: jax.Array, num_steps=None, method=None):
+    """The policy's decision function with every decision sampled from `key` (the rollout's keys ignored)."""
+    act = make_act_fn(policy, params, num_steps=num_steps, method=method)
+    return lambda obs, ctx, mask, _key: act(obs, ctx, mask, key)
 
 
 def evaluate_setting(restored: tuple, setting: dict[str, Any], episodes: int) -> dict[str, Any]:
@@ -65,15 +61,18 @@ def evaluate_setting(restored: tuple, setting: dict[str, Any], episodes: int) ->
             num_candidates=setting["candidates"], num_steps=steps, method=method,
         )  # fmt: skip
     else:
-        real = run.make_act_fn
-        if setting.get("fixed_noise"):
-            run.make_act_fn = fixed_key_act_fn(jax.random.key(123))
-        try:
-            res = run.evaluate_policy(
-                policy, params, config.task, episodes, NoiseConfig(), num_steps=steps, method=method
-            )
-        finally:
-            run.make_act_fn = real
+        fixed = setting.get("fixed_noise")
+        act_fn = fixed_key_act_fn(policy, params, jax.random.key(123), steps, method) if fixed else None
+        res = run.evaluate_policy(
+            policy,
+            params,
+            config.task,
+            episodes,
+            NoiseConfig(),
+            num_steps=steps,
+            method=method,
+            act_fn=act_fn,
+        )
     keep = ("mean_score", "mean_score_ci95", "success_rate", "success_rate_ci95", "mean_length", "scores")
     return {
         **{k: res[k] for k in keep},

@@ -30,3 +30,24 @@ def test_batched_evaluation_equals_one_batch(monkeypatch):
     assert max(whole["scores"]) > 0.0  # the episodes did something
     with pytest.raises(ValueError, match="max_envs must be >= 0"):
         run.evaluate_policy(policy, None, "pusht", 2, NoiseConfig(), max_envs=-1)
+
+
+def test_a_given_act_fn_replaces_the_policy_decisions(monkeypatch):
+    # the policy's own decision function must not be built when an act_fn is passed
+    def no_make(*args, **kwargs):
+        raise AssertionError("make_act_fn called although act_fn was given")
+
+    policy = SimpleNamespace(spec=SimpleNamespace(n_obs_steps=2, action_dim=2, context=0))
+    monkeypatch.setattr(run, "make_act_fn", _toward_block)
+    built = run.evaluate_policy(policy, None, "pusht", 3, NoiseConfig())
+    monkeypatch.setattr(run, "make_act_fn", no_make)
+    calls = []
+    toward = _toward_block(None, None)
+
+    def counted(obs, ctx, mask, key):
+        calls.append(obs.shape[0])
+        return toward(obs, ctx, mask, key)
+
+    given = run.evaluate_policy(policy, None, "pusht", 3, NoiseConfig(), act_fn=counted)
+    assert given["scores"] == built["scores"] and given["lengths"] == built["lengths"]
+    assert calls and set(calls) == {3}  # one decision for all 3 envs at a time

@@ -76,7 +76,8 @@ def mjx_bench_lines(path: Path, bench: dict[str, Any]) -> list[str]:
     for e in [evals] if isinstance(evals, dict) else evals:
         out += [
             "",
-            f"Evaluation of {e['policy']}, {e['episodes']} episodes × 300 steps: pymunk {e['pymunk']['wall_s']:.1f} s, "
+            f"Evaluation of {e['policy']}, {e['episodes']} episodes × 300 steps: pymunk {e['pymunk']['wall_s']:.1f} s"
+            f"{' (second call)' if 'pymunk_second_call' in e else ' (with the policy compile)'}, "
             f"MJX {e['mjx_first_call']['wall_s']:.1f} s (first call, with compilation) / "
             f"{e['mjx_second_call']['wall_s']:.1f} s (second call): "
             f"{e['pymunk']['wall_s'] / e['mjx_second_call']['wall_s']:.1f}× faster.",

@@ -13,7 +13,7 @@ from s2l_jax.envs import NoiseConfig, eval_seeds, make_batched_env
 from s2l_jax.envs.pusht import PushTEnv, block_pose
 from s2l_jax.envs.render import render_pusht, save_gif
 from s2l_jax.eval.metrics import summarize
-from s2l_jax.eval.rollout import make_act_fn, rollout
+from s2l_jax.eval.rollout import ActFn, make_act_fn, rollout
 from s2l_jax.policies.diffusion_policy import make_policy
 from s2l_jax.train.checkpoint import load_policy, write_json_atomic
 
@@ -38,13 +38,16 @@ def evaluate_policy(
     backend: str = "pymunk",
     max_envs: int = 0,
     physics: str = "",
+    act_fn: ActFn | None = None,
 ) -> dict[str, Any]:
     """Mean score / success (with CIs) of `policy` over the task's first `num_episodes` test seeds.
 
     `backend="mjx"` runs the episodes on the MJX twin as one jitted scan (no GIFs). `max_envs` > 0 caps
     how many host envs exist at once: the seeds run in consecutive batches of at most that many (each
     with its own policy key), which bounds memory (a robosuite env holds ~120 MB). `physics` overrides the
-    twin's PhysicsParams ("iterations=1", say; mjx only).
+    twin's PhysicsParams ("iterations=1", say; mjx only). `act_fn` (host backends) replaces the policy's
+    jitted decision function, `make_act_fn(policy, params, num_steps, method)`: pass one to reuse its
+    compilation across evaluations, or to decide differently (benchmarks/teacher_inference.py).
     """
     if backend == "mjx":
         from s2l_jax.eval.mjx_eval import evaluate_policy_mjx, twin
@@ -70,7 +73,8 @@ def evaluate_policy(
     seeds = eval_seeds(task, num_episodes)
     batch = num_episodes if max_envs == 0 else min(max_envs, num_episodes)
     s = policy.spec
-    act_fn = make_act_fn(policy, params, num_steps=num_steps, method=method)
+    if act_fn is None:
+        act_fn = make_act_fn(policy, params, num_steps=num_steps, method=method)
     parts, frames = [], []
     for i, start in enumerate(range(0, num_episodes, batch)):
         part_seeds = seeds[start : start + batch]
