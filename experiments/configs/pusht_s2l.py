@@ -11,7 +11,8 @@ the `bid` stochastic env → report.json, report.md, report.png.
 Variants:
   cpu    the main job, on a 2-core CPU in under 30 minutes: the CPU U-Net teacher (pusht_teacher.py:cpu,
          DP's U-Net at 1/8 width) trained for 4000 steps, 150 mode-seeking rollouts sampled with DDIM-10,
-         and a U-Net student of the same size sampled with DDIM-10 (see README for time and numbers).
+         and a U-Net student of the same size sampled with DDIM-10, 8000 steps. Measured: 25:11 wall,
+         teacher 0.648, student 0.285 static (results/cpu_2core_main_unet).
   cpu_mlp  the former main job: residual-MLP teacher (pusht_teacher.py:cpu_mlp, 7.5k steps) and a 256-wide
          MLP student, both with 100 DDPM steps (results/cpu_2core_main).
   cpu_unet  the U-Net teacher with its full 8k steps and a U-Net student sampled with DDPM-100: a
@@ -157,7 +158,7 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
             c.student.model.width = 256
         if arg == "cpu":
             # 8k steps keep the main job inside 30 min with a margin: with 10k it took 29:47 on 2 cores
-            # (teacher 704 s, collection 157 s, student 607 s, evaluation 281 s; results/cpu_2core_main_unet)
+            # (results/cpu_2core_main_unet_10k: student 0.307), with 8k 25:11 (cpu_2core_main_unet: 0.285)
             c.student.train.num_steps, c.student.train.eval_every = 8000, 4000
     # Rollouts stopped by the stall rule end in `stall_patience` decisions without coverage progress: the
     # student trains on what came before (on the CPU teacher's rollouts 62% of episodes stalled).
