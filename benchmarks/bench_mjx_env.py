@@ -150,13 +150,12 @@ def bench_eval(
         t0 = time.perf_counter()
         res = evaluate_policy(policy, params, "pusht", episodes, NoiseConfig(), act_fn=act_fn)
         out[f"pymunk_{run}"] = {"wall_s": time.perf_counter() - t0, "mean_score": res["mean_score"]}
-    out["pymunk"] = out["pymunk_second_call"]  # earlier runs: the first call, compile included
     env = twin(physics)
     for run in ("first_call", "second_call"):  # the first call includes compilation, the second not
         t0 = time.perf_counter()
         res = evaluate_policy_mjx(policy, params, "pusht", episodes, NoiseConfig(), env=env, **sampling)
         out[f"mjx_{run}"] = {"wall_s": time.perf_counter() - t0, "mean_score": res["mean_score"]}
-    out["speedup_second_call"] = out["pymunk"]["wall_s"] / out["mjx_second_call"]["wall_s"]
+    out["speedup_second_call"] = out["pymunk_second_call"]["wall_s"] / out["mjx_second_call"]["wall_s"]
     return out
 
 

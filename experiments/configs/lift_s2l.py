@@ -44,11 +44,11 @@ VARIANTS = ("cpu", "gpu", "smoke")
 # (stall patience in decisions, minimum progress gain in m): longer tasks pause longer (Square's expert
 # goes 53 steps without a 5 mm gain while it turns the nut over the peg)
 STALL = {"lift": (10, 0.005), "can": (15, 0.005), "square": (15, 0.005)}
-# `cpu` teacher (train steps, validate every): Can's and Square's expert episodes are 3-4x longer than
-# Lift's (15.7k / 19.6k training windows against 5.2k), so they get twice the steps
 # pusht_teacher variant of each variant's teacher: on CPU the residual MLP (a U-Net's N=16-candidate
 # collection of these longer episodes would not fit the CPU pipelines' times)
 ROBOMIMIC_TEACHER_VARIANT = {"cpu": "cpu_mlp"}
+# `cpu` teacher (train steps, validate every): Can's and Square's expert episodes are 3-4x longer than
+# Lift's (15.7k / 19.6k training windows against 5.2k), so they get twice the steps
 CPU_TEACHER_STEPS = {"lift": (3000, 1500), "can": (6000, 2000), "square": (6000, 2000)}
 
 

@@ -28,9 +28,9 @@ import ml_collections
 from experiments.configs import pusht, pusht_teacher
 
 VARIANTS = ("cpu", "cpu_mlp", "cpu_unet", "gpu", "smoke")
-# pusht_teacher variant of each pipeline variant's teacher: the CPU variants use the CPU U-Net teacher,
-# cpu_mlp the residual-MLP one
-TEACHER_VARIANT = {"cpu": "cpu", "cpu_mlp": "cpu_mlp", "cpu_unet": "cpu"}
+# pusht_teacher variant of a pipeline variant's teacher where the names differ: cpu_unet trains the CPU
+# U-Net teacher (`cpu`) for its full 8k steps; the other variants use the teacher variant of their name
+TEACHER_VARIANT = {"cpu_unet": "cpu"}
 CPU_VARIANTS = ("cpu", "cpu_mlp", "cpu_unet")
 
 
@@ -131,35 +131,32 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.collect.method, c.collect.num_steps = "ddim", 2
         c.eval.num_episodes, c.eval.noise_levels = 3, (0.0, 1.0)
     c.student = student_from(c.teacher)
-    if arg in ("cpu", "cpu_unet"):
-        # the teacher's small U-Net as the student too (an MLP student scored 0.202 on the 8k-step teacher's
-        # 0.750 rollouts, the U-Net student 0.474: results/cpu_2core_unet_pipeline{,_v2}); its stride-2
-        # levels need a horizon divisible by 4, so it predicts 4 actions and executes 1, as the :gpu student
+    if arg in ("cpu", "cpu_unet", "gpu"):
+        # The student is the teacher's U-Net with the context in its FiLM condition (the paper's choice).
+        # Its two stride-2 levels need a horizon divisible by 4, so it predicts the next 4 commanded
+        # actions and executes the first (one decision per env step, h=1 executed). On CPU an MLP student
+        # scored 0.202 on the 8k-step U-Net teacher's 0.750 rollouts, the U-Net student 0.474
+        # (results/cpu_2core_unet_pipeline{,_v2}).
         c.student.policy.horizon = 4
+    if arg == "gpu":
+        c.eval.student_ddim_steps = (1, 3, 8, 15)
+        c.demos.workers = 8
+    if arg in CPU_VARIANTS:
+        # two validations (20 episodes each). The main job's student trains 8k steps, which keeps the job
+        # inside 30 min with a margin: with 10k it took 29:47 on 2 cores (results/cpu_2core_main_unet_10k:
+        # student 0.307), with 8k 25:11 (cpu_2core_main_unet: 0.285)
+        steps = 8000 if arg == "cpu" else 10_000
+        c.student.train.num_steps, c.student.train.eval_every = steps, steps // 2
+    if arg == "cpu_mlp":
+        # a student decides every env step with 100 DDPM steps: its sampling dominates the CPU evaluation
+        # (270 s per 100 test episodes at width 512), and the cost grows with width², so it is 256 wide
+        # (the Lift student's width); `sweep ...:width,cpu_mlp` compares widths on a run's rollouts
+        c.student.model.width = 256
     if arg == "cpu":
         # the main job's student decides with 10 DDIM steps (validation and evaluation): cpu_unet's
         # student, trained with 100 steps, scored 0.447 ± 0.077 with DDIM-10 against 0.474 ± 0.075 with
         # DDPM-100 on the test seeds, at a tenth of the cost
         c.student.diffusion.sampler, c.student.diffusion.num_inference_steps = "ddim", 10
-    if arg == "gpu":
-        # The paper's student is DP's U-Net with the context in its FiLM condition, 100 DDPM steps. The
-        # U-Net's two stride-2 levels need a horizon divisible by 4, so it predicts the next 4 commanded
-        # actions and executes the first (one decision per env step, h=1 executed).
-        c.student.policy.horizon = 4
-        c.eval.student_ddim_steps = (1, 3, 8, 15)
-        c.demos.workers = 8
-    if arg in CPU_VARIANTS:
-        # two validations (20 episodes each): a DDPM-100 closed-loop student validation is the costly part
-        c.student.train.num_steps, c.student.train.eval_every = 10_000, 5000
-        # a student decides every env step with 100 DDPM steps: its sampling dominates the CPU evaluation
-        # (270 s per 100 test episodes at width 512), and the cost grows with width², so it is 256 wide
-        # (the Lift student's width); `sweep ...:width,cpu_mlp` compares widths on a run's rollouts
-        if arg == "cpu_mlp":
-            c.student.model.width = 256
-        if arg == "cpu":
-            # 8k steps keep the main job inside 30 min with a margin: with 10k it took 29:47 on 2 cores
-            # (results/cpu_2core_main_unet_10k: student 0.307), with 8k 25:11 (cpu_2core_main_unet: 0.285)
-            c.student.train.num_steps, c.student.train.eval_every = 8000, 4000
     # Rollouts stopped by the stall rule end in `stall_patience` decisions without coverage progress: the
     # student trains on what came before (on the CPU teacher's rollouts 62% of episodes stalled).
     c.student.data.stall_tail_steps = c.collect.stall_patience * c.teacher.policy.n_action_steps

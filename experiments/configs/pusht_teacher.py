@@ -8,8 +8,8 @@ Variants:
          the 2-core CPU, alone (results/cpu_2core_unet_teacher/).
   cpu_mlp  the former CPU teacher, a residual MLP with a condition encoder (encode_cond), 20k steps; it
          stays the teacher of the RoboMimic CPU pipelines (lift/can/square_s2l.py:cpu) and of
-         pusht_s2l.py:cpu_mlp. pusht_s2l.py:cpu (the main job) trains the `cpu` U-Net for 4000 steps. Measured before the encoder
-         was added: 0.502 ± 0.074 (5% success) after 20k steps; with it, 10k steps in the CPU pipeline
+         pusht_s2l.py:cpu_mlp (pusht_s2l.py:cpu, the main job, trains the `cpu` U-Net for 4000 steps).
+         Measured before the encoder was added: 0.502 ± 0.074 (5% success) after 20k steps; with it, 10k steps in the CPU pipeline
          scored 0.414 ± 0.065 (results/cpu_2core/report.json). A/B at 10k steps (test seeds,
          results/cpu_2core_unet_teacher/): lr 1e-3 0.444, 1000 demos 0.438, horizon 32 (16 executed)
          0.268; relative actions, one expert style and noise-injected demos did not help at 5k steps

@@ -27,7 +27,7 @@ def pipeline_rows(name: str, report: dict[str, Any]) -> list[str]:
         for r in results:
             ctx = r.get("context_source", "-") if cfg[base]["policy"]["context"] else "-"
             lo, hi = r["success_rate_ci95"]
-            smp = r.get("sampler")  # recorded since 2026-12-13; older reports sampled with the policy's own
+            smp = r.get("sampler")  # reports that lack it sampled with the policy's own
             how = f", {smp['method'].upper()}-{smp['num_steps']}" if smp else ""
             rows.append(
                 f"| {name} | {policy} ({model}, {steps} steps{how}) | {r['noise']['kind']} {r['noise']['level']:g} | {ctx} | "
@@ -74,13 +74,16 @@ def mjx_bench_lines(path: Path, bench: dict[str, Any]) -> list[str]:
         )
     evals = bench.get("eval", [])
     for e in [evals] if isinstance(evals, dict) else evals:
+        # runs before pymunk was timed warm hold one pymunk call, its policy compile included
+        warm = "pymunk_second_call" in e
+        pymunk_s = e["pymunk_second_call" if warm else "pymunk"]["wall_s"]
         out += [
             "",
-            f"Evaluation of {e['policy']}, {e['episodes']} episodes × 300 steps: pymunk {e['pymunk']['wall_s']:.1f} s"
-            f"{' (second call)' if 'pymunk_second_call' in e else ' (with the policy compile)'}, "
+            f"Evaluation of {e['policy']}, {e['episodes']} episodes × 300 steps: pymunk {pymunk_s:.1f} s"
+            f"{' (second call)' if warm else ' (with the policy compile)'}, "
             f"MJX {e['mjx_first_call']['wall_s']:.1f} s (first call, with compilation) / "
             f"{e['mjx_second_call']['wall_s']:.1f} s (second call): "
-            f"{e['pymunk']['wall_s'] / e['mjx_second_call']['wall_s']:.1f}× faster.",
+            f"{pymunk_s / e['mjx_second_call']['wall_s']:.1f}× faster.",
         ]
     return [*out, ""]
 
