@@ -9,7 +9,7 @@
 # SWEEPS: student sweeps on a carried run folder's rollouts (see below); PROF: the U-Net train-step and
 # batch-1 sampling breakdown with a kernel-time profile (benchmarks/profile_unet.py), default XLA flags,
 # then without Triton GEMMs and with command buffers (PROF_XLA=0: the first only; PROF_MAIN=0: not the first); MJXFAST: MJX per-step
-# latency (solver iterations, command buffers) and a DDIM-1 student evaluation; PIPE (default 1): the
+# latency (solver iterations, command buffers; MJXF_CB=0 skips the latter) and a DDIM-1 student evaluation; PIPE (default 1): the
 # pipeline with the time left. UNETFAST: the U-Net's train step and batch-1 sample with command buffers,
 # "shift" convs beside "matmul" ones, and fused train steps.
 # The pipeline caches every stage under runs/pusht_s2l_gpu, so a second call on the same (warm) machine
@@ -81,7 +81,7 @@ if [ "${MJXFAST:-0}" = 1 ]; then
   V=${MJXF_VARIANTS:-iterations=10;ls_iterations=1;ls_iterations=2}
   timeout ${MJXF_S1:-120} python3 benchmarks/bench_mjx_env.py --batches ${MJXF_B:-4096,8192} --skip-eval \
     --physics-variants "$V" --out "$OUT/bench_mjx_iters.json" 2>&1 | grep -v "^\s\|warp" | tail -14
-  XLA_FLAGS="$CB" timeout ${MJXF_S2:-120} python3 benchmarks/bench_mjx_env.py --batches ${MJXF_B:-4096,8192} --skip-eval \
+  [ "${MJXF_CB:-1}" = 1 ] && XLA_FLAGS="$CB" timeout ${MJXF_S2:-120} python3 benchmarks/bench_mjx_env.py --batches ${MJXF_B:-4096,8192} --skip-eval \
     --physics-variants "$V" --out "$OUT/bench_mjx_iters_cmdbuf.json" 2>&1 | grep -v "^\s\|warp" | tail -14
   timeout ${MJXF_S3:-120} python3 benchmarks/bench_mjx_env.py --batches 64 --students smoke --eval-samplers ddim:1 \
     --eval-physics "${MJXF_EVAL_PHYSICS:-}" --out "$OUT/bench_mjx_eval_fast.json" 2>&1 | grep -v "^\s\|warp" | tail -8

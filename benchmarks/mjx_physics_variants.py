@@ -40,7 +40,8 @@ def step_differences(
         def body(state, xs):
             t, k = xs
             action = commands_fn(state, t, k)
-            a_ref, a_var = mp.batch_step(ref, state, action), mp.batch_step(var, state, action)
+            on_var = jax.vmap(mp.rebase, in_axes=(None, 0))(var, state)
+            a_ref, a_var = mp.batch_step(ref, state, action), mp.batch_step(var, on_var, action)
             diff = jnp.abs(mp.block_pose(a_var) - mp.block_pose(a_ref))
             motion = jnp.abs(mp.block_pose(a_ref) - mp.block_pose(state))
             return a_ref.replace(done=jnp.zeros_like(a_ref.done)), (diff, motion)

@@ -166,6 +166,16 @@ batch_reset_jit = jax.jit(batch_reset)
 batch_step_jit = jax.jit(batch_step)
 
 
+def rebase(env: MJXPushT, state: State) -> State:
+    """One env's `state` on `env`'s data layout, for comparing physics variants whose contact counts
+    differ: positions, velocities and the solver's warm start carry over, the rest is recomputed."""
+    d = state.data
+    data = mjx.make_data(env.model, impl="jax").replace(
+        qpos=d.qpos, qvel=d.qvel, qacc_warmstart=d.qacc_warmstart, time=d.time
+    )
+    return state.replace(data=data)
+
+
 def block_pose(state: State) -> jax.Array:
     """(..., 3) block pose (x, y, angle) of the body origin, the angle unwrapped."""
     return state.data.qpos[..., 2:5]

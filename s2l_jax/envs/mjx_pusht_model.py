@@ -42,6 +42,10 @@ class PhysicsParams:
     # uses MuJoCo's semi-implicit Euler (solve, then move with the new velocity).
     pymunk_order: bool = True
     refsafe: bool = True  # MuJoCo's floor on the contact time constant (2 timesteps); False lifts it
+    # Contacts the solver sees per substep (MJX's `max_contact_points`: the deepest ones are kept);
+    # 0 = all 34 candidates (2 agent–block, 4 per block box and wall). Pushing rarely has more than a
+    # handful touching at once, and the solver's cost grows with the rows it carries.
+    max_contacts: int = 0
 
     @property
     def substeps(self) -> int:
@@ -116,8 +120,14 @@ def pusht_xml(p: PhysicsParams) -> str:
         f'<pair geom1="{a}" geom2="{b}" condim="1" solref="{ref}" solimp="{imp}" margin="{p.margin:g}"/>'
         for a, b in pairs
     )
+    custom = (
+        f'<custom><numeric name="max_contact_points" data="{p.max_contacts}"/></custom>'
+        if p.max_contacts > 0
+        else ""
+    )
     return f"""
 <mujoco model="pusht">
+  {custom}
   <option timestep="{p.timestep:g}" gravity="0 0 0" integrator="Euler" solver="Newton"
           iterations="{p.iterations}" ls_iterations="{p.ls_iterations}">
     <flag frictionloss="disable" limit="disable" equality="disable" refsafe="{"enable" if p.refsafe else "disable"}"/>
