@@ -294,3 +294,32 @@ def test_env_physics_config_picks_the_twin():
     assert slow.params.iterations == 10 and slow.params.timestep == PhysicsParams().timestep
     with pytest.raises(ValueError, match="only applies to the mjx backend"):
         evaluate_policy(None, None, "pusht", 1, NoiseConfig(), physics="iterations=10")
+    with pytest.raises(ValueError, match="act_fn applies to the host backends only"):
+        evaluate_policy(None, None, "pusht", 1, NoiseConfig(), backend="mjx", act_fn=lambda *a: None)
+
+
+def test_max_contacts_keeps_the_deepest_contacts_and_rebase_carries_the_state():
+    """A twin that solves only the 8 deepest of its 34 contact candidates pushes the block like the full
+    model (circle pushes and a push into the left wall, where bar and stem meet the wall together)."""
+    full = mp.make_env(max_steps=40)
+    cut = mp.make_env(PhysicsParams(max_contacts=8), max_steps=40)
+    assert mp.batch_reset_jit(full, jnp.zeros((1, 5))).data._impl.contact.dist.shape == (1, 34)
+    assert mp.batch_reset_jit(cut, jnp.zeros((1, 5))).data._impl.contact.dist.shape == (1, 8)
+    # a T whose bar lies 5 px from the left wall (at x = 7), pushed at its stem end until it presses on it
+    wall = np.array([[160.0, 250.0, 12.0, 250.0, -np.pi / 2]])
+    init = np.concatenate([mp.initial_states(SEEDS), wall])
+    actions = np.concatenate([_circle_actions(30), np.tile([[[140.0, 250.0]]], (30, 1, 1))], 1)
+    poses = []
+    for env in (full, cut):
+        states = _run(env, init, actions)
+        poses.append(np.stack([np.asarray(mp.block_pose(s)) for s in states]))
+    moved = np.abs(poses[0][-1] - poses[0][0]).max(-1)
+    assert (moved > 4.0).all(), moved  # every block was pushed
+    np.testing.assert_allclose(poses[1], poses[0], atol=1e-2)
+    # rebase: the full model's state on the cut model's layout steps exactly like the cut model's own
+    s_full = _run(full, init, actions[:5])[-1]
+    s_cut = jax.vmap(mp.rebase, in_axes=(None, 0))(cut, s_full)
+    assert s_cut.data._impl.contact.dist.shape == (4, 8)
+    a = mp.batch_step_jit(cut, s_cut, jnp.asarray(actions[5]))
+    b = mp.batch_step_jit(full, s_full, jnp.asarray(actions[5]))
+    np.testing.assert_allclose(np.asarray(mp.block_pose(a)), np.asarray(mp.block_pose(b)), atol=1e-3)

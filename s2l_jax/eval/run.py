@@ -52,6 +52,11 @@ def evaluate_policy(
     if backend == "mjx":
         from s2l_jax.eval.mjx_eval import evaluate_policy_mjx, twin
 
+        if act_fn is not None:
+            raise ValueError(
+                "act_fn applies to the host backends only: the mjx backend jits the policy into its scan"
+            )
+
         return evaluate_policy_mjx(
             policy,
             params,
