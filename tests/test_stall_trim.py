@@ -35,3 +35,17 @@ def test_stalled_tails_are_dropped(tmp_path):
     np.testing.assert_array_equal(act[65:170], act_all[90:195])  # the head of episode 2
     with pytest.raises(ValueError, match="trimming stalled tails"):
         load_demos(_config(_store(tmp_path / "s.zarr", [20], [True]), stall_tail_steps=20))
+
+
+def test_extra_paths_join_whole_after_the_filtered_store(tmp_path):
+    path = _store(tmp_path / "r.zarr", [50, 40], [False, True])
+    demos = _store(tmp_path / "d.zarr", [30, 20], [True, True])  # flags are ignored for extra stores
+    obs_r, act_r, _ = load_demos(_config(path, stall_tail_steps=25, min_episode_steps=10))
+    obs_d, act_d, _ = load_demos(_config(demos))
+    obs, act, ends = load_demos(
+        _config(path, stall_tail_steps=25, min_episode_steps=10, extra_paths=(demos,))
+    )
+    assert ends.tolist() == [50, 65, 95, 115]
+    np.testing.assert_array_equal(obs, np.concatenate([obs_r, obs_d]))
+    np.testing.assert_array_equal(act[:65], act_r)
+    np.testing.assert_array_equal(act[65:], act_d)

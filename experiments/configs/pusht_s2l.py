@@ -52,6 +52,8 @@ def student_from(teacher: ml_collections.ConfigDict) -> ml_collections.ConfigDic
     # (eval.student_ddim_steps): on CPU an MLP student scored 0.46 with DDPM-100 but 0.14 with DDIM-3
     # (20 test seeds, trained on the H200 teacher's rollouts).
     s.data.min_score = 0.0
+    # further stores whose episodes join the rollouts whole (e.g. the run's demos/demos.zarr); () = none
+    s.data.extra_paths = ()
     return s
 
 

@@ -36,8 +36,27 @@ def load_demos(config: ml_collections.ConfigDict) -> tuple[np.ndarray, np.ndarra
     recorded score reaches it; `data.max_episodes` keeps the first n. `data.stall_tail_steps` drops that
     many final steps of every episode flagged `stalled` (teacher rollouts stopped by the stall rule end in
     exactly `stall_patience` decisions without progress, which a student should not imitate); an
-    episode left shorter than `data.min_episode_steps` is dropped.
+    episode left shorter than `data.min_episode_steps` is dropped. `data.extra_paths` names further
+    stores of the same format whose episodes are appended whole, unfiltered (a student trained on the
+    teacher's rollouts plus the expert demos, say).
     """
+    obs, actions, ends = _load_selected(config)
+    extra = tuple(config.data.get("extra_paths", ()) or ())
+    if not extra:
+        return obs, actions, ends
+    parts = [(obs, actions, ends)]
+    for path in extra:
+        replay = load_training_replay({**config.data.to_dict(), "path": path})
+        parts.append((replay.data["obs"], replay.data["action"], np.asarray(replay.episode_ends)))
+    offsets = np.cumsum([0] + [len(o) for o, _, _ in parts[:-1]])
+    return (
+        np.concatenate([o for o, _, _ in parts]),
+        np.concatenate([a for _, a, _ in parts]),
+        np.concatenate([e + off for (_, _, e), off in zip(parts, offsets)]),
+    )
+
+
+def _load_selected(config: ml_collections.ConfigDict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     replay = load_training_replay(config.data)
     obs, actions = replay.data["obs"], replay.data["action"]
     keep = np.arange(replay.num_episodes)
