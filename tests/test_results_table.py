@@ -76,3 +76,16 @@ def test_mjx_benchmark_and_fidelity_lines(tmp_path):
     assert "| MJX twin, jitted scan | 4096 | 335,000 | 8.0 |" in body
     assert "pymunk 12.0 s" in body and "4.0× faster" in body
     assert "pymunk 0.800 ± 0.050 (success 0.60), MJX 0.810 ± 0.050" in body and "score gap +0.010" in body
+
+
+def test_readme_results_section_is_current(monkeypatch):
+    """The committed README shows exactly what `python -m experiments results` renders from results/."""
+    from pathlib import Path
+
+    from s2l_jax.eval.results_table import render
+
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.chdir(root)  # the table names its files relative to the repo root
+    text = (root / "README.md").read_text()
+    block = text[text.index(START) + len(START) : text.index(END)]
+    assert block.strip() == render("results").strip(), "README is stale: run `python -m experiments results`"
