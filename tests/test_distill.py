@@ -172,3 +172,9 @@ def test_pusht_pipeline_variants_pick_their_teacher():
     assert lift_s2l.get_config("cpu").teacher.model.kind == "mlp"
     with pytest.raises(ValueError, match="unknown variant"):
         pusht_s2l.get_config("cpu_large")
+
+
+def test_sweep_of_a_field_the_student_lacks_names_it():
+    with pytest.raises(ValueError, match=r"student.model.width, which the unet student .* try width,cpu_mlp"):
+        pusht_sweep.get_config("width,cpu")
+    assert pusht_sweep.get_config("width,cpu_mlp").sweep.field == "model.width"

@@ -13,7 +13,7 @@ Variants:
   context_mode   film (the paper's) vs prefix      (how the context enters the denoiser)
   horizon        predicted actions h ∈ {1, 2, 4, 8} with one executed
   diffusion_steps  a student trained and sampled (DDPM) with T ∈ {10, 20, 100} diffusion steps
-  width          MLP student width ∈ {128, 256, 512} (CPU configs: sampling cost grows with width²)
+  width          MLP student width ∈ {128, 256, 512} (MLP variants only, e.g. width,cpu_mlp)
   min_score      the student trains only on teacher rollouts scoring ≥ {0, 0.3, 0.5} (score filtering)
   train_steps    student training steps ∈ {5k, 10k, 20k, 40k} (validation every 5k)
   episodes       the student trains on the first {50, 100, 200} teacher rollouts (0 = all; data scaling)
@@ -42,5 +42,15 @@ def get_config(arg: str = "context_noise") -> ml_collections.ConfigDict:
         raise ValueError(f"unknown sweep {name!r}; valid: {tuple(SWEEPS)}")
     c = pusht_s2l.get_config(base or "cpu")
     field, values = SWEEPS[name]
+    for path in field.split("+"):
+        node = c.student
+        for key in path.split("."):
+            if key not in node:
+                hint = f": the MLP students have it, try {name},cpu_mlp" if path == "model.width" else ""
+                raise ValueError(
+                    f"sweep {name!r} sets student.{path}, which the {c.student.model.kind} student of "
+                    f"variant {base or 'cpu'!r} does not have{hint}"
+                )
+            node = node[key]
     c.sweep = ml_collections.ConfigDict({"field": field, "grid": values, "num_steps": 0})
     return c
