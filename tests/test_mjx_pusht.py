@@ -300,7 +300,7 @@ def test_env_physics_config_picks_the_twin():
 
 def test_max_contacts_keeps_the_deepest_contacts_and_rebase_carries_the_state():
     """A twin that solves only the 8 deepest of its 34 contact candidates pushes the block like the full
-    model (circle pushes and a push into the left wall, where bar and stem meet the wall together)."""
+    model (circle pushes, and the bar pressed flat against the left wall by a push at the stem's end)."""
     full = mp.make_env(max_steps=40)
     cut = mp.make_env(PhysicsParams(max_contacts=8), max_steps=40)
     assert mp.batch_reset_jit(full, jnp.zeros((1, 5))).data._impl.contact.dist.shape == (1, 34)
@@ -316,7 +316,7 @@ def test_max_contacts_keeps_the_deepest_contacts_and_rebase_carries_the_state():
     moved = np.abs(poses[0][-1] - poses[0][0]).max(-1)
     assert (moved > 4.0).all(), moved  # every block was pushed
     np.testing.assert_allclose(poses[1], poses[0], atol=1e-2)
-    # rebase: the full model's state on the cut model's layout steps exactly like the cut model's own
+    # rebase: the full model's state on the cut model's layout steps on like the full model
     s_full = _run(full, init, actions[:5])[-1]
     s_cut = jax.vmap(mp.rebase, in_axes=(None, 0))(cut, s_full)
     assert s_cut.data._impl.contact.dist.shape == (4, 8)

@@ -44,16 +44,13 @@ def load_demos(config: ml_collections.ConfigDict) -> tuple[np.ndarray, np.ndarra
     extra = tuple(config.data.get("extra_paths", ()) or ())
     if not extra:
         return obs, actions, ends
-    parts = [(obs, actions, ends)]
+    obs_parts, action_parts, lengths = [obs], [actions], [np.diff(ends, prepend=0)]
     for path in extra:
         replay = load_training_replay({**config.data.to_dict(), "path": path})
-        parts.append((replay.data["obs"], replay.data["action"], np.asarray(replay.episode_ends)))
-    offsets = np.cumsum([0] + [len(o) for o, _, _ in parts[:-1]])
-    return (
-        np.concatenate([o for o, _, _ in parts]),
-        np.concatenate([a for _, a, _ in parts]),
-        np.concatenate([e + off for (_, _, e), off in zip(parts, offsets)]),
-    )
+        obs_parts.append(replay.data["obs"])
+        action_parts.append(replay.data["action"])
+        lengths.append(np.diff(replay.episode_ends, prepend=0))
+    return np.concatenate(obs_parts), np.concatenate(action_parts), np.cumsum(np.concatenate(lengths))
 
 
 def _load_selected(config: ml_collections.ConfigDict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
