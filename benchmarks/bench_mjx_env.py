@@ -123,11 +123,12 @@ def bench_eval(
     variant: str = "smoke",
     physics: str = "",
     sampler: str = "",
-) -> dict[str, Any]:
+) -> list[dict[str, Any]]:
     """Wall time of evaluating a student on `episodes` test seeds × 300 steps in each backend.
 
-    `physics`: PhysicsParams overrides of the twin; `sampler`: "METHOD:STEPS" (e.g. "ddim:1") instead
-    of the policy's own sampler, in both backends.
+    `physics`: ";"-separated PhysicsParams overrides of the twin, one entry each ("" = the default
+    twin); pymunk is timed once for all. `sampler`: "METHOD:STEPS" (e.g. "ddim:1") instead of the
+    policy's own sampler, in both backends.
     """
     from s2l_jax.eval.mjx_eval import evaluate_policy_mjx, twin
     from s2l_jax.eval.rollout import make_act_fn
@@ -136,12 +137,11 @@ def bench_eval(
     policy, params, name = _student(checkpoint, variant)
     method, _, k = sampler.partition(":")
     sampling = {"method": method, "num_steps": int(k)} if sampler else {}
-    out: dict[str, Any] = {
+    base: dict[str, Any] = {
         "policy": name,
         "episodes": episodes,
         "context": policy.spec.context,
         "sampler": sampler or "policy's own",
-        "mjx_physics": physics or "default",
     }
     # pymunk too is timed twice with one decision function, so that neither backend's number includes
     # compilation (the first pymunk call compiles the policy for the batch of envs)
@@ -149,14 +149,18 @@ def bench_eval(
     for run in ("first_call", "second_call"):
         t0 = time.perf_counter()
         res = evaluate_policy(policy, params, "pusht", episodes, NoiseConfig(), act_fn=act_fn)
-        out[f"pymunk_{run}"] = {"wall_s": time.perf_counter() - t0, "mean_score": res["mean_score"]}
-    env = twin(physics)
-    for run in ("first_call", "second_call"):  # the first call includes compilation, the second not
-        t0 = time.perf_counter()
-        res = evaluate_policy_mjx(policy, params, "pusht", episodes, NoiseConfig(), env=env, **sampling)
-        out[f"mjx_{run}"] = {"wall_s": time.perf_counter() - t0, "mean_score": res["mean_score"]}
-    out["speedup_second_call"] = out["pymunk_second_call"]["wall_s"] / out["mjx_second_call"]["wall_s"]
-    return out
+        base[f"pymunk_{run}"] = {"wall_s": time.perf_counter() - t0, "mean_score": res["mean_score"]}
+    outs = []
+    for phys in physics.split(";"):
+        out = {**base, "mjx_physics": phys or "default"}
+        env = twin(phys)
+        for run in ("first_call", "second_call"):  # the first call includes compilation, the second not
+            t0 = time.perf_counter()
+            res = evaluate_policy_mjx(policy, params, "pusht", episodes, NoiseConfig(), env=env, **sampling)
+            out[f"mjx_{run}"] = {"wall_s": time.perf_counter() - t0, "mean_score": res["mean_score"]}
+        out["speedup_second_call"] = out["pymunk_second_call"]["wall_s"] / out["mjx_second_call"]["wall_s"]
+        outs.append(out)
+    return outs
 
 
 def main() -> None:
@@ -174,7 +178,9 @@ def main() -> None:
     )
     ap.add_argument("--skip-eval", action="store_true")
     ap.add_argument(
-        "--eval-physics", default="", help="PhysicsParams overrides of the twin in the evaluation"
+        "--eval-physics",
+        default="",
+        help='PhysicsParams overrides of the twin in the evaluation, ";"-separated to time several',
     )
     ap.add_argument(
         "--eval-samplers",
@@ -228,7 +234,7 @@ def main() -> None:
         samplers = args.eval_samplers.split(",") if args.eval_samplers else [""]
         for v in variants:
             for sm in samplers:
-                res["eval"].append(bench_eval(args.checkpoint, episodes, v or "smoke", args.eval_physics, sm))
+                res["eval"] += bench_eval(args.checkpoint, episodes, v or "smoke", args.eval_physics, sm)
                 out.write_text(json.dumps(res, indent=1))  # after each one: a run cut short keeps its numbers
     out.write_text(json.dumps(res, indent=1))
 
