@@ -298,6 +298,20 @@ def test_env_physics_config_picks_the_twin():
         evaluate_policy(None, None, "pusht", 1, NoiseConfig(), backend="mjx", act_fn=lambda *a: None)
 
 
+def test_physics_presets_expand_and_later_items_override():
+    from s2l_jax.envs.mjx_pusht_model import parse_physics
+
+    fast = parse_physics("fast")
+    assert (fast.timestep, fast.max_contacts, fast.substeps) == (0.02, 8, 5)
+    assert fast.iterations == PhysicsParams().iterations
+    assert parse_physics("fast,max_contacts=0") == PhysicsParams(timestep=0.02)
+    assert parse_physics("default") == parse_physics("") == PhysicsParams()
+    with pytest.raises(ValueError, match="preset in \\['fast'\\]"):
+        parse_physics("fastest")
+    with pytest.raises(ValueError, match="does not divide"):
+        _ = parse_physics("timestep=0.03").substeps
+
+
 def test_max_contacts_keeps_the_deepest_contacts_and_rebase_carries_the_state():
     """A twin that solves only the 8 deepest of its 34 contact candidates pushes the block like the full
     model (circle pushes, and the bar pressed flat against the left wall by a push at the stem's end)."""

@@ -56,19 +56,31 @@ class PhysicsParams:
         return n
 
 
+# Named override sets, usable as items of `parse_physics` ("fast" or "fast,iterations=2").
+# fast: 5 substeps of 0.02 s instead of 10 of 0.01 s, and the solver keeps the 8 deepest contacts.
+# Closed loop, the main job's U-Net teacher on the 100 test seeds: gap to pymunk +0.021 (the default twin:
+# +0.017), per-seed correlation 0.86 (0.87); teacher-forced block error 0.078 px per contact step
+# (0.017 px); 3.0x the default's env steps/s at B=1024 on the 2-core CPU (results/mjx_cpu/NOTE.md).
+PHYSICS_PRESETS = {"fast": "timestep=0.02,max_contacts=8"}
+
+
 def parse_physics(overrides: str) -> PhysicsParams:
     """PhysicsParams from "key=value,..." (e.g. "timestep=0.02,iterations=4"); "" or "default" = defaults.
 
-    Tuple fields take "/"-separated values ("solref=0.04/5").
+    Tuple fields take "/"-separated values ("solref=0.04/5"). An item may name a preset of
+    PHYSICS_PRESETS ("fast"); later items override earlier ones.
     """
     base = PhysicsParams()
     fields = {f.name for f in dataclasses.fields(base)}
     kwargs = {}
-    for item in overrides.split(",") if overrides not in ("", "default") else ():
+    items = overrides.split(",") if overrides not in ("", "default") else []
+    items = [sub for item in items for sub in PHYSICS_PRESETS.get(item, item).split(",")]
+    for item in items:
         key, sep, value = item.partition("=")
         if not sep or key not in fields:
             raise ValueError(
                 f"bad physics override {item!r}: expected key=value with key in {sorted(fields)}"
+                f" or a preset in {sorted(PHYSICS_PRESETS)}"
             )
         old = getattr(base, key)
         if isinstance(old, tuple):
