@@ -178,3 +178,10 @@ def test_sweep_of_a_field_the_student_lacks_names_it():
     with pytest.raises(ValueError, match=r"student.model.width, which the unet student .* try width,cpu_mlp"):
         pusht_sweep.get_config("width,cpu")
     assert pusht_sweep.get_config("width,cpu_mlp").sweep.field == "model.width"
+
+
+def test_horizon_sweep_of_a_unet_student_keeps_horizons_it_can_take():
+    assert tuple(pusht_sweep.get_config("horizon,cpu_mlp").sweep.grid) == (1, 2, 4, 8)
+    for variant in ("cpu", "gpu"):
+        grid = tuple(pusht_sweep.get_config(f"horizon,{variant}").sweep.grid)
+        assert grid == (4, 8, 16)

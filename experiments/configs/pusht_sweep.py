@@ -11,7 +11,9 @@ Variants:
   context_noise  σ ∈ {0, 0.1, 0.2, 0.3, 0.4}      (Fig. 3a)
   context        c ∈ {0, 2, 4, 8, 16}              (Fig. 2a's context axis)
   context_mode   film (the paper's) vs prefix      (how the context enters the denoiser)
-  horizon        predicted actions h ∈ {1, 2, 4, 8} with one executed
+  horizon        predicted actions h ∈ {1, 2, 4, 8} with one executed ({4, 8, 16} for the U-Net students,
+                 whose horizon must be divisible by 4; on CPU, 16 lifted the student trained on the demos
+                 from 0.501 to 0.678: results/cpu_2core_student_horizon)
   diffusion_steps  a student trained and sampled (DDPM) with T ∈ {10, 20, 100} diffusion steps
   width          MLP student width ∈ {128, 256, 512} (MLP variants only, e.g. width,cpu_mlp)
   min_score      the student trains only on teacher rollouts scoring ≥ {0, 0.3, 0.5} (score filtering)
@@ -35,6 +37,9 @@ SWEEPS = {
     "episodes": ("data.max_episodes", (50, 100, 200)),
 }
 
+# the U-Net halves its sequence once per level below the top: 2 stride-2 levels need h divisible by 4
+UNET_HORIZONS = (4, 8, 16)
+
 
 def get_config(arg: str = "context_noise") -> ml_collections.ConfigDict:
     name, _, base = arg.partition(",")
@@ -42,6 +47,8 @@ def get_config(arg: str = "context_noise") -> ml_collections.ConfigDict:
         raise ValueError(f"unknown sweep {name!r}; valid: {tuple(SWEEPS)}")
     c = pusht_s2l.get_config(base or "cpu")
     field, values = SWEEPS[name]
+    if name == "horizon" and c.student.model.kind == "unet":
+        values = UNET_HORIZONS
     for path in field.split("+"):
         node = c.student
         for key in path.split("."):
