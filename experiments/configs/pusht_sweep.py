@@ -24,6 +24,7 @@ Variants:
 import ml_collections
 
 from experiments.configs import pusht_s2l
+from s2l_jax.distill.sweep_fields import field_parent
 
 SWEEPS = {
     "context_noise": ("policy.context_noise", (0.0, 0.1, 0.2, 0.3, 0.4)),
@@ -50,14 +51,13 @@ def get_config(arg: str = "context_noise") -> ml_collections.ConfigDict:
     if name == "horizon" and c.student.model.kind == "unet":
         values = UNET_HORIZONS
     for path in field.split("+"):
-        node = c.student
-        for key in path.split("."):
-            if key not in node:
-                hint = f": the MLP students have it, try {name},cpu_mlp" if path == "model.width" else ""
-                raise ValueError(
-                    f"sweep {name!r} sets student.{path}, which the {c.student.model.kind} student of "
-                    f"variant {base or 'cpu'!r} does not have{hint}"
-                )
-            node = node[key]
+        try:
+            field_parent(c.student, path)
+        except KeyError:
+            hint = f": the MLP students have it, try {name},cpu_mlp" if path == "model.width" else ""
+            raise ValueError(
+                f"sweep {name!r} sets student.{path}, which the {c.student.model.kind} student of "
+                f"variant {base or 'cpu'!r} does not have{hint}"
+            ) from None
     c.sweep = ml_collections.ConfigDict({"field": field, "grid": values, "num_steps": 0})
     return c

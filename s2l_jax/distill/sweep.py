@@ -16,21 +16,13 @@ from typing import Any
 import ml_collections
 
 from s2l_jax.distill.pipeline import _eval_stage, _train_stage
+from s2l_jax.distill.sweep_fields import field_parent
 from s2l_jax.eval.run import plot_noise_curve
 from s2l_jax.train.checkpoint import write_json_atomic
 
 
 def _set_field(cfg: ml_collections.ConfigDict, dotted: str, value: Any) -> None:
-    *parents, leaf = dotted.split(".")
-    node = cfg
-    for name in parents:
-        if name not in node:
-            raise KeyError(f"sweep field {dotted!r}: the student config has no {name!r}")
-        node = node[name]
-    if leaf not in node:
-        raise KeyError(
-            f"sweep field {dotted!r}: the student config has no {leaf!r} under {'.'.join(parents)}"
-        )
+    node, leaf = field_parent(cfg, dotted)
     with node.unlocked():
         node[leaf] = type(node[leaf])(value) if node[leaf] is not None else value
 

@@ -59,7 +59,7 @@ class PhysicsParams:
 # Named override sets, usable as items of `parse_physics` ("fast" or "fast,iterations=2").
 # fast: 5 substeps of 0.02 s instead of 10 of 0.01 s, and the solver keeps the 8 deepest contacts.
 # Closed loop, the main job's U-Net teacher on the 100 test seeds: gap to pymunk +0.021 (the default twin:
-# +0.017), per-seed correlation 0.86 (0.87); teacher-forced block error 0.078 px per contact step
+# +0.017), per-seed correlation 0.86 (0.87); teacher-forced keypoint error 0.078 px per contact step
 # (0.017 px); 3.0x the default's env steps/s at B=1024 on the 2-core CPU (results/mjx_cpu/NOTE.md).
 PHYSICS_PRESETS = {"fast": "timestep=0.02,max_contacts=8"}
 
