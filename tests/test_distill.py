@@ -8,7 +8,7 @@ import ml_collections
 import numpy as np
 import pytest
 
-from experiments.configs import lift_s2l, pusht_s2l, pusht_sweep, pusht_teacher
+from experiments.configs import can_s2l, lift_s2l, pusht_s2l, pusht_sweep, pusht_teacher
 from s2l_jax.data.normalizer import min_max
 from s2l_jax.data.training_set import build_training_set
 from s2l_jax.distill.collect import collect_batch, make_propose_and_select
@@ -170,6 +170,12 @@ def test_pusht_pipeline_variants_pick_their_teacher():
     assert (long.student.diffusion.sampler, long.student.diffusion.num_inference_steps) == ("ddpm", 100)
     # the RoboMimic CPU pipelines keep the MLP teacher
     assert lift_s2l.get_config("cpu").teacher.model.kind == "mlp"
+    # ... and their cpu_unet variant takes the main job's U-Nets, with DDIM-10 candidates in collection
+    unet = can_s2l.get_config("cpu_unet")
+    assert (unet.teacher.model.kind, unet.student.model.kind) == ("unet", "unet")
+    assert unet.teacher.model.down_dims == (32, 64, 128) and unet.teacher.train.num_steps == 6000
+    assert (unet.collect.method, unet.collect.num_steps, unet.student.policy.horizon) == ("ddim", 10, 4)
+    assert unet.demos.num_episodes == 100 and unet.task == "can"
     with pytest.raises(ValueError, match="unknown variant"):
         pusht_s2l.get_config("cpu_large")
 

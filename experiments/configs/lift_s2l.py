@@ -26,6 +26,9 @@ Variants:
          test seeds [Wilson 95%]: teacher 0.92 [0.85, 0.96] static, 0.58 [0.48, 0.67] at gaussian 0.2;
          student 1.00 [0.96, 1.00] static, 0.43 [0.34, 0.53] at gaussian 0.2 with its commanded context,
          0.27 [0.19, 0.36] with the executed one. Teacher collection: 0.57 success, 0.43 stalled.
+  cpu_unet  the Push-T main job's networks on this task: DP's U-Net at 1/8 width (pusht_teacher.py:cpu) as
+         teacher (its `cpu` steps, candidates sampled with DDIM 10 in collection) and as student
+         (predicts 4, executes 1, DDIM 10, 6000 steps); otherwise as `cpu`.
   gpu    the paper's settings (Tables 1–2) with DP's U-Net for teacher and student, as pusht_s2l.py:gpu:
          200 demos, 500 teacher episodes, student predicts 4 actions and executes 1, k-step DDIM extras.
   smoke  every stage at toy size (2 demos, tiny MLPs, 2 test seeds) for tests: ~80 s on 2 cores, most of
@@ -40,13 +43,14 @@ import ml_collections
 from experiments.configs import pusht_s2l, pusht_teacher
 from experiments.configs.robomimic_demos import demo_config
 
-VARIANTS = ("cpu", "gpu", "smoke")
+VARIANTS = ("cpu", "cpu_unet", "gpu", "smoke")
+CPU_VARIANTS = ("cpu", "cpu_unet")
 # (stall patience in decisions, minimum progress gain in m): longer tasks pause longer (Square's expert
 # goes 53 steps without a 5 mm gain while it turns the nut over the peg)
 STALL = {"lift": (10, 0.005), "can": (15, 0.005), "square": (15, 0.005)}
-# pusht_teacher variant of each variant's teacher: on CPU the residual MLP (a U-Net's N=16-candidate
-# collection of these longer episodes would not fit the CPU pipelines' times)
-ROBOMIMIC_TEACHER_VARIANT = {"cpu": "cpu_mlp"}
+# pusht_teacher variant of each variant's teacher: `cpu` keeps the residual MLP; `cpu_unet` takes the
+# CPU U-Net, whose N=16 candidates are sampled with DDIM 10 to keep collection affordable
+ROBOMIMIC_TEACHER_VARIANT = {"cpu": "cpu_mlp", "cpu_unet": "cpu"}
 # `cpu` teacher (train steps, validate every): Can's and Square's expert episodes are 3-4x longer than
 # Lift's (15.7k / 19.6k training windows against 5.2k), so they get twice the steps
 CPU_TEACHER_STEPS = {"lift": (3000, 1500), "can": (6000, 2000), "square": (6000, 2000)}
@@ -76,12 +80,14 @@ def robomimic_s2l_config(task: str, arg: str) -> ml_collections.ConfigDict:
     c.collect = pusht_s2l.collect_config(patience, stall_min_improvement=min_gain)
     c.eval = pusht_s2l.eval_config("gaussian", (0.0, 0.2))
     c.env = ml_collections.ConfigDict({"backend": "pymunk"})  # host envs; see robomimic_teacher
-    if arg == "cpu":
+    if arg in CPU_VARIANTS:
         c.demos.num_episodes = 100  # Lift: 100/100 expert successes, 52 steps each (5.2k windows)
         # 70 ms a step here; validation (20 seeds) scored 1.00 after 3000 steps in a 6000-step trial run
         c.teacher.train.num_steps, c.teacher.train.eval_every = CPU_TEACHER_STEPS[task]
         c.teacher.eval.val_episodes = 20
         c.collect.num_episodes, c.collect.num_envs = 150, 50
+    if arg == "cpu_unet":
+        c.collect.method, c.collect.num_steps = "ddim", 10
     elif arg == "smoke":
         c.demos.num_episodes, c.demos.workers = 2, 1
         c.teacher.eval.val_episodes = 0  # no validation rollouts: the latest checkpoint is used
@@ -89,8 +95,12 @@ def robomimic_s2l_config(task: str, arg: str) -> ml_collections.ConfigDict:
         c.collect.method, c.collect.num_steps = "ddim", 2
         c.eval.num_episodes = 2
     c.student = pusht_s2l.student_from(c.teacher)
-    if arg == "gpu":
+    if arg in ("cpu_unet", "gpu"):
         c.student.policy.horizon = 4  # the U-Net's two stride-2 levels need a multiple of 4 (pusht_s2l.py)
+    if arg == "cpu_unet":
+        c.student.train.num_steps, c.student.train.eval_every = 6000, 3000
+        c.student.diffusion.sampler, c.student.diffusion.num_inference_steps = "ddim", 10
+    elif arg == "gpu":
         c.eval.student_ddim_steps = (1, 3, 8, 15)
         c.demos.workers = 8
     elif arg == "cpu":
