@@ -39,6 +39,22 @@ VARIANTS = {
     "unet_fp32_film": {"kind": "unet", "dtype": "float32", "film": True},
     # one matmul per conv and a fused shift-add instead of k shifted input copies (unet.Conv1d)
     "unet_bf16_film_shift": {"kind": "unet", "dtype": "bfloat16", "film": True, "conv_impl": "shift"},
+    # the stride-2 down/up-sampling convs as matmuls too (unet.Downsample1d / Upsample1d)
+    "unet_bf16_film_mm": {"kind": "unet", "dtype": "bfloat16", "film": True, "resample_impl": "matmul"},
+    # the CPU configs' U-Net (pusht_teacher.py:cpu, 1/8 of DP's widths), with either resampling
+    "unet_cpu": {
+        "kind": "unet",
+        "dtype": "float32",
+        "down_dims": (32, 64, 128),
+        "diffusion_step_embed_dim": 128,
+    },
+    "unet_cpu_mm": {
+        "kind": "unet",
+        "dtype": "float32",
+        "down_dims": (32, 64, 128),
+        "diffusion_step_embed_dim": 128,
+        "resample_impl": "matmul",
+    },
 }
 CPU_VARIANTS = ("unet_fp32", "unet_bf16", "mlp_fp32")
 

@@ -11,7 +11,8 @@
 # then without Triton GEMMs and with command buffers (PROF_XLA=0: the first only; PROF_MAIN=0: not the first); MJXFAST: MJX per-step
 # latency (solver iterations, command buffers; MJXF_CB=0 skips the latter) and a DDIM-1 student evaluation; PIPE (default 1): the
 # pipeline with the time left. UNETFAST: the U-Net's train step and batch-1 sample with command buffers,
-# "shift" convs beside "matmul" ones, and fused train steps.
+# "shift" convs beside "matmul" ones (UNETF_VARIANTS: others, e.g. unet_bf16_film_mm, matmul resampling),
+# and fused train steps.
 # The pipeline caches every stage under runs/pusht_s2l_gpu, so a second call on the same (warm) machine
 # resumes where the first was cut off.
 set -uo pipefail
@@ -41,7 +42,7 @@ fi
 if [ "${UNETFAST:-0}" = 1 ]; then
   # the two H100 U-Net targets under command buffers: copies-free "shift" convs beside the default "matmul"
   # ones (train step, batch-1 sample with scan unroll 1 and 25), then train steps fused per call
-  XLA_FLAGS="$CB" timeout ${UNETF_S1:-170} python3 benchmarks/bench_denoisers.py --variants unet_bf16_film,unet_bf16_film_shift \
+  XLA_FLAGS="$CB" timeout ${UNETF_S1:-170} python3 benchmarks/bench_denoisers.py --variants ${UNETF_VARIANTS:-unet_bf16_film,unet_bf16_film_shift} \
     --unroll 1,25 --iters 20 --sample-iters 5 --out "$OUT/bench_denoisers_shift_cmdbuf.json" 2>&1 | grep -v "^  " | tail -8
   XLA_FLAGS="$CB" timeout ${UNETF_S2:-110} python3 benchmarks/profile_unet.py --only step,scan --scan ${UNETF_SCAN:-8} \
     --conv-impl ${UNETF_IMPL:-shift} --out "$OUT/profile_unet_scan_cmdbuf.json" 2>&1 | tail -6

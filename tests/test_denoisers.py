@@ -18,7 +18,7 @@ from s2l_jax.models import (
     sinusoidal_embedding,
 )
 from s2l_jax.models.mlp import FiLMResidualBlock
-from s2l_jax.models.unet import Conv1d
+from s2l_jax.models.unet import Conv1d, Downsample1d, Upsample1d
 
 TINY_UNET = dict(down_dims=(16, 32), kernel_size=3, diffusion_step_embed_dim=32)
 # One jitted apply shared by the tests, so the tiny U-Net compiles once per input shape.
@@ -78,6 +78,34 @@ def test_conv1d_impls_match_a_torch_style_loop():
         np.testing.assert_allclose(out, expected, rtol=1e-5, atol=1e-5)
     with pytest.raises(ValueError, match="matmul"):
         Conv1d(4, 5, "fft").apply(params, jnp.asarray(x))
+
+
+def test_resampling_impls_match_torch_style_loops():
+    # torch Conv1d(k3, stride 2, padding 1): y[m] = b + Σ_j x[2m − 1 + j]·w[j]; ConvTranspose1d(k4, stride 2,
+    # padding 1) with its weight stored (k, out, in): y[2i − 1 + j] += w[j] @ x[i], output length 2T.
+    rng = np.random.RandomState(1)
+    length, channels = 6, 3
+    x = rng.randn(2, length, channels).astype(np.float32)
+    w3, w4 = (
+        rng.randn(3, channels, channels).astype(np.float32),
+        rng.randn(4, channels, channels).astype(np.float32),
+    )
+    b = rng.randn(channels).astype(np.float32)
+    x_pad = np.pad(x, ((0, 0), (1, 1), (0, 0)))
+    down = b + sum(np.einsum("bti,io->bto", x_pad[:, j : j + 2 * (length // 2) : 2], w3[j]) for j in range(3))
+    up = np.zeros((2, 2 * length + 2, channels), np.float32)  # output index n + 1, trimmed below
+    for i in range(length):
+        for j in range(4):
+            up[:, 2 * i - 1 + j + 1] += np.einsum("bi,oi->bo", x[:, i], w4[j])
+    up = up[:, 1 : 2 * length + 1] + b
+    for impl in ("matmul", "xla"):
+        with jax.default_matmul_precision("highest"):
+            got_down = Downsample1d(impl).apply(
+                {"params": {"conv": {"kernel": w3, "bias": b}}}, jnp.asarray(x)
+            )
+            got_up = Upsample1d(impl).apply({"params": {"conv": {"kernel": w4, "bias": b}}}, jnp.asarray(x))
+        np.testing.assert_allclose(got_down, down, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(got_up, up, rtol=1e-5, atol=1e-5)
 
 
 def test_dp_pusht_unet_has_exact_parameter_count():

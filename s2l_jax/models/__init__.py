@@ -27,7 +27,9 @@ def make_denoiser(config: ml_collections.ConfigDict) -> nn.Module:
       dtype: compute dtype name, "float32" (default) | "bfloat16" | "float16"; params stay float32.
       unet: down_dims=(256, 512, 1024), kernel_size=5, n_groups=8, diffusion_step_embed_dim=256
         (DP's Push-T U-Net; the action dim and cond dim are taken from the inputs), conv_impl="matmul"
-        ("matmul" | "xla": how stride-1 convs run; same params and numerics, see unet.Conv1d).
+        ("matmul" | "shift" | "xla": how stride-1 convs run; same params and numerics, see unet.Conv1d),
+        resample_impl="xla" ("xla" | "matmul": how the stride-2 down- and up-sampling convs run, see
+        unet.Downsample1d / unet.Upsample1d).
       mlp: width=512, num_blocks=3, step_embed_dim=128, encode_cond=False (True: an MLP encoder of the
         condition whose output also joins the input layer; see ResidualMLPDenoiser).
     """
@@ -40,6 +42,7 @@ def make_denoiser(config: ml_collections.ConfigDict) -> nn.Module:
             n_groups=config.get("n_groups", 8),
             diffusion_step_embed_dim=config.get("diffusion_step_embed_dim", 256),
             conv_impl=config.get("conv_impl", "matmul"),
+            resample_impl=config.get("resample_impl", "xla"),
             dtype=dtype,
         )
     if kind == "mlp":

@@ -150,41 +150,107 @@ class ConditionalResidualBlock1D(nn.Module):
 
 
 class Downsample1d(nn.Module):
-    """Conv1d(C, C, k3, stride 2, padding 1): T → T/2."""
+    """Conv1d(C, C, k3, stride 2, padding 1): T → T/2 (param ``conv/kernel`` (3, C, C), ``conv/bias``).
 
+    impl="xla" runs nn.Conv; "matmul" gathers the three taps of every output step (x[2m−1..2m+1])
+    along channels and does one (B·T/2, 3C) × (3C, C) matmul: the same sum, in one GEMM instead of a
+    strided convolution (XLA:CPU runs these far slower than a matmul; see Conv1d).
+    """
+
+    impl: str = "matmul"
     dtype: Dtype = jnp.float32
 
     @nn.compact
     def __call__(self, x_BxTxC: jax.Array) -> jax.Array:
-        return nn.Conv(
-            x_BxTxC.shape[-1],
-            (3,),
-            strides=(2,),
-            padding=((1, 1),),
-            dtype=self.dtype,
-            kernel_init=_torch_like_init,
-            name="conv",
-        )(x_BxTxC)
+        channels = x_BxTxC.shape[-1]
+        if self.impl == "xla":
+            return nn.Conv(
+                channels,
+                (3,),
+                strides=(2,),
+                padding=((1, 1),),
+                dtype=self.dtype,
+                kernel_init=_torch_like_init,
+                name="conv",
+            )(x_BxTxC)
+        return _StridedConv(channels, self.dtype, name="conv")(x_BxTxC)
+
+
+class _StridedConv(nn.Module):
+    """nn.Conv(k3, stride 2, padding 1)'s params and numerics as one matmul (Downsample1d, impl="matmul")."""
+
+    features: int
+    dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x_BxTxC: jax.Array) -> jax.Array:
+        in_features = x_BxTxC.shape[-1]
+        kernel = self.param("kernel", _torch_like_init, (3, in_features, self.features), jnp.float32)
+        bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
+        x, kernel, bias = nn.dtypes.promote_dtype(x_BxTxC, kernel, bias, dtype=self.dtype)
+        batch, length, _ = x.shape
+        out_length = (length - 1) // 2 + 1
+        # output m reads x[2m − 1 + j] for taps j = 0, 1, 2; with one zero step in front, x_pad[2m + j]
+        x_pad = jnp.pad(x, ((0, 0), (1, 2 * out_length + 1 - length), (0, 0)))
+        pairs = x_pad[:, : 2 * out_length + 2].reshape(batch, out_length + 1, 2 * in_features)
+        # pairs[m] = (x_pad[2m], x_pad[2m+1]); taps 0, 1 come from pairs[m], tap 2 from pairs[m+1]'s first half
+        cols = jnp.concatenate([pairs[:, :out_length], pairs[:, 1:, :in_features]], axis=-1)
+        return cols @ kernel.reshape(3 * in_features, self.features) + bias
 
 
 class Upsample1d(nn.Module):
-    """ConvTranspose1d(C, C, k4, stride 2, padding 1) with torch's numerics: T → 2T (see module notes)."""
+    """ConvTranspose1d(C, C, k4, stride 2, padding 1) with torch's numerics: T → 2T (see module notes).
 
+    impl="xla" runs nn.ConvTranspose. "matmul" splits the output into its even and odd steps: with the
+    kernel stored (k, out, in) and W_j = kernel[j].T, torch's y[2m] = x[m]·W_1 + x[m−1]·W_3 and
+    y[2m+1] = x[m]·W_2 + x[m+1]·W_0, so one (B·T, 3C) × (3C, 2C) matmul over (x[m−1], x[m], x[m+1])
+    gives both, interleaved by a reshape.
+    """
+
+    impl: str = "matmul"
     dtype: Dtype = jnp.float32
 
     @nn.compact
     def __call__(self, x_BxTxC: jax.Array) -> jax.Array:
         k, p = 4, 1
-        return nn.ConvTranspose(
-            x_BxTxC.shape[-1],
-            (k,),
-            strides=(2,),
-            padding=((k - 1 - p, k - 1 - p),),
-            transpose_kernel=True,
-            dtype=self.dtype,
-            kernel_init=_torch_like_init,
-            name="conv",
-        )(x_BxTxC)
+        channels = x_BxTxC.shape[-1]
+        if self.impl == "xla":
+            return nn.ConvTranspose(
+                channels,
+                (k,),
+                strides=(2,),
+                padding=((k - 1 - p, k - 1 - p),),
+                transpose_kernel=True,
+                dtype=self.dtype,
+                kernel_init=_torch_like_init,
+                name="conv",
+            )(x_BxTxC)
+        return _PolyphaseTransposedConv(channels, self.dtype, name="conv")(x_BxTxC)
+
+
+class _PolyphaseTransposedConv(nn.Module):
+    """Upsample1d's transposed conv (k4, stride 2, padding 1) as one matmul, with nn.ConvTranspose's params."""
+
+    features: int
+    dtype: Dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x_BxTxC: jax.Array) -> jax.Array:
+        channels = x_BxTxC.shape[-1]
+        if channels != self.features:
+            raise ValueError(f"Upsample1d keeps its channels: got {channels} in, {self.features} out")
+        kernel = self.param("kernel", _torch_like_init, (4, channels, channels), jnp.float32)
+        bias = self.param("bias", nn.initializers.zeros, (channels,), jnp.float32)
+        x, kernel, bias = nn.dtypes.promote_dtype(x_BxTxC, kernel, bias, dtype=self.dtype)
+        batch, length, _ = x.shape
+        w = kernel.transpose(0, 2, 1)  # w[j] = W_j: (in, out)
+        zeros = jnp.zeros_like(w[0])
+        # rows: x[m−1], x[m], x[m+1]; columns: even output, odd output
+        w_big = jnp.block([[w[3], zeros], [w[1], w[2]], [zeros, w[0]]])
+        x_pad = jnp.pad(x, ((0, 0), (1, 1), (0, 0)))
+        cols = jnp.concatenate([x_pad[:, :length], x, x_pad[:, 2:]], axis=-1)
+        y = cols @ w_big + jnp.concatenate([bias, bias])
+        return y.reshape(batch, 2 * length, channels)
 
 
 class ConditionalUnet1D(nn.Module):
@@ -193,7 +259,8 @@ class ConditionalUnet1D(nn.Module):
     ``apply({'params': p}, x_BxHxA, t_B, cond_BxC) -> eps_BxHxA``. The output width equals the input's
     action dim. H must be divisible by 2**(len(down_dims) − 1). ``dtype`` is the compute dtype; params
     are always float32 and the output is cast back to the input's dtype. ``conv_impl`` picks how the
-    stride-1 convs run ("matmul" or "xla", see Conv1d); both share one param layout and numerics.
+    stride-1 convs run ("matmul", "shift" or "xla", see Conv1d) and ``resample_impl`` how the stride-2
+    down/up-sampling convs do ("xla" or "matmul"); every choice shares one param layout and numerics.
     """
 
     down_dims: Sequence[int] = (256, 512, 1024)
@@ -201,6 +268,7 @@ class ConditionalUnet1D(nn.Module):
     n_groups: int = 8
     diffusion_step_embed_dim: int = 256
     conv_impl: str = "matmul"
+    resample_impl: str = "xla"
     dtype: Dtype = jnp.float32
 
     @nn.compact
@@ -243,7 +311,7 @@ class ConditionalUnet1D(nn.Module):
             x = res_block(dim_out, f"down_modules_{level}_1")(x, global_feature)
             skips.append(x)
             if level < n_levels - 1:
-                x = Downsample1d(self.dtype, name=f"down_modules_{level}_2")(x)
+                x = Downsample1d(self.resample_impl, self.dtype, name=f"down_modules_{level}_2")(x)
 
         for i in range(2):
             x = res_block(self.down_dims[-1], f"mid_modules_{i}")(x, global_feature)
@@ -253,7 +321,7 @@ class ConditionalUnet1D(nn.Module):
             x = jnp.concatenate([x, skips.pop()], axis=-1)
             x = res_block(dim_in, f"up_modules_{j}_0")(x, global_feature)
             x = res_block(dim_in, f"up_modules_{j}_1")(x, global_feature)
-            x = Upsample1d(self.dtype, name=f"up_modules_{j}_2")(x)
+            x = Upsample1d(self.resample_impl, self.dtype, name=f"up_modules_{j}_2")(x)
 
         x = Conv1dBlock(
             self.down_dims[0],
