@@ -49,6 +49,17 @@ _torch_like_init = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "unifor
 CONV_IMPLS = ("matmul", "shift", "xla")
 
 
+def _conv_params(
+    module: nn.Module, x: jax.Array, kernel_size: int, out_features: int, dtype: Dtype
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """A conv's ``kernel`` (k, in, out) and ``bias`` params, declared as nn.Conv does, and x, kernel,
+    bias cast to the compute dtype."""
+    shape = (kernel_size, x.shape[-1], out_features)
+    kernel = module.param("kernel", _torch_like_init, shape, jnp.float32)
+    bias = module.param("bias", nn.initializers.zeros, (out_features,), jnp.float32)
+    return nn.dtypes.promote_dtype(x, kernel, bias, dtype=dtype)
+
+
 class Conv1d(nn.Module):
     """Stride-1 Conv1d with torch's padding k//2; params ``kernel`` (k, in, out) and ``bias``, as nn.Conv.
 
@@ -68,9 +79,7 @@ class Conv1d(nn.Module):
     @nn.compact
     def __call__(self, x_BxTxC: jax.Array) -> jax.Array:
         k, in_features = self.kernel_size, x_BxTxC.shape[-1]
-        kernel = self.param("kernel", _torch_like_init, (k, in_features, self.features), jnp.float32)
-        bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
-        x, kernel, bias = nn.dtypes.promote_dtype(x_BxTxC, kernel, bias, dtype=self.dtype)
+        x, kernel, bias = _conv_params(self, x_BxTxC, k, self.features, self.dtype)
         pad = k // 2
         if self.impl == "xla":
             y = jax.lax.conv_general_dilated(
@@ -173,29 +182,7 @@ class Downsample1d(nn.Module):
                 kernel_init=_torch_like_init,
                 name="conv",
             )(x_BxTxC)
-        return _StridedConv(channels, self.dtype, name="conv")(x_BxTxC)
-
-
-class _StridedConv(nn.Module):
-    """nn.Conv(k3, stride 2, padding 1)'s params and numerics as one matmul (Downsample1d, impl="matmul")."""
-
-    features: int
-    dtype: Dtype = jnp.float32
-
-    @nn.compact
-    def __call__(self, x_BxTxC: jax.Array) -> jax.Array:
-        in_features = x_BxTxC.shape[-1]
-        kernel = self.param("kernel", _torch_like_init, (3, in_features, self.features), jnp.float32)
-        bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
-        x, kernel, bias = nn.dtypes.promote_dtype(x_BxTxC, kernel, bias, dtype=self.dtype)
-        batch, length, _ = x.shape
-        out_length = (length - 1) // 2 + 1
-        # output m reads x[2m − 1 + j] for taps j = 0, 1, 2; with one zero step in front, x_pad[2m + j]
-        x_pad = jnp.pad(x, ((0, 0), (1, 2 * out_length + 1 - length), (0, 0)))
-        pairs = x_pad[:, : 2 * out_length + 2].reshape(batch, out_length + 1, 2 * in_features)
-        # pairs[m] = (x_pad[2m], x_pad[2m+1]); taps 0, 1 come from pairs[m], tap 2 from pairs[m+1]'s first half
-        cols = jnp.concatenate([pairs[:, :out_length], pairs[:, 1:, :in_features]], axis=-1)
-        return cols @ kernel.reshape(3 * in_features, self.features) + bias
+        return _MatmulResample(False, self.dtype, name="conv")(x_BxTxC)
 
 
 class Upsample1d(nn.Module):
@@ -225,32 +212,45 @@ class Upsample1d(nn.Module):
                 kernel_init=_torch_like_init,
                 name="conv",
             )(x_BxTxC)
-        return _PolyphaseTransposedConv(channels, self.dtype, name="conv")(x_BxTxC)
+        return _MatmulResample(True, self.dtype, name="conv")(x_BxTxC)
 
 
-class _PolyphaseTransposedConv(nn.Module):
-    """Upsample1d's transposed conv (k4, stride 2, padding 1) as one matmul, with nn.ConvTranspose's params."""
+def _downsample_matmul(x: jax.Array, kernel: jax.Array, bias: jax.Array) -> jax.Array:
+    """nn.Conv(k3, stride 2, padding 1) on (B, T, C) as one (B·T/2, 3C) × (3C, C) matmul."""
+    batch, length, channels = x.shape
+    out_length = (length - 1) // 2 + 1
+    # output m reads x[2m − 1 + j] for taps j = 0, 1, 2; with one zero step in front, x_pad[2m + j]
+    x_pad = jnp.pad(x, ((0, 0), (1, 2 * out_length + 1 - length), (0, 0)))
+    pairs = x_pad[:, : 2 * out_length + 2].reshape(batch, out_length + 1, 2 * channels)
+    # pairs[m] = (x_pad[2m], x_pad[2m+1]): taps 0, 1 come from pairs[m], tap 2 from pairs[m+1]'s first half
+    cols = jnp.concatenate([pairs[:, :out_length], pairs[:, 1:, :channels]], axis=-1)
+    return cols @ kernel.reshape(3 * channels, -1) + bias
 
-    features: int
+
+def _upsample_matmul(x: jax.Array, kernel: jax.Array, bias: jax.Array) -> jax.Array:
+    """Upsample1d's transposed conv (kernel (4, out, in)) on (B, T, C) as one (B·T, 3C) × (3C, 2C) matmul."""
+    batch, length, channels = x.shape
+    w = kernel.transpose(0, 2, 1)  # w[j] = W_j: (in, out)
+    zeros = jnp.zeros_like(w[0])
+    # rows: x[m−1], x[m], x[m+1]; columns: even output, odd output
+    w_big = jnp.block([[w[3], zeros], [w[1], w[2]], [zeros, w[0]]])
+    x_pad = jnp.pad(x, ((0, 0), (1, 1), (0, 0)))
+    cols = jnp.concatenate([x_pad[:, :length], x, x_pad[:, 2:]], axis=-1)
+    y = cols @ w_big + jnp.concatenate([bias, bias])
+    return y.reshape(batch, 2 * length, channels)
+
+
+class _MatmulResample(nn.Module):
+    """A stride-2 resampling conv with nn.Conv's / nn.ConvTranspose's params (``kernel``, ``bias``),
+    computed as one matmul (Downsample1d / Upsample1d with impl="matmul")."""
+
+    up: bool
     dtype: Dtype = jnp.float32
 
     @nn.compact
     def __call__(self, x_BxTxC: jax.Array) -> jax.Array:
-        channels = x_BxTxC.shape[-1]
-        if channels != self.features:
-            raise ValueError(f"Upsample1d keeps its channels: got {channels} in, {self.features} out")
-        kernel = self.param("kernel", _torch_like_init, (4, channels, channels), jnp.float32)
-        bias = self.param("bias", nn.initializers.zeros, (channels,), jnp.float32)
-        x, kernel, bias = nn.dtypes.promote_dtype(x_BxTxC, kernel, bias, dtype=self.dtype)
-        batch, length, _ = x.shape
-        w = kernel.transpose(0, 2, 1)  # w[j] = W_j: (in, out)
-        zeros = jnp.zeros_like(w[0])
-        # rows: x[m−1], x[m], x[m+1]; columns: even output, odd output
-        w_big = jnp.block([[w[3], zeros], [w[1], w[2]], [zeros, w[0]]])
-        x_pad = jnp.pad(x, ((0, 0), (1, 1), (0, 0)))
-        cols = jnp.concatenate([x_pad[:, :length], x, x_pad[:, 2:]], axis=-1)
-        y = cols @ w_big + jnp.concatenate([bias, bias])
-        return y.reshape(batch, 2 * length, channels)
+        x, kernel, bias = _conv_params(self, x_BxTxC, 4 if self.up else 3, x_BxTxC.shape[-1], self.dtype)
+        return (_upsample_matmul if self.up else _downsample_matmul)(x, kernel, bias)
 
 
 class ConditionalUnet1D(nn.Module):
