@@ -162,11 +162,12 @@ class Downsample1d(nn.Module):
     """Conv1d(C, C, k3, stride 2, padding 1): T → T/2 (param ``conv/kernel`` (3, C, C), ``conv/bias``).
 
     impl="xla" runs nn.Conv; "matmul" gathers the three taps of every output step (x[2m−1..2m+1])
-    along channels and does one (B·T/2, 3C) × (3C, C) matmul: the same sum, in one GEMM instead of a
-    strided convolution (XLA:CPU runs these far slower than a matmul; see Conv1d).
+    along channels and does one (B·T/2, 3C) × (3C, C) matmul: the same sum as one GEMM. In the H200
+    profile of batch-1 sampling (results/gpu_h200/profile_unet.json) each of the cuDNN kernels that the
+    four resampling convs run took 6–10 µs, the U-Net's GEMMs 2–5 µs; on the CPU the two are alike.
     """
 
-    impl: str = "matmul"
+    impl: str = "xla"
     dtype: Dtype = jnp.float32
 
     @nn.compact
@@ -194,7 +195,7 @@ class Upsample1d(nn.Module):
     gives both, interleaved by a reshape.
     """
 
-    impl: str = "matmul"
+    impl: str = "xla"
     dtype: Dtype = jnp.float32
 
     @nn.compact
