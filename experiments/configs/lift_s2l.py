@@ -27,8 +27,11 @@ Variants:
          student 1.00 [0.96, 1.00] static, 0.43 [0.34, 0.53] at gaussian 0.2 with its commanded context,
          0.27 [0.19, 0.36] with the executed one. Teacher collection: 0.57 success, 0.43 stalled.
   cpu_unet  the Push-T main job's networks on this task: DP's U-Net at 1/8 width (pusht_teacher.py:cpu) as
-         teacher (its `cpu` steps, candidates sampled with DDIM 10 in collection) and as student
-         (predicts 4, executes 1, DDIM 10, 6000 steps); otherwise as `cpu`.
+         teacher (the `cpu` steps, candidates sampled with DDIM 10 in collection) and as student
+         (predicts 16, executes 1, DDIM 10, 6000 steps); otherwise as `cpu`. Measured on Can
+         (results/cpu_2core_can_unet, 100 test seeds): teacher success 0.87 static, 0.23 at gaussian
+         0.2; mode-seeking collection 0.92; student 0.90 static. A student predicting 4 actions instead
+         scored 0.63 static (0.11 at gaussian 0.2).
   gpu    the paper's settings (Tables 1–2) with DP's U-Net for teacher and student, as pusht_s2l.py:gpu:
          200 demos, 500 teacher episodes, student predicts 4 actions and executes 1, k-step DDIM extras.
   smoke  every stage at toy size (2 demos, tiny MLPs, 2 test seeds) for tests: ~80 s on 2 cores, most of
@@ -95,9 +98,12 @@ def robomimic_s2l_config(task: str, arg: str) -> ml_collections.ConfigDict:
         c.collect.method, c.collect.num_steps = "ddim", 2
         c.eval.num_episodes = 2
     c.student = pusht_s2l.student_from(c.teacher)
-    if arg in ("cpu_unet", "gpu"):
+    if arg == "gpu":
         c.student.policy.horizon = 4  # the U-Net's two stride-2 levels need a multiple of 4 (pusht_s2l.py)
     if arg == "cpu_unet":
+        # on Can's 92%-success rollouts a U-Net student predicting 16 actions matched its teacher (0.90 vs
+        # 0.87) where one predicting 4 did not (0.63): results/cpu_2core_can_unet
+        c.student.policy.horizon = 16
         c.student.train.num_steps, c.student.train.eval_every = 6000, 3000
         c.student.diffusion.sampler, c.student.diffusion.num_inference_steps = "ddim", 10
     elif arg == "gpu":
