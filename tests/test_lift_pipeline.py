@@ -71,7 +71,7 @@ def test_robomimic_s2l_variants(module):
         assert c.student.policy.n_action_steps == 1 and c.student.policy.context_noise == 0.2
         assert c.collect.num_candidates == 16 and c.collect.mode_coef == 0.5
         assert c.eval.noise_kind == "gaussian" and 0.0 in c.eval.noise_levels
-        kind = "unet" if arg == "gpu" else "mlp"
+        kind = "unet" if arg in ("gpu", "cpu_unet") else "mlp"
         assert c.teacher.model.kind == c.student.model.kind == kind
     with pytest.raises(ValueError, match="unknown variant"):
         module.get_config("tpu")
