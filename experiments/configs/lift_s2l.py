@@ -89,8 +89,8 @@ def robomimic_s2l_config(task: str, arg: str) -> ml_collections.ConfigDict:
         c.teacher.train.num_steps, c.teacher.train.eval_every = CPU_TEACHER_STEPS[task]
         c.teacher.eval.val_episodes = 20
         c.collect.num_episodes, c.collect.num_envs = 150, 50
-    if arg == "cpu_unet":
-        c.collect.method, c.collect.num_steps = "ddim", 10
+        if arg == "cpu_unet":
+            c.collect.method, c.collect.num_steps = "ddim", 10
     elif arg == "smoke":
         c.demos.num_episodes, c.demos.workers = 2, 1
         c.teacher.eval.val_episodes = 0  # no validation rollouts: the latest checkpoint is used

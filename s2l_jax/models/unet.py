@@ -47,6 +47,7 @@ _torch_like_init = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "unifor
 
 
 CONV_IMPLS = ("matmul", "shift", "xla")
+RESAMPLE_IMPLS = ("xla", "matmul")
 
 
 def _conv_params(
@@ -158,6 +159,11 @@ class ConditionalResidualBlock1D(nn.Module):
         return out + residual
 
 
+def _check_resample_impl(impl: str) -> None:
+    if impl not in RESAMPLE_IMPLS:
+        raise ValueError(f"unknown resample impl {impl!r}; valid: {', '.join(RESAMPLE_IMPLS)}")
+
+
 class Downsample1d(nn.Module):
     """Conv1d(C, C, k3, stride 2, padding 1): T → T/2 (param ``conv/kernel`` (3, C, C), ``conv/bias``).
 
@@ -183,6 +189,7 @@ class Downsample1d(nn.Module):
                 kernel_init=_torch_like_init,
                 name="conv",
             )(x_BxTxC)
+        _check_resample_impl(self.impl)
         return _MatmulResample(False, self.dtype, name="conv")(x_BxTxC)
 
 
@@ -191,8 +198,8 @@ class Upsample1d(nn.Module):
 
     impl="xla" runs nn.ConvTranspose. "matmul" splits the output into its even and odd steps: with the
     kernel stored (k, out, in) and W_j = kernel[j].T, torch's y[2m] = x[m]·W_1 + x[m−1]·W_3 and
-    y[2m+1] = x[m]·W_2 + x[m+1]·W_0, so one (B·T, 3C) × (3C, 2C) matmul over (x[m−1], x[m], x[m+1])
-    gives both, interleaved by a reshape.
+    y[2m+1] = x[m]·W_2 + x[m+1]·W_0, so one matmul of x with all four taps gives both, interleaved by a
+    reshape.
     """
 
     impl: str = "xla"
@@ -213,6 +220,7 @@ class Upsample1d(nn.Module):
                 kernel_init=_torch_like_init,
                 name="conv",
             )(x_BxTxC)
+        _check_resample_impl(self.impl)
         return _MatmulResample(True, self.dtype, name="conv")(x_BxTxC)
 
 
@@ -229,16 +237,17 @@ def _downsample_matmul(x: jax.Array, kernel: jax.Array, bias: jax.Array) -> jax.
 
 
 def _upsample_matmul(x: jax.Array, kernel: jax.Array, bias: jax.Array) -> jax.Array:
-    """Upsample1d's transposed conv (kernel (4, out, in)) on (B, T, C) as one (B·T, 3C) × (3C, 2C) matmul."""
+    """Upsample1d's transposed conv (kernel (4, out, in)) on (B, T, C) as one (B·T, C) × (C, 4C) matmul.
+
+    z[m, j] = x[m]·W_j for every tap at once (the einsum reads the kernel in place: no weights are
+    rebuilt per call); the even and odd outputs are then shifted sums of z, which XLA fuses.
+    """
     batch, length, channels = x.shape
-    w = kernel.transpose(0, 2, 1)  # w[j] = W_j: (in, out)
-    zeros = jnp.zeros_like(w[0])
-    # rows: x[m−1], x[m], x[m+1]; columns: even output, odd output
-    w_big = jnp.block([[w[3], zeros], [w[1], w[2]], [zeros, w[0]]])
-    x_pad = jnp.pad(x, ((0, 0), (1, 1), (0, 0)))
-    cols = jnp.concatenate([x_pad[:, :length], x, x_pad[:, 2:]], axis=-1)
-    y = cols @ w_big + jnp.concatenate([bias, bias])
-    return y.reshape(batch, 2 * length, channels)
+    z = jnp.einsum("btc,koc->btko", x, kernel)
+    z = jnp.pad(z, ((0, 0), (1, 1), (0, 0), (0, 0)))  # z[:, m + 1] is step m; steps −1 and T are zero
+    even = z[:, 1:-1, 1] + z[:, :-2, 3]  # y[2m] = x[m]·W_1 + x[m−1]·W_3
+    odd = z[:, 1:-1, 2] + z[:, 2:, 0]  # y[2m+1] = x[m]·W_2 + x[m+1]·W_0
+    return jnp.stack([even, odd], axis=2).reshape(batch, 2 * length, channels) + bias
 
 
 class _MatmulResample(nn.Module):
