@@ -54,6 +54,11 @@ def student_from(teacher: ml_collections.ConfigDict) -> ml_collections.ConfigDic
     s.data.min_score = 0.0
     # further stores whose episodes join the rollouts whole (e.g. the run's demos/demos.zarr); () = none
     s.data.extra_paths = ()
+    # warm start: a checkpoint folder whose EMA params (and normalizers) initialize the student, the new
+    # context rows of its FiLM condition at zero; the pipeline fills it with its teacher when
+    # init_from_teacher is set
+    s.init_from = ""
+    s.init_from_teacher = False
     return s
 
 

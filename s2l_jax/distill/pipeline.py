@@ -171,6 +171,9 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
     log(f"teacher rollouts: {rollouts['num_episodes']} episodes, score {rollouts['mean_score']:.3f}")
 
     t0 = time.time()
+    if config.student.get("init_from_teacher", False):
+        with config.student.unlocked():
+            config.student.init_from = str(teacher_ckpt)
     _train_stage(config.student, run / "rollouts" / "rollouts.zarr", run / "student", log)
     times["student"] = time.time() - t0
 

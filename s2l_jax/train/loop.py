@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -25,8 +26,9 @@ from s2l_jax.envs import NoiseConfig, make_batched_env
 from s2l_jax.eval.rollout import make_act_fn, rollout
 from s2l_jax.parallel import data_sharding, mesh_from_config, place_for_training
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy, make_policy
-from s2l_jax.train.checkpoint import CheckpointStore, save_policy_recipe, write_json_atomic
+from s2l_jax.train.checkpoint import CheckpointStore, load_policy, save_policy_recipe, write_json_atomic
 from s2l_jax.train.state import init_train_state, make_optimizer, make_train_steps
+from s2l_jax.train.warm_start import graft_params
 
 
 def load_demos(config: ml_collections.ConfigDict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -103,6 +105,32 @@ def _check_finite(metrics: dict[str, float], step: int) -> None:
         )
 
 
+@dataclasses.dataclass(frozen=True)
+class _WarmStart:
+    obs_norm: Any
+    action_norm: Any
+    params: Any
+
+
+def _warm_start_source(config: ml_collections.ConfigDict, origin: tuple[int, ...]) -> _WarmStart | None:
+    """The checkpoint named by ``config.init_from`` ("" = none): its normalizers and EMA params."""
+    path = config.get("init_from", "")
+    if not path:
+        return None
+    policy, params, _ = load_policy(path)
+    if tuple(policy.spec.action_origin) != origin:
+        raise ValueError(
+            f"init_from {path}: its actions are relative to obs {policy.spec.action_origin}, this policy's "
+            f"to {origin}; a warm start needs the same action frame"
+        )
+    if policy.spec.n_obs_steps != config.policy.n_obs_steps:
+        raise ValueError(
+            f"init_from {path}: it sees {policy.spec.n_obs_steps} obs steps, this policy "
+            f"{config.policy.n_obs_steps}; the FiLM condition would not line up"
+        )
+    return _WarmStart(policy.obs_norm, policy.action_norm, params)
+
+
 def train_and_evaluate(
     config: ml_collections.ConfigDict, workdir: str | Path, stop_at: int | None = None
 ) -> dict[str, Any]:
@@ -118,7 +146,10 @@ def train_and_evaluate(
     abs_action = bool(config.data.get("abs_action", False))
     obs_norm, action_norm = fit_normalizers(obs, actions, normalizer_family(config), abs_action)
     origin = tuple(config.policy.get("action_origin", ()))
-    if origin:  # the denoiser's actions are relative to an obs position: fit their normalizer on those
+    warm = _warm_start_source(config, origin)
+    if warm is not None:  # the warm-started net keeps the units its weights were trained in
+        obs_norm, action_norm = warm.obs_norm, warm.action_norm
+    elif origin:  # the denoiser's actions are relative to an obs position: fit their normalizer on those
         p = config.policy
         windows = chunk_training_set(obs, actions, ends, p.n_obs_steps, p.horizon, p.n_action_steps)
         rel = relative_to_origin(windows, origin).reshape(-1, actions.shape[-1])
@@ -132,7 +163,11 @@ def train_and_evaluate(
     key_init, key_train, key_val = jax.random.split(key, 3)
     store = CheckpointStore(workdir / "ckpt")
     save_policy_recipe(workdir / "ckpt", config, policy)
-    state = init_train_state(policy.init_params(key_init), tx)
+    params = policy.init_params(key_init)
+    grafted: dict[str, int] = {}
+    if warm is not None:  # new input rows (e.g. the student's context) start at zero
+        params, grafted = graft_params(params, warm.params)
+    state = init_train_state(params, tx)
     restored = store.restore_latest(state)
     if restored is not None:
         state = restored
@@ -190,6 +225,7 @@ def train_and_evaluate(
         "num_episodes": len(ends),
         "device": jax.devices()[0].device_kind,
         "num_devices": 1 if mesh is None else mesh.size,
+        **({"warm_start": {"from": str(config.init_from), **grafted}} if grafted else {}),
     }
     write_json_atomic(workdir / "train_summary.json", summary)
     return summary
