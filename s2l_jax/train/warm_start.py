@@ -28,7 +28,9 @@ def graft_params(target: Any, source: Any) -> tuple[Any, dict[str, int]]:
     if missing := sorted(tgt_names - src.keys()):
         raise ValueError(f"warm start: the source checkpoint has no parameters {missing[:5]} (and others?)")
     if extra := sorted(src.keys() - tgt_names):
-        raise ValueError(f"warm start: the source checkpoint has parameters the new policy lacks: {extra[:5]}")
+        raise ValueError(
+            f"warm start: the source checkpoint has parameters the new policy lacks: {extra[:5]}"
+        )
     counts = {"copied": 0, "grown": 0}
 
     def take(path, t):
