@@ -164,7 +164,10 @@ def test_pusht_pipeline_variants_pick_their_teacher():
     }
     assert pusht_teacher.get_config("cpu").model.down_dims == (32, 64, 128)
     main, long = pusht_s2l.get_config("cpu"), pusht_s2l.get_config("cpu_unet")
-    assert main.student.policy.horizon == long.student.policy.horizon == 4
+    # the main job's student is warm-started from its teacher, so it predicts the teacher's window
+    assert (main.student.policy.horizon, main.student.policy.action_offset) == (16, 1)
+    assert main.student.init_from_teacher and not long.student.init_from_teacher
+    assert long.student.policy.horizon == 4
     assert (main.teacher.train.num_steps, long.teacher.train.num_steps) == (4000, 8000)
     assert (main.student.diffusion.sampler, main.student.diffusion.num_inference_steps) == ("ddim", 10)
     assert (long.student.diffusion.sampler, long.student.diffusion.num_inference_steps) == ("ddpm", 100)

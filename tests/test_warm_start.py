@@ -7,6 +7,7 @@ import pytest
 
 from experiments.configs import pusht_s2l, pusht_teacher
 from s2l_jax.data.normalizer import min_max
+from s2l_jax.distill.pipeline import teacher_checkpoint, warm_start_from_teacher
 from s2l_jax.policies.diffusion_policy import make_policy
 from s2l_jax.train.checkpoint import load_policy
 from s2l_jax.train.loop import train_and_evaluate
@@ -88,3 +89,16 @@ def test_training_from_init_from_starts_at_the_checkpoint(circle_demos, tmp_path
     sc.init_from = str(tmp_path / "nowhere")
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
         train_and_evaluate(sc, tmp_path / "student2")
+
+
+def test_pipeline_points_a_warm_student_at_its_teacher(tmp_path):
+    c = pusht_s2l.get_config("cpu")
+    c.run_dir = str(tmp_path / "run")
+    warm_start_from_teacher(c.student, teacher_checkpoint(c))
+    assert c.student.init_from == str(tmp_path / "run" / "teacher" / "ckpt")
+    c.teacher.checkpoint = str(tmp_path / "imported")  # e.g. from `import_dp`
+    warm_start_from_teacher(c.student, teacher_checkpoint(c))
+    assert c.student.init_from == str(tmp_path / "imported")
+    cold = pusht_s2l.get_config("cpu_unet")
+    warm_start_from_teacher(cold.student, teacher_checkpoint(cold))
+    assert cold.student.init_from == ""

@@ -160,6 +160,16 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # (the Lift student's width); `sweep ...:width,cpu_mlp` compares widths on a run's rollouts
         c.student.model.width = 256
     if arg == "cpu":
+        # The main job's student starts from its teacher's weights (a warm start; the paper trains its
+        # student from scratch): it predicts the teacher's 16-action window (offset 1) so every weight
+        # carries over, the new context rows of its FiLM condition start at zero, and it fine-tunes at
+        # lr 1e-4. On the main job's rollouts: 0.436 static / 0.522 at `bid` 1, against 0.285 / 0.341
+        # from scratch (results/cpu_2core_warm_start; validation peaked at 1500 of 3000 steps).
+        c.student.init_from_teacher = True
+        c.student.policy.horizon, c.student.policy.action_offset = 16, 1
+        c.student.train.lr = 1e-4
+        c.student.train.num_steps, c.student.train.eval_every = 2000, 1000
+    if arg == "cpu":
         # the main job's student decides with 10 DDIM steps (validation and evaluation): cpu_unet's
         # student, trained with 100 steps, scored 0.447 ± 0.077 with DDIM-10 against 0.474 ± 0.075 with
         # DDPM-100 on the test seeds, at a tenth of the cost

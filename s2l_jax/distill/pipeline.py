@@ -40,6 +40,18 @@ def _train_stage(cfg: ml_collections.ConfigDict, data_path: Path, workdir: Path,
     return train_and_evaluate(cfg, workdir)
 
 
+def teacher_checkpoint(config: ml_collections.ConfigDict) -> Path:
+    """The pipeline's teacher: ``teacher.checkpoint`` if given, else the one it trains in the run folder."""
+    return Path(config.teacher.get("checkpoint", "") or Path(config.run_dir) / "teacher" / "ckpt")
+
+
+def warm_start_from_teacher(student: ml_collections.ConfigDict, teacher_ckpt: Path) -> None:
+    """Points ``student.init_from`` at the teacher when ``student.init_from_teacher`` is set."""
+    if student.get("init_from_teacher", False):
+        with student.unlocked():
+            student.init_from = str(teacher_ckpt)
+
+
 def _eval_stage(
     name: str,
     ckpt: Path,
@@ -147,7 +159,7 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
     log(f"demos: {demos['num_episodes']} episodes, success {demos['success_rate']:.2f}")
 
     t0 = time.time()
-    teacher_ckpt = Path(config.teacher.get("checkpoint", "") or run / "teacher" / "ckpt")
+    teacher_ckpt = teacher_checkpoint(config)
     if config.teacher.get("checkpoint", ""):
         log(f"teacher: using the checkpoint {teacher_ckpt} (e.g. one made by `import_dp`)")
     else:
@@ -171,9 +183,7 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
     log(f"teacher rollouts: {rollouts['num_episodes']} episodes, score {rollouts['mean_score']:.3f}")
 
     t0 = time.time()
-    if config.student.get("init_from_teacher", False):
-        with config.student.unlocked():
-            config.student.init_from = str(teacher_ckpt)
+    warm_start_from_teacher(config.student, teacher_ckpt)
     _train_stage(config.student, run / "rollouts" / "rollouts.zarr", run / "student", log)
     times["student"] = time.time() - t0
 

@@ -15,7 +15,7 @@ from typing import Any
 
 import ml_collections
 
-from s2l_jax.distill.pipeline import _eval_stage, _train_stage
+from s2l_jax.distill.pipeline import _eval_stage, _train_stage, teacher_checkpoint, warm_start_from_teacher
 from s2l_jax.distill.sweep_fields import field_parent
 from s2l_jax.eval.run import plot_noise_curve
 from s2l_jax.train.checkpoint import write_json_atomic
@@ -61,6 +61,7 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     for value in values:
         cfg = ml_collections.ConfigDict(config.student.to_dict())
         apply_sweep_value(cfg, field, value)
+        warm_start_from_teacher(cfg, teacher_checkpoint(config))
         if config.sweep.get("num_steps", 0):
             n = int(config.sweep.num_steps)
             t = cfg.train
