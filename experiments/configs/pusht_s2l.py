@@ -11,8 +11,9 @@ the `bid` stochastic env → report.json, report.md, report.png.
 Variants:
   cpu    the main job, on a 2-core CPU in under 30 minutes: the CPU U-Net teacher (pusht_teacher.py:cpu,
          DP's U-Net at 1/8 width) trained for 4000 steps, 150 mode-seeking rollouts sampled with DDIM-10,
-         and a U-Net student of the same size sampled with DDIM-10, 8000 steps. Measured: 25:11 wall,
-         teacher 0.648, student 0.285 static (results/cpu_2core_main_unet).
+         and a U-Net student of the same size sampled with DDIM-10, warm-started from the teacher and
+         fine-tuned 2000 steps. Measured: 27:14 wall, teacher 0.648, student 0.426 static
+         (results/cpu_2core_main_warm; from scratch, 8000 steps: 0.285, results/cpu_2core_main_unet).
   cpu_mlp  the former main job: residual-MLP teacher (pusht_teacher.py:cpu_mlp, 7.5k steps) and a 256-wide
          MLP student, both with 100 DDPM steps (results/cpu_2core_main).
   cpu_unet  the U-Net teacher with its full 8k steps and a U-Net student sampled with DDPM-100: a
@@ -149,11 +150,10 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.eval.student_ddim_steps = (1, 3, 8, 15)
         c.demos.workers = 8
     if arg in CPU_VARIANTS:
-        # two validations (20 episodes each). The main job's student trains 8k steps, which keeps the job
-        # inside 30 min with a margin: with 10k it took 29:47 on 2 cores (results/cpu_2core_main_unet_10k:
-        # student 0.307), with 8k 25:11 (cpu_2core_main_unet: 0.285)
-        steps = 8000 if arg == "cpu" else 10_000
-        c.student.train.num_steps, c.student.train.eval_every = steps, steps // 2
+        # two validations (20 episodes each), 10k steps for a student trained from scratch (the main
+        # job's, below, is warm-started and fine-tunes for 2k; from scratch it trained 8k to stay inside
+        # 30 min: 25:11 and 0.285, results/cpu_2core_main_unet)
+        c.student.train.num_steps, c.student.train.eval_every = 10_000, 5000
     if arg == "cpu_mlp":
         # a student decides every env step with 100 DDPM steps: its sampling dominates the CPU evaluation
         # (270 s per 100 test episodes at width 512), and the cost grows with width², so it is 256 wide
@@ -163,13 +163,13 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # The main job's student starts from its teacher's weights (a warm start; the paper trains its
         # student from scratch): it predicts the teacher's 16-action window (offset 1) so every weight
         # carries over, the new context rows of its FiLM condition start at zero, and it fine-tunes at
-        # lr 1e-4. On the main job's rollouts: 0.436 static / 0.522 at `bid` 1, against 0.285 / 0.341
-        # from scratch (results/cpu_2core_warm_start; validation peaked at 1500 of 3000 steps).
+        # lr 1e-4. On the main job's rollouts: 0.426 static / 0.506 at `bid` 1, against 0.285 / 0.341
+        # from scratch, in 27:14 (results/cpu_2core_main_warm). Validation falls as it trains (0.514 at
+        # 1000 steps, 0.405 at 2000; with 3000 steps 0.550 at 1500: results/cpu_2core_warm_start).
         c.student.init_from_teacher = True
         c.student.policy.horizon, c.student.policy.action_offset = 16, 1
         c.student.train.lr = 1e-4
         c.student.train.num_steps, c.student.train.eval_every = 2000, 1000
-    if arg == "cpu":
         # the main job's student decides with 10 DDIM steps (validation and evaluation): cpu_unet's
         # student, trained with 100 steps, scored 0.447 ± 0.077 with DDIM-10 against 0.474 ± 0.075 with
         # DDPM-100 on the test seeds, at a tenth of the cost
