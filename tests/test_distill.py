@@ -178,6 +178,8 @@ def test_pusht_pipeline_variants_pick_their_teacher():
     assert (unet.teacher.model.kind, unet.student.model.kind) == ("unet", "unet")
     assert unet.teacher.model.down_dims == (32, 64, 128) and unet.teacher.train.num_steps == 6000
     assert (unet.collect.method, unet.collect.num_steps, unet.student.policy.horizon) == ("ddim", 10, 16)
+    assert unet.student.init_from_teacher and unet.student.policy.action_offset == 1
+    assert (unet.student.train.lr, unet.student.train.num_steps) == (1e-4, 3000)
     assert unet.demos.num_episodes == 100 and unet.task == "can"
     with pytest.raises(ValueError, match="unknown variant"):
         pusht_s2l.get_config("cpu_large")

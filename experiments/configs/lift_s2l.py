@@ -28,10 +28,12 @@ Variants:
          0.27 [0.19, 0.36] with the executed one. Teacher collection: 0.57 success, 0.43 stalled.
   cpu_unet  the Push-T main job's networks on this task: DP's U-Net at 1/8 width (pusht_teacher.py:cpu) as
          teacher (the `cpu` steps, candidates sampled with DDIM 10 in collection) and as student
-         (predicts 16, executes 1, DDIM 10, 6000 steps); otherwise as `cpu`. Measured on Can
-         (results/cpu_2core_can_unet, 100 test seeds): teacher success 0.87 static, 0.23 at gaussian
-         0.2; mode-seeking collection 0.92; student 0.90 static. A student predicting 4 actions instead
-         scored 0.63 static (0.11 at gaussian 0.2).
+         (predicts 16, executes 1, DDIM 10), warm-started from the teacher and fine-tuned 3000 steps at
+         lr 1e-4; otherwise as `cpu`. Measured on 100 test seeds: Can teacher success 0.87 static, 0.23
+         at gaussian 0.2, mode-seeking collection 0.92, student 0.96 static, 0.31 at gaussian 0.2
+         (results/cpu_2core_can_warm); Square teacher 0.33, collection 0.35, student 0.30
+         (results/cpu_2core_square_warm). Trained from scratch for 6000 steps the students scored 0.90
+         (Can) and 0.12 (Square); predicting 4 actions, 0.63 (Can). Lift is not measured with it.
   gpu    the paper's settings (Tables 1–2) with DP's U-Net for teacher and student, as pusht_s2l.py:gpu:
          200 demos, 500 teacher episodes, student predicts 4 actions and executes 1, k-step DDIM extras.
   smoke  every stage at toy size (2 demos, tiny MLPs, 2 test seeds) for tests: ~80 s on 2 cores, most of
@@ -102,9 +104,15 @@ def robomimic_s2l_config(task: str, arg: str) -> ml_collections.ConfigDict:
         c.student.policy.horizon = 4  # the U-Net's two stride-2 levels need a multiple of 4 (pusht_s2l.py)
     if arg == "cpu_unet":
         # on Can's 92%-success rollouts a U-Net student predicting 16 actions matched its teacher (0.90 vs
-        # 0.87) where one predicting 4 did not (0.63): results/cpu_2core_can_unet
+        # 0.87) where one predicting 4 did not (0.63): results/cpu_2core_can_unet. Warm-started from the
+        # teacher (its 16-action window, offset 1) and fine-tuned 3000 steps at lr 1e-4, as the Push-T main
+        # job's student, it succeeds 0.96 on Can and 0.30 on Square, against 0.90 and 0.12 trained from
+        # scratch for 6000 steps (teachers 0.87 and 0.33; results/cpu_2core_{can,square}_warm)
         c.student.policy.horizon = 16
-        c.student.train.num_steps, c.student.train.eval_every = 6000, 3000
+        c.student.init_from_teacher = True
+        c.student.policy.action_offset = 1
+        c.student.train.lr = 1e-4
+        c.student.train.num_steps, c.student.train.eval_every = 3000, 1500
         c.student.diffusion.sampler, c.student.diffusion.num_inference_steps = "ddim", 10
     elif arg == "gpu":
         c.eval.student_ddim_steps = (1, 3, 8, 15)
