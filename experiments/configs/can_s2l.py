@@ -9,7 +9,8 @@ longer (156.6 steps). Measured on the 2-core machine beside other jobs (results/
 100 test seeds, teacher 0.22 static / 0.06 at gaussian 0.2, student 0.13 / 0.04 (commanded context);
 mode-seeking collection succeeded in 38.7% of 150 episodes. The eval stage alone took 41 min.
 `cpu_unet` (the CPU U-Nets, student predicting 16 actions; results/cpu_2core_can_unet): teacher 0.87 static
-/ 0.23 at gaussian 0.2, collection 92% success, student 0.90 / 0.26 (commanded context).
+/ 0.23 at gaussian 0.2, collection 92% success; the student warm-started from the teacher 0.96 / 0.31
+(commanded context; results/cpu_2core_can_warm), trained from scratch 0.90 / 0.26.
 """
 
 import ml_collections
