@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import time
@@ -105,15 +104,10 @@ def _check_finite(metrics: dict[str, float], step: int) -> None:
         )
 
 
-@dataclasses.dataclass(frozen=True)
-class _WarmStart:
-    obs_norm: Any
-    action_norm: Any
-    params: Any
-
-
-def _warm_start_source(config: ml_collections.ConfigDict, origin: tuple[int, ...]) -> _WarmStart | None:
-    """The checkpoint named by ``config.init_from`` ("" = none): its normalizers and EMA params."""
+def _warm_start_source(
+    config: ml_collections.ConfigDict, origin: tuple[int, ...]
+) -> tuple[DiffusionPolicy, Any] | None:
+    """The checkpoint named by ``config.init_from`` ("" = none): its policy (normalizers) and EMA params."""
     path = config.get("init_from", "")
     if not path:
         return None
@@ -128,7 +122,7 @@ def _warm_start_source(config: ml_collections.ConfigDict, origin: tuple[int, ...
             f"init_from {path}: it sees {policy.spec.n_obs_steps} obs steps, this policy "
             f"{config.policy.n_obs_steps}; the FiLM condition would not line up"
         )
-    return _WarmStart(policy.obs_norm, policy.action_norm, params)
+    return policy, params
 
 
 def train_and_evaluate(
@@ -144,16 +138,17 @@ def train_and_evaluate(
     tcfg = config.train
     obs, actions, ends = load_demos(config)
     abs_action = bool(config.data.get("abs_action", False))
-    obs_norm, action_norm = fit_normalizers(obs, actions, normalizer_family(config), abs_action)
     origin = tuple(config.policy.get("action_origin", ()))
     warm = _warm_start_source(config, origin)
     if warm is not None:  # the warm-started net keeps the units its weights were trained in
-        obs_norm, action_norm = warm.obs_norm, warm.action_norm
-    elif origin:  # the denoiser's actions are relative to an obs position: fit their normalizer on those
-        p = config.policy
-        windows = chunk_training_set(obs, actions, ends, p.n_obs_steps, p.horizon, p.n_action_steps)
-        rel = relative_to_origin(windows, origin).reshape(-1, actions.shape[-1])
-        _, action_norm = fit_normalizers(obs, rel, normalizer_family(config), abs_action)
+        obs_norm, action_norm = warm[0].obs_norm, warm[0].action_norm
+    else:
+        obs_norm, action_norm = fit_normalizers(obs, actions, normalizer_family(config), abs_action)
+        if origin:  # the denoiser's actions are relative to an obs position: fit their normalizer on those
+            p = config.policy
+            windows = chunk_training_set(obs, actions, ends, p.n_obs_steps, p.horizon, p.n_action_steps)
+            rel = relative_to_origin(windows, origin).reshape(-1, actions.shape[-1])
+            _, action_norm = fit_normalizers(obs, rel, normalizer_family(config), abs_action)
     policy = make_policy(config, obs_norm, action_norm)
     data_np = build_training_set(obs, actions, ends, policy.spec, obs_norm, action_norm)
     data = jax.tree.map(jnp.asarray, data_np)
@@ -166,7 +161,7 @@ def train_and_evaluate(
     params = policy.init_params(key_init)
     grafted: dict[str, int] = {}
     if warm is not None:  # new input rows (e.g. the student's context) start at zero
-        params, grafted = graft_params(params, warm.params)
+        params, grafted = graft_params(params, warm[1])
     state = init_train_state(params, tx)
     restored = store.restore_latest(state)
     if restored is not None:

@@ -15,7 +15,7 @@ import numpy as np
 
 
 def _path_name(path) -> str:
-    return "/".join(str(getattr(k, "key", k)) for k in path)
+    return jax.tree_util.keystr(path, simple=True, separator="/")
 
 
 def graft_params(target: Any, source: Any) -> tuple[Any, dict[str, int]]:
