@@ -1,4 +1,4 @@
-"""How a trained chunk teacher's test score depends on inference settings alone (no retraining).
+"""How a trained policy's test score (chunk teacher or student) depends on inference settings alone.
 
     python benchmarks/teacher_inference.py --checkpoint runs/pusht_s2l_cpu_v4/teacher/ckpt \\
         --settings "nact=8;nact=4;nact=15;nact=8,fixed_noise=1;nact=8,candidates=16" --out F.json
@@ -10,6 +10,8 @@ Each setting is a comma-separated set of:
                  a deterministic policy of the observation, to see whether fresh noise helps or hurts
   candidates=N   N candidate chunks per decision and the mode-seeking pick (kNN density, d=0.5); runs
                  on the MJX twin, where the selection lives (the others run on pymunk)
+  masked_context=1  (a context student) its context masked out at every decision, as at an episode's
+                 start: how much the student's score rests on its previous actions
 All settings use the same 100 test seeds and evaluation key; the JSON holds score, CI, success, wall time.
 """
 
@@ -22,13 +24,21 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import numpy as np
 
 import s2l_jax.eval.run as run
 from s2l_jax.envs.noise import NoiseConfig
 from s2l_jax.eval.rollout import make_act_fn
 from s2l_jax.train.checkpoint import load_policy, write_json_atomic
 
-KEYS = {"nact": int, "method": str, "steps": int, "fixed_noise": int, "candidates": int}
+KEYS = {
+    "nact": int,
+    "method": str,
+    "steps": int,
+    "fixed_noise": int,
+    "candidates": int,
+    "masked_context": int,
+}
 
 
 def parse_setting(text: str) -> dict[str, Any]:
@@ -47,6 +57,14 @@ def fixed_key_act_fn(policy, params, key: jax.Array, num_steps=None, method=None
     return lambda obs, ctx, mask, _key: act(obs, ctx, mask, key)
 
 
+def masked_context_act_fn(policy, params, num_steps=None, method=None):
+    """The policy's decision function with its context mask all zeros: no previous action is seen."""
+    if not policy.spec.context:
+        raise ValueError("masked_context=1 needs a policy with an action context (a student)")
+    act = make_act_fn(policy, params, num_steps=num_steps, method=method)
+    return lambda obs, ctx, mask, key: act(obs, ctx, np.zeros_like(mask), key)
+
+
 def evaluate_setting(restored: tuple, setting: dict[str, Any], episodes: int) -> dict[str, Any]:
     """`restored` = load_policy's (policy, params, config), loaded once for all settings."""
     policy, params, config = restored
@@ -63,6 +81,10 @@ def evaluate_setting(restored: tuple, setting: dict[str, Any], episodes: int) ->
     else:
         fixed = setting.get("fixed_noise")
         act_fn = fixed_key_act_fn(policy, params, jax.random.key(123), steps, method) if fixed else None
+        if setting.get("masked_context"):
+            if fixed:
+                raise ValueError("fixed_noise and masked_context do not combine")
+            act_fn = masked_context_act_fn(policy, params, steps, method)
         res = run.evaluate_policy(
             policy,
             params,
