@@ -48,6 +48,10 @@ def parse_setting(text: str) -> dict[str, Any]:
         if not sep or key not in KEYS:
             raise ValueError(f"bad setting {item!r}: expected key=value with key in {sorted(KEYS)}")
         out[key] = KEYS[key](value)
+    if out.get("masked_context") and (out.get("fixed_noise") or out.get("candidates", 0) > 1):
+        raise ValueError(
+            f"bad setting {text!r}: masked_context combines with neither fixed_noise nor candidates"
+        )
     return out
 
 
@@ -79,12 +83,11 @@ def evaluate_setting(restored: tuple, setting: dict[str, Any], episodes: int) ->
             num_candidates=setting["candidates"], num_steps=steps, method=method,
         )  # fmt: skip
     else:
-        fixed = setting.get("fixed_noise")
-        act_fn = fixed_key_act_fn(policy, params, jax.random.key(123), steps, method) if fixed else None
+        act_fn = None  # the policy's own decisions
         if setting.get("masked_context"):
-            if fixed:
-                raise ValueError("fixed_noise and masked_context do not combine")
             act_fn = masked_context_act_fn(policy, params, steps, method)
+        elif setting.get("fixed_noise"):
+            act_fn = fixed_key_act_fn(policy, params, jax.random.key(123), steps, method)
         res = run.evaluate_policy(
             policy,
             params,

@@ -141,7 +141,8 @@ def train_and_evaluate(
     origin = tuple(config.policy.get("action_origin", ()))
     warm = _warm_start_source(config, origin)
     if warm is not None:  # the warm-started net keeps the units its weights were trained in
-        obs_norm, action_norm = warm[0].obs_norm, warm[0].action_norm
+        warm_policy, warm_params = warm
+        obs_norm, action_norm = warm_policy.obs_norm, warm_policy.action_norm
     else:
         obs_norm, action_norm = fit_normalizers(obs, actions, normalizer_family(config), abs_action)
         if origin:  # the denoiser's actions are relative to an obs position: fit their normalizer on those
@@ -161,7 +162,7 @@ def train_and_evaluate(
     params = policy.init_params(key_init)
     grafted: dict[str, int] = {}
     if warm is not None:  # new input rows (e.g. the student's context) start at zero
-        params, grafted = graft_params(params, warm[1])
+        params, grafted = graft_params(params, warm_params)
     state = init_train_state(params, tx)
     restored = store.restore_latest(state)
     if restored is not None:
