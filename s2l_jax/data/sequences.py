@@ -104,3 +104,19 @@ def context_windows(
     ctx = actions[np.maximum(ctx_idx, step_start)]
     label = actions[np.minimum(t + np.arange(horizon, dtype=np.int64), step_last)]
     return ctx, ctx_mask, label
+
+
+def still_steps(positions: np.ndarray, episode_ends: np.ndarray, steps: int, min_motion: float) -> np.ndarray:
+    """``(N,)`` bool: True where the point ``positions`` (N, D) moves less than ``min_motion`` between step
+    t and step t + ``steps`` of the same episode (hovering). Steps closer than ``steps`` to their episode's
+    end are never flagged: an episode that ends on success stops there, and that is not hovering."""
+    if steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps}")
+    positions = np.asarray(positions, np.float64)
+    starts, lengths = _episode_bounds(episode_ends, num_steps=len(positions))
+    last = np.repeat(starts + lengths - 1, lengths)
+    t = np.arange(len(positions), dtype=np.int64)
+    ahead = t + steps
+    full = ahead <= last
+    moved = np.linalg.norm(positions[np.minimum(ahead, last)] - positions, axis=-1)
+    return full & (moved < min_motion)

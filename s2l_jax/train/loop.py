@@ -15,6 +15,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from s2l_jax.data.dataset_formats import load_training_replay, normalizer_family
+from s2l_jax.data.sequences import still_steps
 from s2l_jax.data.training_set import (
     build_training_set,
     chunk_training_set,
@@ -78,6 +79,34 @@ def _load_selected(config: ml_collections.ConfigDict) -> tuple[np.ndarray, np.nd
             )
     ends = np.cumsum([sl.stop - sl.start for sl in slices])
     return np.concatenate([obs[sl] for sl in slices]), np.concatenate([actions[sl] for sl in slices]), ends
+
+
+def drop_still_windows(
+    data: dict[str, np.ndarray], obs: np.ndarray, ends: np.ndarray, data_config: ml_collections.ConfigDict
+) -> tuple[dict[str, np.ndarray], int]:
+    """Drops per-step training windows where the agent hovers; returns the kept windows and the count dropped.
+
+    `data.drop_still_px` > 0 turns it on: the windows of steps t after which the point at obs dims
+    `data.still_dims` (Push-T: the agent, 18 and 19) moves less than that many units over the next
+    `data.still_steps` steps (see `sequences.still_steps`). Only per-step (student) windows are filtered.
+    """
+    min_motion = float(data_config.get("drop_still_px", 0.0) or 0.0)
+    if min_motion <= 0:
+        return data, 0
+    dims = list(data_config.get("still_dims", ()))
+    if not dims or max(dims) >= obs.shape[1]:
+        raise ValueError(
+            f"data.drop_still_px needs data.still_dims within the obs's {obs.shape[1]} dims, got {dims}"
+        )
+    n = next(iter(data.values())).shape[0]
+    if n != len(obs):
+        raise ValueError(
+            f"data.drop_still_px filters per-step (student) windows, one per step; got {n} windows for {len(obs)} steps"
+        )
+    keep = ~still_steps(obs[:, dims], ends, int(data_config.get("still_steps", 8)), min_motion)
+    if not keep.any():
+        raise ValueError(f"data.drop_still_px={min_motion} drops every training window")
+    return {k: v[keep] for k, v in data.items()}, int(n - keep.sum())
 
 
 def validate(
@@ -152,6 +181,7 @@ def train_and_evaluate(
             _, action_norm = fit_normalizers(obs, rel, normalizer_family(config), abs_action)
     policy = make_policy(config, obs_norm, action_norm)
     data_np = build_training_set(obs, actions, ends, policy.spec, obs_norm, action_norm)
+    data_np, num_still = drop_still_windows(data_np, obs, ends, config.data)
     data = jax.tree.map(jnp.asarray, data_np)
 
     tx = make_optimizer(tcfg, tcfg.num_steps)
@@ -219,6 +249,7 @@ def train_and_evaluate(
         "resumed_from": start_step,
         "num_train_windows": int(next(iter(data_np.values())).shape[0]),
         "num_episodes": len(ends),
+        **({"dropped_still_windows": num_still} if num_still else {}),
         "device": jax.devices()[0].device_kind,
         "num_devices": 1 if mesh is None else mesh.size,
         **({"warm_start": {"from": str(config.init_from), **grafted}} if grafted else {}),
