@@ -103,6 +103,11 @@ def _eval_stage(
             log(
                 f"{name} {ev.noise_kind}={level:g} ({source}): score {res['mean_score']:.3f} ± "
                 f"{res['mean_score_ci95']:.3f}, success {res['success_rate']:.2f}"
+                + (
+                    f", hovering {100 * res['still_fraction']:.1f}% of steps"
+                    if "still_fraction" in res
+                    else ""
+                )
             )
             results.append(res)
     return results

@@ -29,6 +29,7 @@ class TaskSpec:
     noise_dims: tuple[int, ...] | None = None  # action dims that bid/gaussian noise perturbs (None: all)
     push_unit: float = 1.0  # env units per unit of NoiseConfig.push_distance
     in_workers: bool = False  # slow sims: step the B envs in worker processes
+    agent_obs_dims: tuple[int, ...] = ()  # obs dims of the agent's position (rollouts measure hovering)
 
 
 _TASKS: dict[str, TaskSpec] = {
@@ -41,6 +42,7 @@ _TASKS: dict[str, TaskSpec] = {
         max_steps=pusht.MAX_STEPS,
         test_seed_start=100_000,
         make=pusht.PushTEnv,
+        agent_obs_dims=(18, 19),
     ),
 }
 

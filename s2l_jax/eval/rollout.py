@@ -9,11 +9,25 @@ import jax
 import numpy as np
 from tqdm.auto import tqdm
 
+from s2l_jax.data.sequences import still_steps
 from s2l_jax.eval.metrics import summarize
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy
 
 # (obs_hist (B, To, O), context (B, c, A), context_mask (B, c), key) -> actions to execute (B, n, A)
 ActFn = Callable[[np.ndarray, np.ndarray, np.ndarray, jax.Array], np.ndarray]
+# hovering: the agent moves less than STILL_MOTION env units over the next STILL_STEPS steps (Push-T: px)
+STILL_STEPS, STILL_MOTION = 8, 5.0
+
+
+def still_counts(positions: list[np.ndarray], lengths: np.ndarray) -> np.ndarray:
+    """Per episode, the steps after which the agent hovers (`sequences.still_steps`), from `positions`,
+    one (B, D) array per env step (the agent before each action), over each episode's `lengths` steps."""
+    traj = np.stack(positions, axis=1)  # (B, T, D)
+    counts = np.zeros(len(lengths), np.int64)
+    for i, n in enumerate(lengths):
+        if n:
+            counts[i] = still_steps(traj[i, :n], np.array([n]), STILL_STEPS, STILL_MOTION).sum()
+    return counts
 
 
 def decision_fn(
@@ -59,8 +73,12 @@ def rollout(
     render_fn: Callable[[Any, int], np.ndarray] | None = None,
     render_envs: int = 0,
     progress: bool = False,
+    agent_dims: tuple[int, ...] = (),
 ) -> dict[str, Any]:
     """Runs one episode per seed in the batched `env` and returns the summary plus optional frames.
+
+    With `agent_dims` (the obs dims of the agent's position, `TaskSpec.agent_obs_dims`) the summary also
+    counts each episode's hovering steps (`still_steps`) and their share of all steps (`still_fraction`).
 
     The observation history is padded at reset by repeating the first observation (DP's convention);
     the context holds the policy's own last `context` commanded actions (`context_source="commanded"`)
@@ -76,6 +94,7 @@ def rollout(
     max_steps = max_steps or env.max_steps
     frames: list[list[np.ndarray]] = [[] for _ in range(render_envs)]
     t = 0
+    positions: list[np.ndarray] = []
     bar = tqdm(total=max_steps, desc="rollout", leave=False, disable=not progress)
     while t < max_steps and not np.all(env.done):
         key, sub = jax.random.split(key)
@@ -85,6 +104,8 @@ def rollout(
                 break
             for e in range(render_envs):
                 frames[e].append(render_fn(env.envs[e], actions[e, j]))
+            if agent_dims:
+                positions.append(np.asarray(obs[:, list(agent_dims)], np.float64))
             obs, _, _, info = env.step(actions[:, j])
             hist = np.concatenate([hist[:, 1:], obs[:, None]], axis=1)
             if context:
@@ -97,6 +118,9 @@ def rollout(
             bar.update(1)
     bar.close()
     out = summarize(env.score, env.success, env.length, seeds)
+    if agent_dims and positions:
+        out["still_steps"] = still_counts(positions, env.length).tolist()
+        out["still_fraction"] = float(np.sum(out["still_steps"]) / max(int(np.sum(env.length)), 1))
     if render_envs:
         out["frames"] = frames
     return out

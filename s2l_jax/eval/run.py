@@ -9,7 +9,7 @@ import jax
 import ml_collections
 import numpy as np
 
-from s2l_jax.envs import NoiseConfig, eval_seeds, make_batched_env
+from s2l_jax.envs import NoiseConfig, eval_seeds, make_batched_env, task_spec
 from s2l_jax.envs.pusht import PushTEnv, block_pose
 from s2l_jax.envs.render import render_pusht, save_gif
 from s2l_jax.eval.metrics import summarize
@@ -96,11 +96,15 @@ def evaluate_policy(
                 context_source=context_source,
                 render_fn=render_pusht_env if renders else None,
                 render_envs=renders,
+                agent_dims=task_spec(task).agent_obs_dims,
             )
         frames += part.pop("frames", [])
         parts.append(part)
     cat = lambda k: np.concatenate([np.asarray(p[k]) for p in parts])
     out = summarize(cat("scores"), cat("successes"), cat("lengths"), cat("seeds"))
+    if all("still_steps" in p for p in parts):  # hovering steps (tasks with TaskSpec.agent_obs_dims)
+        out["still_steps"] = cat("still_steps").tolist()
+        out["still_fraction"] = float(np.sum(out["still_steps"]) / max(int(np.sum(out["lengths"])), 1))
     if frames and gif_dir is not None:
         out["gifs"] = [
             str(save_gif(f, gif_dir / f"seed{seeds[i]}_{noise.kind}{noise.level:g}.gif"))
