@@ -2,6 +2,7 @@
 
 from types import SimpleNamespace
 
+import jax
 import numpy as np
 import pytest
 
@@ -25,7 +26,7 @@ def test_batched_evaluation_equals_one_batch(monkeypatch):
     whole = run.evaluate_policy(policy, None, "pusht", 5, NoiseConfig(kind="bid", level=1.0))
     split = run.evaluate_policy(policy, None, "pusht", 5, NoiseConfig(kind="bid", level=1.0), max_envs=2)
     assert split["seeds"] == whole["seeds"] == list(range(100000, 100005))
-    for k in ("scores", "successes", "lengths", "mean_score", "success_rate", "mean_length"):
+    for k in ("scores", "successes", "lengths", "mean_score", "success_rate", "mean_length", "still_steps", "still_fraction"):  # fmt: skip
         assert split[k] == whole[k], k
     assert max(whole["scores"]) > 0.0  # the episodes did something
     with pytest.raises(ValueError, match="max_envs must be >= 0"):
@@ -51,3 +52,28 @@ def test_a_given_act_fn_replaces_the_policy_decisions(monkeypatch):
     given = run.evaluate_policy(policy, None, "pusht", 3, NoiseConfig(), act_fn=counted)
     assert given["scores"] == built["scores"] and given["lengths"] == built["lengths"]
     assert calls and set(calls) == {3}  # one decision for all 3 envs at a time
+
+
+def test_hovering_is_counted_for_a_parked_agent_and_not_for_a_circling_one():
+    from s2l_jax.envs import make_batched_env
+    from s2l_jax.eval.rollout import rollout
+
+    def parked(obs, ctx, mask, key):  # one fixed target far from the block's start: the agent parks there
+        return np.full((len(obs), 1, 2), 60.0)
+
+    def circling(obs, ctx, mask, key):  # a target 40 px ahead on a circle: the agent never stops
+        xy = obs[:, -1, 18:20] - 256.0
+        ang = np.arctan2(xy[:, 1], xy[:, 0]) + 0.4
+        return (256.0 + 150.0 * np.stack([np.cos(ang), np.sin(ang)], 1))[:, None]
+
+    seeds = np.arange(100000, 100003)
+    res = {}
+    for name, act in (("parked", parked), ("circling", circling)):
+        with make_batched_env("pusht", len(seeds), NoiseConfig()) as env:
+            res[name] = rollout(env, act, seeds, jax.random.key(0), 2, 2, max_steps=80, agent_dims=(18, 19))
+    parked_res, circling_res = res["parked"], res["circling"]
+    assert parked_res["lengths"] == [80, 80, 80]
+    # judged steps are the first 72 of 80; the agent parks within ~7 steps (measured: 66, 65, 65 still)
+    assert all(60 <= n <= 72 for n in parked_res["still_steps"]), parked_res["still_steps"]
+    assert parked_res["still_fraction"] == sum(parked_res["still_steps"]) / 240
+    assert circling_res["still_steps"] == [0, 0, 0] and circling_res["still_fraction"] == 0.0
