@@ -61,6 +61,23 @@ def test_collected_episode_fields_and_stall_rule():
         assert 0 < ep["meta"]["mean_chosen_density"] < 1
 
 
+def test_student_labels_hold_each_steps_action_where_the_policy_executes():
+    # a warm-started student keeps the teacher's window (16 actions, offset 1): the slot it executes must
+    # hold the step's own commanded action in training, not the next one
+    c = pusht_s2l.student_from(pusht_teacher.get_config("smoke"))
+    c.policy.horizon, c.policy.action_offset = 4, 1
+    norm = min_max(np.stack([np.zeros(2), np.full(2, 512.0)]))
+    policy = make_policy(c, min_max(np.stack([np.zeros(20), np.full(20, 512.0)])), norm)
+    rng = np.random.default_rng(1)
+    obs, acts = rng.uniform(0, 512, (30, 20)), rng.uniform(0, 512, (30, 2))
+    data = build_training_set(obs, acts, np.array([12, 30]), policy.spec, policy.obs_norm, norm)
+    executed = np.asarray(policy.executed(data["action"]))  # (30, 1, 2), normalized
+    np.testing.assert_allclose(np.asarray(norm.unnormalize(executed[:, 0])), acts, rtol=1e-5, atol=1e-3)
+    # the slot before it is the previous action (the episode's first at its start)
+    prev = np.asarray(norm.unnormalize(data["action"][:, 0]))
+    np.testing.assert_allclose(prev[[0, 5, 12, 13]], acts[[0, 4, 12, 12]], rtol=1e-5, atol=1e-3)
+
+
 def test_context_noise_is_fresh_per_use():
     rng = np.random.default_rng(0)
     policy, params = _tiny_policy(context=8, noise=0.2)

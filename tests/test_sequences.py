@@ -114,6 +114,21 @@ def test_context_windows_hand_computed():
     )
 
 
+def test_context_windows_offset_puts_the_current_action_at_the_executed_slot():
+    actions = np.arange(7, dtype=np.float32)[:, None]  # a_t = t; episodes rows 0..2 and 3..6
+    ctx0, mask0, _ = context_windows(actions, np.array([3, 7]), context=2, horizon=3)
+    ctx, mask, label = context_windows(actions, np.array([3, 7]), context=2, horizon=3, offset=1)
+    # label = a_{t-1} .. a_{t+1}, clamped to the episode: slot 1 is a_t; the context does not move
+    np.testing.assert_array_equal(
+        label[..., 0], [[0, 0, 1], [0, 1, 2], [1, 2, 2], [3, 3, 4], [3, 4, 5], [4, 5, 6], [5, 6, 6]]
+    )
+    np.testing.assert_array_equal(label[:, 1, 0], np.arange(7))
+    np.testing.assert_array_equal(ctx, ctx0)
+    np.testing.assert_array_equal(mask, mask0)
+    with pytest.raises(ValueError, match="offset"):
+        context_windows(actions, np.array([7]), context=2, horizon=3, offset=3)
+
+
 def test_context_windows_zero_context_and_errors():
     actions = np.ones((5, 2))
     ctx, mask, label = context_windows(actions, np.array([5]), context=0, horizon=1)

@@ -76,7 +76,7 @@ def gather_windows(array: np.ndarray, indices: np.ndarray, horizon: int) -> np.n
 
 
 def context_windows(
-    actions: np.ndarray, episode_ends: np.ndarray, context: int, horizon: int
+    actions: np.ndarray, episode_ends: np.ndarray, context: int, horizon: int, offset: int = 0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Student training windows (SPEC §4): one per env step t, over the commanded action stream.
 
@@ -84,16 +84,21 @@ def context_windows(
       actions: ``(N, A)`` commanded actions of all episodes, concatenated.
       episode_ends: ``(E,)`` cumulative ends, ``episode_ends[-1] == N``.
       context: c, the number of previous actions given to the student (0 allowed).
-      horizon: h, the number of future actions in the label.
+      horizon: h, the number of actions in the label.
+      offset: the label's slot of the current step's action (``PolicySpec.action_offset``, the slot a
+        policy executes first): the label starts ``offset`` steps before t, as a DP chunk window does.
 
     Returns:
       ``ctx (N, c, A)``: ``a_{t-c} .. a_{t-1}``; slots before the episode start repeat the episode's first
-      action and are False in ``ctx_mask (N, c)``. ``label (N, h, A)``: ``a_t .. a_{t+h-1}``; slots past
-      the episode end repeat its last action (no mask, as DP pads its action targets). Row m is step m,
-      so observations pair up as ``obs[m]``.
+      action and are False in ``ctx_mask (N, c)``. ``label (N, h, A)``: ``a_{t-offset} .. a_{t-offset+h-1}``,
+      so ``label[:, offset]`` is ``a_t``; slots before the episode start repeat its first action and slots
+      past its end its last (no mask, as DP pads its action targets). Row m is step m, so observations
+      pair up as ``obs[m]``.
     """
     if context < 0 or horizon < 1:
         raise ValueError(f"need context >= 0 and horizon >= 1, got context={context}, horizon={horizon}")
+    if not 0 <= offset < horizon:
+        raise ValueError(f"need 0 <= offset < horizon, got offset={offset}, horizon={horizon}")
     actions = np.asarray(actions)
     starts, lengths = _episode_bounds(episode_ends, num_steps=len(actions))
     step_start = np.repeat(starts, lengths)[:, None]
@@ -102,7 +107,8 @@ def context_windows(
     ctx_idx = t - context + np.arange(context, dtype=np.int64)
     ctx_mask = ctx_idx >= step_start
     ctx = actions[np.maximum(ctx_idx, step_start)]
-    label = actions[np.minimum(t + np.arange(horizon, dtype=np.int64), step_last)]
+    label_idx = t - offset + np.arange(horizon, dtype=np.int64)
+    label = actions[np.clip(label_idx, step_start, step_last)]
     return ctx, ctx_mask, label
 
 

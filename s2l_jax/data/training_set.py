@@ -48,11 +48,13 @@ def context_training_set(
     n_obs_steps: int,
     horizon: int,
     context: int,
+    action_offset: int = 0,
 ) -> dict[str, np.ndarray]:
-    """Student windows: one per step t with obs (t−To+1..t), context (t−c..t−1) and label (t..t+h−1)."""
+    """Student windows: one per step t with obs (t−To+1..t), context (t−c..t−1) and label
+    (t−o..t−o+h−1), o = `action_offset`, so the slot the policy executes first holds a_t."""
     idx = make_window_indices(episode_ends, n_obs_steps, pad_before=n_obs_steps - 1, pad_after=0)
     obs_w = gather_windows(obs, idx, n_obs_steps)
-    ctx, mask, label = context_windows(actions, episode_ends, context, horizon)
+    ctx, mask, label = context_windows(actions, episode_ends, context, horizon, action_offset)
     if len(obs_w) != len(label):
         raise AssertionError(f"{len(obs_w)} obs windows vs {len(label)} labels")
     return {
@@ -79,10 +81,13 @@ def build_training_set(
     action_norm: Normalizer,
 ) -> dict[str, np.ndarray]:
     """Normalized training arrays for `spec` (a PolicySpec): DP chunk windows for a teacher, per-step
-    windows (obs history, c-action context, label from the current step) when c > 0 or action_offset = 0."""
+    windows (obs history, c-action context, a label whose slot `action_offset` is the current step's action)
+    when c > 0 or action_offset = 0."""
     if spec.context or spec.action_offset == 0:
-        # Labels start at the current step (a student, with or without context): per-step windows.
-        data = context_training_set(obs, actions, episode_ends, spec.n_obs_steps, spec.horizon, spec.context)
+        # One window per step (a student, with or without context), a_t at the executed slot.
+        data = context_training_set(
+            obs, actions, episode_ends, spec.n_obs_steps, spec.horizon, spec.context, spec.action_offset
+        )
         data["context"] = np.asarray(action_norm.normalize(data["context"]), np.float32)
     else:
         # DP's windows: obs at slots 0..To-1, executed actions from slot To-1 (oa_step_convention).
