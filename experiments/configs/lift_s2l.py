@@ -36,7 +36,8 @@ Variants:
          (Can) and 0.12 (Square); predicting 4 actions, 0.63 (Can). Lift: teacher 1.00 static, 0.80 at gaussian
          0.2, student 0.99 and 0.85, 34 min from an empty folder (results/cpu_2core_lift_unet); after the
          student-label fix of 2026-12-18 (labels a_{t-1}..a_{t+14}, executing a_t) the Lift student scores
-         1.00 and 0.88 (results/cpu_2core_lift_unet_fixed). The Can and Square numbers predate that fix.
+         1.00 and 0.88 (results/cpu_2core_lift_unet_fixed), Can's 0.96 and 0.27, Square's 0.36 static
+         (results/cpu_2core_{can,square}_warm_fixed).
   gpu    the paper's settings (Tables 1–2) with DP's U-Net for teacher and student, as pusht_s2l.py:gpu:
          200 demos, 500 teacher episodes, student predicts 4 actions and executes 1, k-step DDIM extras.
   smoke  every stage at toy size (2 demos, tiny MLPs, 2 test seeds) for tests: ~80 s on 2 cores, most of
