@@ -17,6 +17,7 @@ import json
 import numpy as np
 
 from s2l_jax.data.replay_store import load_replay
+from s2l_jax.data.sequences import still_steps
 
 
 def action_jumps(path: str, chunk: int, still_px: float = 5.0) -> dict[str, float]:
@@ -32,7 +33,8 @@ def action_jumps(path: str, chunk: int, still_px: float = 5.0) -> dict[str, floa
         inner.append(d[~starts])
         agent = np.asarray(replay.data["state"][s], np.float64)[:, :2]
         lag.append(np.linalg.norm(a - agent, axis=1))
-        still.append(np.linalg.norm(agent[chunk:] - agent[:-chunk], axis=1) < still_px)
+        # the steps with `chunk` steps ahead in the episode (the ones still_steps judges)
+        still.append(still_steps(agent, np.array([len(agent)]), chunk, still_px)[: len(agent) - chunk])
     d, b, n = np.concatenate(steps), np.concatenate(boundary), np.concatenate(inner)
     return {
         "episodes": replay.num_episodes,

@@ -55,8 +55,9 @@ def student_from(teacher: ml_collections.ConfigDict) -> ml_collections.ConfigDic
     s.data.min_score = 0.0
     # further stores whose episodes join the rollouts whole (e.g. the run's demos/demos.zarr); () = none
     s.data.extra_paths = ()
-    # drop the windows of steps after which the point at obs dims still_dims moves less than drop_still_px
-    # over the next still_steps steps (hovering; 0 = keep all; see train.loop.drop_still_windows)
+    # drop the windows of steps after which the point at obs dims still_dims (() = the task's agent
+    # position, TaskSpec.agent_obs_dims) moves less than drop_still_px over the next still_steps steps
+    # (hovering; 0 = keep all; see train.loop.drop_still_windows)
     s.data.drop_still_px = 0.0
     s.data.still_steps = 8
     s.data.still_dims = ()
@@ -144,7 +145,6 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.collect.method, c.collect.num_steps = "ddim", 2
         c.eval.num_episodes, c.eval.noise_levels = 3, (0.0, 1.0)
     c.student = student_from(c.teacher)
-    c.student.data.still_dims = (18, 19)  # the agent's position in the 20-D observation
     if arg in ("cpu", "cpu_unet", "gpu"):
         # The student is the teacher's U-Net with the context in its FiLM condition (the paper's choice).
         # Its two stride-2 levels need a horizon divisible by 4, so it predicts the next 4 commanded

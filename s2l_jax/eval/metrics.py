@@ -48,3 +48,10 @@ def summarize(
         "successes": [bool(s) for s in success],
         "lengths": [int(v) for v in length],
     }
+
+
+def still_summary(still_steps: np.ndarray, lengths: np.ndarray) -> dict[str, Any]:
+    """Per-episode hovering steps and their share of all episode steps (`rollout(agent_dims=...)`)."""
+    still_steps = np.asarray(still_steps, np.int64)
+    total = max(int(np.sum(lengths)), 1)
+    return {"still_steps": still_steps.tolist(), "still_fraction": float(still_steps.sum() / total)}

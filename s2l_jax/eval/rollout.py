@@ -10,7 +10,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from s2l_jax.data.sequences import still_steps
-from s2l_jax.eval.metrics import summarize
+from s2l_jax.eval.metrics import still_summary, summarize
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy
 
 # (obs_hist (B, To, O), context (B, c, A), context_mask (B, c), key) -> actions to execute (B, n, A)
@@ -119,8 +119,7 @@ def rollout(
     bar.close()
     out = summarize(env.score, env.success, env.length, seeds)
     if agent_dims and positions:
-        out["still_steps"] = still_counts(positions, env.length).tolist()
-        out["still_fraction"] = float(np.sum(out["still_steps"]) / max(int(np.sum(env.length)), 1))
+        out.update(still_summary(still_counts(positions, env.length), env.length))
     if render_envs:
         out["frames"] = frames
     return out

@@ -12,7 +12,7 @@ import numpy as np
 from s2l_jax.envs import NoiseConfig, eval_seeds, make_batched_env, task_spec
 from s2l_jax.envs.pusht import PushTEnv, block_pose
 from s2l_jax.envs.render import render_pusht, save_gif
-from s2l_jax.eval.metrics import summarize
+from s2l_jax.eval.metrics import still_summary, summarize
 from s2l_jax.eval.rollout import ActFn, make_act_fn, rollout
 from s2l_jax.policies.diffusion_policy import make_policy
 from s2l_jax.train.checkpoint import load_policy, write_json_atomic
@@ -103,8 +103,7 @@ def evaluate_policy(
     cat = lambda k: np.concatenate([np.asarray(p[k]) for p in parts])
     out = summarize(cat("scores"), cat("successes"), cat("lengths"), cat("seeds"))
     if all("still_steps" in p for p in parts):  # hovering steps (tasks with TaskSpec.agent_obs_dims)
-        out["still_steps"] = cat("still_steps").tolist()
-        out["still_fraction"] = float(np.sum(out["still_steps"]) / max(int(np.sum(out["lengths"])), 1))
+        out.update(still_summary(cat("still_steps"), cat("lengths")))
     if frames and gif_dir is not None:
         out["gifs"] = [
             str(save_gif(f, gif_dir / f"seed{seeds[i]}_{noise.kind}{noise.level:g}.gif"))

@@ -22,7 +22,7 @@ from s2l_jax.data.training_set import (
     fit_normalizers,
     relative_to_origin,
 )
-from s2l_jax.envs import NoiseConfig, make_batched_env
+from s2l_jax.envs import NoiseConfig, make_batched_env, task_spec
 from s2l_jax.eval.rollout import make_act_fn, rollout
 from s2l_jax.parallel import data_sharding, mesh_from_config, place_for_training
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy, make_policy
@@ -82,18 +82,23 @@ def _load_selected(config: ml_collections.ConfigDict) -> tuple[np.ndarray, np.nd
 
 
 def drop_still_windows(
-    data: dict[str, np.ndarray], obs: np.ndarray, ends: np.ndarray, data_config: ml_collections.ConfigDict
+    data: dict[str, np.ndarray],
+    obs: np.ndarray,
+    ends: np.ndarray,
+    data_config: ml_collections.ConfigDict,
+    agent_dims: tuple[int, ...] = (),
 ) -> tuple[dict[str, np.ndarray], int]:
     """Drops per-step training windows where the agent hovers; returns the kept windows and the count dropped.
 
     `data.drop_still_px` > 0 turns it on: the windows of steps t after which the point at obs dims
-    `data.still_dims` (Push-T: the agent, 18 and 19) moves less than that many units over the next
-    `data.still_steps` steps (see `sequences.still_steps`). Only per-step (student) windows are filtered.
+    `data.still_dims` (default `agent_dims`, the task's `TaskSpec.agent_obs_dims`; Push-T: 18 and 19)
+    moves less than that many units over the next `data.still_steps` steps (see `sequences.still_steps`).
+    Only per-step (student) windows are filtered.
     """
     min_motion = float(data_config.get("drop_still_px", 0.0) or 0.0)
     if min_motion <= 0:
         return data, 0
-    dims = list(data_config.get("still_dims", ()))
+    dims = list(data_config.get("still_dims", ()) or agent_dims)
     if not dims or max(dims) >= obs.shape[1]:
         raise ValueError(
             f"data.drop_still_px needs data.still_dims within the obs's {obs.shape[1]} dims, got {dims}"
@@ -181,7 +186,8 @@ def train_and_evaluate(
             _, action_norm = fit_normalizers(obs, rel, normalizer_family(config), abs_action)
     policy = make_policy(config, obs_norm, action_norm)
     data_np = build_training_set(obs, actions, ends, policy.spec, obs_norm, action_norm)
-    data_np, num_still = drop_still_windows(data_np, obs, ends, config.data)
+    agent_dims = task_spec(config.task).agent_obs_dims if config.data.get("drop_still_px") else ()
+    data_np, num_still = drop_still_windows(data_np, obs, ends, config.data, agent_dims)
     data = jax.tree.map(jnp.asarray, data_np)
 
     tx = make_optimizer(tcfg, tcfg.num_steps)
