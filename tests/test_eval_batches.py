@@ -8,6 +8,7 @@ import pytest
 
 import s2l_jax.eval.run as run
 from s2l_jax.envs import NoiseConfig
+from s2l_jax.eval.rollout import still_counts
 
 
 def _toward_block(policy, params, num_steps=None, method=None):
@@ -77,3 +78,14 @@ def test_hovering_is_counted_for_a_parked_agent_and_not_for_a_circling_one():
     assert all(60 <= n <= 72 for n in parked_res["still_steps"]), parked_res["still_steps"]
     assert parked_res["still_fraction"] == sum(parked_res["still_steps"]) / 240
     assert circling_res["still_steps"] == [0, 0, 0] and circling_res["still_fraction"] == 0.0
+
+
+def test_still_counts_judge_each_episode_on_its_own_steps_only():
+    # 3 envs over 6 recorded steps: env 0 parked for 6 steps, env 1 parked for 3 then gone (its later
+    # positions jump but lie past its end), env 2 never ran; rule: < 1 unit over the next 2 steps
+    parked = np.zeros(2)
+    positions = [np.stack([parked, np.full(2, 100.0 * (t >= 3)), np.full(2, 7.0 * t)]) for t in range(6)]
+    counts = still_counts(positions, np.array([6, 3, 0]), steps=2, motion=1.0)
+    # env 0: steps 0..3 have a step two ahead inside the episode (4 judged, all still); env 1: step 0 only
+    np.testing.assert_array_equal(counts, [4, 1, 0])
+    assert counts.dtype == np.int64

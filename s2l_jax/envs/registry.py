@@ -30,6 +30,9 @@ class TaskSpec:
     push_unit: float = 1.0  # env units per unit of NoiseConfig.push_distance
     in_workers: bool = False  # slow sims: step the B envs in worker processes
     agent_obs_dims: tuple[int, ...] = ()  # obs dims of the agent's position (rollouts measure hovering)
+    # hovering: the agent moves less than still_motion env units over the next still_steps steps
+    still_steps: int = 8
+    still_motion: float = 5.0  # Push-T: px
 
 
 _TASKS: dict[str, TaskSpec] = {

@@ -15,19 +15,19 @@ from s2l_jax.policies.diffusion_policy import DiffusionPolicy
 
 # (obs_hist (B, To, O), context (B, c, A), context_mask (B, c), key) -> actions to execute (B, n, A)
 ActFn = Callable[[np.ndarray, np.ndarray, np.ndarray, jax.Array], np.ndarray]
-# hovering: the agent moves less than STILL_MOTION env units over the next STILL_STEPS steps (Push-T: px)
-STILL_STEPS, STILL_MOTION = 8, 5.0
 
 
-def still_counts(positions: list[np.ndarray], lengths: np.ndarray) -> np.ndarray:
-    """Per episode, the steps after which the agent hovers (`sequences.still_steps`), from `positions`,
-    one (B, D) array per env step (the agent before each action), over each episode's `lengths` steps."""
+def still_counts(positions: list[np.ndarray], lengths: np.ndarray, steps: int, motion: float) -> np.ndarray:
+    """Per episode, the steps after which the agent moves less than `motion` over the next `steps` steps
+    (`sequences.still_steps`), from `positions`, one (B, D) array per env step (the agent before each
+    action), over each episode's first `lengths` steps."""
     traj = np.stack(positions, axis=1)  # (B, T, D)
-    counts = np.zeros(len(lengths), np.int64)
-    for i, n in enumerate(lengths):
-        if n:
-            counts[i] = still_steps(traj[i, :n], np.array([n]), STILL_STEPS, STILL_MOTION).sum()
-    return counts
+    lengths = np.minimum(np.asarray(lengths, np.int64), traj.shape[1])
+    valid = np.arange(traj.shape[1])[None, :] < lengths[:, None]  # (B, T): each episode's own steps
+    flags = still_steps(traj[valid], np.cumsum(lengths)[lengths > 0], steps, motion)
+    return np.bincount(
+        np.repeat(np.arange(len(lengths)), lengths), weights=flags, minlength=len(lengths)
+    ).astype(np.int64)
 
 
 def decision_fn(
@@ -74,11 +74,14 @@ def rollout(
     render_envs: int = 0,
     progress: bool = False,
     agent_dims: tuple[int, ...] = (),
+    still_rule: tuple[int, float] = (8, 5.0),
 ) -> dict[str, Any]:
     """Runs one episode per seed in the batched `env` and returns the summary plus optional frames.
 
     With `agent_dims` (the obs dims of the agent's position, `TaskSpec.agent_obs_dims`) the summary also
-    counts each episode's hovering steps (`still_steps`) and their share of all steps (`still_fraction`).
+    counts each episode's hovering steps (`still_steps`) and their share of all steps (`still_fraction`):
+    the steps after which the agent moves less than `still_rule[1]` env units over the next
+    `still_rule[0]` steps (the task's `TaskSpec.still_steps`, `still_motion`).
 
     The observation history is padded at reset by repeating the first observation (DP's convention);
     the context holds the policy's own last `context` commanded actions (`context_source="commanded"`)
@@ -119,7 +122,7 @@ def rollout(
     bar.close()
     out = summarize(env.score, env.success, env.length, seeds)
     if agent_dims and positions:
-        out.update(still_summary(still_counts(positions, env.length), env.length))
+        out.update(still_summary(still_counts(positions, env.length, *still_rule), env.length))
     if render_envs:
         out["frames"] = frames
     return out

@@ -77,7 +77,7 @@ def evaluate_policy(
         raise ValueError(f"max_envs must be >= 0 (0 = all episodes at once), got {max_envs}")
     seeds = eval_seeds(task, num_episodes)
     batch = num_episodes if max_envs == 0 else min(max_envs, num_episodes)
-    s = policy.spec
+    s, spec = policy.spec, task_spec(task)
     if act_fn is None:
         act_fn = make_act_fn(policy, params, num_steps=num_steps, method=method)
     parts, frames = [], []
@@ -96,7 +96,8 @@ def evaluate_policy(
                 context_source=context_source,
                 render_fn=render_pusht_env if renders else None,
                 render_envs=renders,
-                agent_dims=task_spec(task).agent_obs_dims,
+                agent_dims=spec.agent_obs_dims,
+                still_rule=(spec.still_steps, spec.still_motion),
             )
         frames += part.pop("frames", [])
         parts.append(part)
