@@ -134,6 +134,19 @@ def test_smoke_pipeline_end_to_end(tmp_path):
     ckpt = tmp_path / "run" / "sweep_policy.context_noise" / "0.3" / "student" / "ckpt"
     assert load_policy(ckpt)[0].spec.context_noise == 0.3
     assert (tmp_path / "run" / "sweep_policy.context_noise" / "sweep.png").exists()
+    # a collection sweep (Fig. 3b's d): the run's own d reuses its rollouts, another d collects its own
+    sw = pusht_sweep.get_config("mode_coef,smoke")
+    sw.run_dir, sw.sweep.grid, sw.sweep.num_steps = str(tmp_path / "run"), (0.5, 1.0), 20
+    out = run_student_sweep(sw, log=lambda *_: None)
+    swept = tmp_path / "run" / "sweep_collect.mode_coef"
+    assert not (swept / "0.5" / "rollouts").exists()
+    assert out["runs"]["0.5"]["rollouts"] == json.loads(
+        (tmp_path / "run" / "rollouts" / "summary.json").read_text()
+    )
+    assert out["runs"]["1.0"]["rollouts"]["num_episodes"] == 4
+    for d, store in (("0.5", tmp_path / "run" / "rollouts"), ("1.0", swept / "1.0" / "rollouts")):
+        assert load_policy(swept / d / "student" / "ckpt")[2].data.path == str(store / "rollouts.zarr")
+    assert (swept / "sweep_values.png").exists() and "teacher rollouts" in (swept / "sweep.md").read_text()
 
 
 def test_prefix_context_mode_trains_and_samples():

@@ -1,4 +1,4 @@
-"""Student ablations on the cached teacher rollouts of a Push-T pipeline run (paper Fig. 2a / 3a axes).
+"""Student ablations on the teacher rollouts of a Push-T pipeline run (paper Fig. 2a / 3a / 3b axes).
 
     python -m experiments pipeline --config experiments/configs/pusht_s2l.py:gpu --out runs/pusht_s2l_gpu
     python -m experiments sweep --config experiments/configs/pusht_sweep.py:context_noise,gpu \\
@@ -19,12 +19,15 @@ Variants:
   min_score      the student trains only on teacher rollouts scoring ≥ {0, 0.3, 0.5} (score filtering)
   train_steps    student training steps ∈ {5k, 10k, 20k, 40k} (validation every 5k)
   episodes       the student trains on the first {50, 100, 200} teacher rollouts (0 = all; data scaling)
+  mode_coef      the mode-seeking coefficient d ∈ {-0.5, 0, 0.5, 1} of the teacher's collection (Fig. 3b):
+                 each d other than the run's own collects its own rollouts (same seeds), then trains the
+                 run's student on them
 """
 
 import ml_collections
 
 from experiments.configs import pusht_s2l
-from s2l_jax.distill.sweep_fields import field_parent
+from s2l_jax.distill.sweep_fields import collection_field, field_parent
 
 SWEEPS = {
     "context_noise": ("policy.context_noise", (0.0, 0.1, 0.2, 0.3, 0.4)),
@@ -36,6 +39,7 @@ SWEEPS = {
     "min_score": ("data.min_score", (0.0, 0.3, 0.5)),
     "train_steps": ("train.num_steps", (5000, 10_000, 20_000, 40_000)),
     "episodes": ("data.max_episodes", (50, 100, 200)),
+    "mode_coef": ("collect.mode_coef", (-0.5, 0.0, 0.5, 1.0)),
 }
 
 # the U-Net halves its sequence once per level below the top: 2 stride-2 levels need h divisible by 4
@@ -50,9 +54,10 @@ def get_config(arg: str = "context_noise") -> ml_collections.ConfigDict:
     field, values = SWEEPS[name]
     if name == "horizon" and c.student.model.kind == "unet":
         values = UNET_HORIZONS
-    for path in field.split("+"):
+    inner = collection_field(field)
+    for path in (inner or field).split("+"):
         try:
-            field_parent(c.student, path)
+            field_parent(c.collect if inner else c.student, path)
         except KeyError:
             hint = f": the MLP students have it, try {name},cpu_mlp" if path == "model.width" else ""
             raise ValueError(

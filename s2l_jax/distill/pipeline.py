@@ -152,6 +152,22 @@ def _write_report(report: dict[str, Any], times: dict[str, float], run: Path, co
     )
 
 
+def collect_stage(
+    config: ml_collections.ConfigDict, collect: ml_collections.ConfigDict, out: Path
+) -> dict[str, Any]:
+    """Mode-seeking teacher rollouts of the pipeline's teacher with the `collect` settings into `out`
+    (resumable), on the env backend of `config.env`; returns the collection summary."""
+    policy, params, _ = load_policy(teacher_checkpoint(config))
+    backend = config.get("env", {}).get("backend", "pymunk")
+    if backend == "mjx":  # the whole collection as jitted scans on the MJX twin
+        from s2l_jax.distill.collect_mjx import collect_teacher_rollouts_mjx
+        from s2l_jax.eval.mjx_eval import twin
+
+        env = twin(config.get("env", {}).get("physics", ""))
+        return collect_teacher_rollouts_mjx(policy, params, collect, config.task, out, env=env)
+    return collect_teacher_rollouts(policy, params, collect, config.task, out)
+
+
 def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
     """Runs every stage of `config` in `config.run_dir` and writes report.json, report.md and report.png."""
     run = Path(config.run_dir)
@@ -172,18 +188,9 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
     times["teacher"] = time.time() - t0
 
     t0 = time.time()
-    policy, params, _ = load_policy(teacher_ckpt)
     backend = config.get("env", {}).get("backend", "pymunk")
     physics = config.get("env", {}).get("physics", "")  # the MJX twin's PhysicsParams overrides
-    if backend == "mjx":  # the whole collection as jitted scans on the MJX twin
-        from s2l_jax.distill.collect_mjx import collect_teacher_rollouts_mjx
-        from s2l_jax.eval.mjx_eval import twin
-
-        rollouts = collect_teacher_rollouts_mjx(
-            policy, params, config.collect, config.task, run / "rollouts", env=twin(physics)
-        )
-    else:
-        rollouts = collect_teacher_rollouts(policy, params, config.collect, config.task, run / "rollouts")
+    rollouts = collect_stage(config, config.collect, run / "rollouts")
     times["collect"] = time.time() - t0
     log(f"teacher rollouts: {rollouts['num_episodes']} episodes, score {rollouts['mean_score']:.3f}")
 

@@ -1,13 +1,18 @@
-"""Student ablations over a pipeline's cached teacher rollouts (the paper's Fig. 2a / 3a axes).
+"""Student ablations over a pipeline's teacher rollouts (the paper's Fig. 2a / 3a / 3b axes).
 
 Each value of one student config field (e.g. ``policy.context_noise`` for Fig. 3a, ``policy.context`` for
 Fig. 2a's c axis, ``policy.context_mode`` to compare FiLM with the prefix option) trains a fresh student on
-the same ``rollouts.zarr`` and evaluates it at every env-noise level of ``config.eval``. Runs are cached per
-value, so an interrupted sweep resumes; results go to ``sweep.json`` and ``sweep.png``.
+the run's cached ``rollouts.zarr`` and evaluates it at every env-noise level of ``config.eval``. A field of
+the collection instead (``collect.mode_coef`` for Fig. 3b) first collects the pipeline teacher's rollouts
+with that value (a value equal to the run's own reuses its rollouts), then trains and evaluates the same
+student on them. Runs are cached per value, so an interrupted sweep resumes; results go to ``sweep.json``,
+``sweep.png`` (score against env noise, one line per value) and ``sweep_values.png`` (score against the
+swept value, one line per env-noise level, with the rollouts' own score for a collection field).
 """
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from pathlib import Path
@@ -15,8 +20,14 @@ from typing import Any
 
 import ml_collections
 
-from s2l_jax.distill.pipeline import _eval_stage, _train_stage, teacher_checkpoint, warm_start_from_teacher
-from s2l_jax.distill.sweep_fields import field_parent
+from s2l_jax.distill.pipeline import (
+    _eval_stage,
+    _train_stage,
+    collect_stage,
+    teacher_checkpoint,
+    warm_start_from_teacher,
+)
+from s2l_jax.distill.sweep_fields import collection_field, field_parent
 from s2l_jax.eval.run import plot_noise_curve
 from s2l_jax.train.checkpoint import write_json_atomic
 
@@ -37,30 +48,51 @@ def _slug(value: Any) -> str:
     return re.sub(r"[^A-Za-z0-9.\-]+", "_", str(value))
 
 
+def _rollouts_for(config: ml_collections.ConfigDict, field: str, value: Any, workdir: Path, log):
+    """(store, collection summary) the student of one sweep value trains on: the run's own rollouts for a
+    student field or for a collection value equal to the run's, otherwise a collection into `workdir`."""
+    run = Path(config.run_dir)
+    own = run / "rollouts" / "rollouts.zarr"
+    inner = collection_field(field)
+    if inner is not None:
+        collect = ml_collections.ConfigDict(config.collect.to_dict())
+        apply_sweep_value(collect, inner, value)
+        if collect.to_dict() != config.collect.to_dict():
+            log(f"sweep {field}={value}: collecting teacher rollouts in {workdir / 'rollouts'}")
+            summary = collect_stage(config, collect, workdir / "rollouts")
+            return workdir / "rollouts" / "rollouts.zarr", summary
+    if not own.exists():
+        raise FileNotFoundError(
+            f"no teacher rollouts at {own}: run the pipeline with the same --out first "
+            f"(python -m experiments pipeline --config ... --out {run})"
+        )
+    summary_path = run / "rollouts" / "summary.json"
+    return own, json.loads(summary_path.read_text()) if summary_path.exists() else {}
+
+
 def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
-    """Trains and evaluates one student per value of ``config.sweep.field`` on cached teacher rollouts.
+    """Trains and evaluates one student per value of ``config.sweep.field``.
 
     ``config`` is a pipeline config (``experiments/configs/pusht_s2l.py``) plus ``sweep.field`` (a dotted
     path inside ``config.student``, or several joined by "+" that all take the value, e.g.
-    ``diffusion.num_train_steps+diffusion.num_inference_steps``), ``sweep.grid`` and optionally ``sweep.num_steps`` (student training
-    steps; 0 keeps the student's own).
+    ``diffusion.num_train_steps+diffusion.num_inference_steps``; or ``collect.<field>`` for a field of the
+    teacher's collection, whose values each get their own rollouts), ``sweep.grid`` and optionally
+    ``sweep.num_steps`` (student training steps; 0 keeps the student's own).
     """
     run = Path(config.run_dir)
-    store = run / "rollouts" / "rollouts.zarr"
-    if not store.exists():
-        raise FileNotFoundError(
-            f"no teacher rollouts at {store}: run the pipeline with the same --out first "
-            f"(python -m experiments pipeline --config ... --out {run})"
-        )
     field, values = config.sweep.field, tuple(config.sweep.grid)
     if not values:
         raise ValueError("sweep.grid is empty")
+    inner = collection_field(field)
     out = run / f"sweep_{_slug(field)}"
     results: dict[str, Any] = {"field": field, "values": list(values), "runs": {}}
     curves = {}
     for value in values:
+        workdir = out / _slug(value)
+        store, rollouts = _rollouts_for(config, field, value, workdir, log)
         cfg = ml_collections.ConfigDict(config.student.to_dict())
-        apply_sweep_value(cfg, field, value)
+        if inner is None:
+            apply_sweep_value(cfg, field, value)
         warm_start_from_teacher(cfg, teacher_checkpoint(config))
         if config.sweep.get("num_steps", 0):
             n = int(config.sweep.num_steps)
@@ -68,20 +100,28 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
             t.num_steps, t.steps_per_call = n, math.gcd(n, t.steps_per_call)
             t.eval_every = t.eval_every if n % t.eval_every == 0 else n
             t.ckpt_every = t.ckpt_every if n % t.ckpt_every == 0 else n
-        workdir = out / _slug(value)
         log(f"sweep {field}={value}: training in {workdir}")
         summary = _train_stage(cfg, store, workdir / "student", log)
         evals = _eval_stage(
             "student", workdir / "student" / "ckpt", config.eval, config.task, workdir / "eval", log
         )
         results["runs"][str(value)] = {"train": summary, "eval": evals}
+        if inner is not None:
+            results["runs"][str(value)]["rollouts"] = rollouts
         curves[f"{field.split('+')[0].split('.')[-1]}={value}"] = [
             r for r in evals if r.get("context_source", "commanded") == "commanded"
         ]
     write_json_atomic(out / "sweep.json", results)
     plot_noise_curve(curves, out / "sweep.png", title=f"{config.task} student sweep over {field}")
+    if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+        plot_value_curve(results, out / "sweep_values.png", title=f"{config.task} student sweep over {field}")
     rows = [f"| {field} | noise | context | mean score (95% CI) | success |", "|---|---|---|---|---|"]
     for value, r in results["runs"].items():
+        if "rollouts" in r:
+            ro = r["rollouts"]
+            rows.append(
+                f"| {value} | teacher rollouts | - | {ro['mean_score']:.3f} | {ro['success_rate']:.2f} |"
+            )
         for e in r["eval"]:
             rows.append(
                 f"| {value} | {e['noise']['kind']} {e['noise']['level']:g} | {e.get('context_source', '-')} | "
@@ -91,3 +131,44 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     (out / "sweep.md").write_text(results["table"] + "\n")
     log(f"wrote {out / 'sweep.json'} and {out / 'sweep.png'}")
     return results
+
+
+def plot_value_curve(results: dict[str, Any], path: Path, title: str = "") -> Path:
+    """The students' mean score (± 95% CI, commanded context) against the swept value, one line per
+    env-noise level, plus the teacher rollouts' mean score where each value collected its own."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    xs = [float(v) for v in results["values"]]
+    runs = [results["runs"][str(v)] for v in results["values"]]
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    levels = sorted({e["noise"]["level"] for r in runs for e in r["eval"]})
+    for level in levels:
+        pts = [
+            (x, e)
+            for x, r in zip(xs, runs, strict=True)
+            for e in r["eval"]
+            if e["noise"]["level"] == level and e.get("context_source", "commanded") == "commanded"
+        ]
+        ax.errorbar(
+            [x for x, _ in pts],
+            [e["mean_score"] for _, e in pts],
+            yerr=[e["mean_score_ci95"] for _, e in pts],
+            marker="o",
+            capsize=3,
+            label=f"student, env noise {level:g}",
+        )
+    if all("rollouts" in r for r in runs):
+        ax.plot(xs, [r["rollouts"]["mean_score"] for r in runs], "k--", marker="s", label="teacher rollouts")
+    ax.set_xlabel(results["field"])
+    ax.set_ylabel("mean score")
+    ax.set_ylim(0, 1.02)
+    ax.set_title(title, fontsize=8)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
