@@ -28,6 +28,7 @@ from s2l_jax.distill.pipeline import (
     warm_start_from_teacher,
 )
 from s2l_jax.distill.sweep_fields import collection_field, field_parent
+from s2l_jax.eval.results_table import sweep_table
 from s2l_jax.eval.run import plot_noise_curve
 from s2l_jax.train.checkpoint import write_json_atomic
 
@@ -115,18 +116,7 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     plot_noise_curve(curves, out / "sweep.png", title=f"{config.task} student sweep over {field}")
     if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
         plot_value_curve(results, out / "sweep_values.png", title=f"{config.task} student sweep over {field}")
-    rows = [f"| {field} | noise | context | mean score (95% CI) | success |", "|---|---|---|---|---|"]
-    for value, r in results["runs"].items():
-        if "rollouts" in r:
-            ro = r["rollouts"]
-            rows.append(
-                f"| {value} | teacher rollouts | - | {ro['mean_score']:.3f} | {ro['success_rate']:.2f} |"
-            )
-        for e in r["eval"]:
-            rows.append(
-                f"| {value} | {e['noise']['kind']} {e['noise']['level']:g} | {e.get('context_source', '-')} | "
-                f"{e['mean_score']:.3f} ± {e['mean_score_ci95']:.3f} | {e['success_rate']:.2f} |"
-            )
+    rows = sweep_table(results)
     results["table"] = "\n".join(rows)
     (out / "sweep.md").write_text(results["table"] + "\n")
     log(f"wrote {out / 'sweep.json'} and {out / 'sweep.png'}")

@@ -88,6 +88,25 @@ def mjx_bench_lines(path: Path, bench: dict[str, Any]) -> list[str]:
     return [*out, ""]
 
 
+def sweep_table(sweep: dict[str, Any]) -> list[str]:
+    """Markdown rows of a student sweep (`distill.sweep`): per value, the teacher rollouts it trained on
+    (collection sweeps) and its score at each env-noise level and context source."""
+    field = sweep["field"]
+    rows = [f"| {field} | noise | context | mean score (95% CI) | success |", "|---|---|---|---|---|"]
+    for value, r in sweep["runs"].items():
+        if "rollouts" in r:
+            ro = r["rollouts"]
+            rows.append(
+                f"| {value} | teacher rollouts | - | {ro['mean_score']:.3f} | {ro['success_rate']:.2f} |"
+            )
+        for e in r["eval"]:
+            rows.append(
+                f"| {value} | {e['noise']['kind']} {e['noise']['level']:g} | {e.get('context_source', '-')} | "
+                f"{e['mean_score']:.3f} ± {e['mean_score_ci95']:.3f} | {e['success_rate']:.2f} |"
+            )
+    return rows
+
+
 def fidelity_lines(path: Path, fid: dict[str, Any]) -> list[str]:
     """Open-loop pose error and the closed-loop score gap of `mjx_fidelity.py`."""
     kp = fid["open_loop"]["summary"]["keypoint"]
@@ -134,6 +153,15 @@ def render(results_dir: str | Path) -> str:
     for note in sorted(results_dir.glob("*/NOTE.md")):
         if not (note.parent / "report.json").exists():
             out += [f"**{note.parent.name}:** " + note.read_text().strip(), ""]
+    for path in sorted(results_dir.glob("*/sweep*.json")):
+        sweep = _load(path)
+        if "runs" in sweep and "field" in sweep:  # student sweeps (the MJX contact sweeps are not)
+            out += [
+                f"Student sweep over `{sweep['field']}` (`{path.as_posix()}`):",
+                "",
+                *sweep_table(sweep),
+                "",
+            ]
     for path in sorted(results_dir.glob("*/bench_denoisers*.json")):
         bench = _load(path)
         flags = f", XLA_FLAGS `{bench['xla_flags']}`" if bench.get("xla_flags") else ""
