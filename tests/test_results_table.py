@@ -89,3 +89,17 @@ def test_readme_results_section_is_current(monkeypatch):
     text = (root / "README.md").read_text()
     block = text[text.index(START) + len(START) : text.index(END)]
     assert block.strip() == render("results").strip(), "README is stale: run `python -m experiments results`"
+
+
+def test_notes_render_collapsed_with_their_headings_nested(tmp_path):
+    run = tmp_path / "results" / "run_c"
+    run.mkdir(parents=True)
+    (run / "NOTE.md").write_text("**What ran.**\n\n## A section\n\ntext\n")
+    readme = tmp_path / "README.md"
+    readme.write_text(f"{START}\n{END}\n")
+    body = update_readme(readme, tmp_path / "results")
+    lines = body.splitlines()
+    start = lines.index(f"<details><summary><b>run_c</b> ({run.as_posix()}/NOTE.md)</summary>")
+    assert lines[start + 2 : start + 7] == ["**What ran.**", "", "#### A section", "", "text"]
+    assert lines[start + 8] == "</details>"
+    assert "\n## " not in body

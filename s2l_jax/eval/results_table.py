@@ -16,6 +16,22 @@ def _load(path: Path) -> dict[str, Any] | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
+def note_block(note: Path) -> list[str]:
+    """A run folder's NOTE.md as a collapsed block named after the folder, its headings moved two levels
+    down so that they nest under the README's own."""
+    text = re.sub(
+        r"^(#{1,4}) ", lambda m: "#" * (len(m.group(1)) + 2) + " ", note.read_text().strip(), flags=re.M
+    )
+    return [
+        f"<details><summary><b>{note.parent.name}</b> ({note.parent.as_posix()}/NOTE.md)</summary>",
+        "",
+        text,
+        "",
+        "</details>",
+        "",
+    ]
+
+
 def pipeline_rows(name: str, report: dict[str, Any]) -> list[str]:
     """One row per (policy, noise, context source) of a pipeline report."""
     cfg = report["config"]
@@ -148,11 +164,11 @@ def render(results_dir: str | Path) -> str:
         for path in reports:
             note = path.parent / "NOTE.md"
             if note.exists():
-                out += [f"**{path.parent.name}:** " + note.read_text().strip(), ""]
+                out += note_block(note)
     # runs whose report was not written (e.g. cut short on a GPU lease) are described by their NOTE.md alone
     for note in sorted(results_dir.glob("*/NOTE.md")):
         if not (note.parent / "report.json").exists():
-            out += [f"**{note.parent.name}:** " + note.read_text().strip(), ""]
+            out += note_block(note)
     for path in sorted(results_dir.glob("*/sweep*.json")):
         sweep = _load(path)
         if "runs" in sweep and "field" in sweep:  # student sweeps (the MJX contact sweeps are not)
