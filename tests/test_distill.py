@@ -10,9 +10,10 @@ import pytest
 
 from experiments.configs import can_s2l, lift_s2l, pusht_s2l, pusht_sweep, pusht_teacher
 from s2l_jax.data.normalizer import min_max
+from s2l_jax.data.replay_store import load_replay
 from s2l_jax.data.training_set import build_training_set
 from s2l_jax.distill.collect import collect_batch, make_propose_and_select
-from s2l_jax.distill.pipeline import run_pipeline
+from s2l_jax.distill.pipeline import collect_stage, run_pipeline
 from s2l_jax.distill.sweep import apply_sweep_value, run_student_sweep
 from s2l_jax.policies.diffusion_policy import make_policy
 from s2l_jax.train.checkpoint import load_policy
@@ -147,6 +148,22 @@ def test_smoke_pipeline_end_to_end(tmp_path):
     for d, store in (("0.5", tmp_path / "run" / "rollouts"), ("1.0", swept / "1.0" / "rollouts")):
         assert load_policy(swept / d / "student" / "ckpt")[2].data.path == str(store / "rollouts.zarr")
     assert (swept / "sweep_values.png").exists() and "teacher rollouts" in (swept / "sweep.md").read_text()
+    # more rollouts of the same collection start from a copy of the run's, and equal a fresh collection
+    sw = pusht_sweep.get_config("rollouts,smoke")
+    sw.run_dir, sw.sweep.grid, sw.sweep.num_steps = str(tmp_path / "run"), (8,), 20
+    logged = []
+    out = run_student_sweep(sw, log=logged.append)
+    assert "sweep collect.num_episodes=8: starting from the run's 4 rollouts" in logged
+    assert out["runs"]["8"]["rollouts"]["num_episodes"] == 8
+    more = ml_collections.ConfigDict(sw.collect.to_dict())
+    more.num_episodes = 8
+    collect_stage(sw, more, tmp_path / "fresh")
+    grown = load_replay(tmp_path / "run" / "sweep_collect.num_episodes" / "8" / "rollouts" / "rollouts.zarr")
+    fresh = load_replay(tmp_path / "fresh" / "rollouts.zarr")
+    assert grown.meta_values("seed") == fresh.meta_values("seed")
+    np.testing.assert_array_equal(grown.data["obs"], fresh.data["obs"])
+    run_store = load_replay(tmp_path / "run" / "rollouts" / "rollouts.zarr")
+    np.testing.assert_array_equal(grown.data["obs"][: run_store.num_steps], run_store.data["obs"])
 
 
 def test_prefix_context_mode_trains_and_samples():

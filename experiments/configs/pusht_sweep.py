@@ -22,6 +22,8 @@ Variants:
   mode_coef      the mode-seeking coefficient d ∈ {-0.5, 0, 0.5, 1} of the teacher's collection (Fig. 3b):
                  each d other than the run's own collects its own rollouts (same seeds), then trains the
                  run's student on them
+  rollouts       the teacher collects {150, 300, 500} episodes (the paper's data axis: 500 at its
+                 settings); the run's own rollouts are the first of them and are copied, not re-collected
 """
 
 import ml_collections
@@ -40,6 +42,7 @@ SWEEPS = {
     "train_steps": ("train.num_steps", (5000, 10_000, 20_000, 40_000)),
     "episodes": ("data.max_episodes", (50, 100, 200)),
     "mode_coef": ("collect.mode_coef", (-0.5, 0.0, 0.5, 1.0)),
+    "rollouts": ("collect.num_episodes", (150, 300, 500)),
 }
 
 # the U-Net halves its sequence once per level below the top: 2 stride-2 levels need h divisible by 4

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +50,16 @@ def _slug(value: Any) -> str:
     return re.sub(r"[^A-Za-z0-9.\-]+", "_", str(value))
 
 
+def _extends(base: ml_collections.ConfigDict, other: ml_collections.ConfigDict) -> bool:
+    """Whether collection `other` only asks for more episodes than `base`, in whole batches of `base`'s
+    size, so that `base`'s store is the start of `other`'s."""
+    a, b = base.to_dict(), other.to_dict()
+    same = {k: v for k, v in a.items() if k != "num_episodes"} == {
+        k: v for k, v in b.items() if k != "num_episodes"
+    }
+    return same and b["num_episodes"] >= a["num_episodes"] and a["num_episodes"] % a["num_envs"] == 0
+
+
 def _rollouts_for(config: ml_collections.ConfigDict, field: str, value: Any, workdir: Path, log):
     """(store, collection summary) the student of one sweep value trains on: the run's own rollouts for a
     student field or for a collection value equal to the run's, otherwise a collection into `workdir`."""
@@ -59,9 +70,15 @@ def _rollouts_for(config: ml_collections.ConfigDict, field: str, value: Any, wor
         collect = ml_collections.ConfigDict(config.collect.to_dict())
         apply_sweep_value(collect, inner, value)
         if collect.to_dict() != config.collect.to_dict():
-            log(f"sweep {field}={value}: collecting teacher rollouts in {workdir / 'rollouts'}")
-            summary = collect_stage(config, collect, workdir / "rollouts")
-            return workdir / "rollouts" / "rollouts.zarr", summary
+            dest = workdir / "rollouts"
+            if not dest.exists() and own.exists() and _extends(config.collect, collect):
+                # more episodes of the same collection: its first batches are the run's own (each
+                # batch's key is folded from its first seed), so they are copied rather than re-collected
+                log(f"sweep {field}={value}: starting from the run's {config.collect.num_episodes} rollouts")
+                shutil.copytree(own.parent, dest)
+            log(f"sweep {field}={value}: collecting teacher rollouts in {dest}")
+            summary = collect_stage(config, collect, dest)
+            return dest / "rollouts.zarr", summary
     if not own.exists():
         raise FileNotFoundError(
             f"no teacher rollouts at {own}: run the pipeline with the same --out first "
