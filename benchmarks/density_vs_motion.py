@@ -6,8 +6,8 @@
 Collects `--episodes` Push-T teacher rollouts with the main job's collection settings
 (`pusht_s2l.py:--variant`'s `collect`, N=16 candidates, d = `--mode-coef`) with every decision's candidate
 set stored. Then for each decision it measures each candidate's motion: the distance from the agent (at
-the decision) to the chunk's last executed target, where the chunk leaves the agent once its
-`n_action_steps` actions have run. It reports:
+the decision) to the chunk's last executed target, the point its `n_action_steps` commanded actions end
+at (the agent lags its targets; an episode's last decision may run fewer steps). It reports:
 - the Spearman rank correlation between that motion and the candidate's density z, per decision,
   averaged over decisions (negative: denser candidates move less);
 - the motion of the densest candidate next to the median motion of the set;
@@ -106,7 +106,8 @@ def main() -> None:
     bands = {}
     for lo, hi in MOTION_BANDS:
         sel = (motion >= lo) & (motion < hi)
-        bands[f"{lo:g}-{hi:g}"] = {"share": float(sel.mean()), "mean_density_rank": float(ranks[sel].mean())}
+        rank = float(ranks[sel].mean()) if sel.any() else None  # None: no candidate in the band
+        bands[f"{lo:g}-{hi:g}"] = {"share": float(sel.mean()), "mean_density_rank": rank}
     out["density_rank_by_motion_px"] = bands
     slow = np.median(motion, axis=1) < 10.0
     out["slow_decisions"] = {

@@ -6,7 +6,7 @@ Commands:
   train          a diffusion policy (teacher) on a dataset
   eval           a checkpoint (--checkpoint DIR) on the test seeds at the configured noise levels
   render         a GIF of an expert or policy episode
-  sweep          student ablations on a finished pipeline run's cached rollouts
+  sweep          student ablations on a finished pipeline run's rollouts (or on re-collected ones)
   import_dp      a Diffusion Policy (PyTorch) checkpoint as one of ours
   results        rebuilds the README's results table from results/*/
 Each one parses its config and calls into `s2l_jax`; a missing file (checkpoint, dataset) ends with a

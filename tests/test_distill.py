@@ -233,7 +233,9 @@ def test_pusht_pipeline_variants_pick_their_teacher():
 
 
 def test_sweep_of_a_field_the_student_lacks_names_it():
-    with pytest.raises(ValueError, match=r"student.model.width, which the unet student .* try width,cpu_mlp"):
+    with pytest.raises(
+        ValueError, match=r"student.model.width, which the student \(unet\) config .* try width,cpu_mlp"
+    ):
         pusht_sweep.get_config("width,cpu")
     assert pusht_sweep.get_config("width,cpu_mlp").sweep.field == "model.width"
 

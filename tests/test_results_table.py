@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from s2l_jax.eval.results_table import END, START, pipeline_rows, update_readme
+from s2l_jax.eval.results_table import END, START, nest_headings, pipeline_rows, update_readme
 
 
 def _report():
@@ -103,3 +103,8 @@ def test_notes_render_collapsed_with_their_headings_nested(tmp_path):
     assert lines[start + 2 : start + 7] == ["**What ran.**", "", "#### A section", "", "text"]
     assert lines[start + 8] == "</details>"
     assert "\n## " not in body
+
+
+def test_nest_headings_keeps_order_caps_at_h6_and_skips_code():
+    text = "# a\n#### b\n##### c\n```\n# a shell comment\n```\nnot#heading"
+    assert nest_headings(text) == "### a\n###### b\n###### c\n```\n# a shell comment\n```\nnot#heading"

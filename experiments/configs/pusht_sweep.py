@@ -23,7 +23,8 @@ Variants:
                  each d other than the run's own collects its own rollouts (same seeds), then trains the
                  run's student on them
   rollouts       the teacher collects {150, 300, 500} episodes (the paper's data axis: 500 at its
-                 settings); the run's own rollouts are the first of them and are copied, not re-collected
+                 settings); a count above the run's own starts from a copy of the run's rollouts (the
+                 CPU variants' 150), the others are collected afresh
 """
 
 import ml_collections
@@ -63,8 +64,9 @@ def get_config(arg: str = "context_noise") -> ml_collections.ConfigDict:
             field_parent(c.collect if inner else c.student, path)
         except KeyError:
             hint = f": the MLP students have it, try {name},cpu_mlp" if path == "model.width" else ""
+            where = "collect" if inner else f"student ({c.student.model.kind})"
             raise ValueError(
-                f"sweep {name!r} sets student.{path}, which the {c.student.model.kind} student of "
+                f"sweep {name!r} sets {where.split()[0]}.{path}, which the {where} config of "
                 f"variant {base or 'cpu'!r} does not have{hint}"
             ) from None
     c.sweep = ml_collections.ConfigDict({"field": field, "grid": values, "num_steps": 0})

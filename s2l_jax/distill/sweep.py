@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import shutil
 from pathlib import Path
@@ -21,6 +22,8 @@ from typing import Any
 
 import ml_collections
 
+from s2l_jax.data.replay_store import load_replay
+from s2l_jax.distill.collect import rollout_summary
 from s2l_jax.distill.pipeline import (
     _eval_stage,
     _train_stage,
@@ -51,41 +54,74 @@ def _slug(value: Any) -> str:
 
 
 def _extends(base: ml_collections.ConfigDict, other: ml_collections.ConfigDict) -> bool:
-    """Whether collection `other` only asks for more episodes than `base`, in whole batches of `base`'s
-    size, so that `base`'s store is the start of `other`'s."""
+    """Whether collection `other` differs from `base` only by asking for more episodes, and `base`'s end
+    on a whole batch (num_episodes a multiple of num_envs), so that `base`'s store is how `other`'s begins."""
     a, b = base.to_dict(), other.to_dict()
-    same = {k: v for k, v in a.items() if k != "num_episodes"} == {
-        k: v for k, v in b.items() if k != "num_episodes"
-    }
-    return same and b["num_episodes"] >= a["num_episodes"] and a["num_episodes"] % a["num_envs"] == 0
+    rest = lambda d: {k: v for k, v in d.items() if k != "num_episodes"}
+    return (
+        rest(a) == rest(b)
+        and b["num_episodes"] >= a["num_episodes"]
+        and a["num_episodes"] % a["num_envs"] == 0
+    )
+
+
+def _is_run_collection(config: ml_collections.ConfigDict, store: Path) -> bool:
+    """Whether the run's `store` is `config.collect`'s collection, complete: it holds exactly the seeds
+    seed_start .. seed_start + num_episodes − 1, and the settings the run recorded in report.json (where it
+    wrote one) are `config.collect`."""
+    if not store.exists():
+        return False
+    c = config.collect
+    seeds = {int(x) for x in load_replay(store, keys=()).meta_values("seed")}
+    if seeds != set(range(c.seed_start, c.seed_start + c.num_episodes)):
+        return False
+    report = store.parent.parent / "report.json"
+    return not report.exists() or json.loads(report.read_text())["config"]["collect"] == c.to_dict()
+
+
+def _summary_of(store: Path) -> dict[str, Any]:
+    path = store.parent / "summary.json"
+    return json.loads(path.read_text()) if path.exists() else rollout_summary(store)
+
+
+def _copy_atomic(src: Path, dest: Path) -> None:
+    """Copies the folder `src` to `dest` through a temporary sibling, so `dest` exists only when whole."""
+    tmp = dest.with_name(dest.name + ".copying")
+    shutil.rmtree(tmp, ignore_errors=True)
+    shutil.copytree(src, tmp)
+    os.replace(tmp, dest)
 
 
 def _rollouts_for(config: ml_collections.ConfigDict, field: str, value: Any, workdir: Path, log):
-    """(store, collection summary) the student of one sweep value trains on: the run's own rollouts for a
-    student field or for a collection value equal to the run's, otherwise a collection into `workdir`."""
+    """(store, collection summary) the student of one sweep value trains on.
+
+    A student field trains on the run's own rollouts. A collection field reuses them where the value
+    leaves the run's collection unchanged (and the run's store is that collection, complete); otherwise
+    it collects into `workdir/rollouts`, starting from a copy of the run's store where the value only asks
+    for more episodes of the same collection (each batch's key is folded from its first seed, so the copy
+    is how a fresh collection would begin).
+    """
     run = Path(config.run_dir)
     own = run / "rollouts" / "rollouts.zarr"
     inner = collection_field(field)
-    if inner is not None:
-        collect = ml_collections.ConfigDict(config.collect.to_dict())
-        apply_sweep_value(collect, inner, value)
-        if collect.to_dict() != config.collect.to_dict():
-            dest = workdir / "rollouts"
-            if not dest.exists() and own.exists() and _extends(config.collect, collect):
-                # more episodes of the same collection: its first batches are the run's own (each
-                # batch's key is folded from its first seed), so they are copied rather than re-collected
-                log(f"sweep {field}={value}: starting from the run's {config.collect.num_episodes} rollouts")
-                shutil.copytree(own.parent, dest)
-            log(f"sweep {field}={value}: collecting teacher rollouts in {dest}")
-            summary = collect_stage(config, collect, dest)
-            return dest / "rollouts.zarr", summary
-    if not own.exists():
-        raise FileNotFoundError(
-            f"no teacher rollouts at {own}: run the pipeline with the same --out first "
-            f"(python -m experiments pipeline --config ... --out {run})"
-        )
-    summary_path = run / "rollouts" / "summary.json"
-    return own, json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    if inner is None:
+        if not own.exists():
+            raise FileNotFoundError(
+                f"no teacher rollouts at {own}: run the pipeline with the same --out first "
+                f"(python -m experiments pipeline --config ... --out {run})"
+            )
+        return own, _summary_of(own)
+    collect = ml_collections.ConfigDict(config.collect.to_dict())
+    apply_sweep_value(collect, inner, value)
+    run_is_base = _is_run_collection(config, own)
+    if collect.to_dict() == config.collect.to_dict() and run_is_base:
+        return own, _summary_of(own)
+    dest = workdir / "rollouts"
+    if not dest.exists() and run_is_base and _extends(config.collect, collect):
+        log(f"sweep {field}={value}: starting from the run's {config.collect.num_episodes} rollouts")
+        _copy_atomic(own.parent, dest)
+    log(f"sweep {field}={value}: teacher rollouts in {dest} (collecting those not stored yet)")
+    return dest / "rollouts.zarr", collect_stage(config, collect, dest)
 
 
 def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
@@ -95,7 +131,10 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     path inside ``config.student``, or several joined by "+" that all take the value, e.g.
     ``diffusion.num_train_steps+diffusion.num_inference_steps``; or ``collect.<field>`` for a field of the
     teacher's collection, whose values each get their own rollouts), ``sweep.grid`` and optionally
-    ``sweep.num_steps`` (student training steps; 0 keeps the student's own).
+    ``sweep.num_steps`` (student training steps; 0 keeps the student's own). Students are evaluated on
+    the env backend of ``config.env``, as the pipeline's are. Student fields that the pipeline config
+    derives from collection fields (``data.stall_tail_steps`` from ``collect.stall_patience``) keep the
+    run's values.
     """
     run = Path(config.run_dir)
     field, values = config.sweep.field, tuple(config.sweep.grid)
@@ -120,8 +159,16 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
             t.ckpt_every = t.ckpt_every if n % t.ckpt_every == 0 else n
         log(f"sweep {field}={value}: training in {workdir}")
         summary = _train_stage(cfg, store, workdir / "student", log)
+        env = config.get("env", {})
         evals = _eval_stage(
-            "student", workdir / "student" / "ckpt", config.eval, config.task, workdir / "eval", log
+            "student",
+            workdir / "student" / "ckpt",
+            config.eval,
+            config.task,
+            workdir / "eval",
+            log,
+            backend=env.get("backend", "pymunk"),
+            physics=env.get("physics", ""),
         )
         results["runs"][str(value)] = {"train": summary, "eval": evals}
         if inner is not None:

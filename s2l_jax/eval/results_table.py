@@ -16,20 +16,23 @@ def _load(path: Path) -> dict[str, Any] | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
+def nest_headings(text: str, levels: int = 2) -> str:
+    """Markdown `text` with every heading `levels` deeper (at most h6), fenced code blocks left alone."""
+    out, fenced = [], False
+    for line in text.splitlines():
+        if line.lstrip().startswith("```"):
+            fenced = not fenced
+        elif not fenced and (m := re.match(r"^(#{1,6}) ", line)):
+            line = "#" * min(len(m.group(1)) + levels, 6) + line[len(m.group(1)) :]
+        out.append(line)
+    return "\n".join(out)
+
+
 def note_block(note: Path) -> list[str]:
-    """A run folder's NOTE.md as a collapsed block named after the folder, its headings moved two levels
-    down so that they nest under the README's own."""
-    text = re.sub(
-        r"^(#{1,4}) ", lambda m: "#" * (len(m.group(1)) + 2) + " ", note.read_text().strip(), flags=re.M
-    )
-    return [
-        f"<details><summary><b>{note.parent.name}</b> ({note.parent.as_posix()}/NOTE.md)</summary>",
-        "",
-        text,
-        "",
-        "</details>",
-        "",
-    ]
+    """A run folder's NOTE.md as a collapsed block named after the folder, its headings nested two levels
+    below the README's own."""
+    summary = f"<details><summary><b>{note.parent.name}</b> ({note.parent.as_posix()}/NOTE.md)</summary>"
+    return [summary, "", nest_headings(note.read_text().strip()), "", "</details>", ""]
 
 
 def pipeline_rows(name: str, report: dict[str, Any]) -> list[str]:

@@ -22,7 +22,11 @@ def still_counts(positions: list[np.ndarray], lengths: np.ndarray, steps: int, m
     (`sequences.still_steps`), from `positions`, one (B, D) array per env step (the agent before each
     action), over each episode's first `lengths` steps."""
     traj = np.stack(positions, axis=1)  # (B, T, D)
-    lengths = np.minimum(np.asarray(lengths, np.int64), traj.shape[1])
+    lengths = np.asarray(lengths, np.int64)
+    if lengths.shape != (traj.shape[0],) or np.any(lengths > traj.shape[1]) or np.any(lengths < 0):
+        raise ValueError(
+            f"lengths {lengths.tolist()} do not fit the {traj.shape[0]} envs × {traj.shape[1]} recorded steps"
+        )
     valid = np.arange(traj.shape[1])[None, :] < lengths[:, None]  # (B, T): each episode's own steps
     flags = still_steps(traj[valid], np.cumsum(lengths)[lengths > 0], steps, motion)
     return np.bincount(
