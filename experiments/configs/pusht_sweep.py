@@ -64,9 +64,10 @@ def get_config(arg: str = "context_noise") -> ml_collections.ConfigDict:
             field_parent(c.collect if inner else c.student, path)
         except KeyError:
             hint = f": the MLP students have it, try {name},cpu_mlp" if path == "model.width" else ""
-            where = "collect" if inner else f"student ({c.student.model.kind})"
+            owner = "collect" if inner else "student"
+            what = owner if inner else f"student ({c.student.model.kind})"
             raise ValueError(
-                f"sweep {name!r} sets {where.split()[0]}.{path}, which the {where} config of "
+                f"sweep {name!r} sets {owner}.{path}, which the {what} config of "
                 f"variant {base or 'cpu'!r} does not have{hint}"
             ) from None
     c.sweep = ml_collections.ConfigDict({"field": field, "grid": values, "num_steps": 0})

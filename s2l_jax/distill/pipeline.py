@@ -152,19 +152,25 @@ def _write_report(report: dict[str, Any], times: dict[str, float], run: Path, co
     )
 
 
+def env_backend(config: ml_collections.ConfigDict) -> tuple[str, str]:
+    """(backend, physics) of a pipeline config's `env`: "pymunk" or "mjx", and the MJX twin's
+    PhysicsParams overrides ("" = its defaults)."""
+    env = config.get("env", {})
+    return env.get("backend", "pymunk"), env.get("physics", "")
+
+
 def collect_stage(
     config: ml_collections.ConfigDict, collect: ml_collections.ConfigDict, out: Path
 ) -> dict[str, Any]:
     """Mode-seeking teacher rollouts of the pipeline's teacher with the `collect` settings into `out`
     (resumable), on the env backend of `config.env`; returns the collection summary."""
     policy, params, _ = load_policy(teacher_checkpoint(config))
-    backend = config.get("env", {}).get("backend", "pymunk")
+    backend, physics = env_backend(config)
     if backend == "mjx":  # the whole collection as jitted scans on the MJX twin
         from s2l_jax.distill.collect_mjx import collect_teacher_rollouts_mjx
         from s2l_jax.eval.mjx_eval import twin
 
-        env = twin(config.get("env", {}).get("physics", ""))
-        return collect_teacher_rollouts_mjx(policy, params, collect, config.task, out, env=env)
+        return collect_teacher_rollouts_mjx(policy, params, collect, config.task, out, env=twin(physics))
     return collect_teacher_rollouts(policy, params, collect, config.task, out)
 
 
@@ -188,8 +194,7 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
     times["teacher"] = time.time() - t0
 
     t0 = time.time()
-    backend = config.get("env", {}).get("backend", "pymunk")
-    physics = config.get("env", {}).get("physics", "")  # the MJX twin's PhysicsParams overrides
+    backend, physics = env_backend(config)
     rollouts = collect_stage(config, config.collect, run / "rollouts")
     times["collect"] = time.time() - t0
     log(f"teacher rollouts: {rollouts['num_episodes']} episodes, score {rollouts['mean_score']:.3f}")

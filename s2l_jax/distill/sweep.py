@@ -28,12 +28,13 @@ from s2l_jax.distill.pipeline import (
     _eval_stage,
     _train_stage,
     collect_stage,
+    env_backend,
     teacher_checkpoint,
     warm_start_from_teacher,
 )
 from s2l_jax.distill.sweep_fields import collection_field, field_parent
 from s2l_jax.eval.results_table import sweep_table
-from s2l_jax.eval.run import plot_noise_curve
+from s2l_jax.eval.run import plot_noise_curve, plot_score_curves
 from s2l_jax.train.checkpoint import write_json_atomic
 
 
@@ -92,14 +93,16 @@ def _copy_atomic(src: Path, dest: Path) -> None:
     os.replace(tmp, dest)
 
 
-def _rollouts_for(config: ml_collections.ConfigDict, field: str, value: Any, workdir: Path, log):
+def _rollouts_for(
+    config: ml_collections.ConfigDict, field: str, value: Any, workdir: Path, run_is_base: bool, log
+):
     """(store, collection summary) the student of one sweep value trains on.
 
     A student field trains on the run's own rollouts. A collection field reuses them where the value
     leaves the run's collection unchanged (and the run's store is that collection, complete); otherwise
     it collects into `workdir/rollouts`, starting from a copy of the run's store where the value only asks
     for more episodes of the same collection (each batch's key is folded from its first seed, so the copy
-    is how a fresh collection would begin).
+    is how a fresh collection would begin). `run_is_base`: `_is_run_collection` of the run's store.
     """
     run = Path(config.run_dir)
     own = run / "rollouts" / "rollouts.zarr"
@@ -113,7 +116,6 @@ def _rollouts_for(config: ml_collections.ConfigDict, field: str, value: Any, wor
         return own, _summary_of(own)
     collect = ml_collections.ConfigDict(config.collect.to_dict())
     apply_sweep_value(collect, inner, value)
-    run_is_base = _is_run_collection(config, own)
     if collect.to_dict() == config.collect.to_dict() and run_is_base:
         return own, _summary_of(own)
     dest = workdir / "rollouts"
@@ -141,12 +143,14 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     if not values:
         raise ValueError("sweep.grid is empty")
     inner = collection_field(field)
+    own = run / "rollouts" / "rollouts.zarr"
+    run_is_base = inner is not None and _is_run_collection(config, own)
     out = run / f"sweep_{_slug(field)}"
     results: dict[str, Any] = {"field": field, "values": list(values), "runs": {}}
     curves = {}
     for value in values:
         workdir = out / _slug(value)
-        store, rollouts = _rollouts_for(config, field, value, workdir, log)
+        store, rollouts = _rollouts_for(config, field, value, workdir, run_is_base, log)
         cfg = ml_collections.ConfigDict(config.student.to_dict())
         if inner is None:
             apply_sweep_value(cfg, field, value)
@@ -159,7 +163,7 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
             t.ckpt_every = t.ckpt_every if n % t.ckpt_every == 0 else n
         log(f"sweep {field}={value}: training in {workdir}")
         summary = _train_stage(cfg, store, workdir / "student", log)
-        env = config.get("env", {})
+        backend, physics = env_backend(config)
         evals = _eval_stage(
             "student",
             workdir / "student" / "ckpt",
@@ -167,8 +171,8 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
             config.task,
             workdir / "eval",
             log,
-            backend=env.get("backend", "pymunk"),
-            physics=env.get("physics", ""),
+            backend=backend,
+            physics=physics,
         )
         results["runs"][str(value)] = {"train": summary, "eval": evals}
         if inner is not None:
@@ -190,39 +194,12 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
 def plot_value_curve(results: dict[str, Any], path: Path, title: str = "") -> Path:
     """The students' mean score (± 95% CI, commanded context) against the swept value, one line per
     env-noise level, plus the teacher rollouts' mean score where each value collected its own."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    xs = [float(v) for v in results["values"]]
-    runs = [results["runs"][str(v)] for v in results["values"]]
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    levels = sorted({e["noise"]["level"] for r in runs for e in r["eval"]})
-    for level in levels:
-        pts = [
-            (x, e)
-            for x, r in zip(xs, runs, strict=True)
-            for e in r["eval"]
-            if e["noise"]["level"] == level and e.get("context_source", "commanded") == "commanded"
-        ]
-        ax.errorbar(
-            [x for x, _ in pts],
-            [e["mean_score"] for _, e in pts],
-            yerr=[e["mean_score_ci95"] for _, e in pts],
-            marker="o",
-            capsize=3,
-            label=f"student, env noise {level:g}",
-        )
-    if all("rollouts" in r for r in runs):
-        ax.plot(xs, [r["rollouts"]["mean_score"] for r in runs], "k--", marker="s", label="teacher rollouts")
-    ax.set_xlabel(results["field"])
-    ax.set_ylabel("mean score")
-    ax.set_ylim(0, 1.02)
-    ax.set_title(title, fontsize=8)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    points = [(float(v), results["runs"][str(v)]) for v in results["values"]]
+    curves: dict[str, list[dict[str, Any]]] = {}
+    for x, r in points:
+        for e in r["eval"]:
+            if e.get("context_source", "commanded") == "commanded":
+                curves.setdefault(f"student, env noise {e['noise']['level']:g}", []).append({**e, "x": x})
+    if all("rollouts" in r for _, r in points):
+        curves["teacher rollouts"] = [{"mean_score": r["rollouts"]["mean_score"], "x": x} for x, r in points]
+    return plot_score_curves(curves, path, title, results["field"], lambda p: p["x"])

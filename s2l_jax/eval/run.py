@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -193,6 +194,18 @@ def evaluate_checkpoint(
 
 def plot_noise_curve(curves: dict[str, list[dict[str, Any]]], path: Path, title: str = "") -> Path:
     """Mean score (± 95% CI) against env-noise level, one line per policy."""
+    return plot_score_curves(curves, path, title, "env noise level", lambda r: r["noise"]["level"])
+
+
+def plot_score_curves(
+    curves: dict[str, list[dict[str, Any]]],
+    path: Path,
+    title: str,
+    xlabel: str,
+    x_of: Callable[[dict[str, Any]], float],
+) -> Path:
+    """Mean score (± its `mean_score_ci95`, where a point has one) against `x_of(point)`, one line per
+    entry of `curves`."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -200,20 +213,19 @@ def plot_noise_curve(curves: dict[str, list[dict[str, Any]]], path: Path, title:
 
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for name, results in curves.items():
-        lv = [r["noise"]["level"] for r in results]
         ax.errorbar(
-            lv,
+            [x_of(r) for r in results],
             [r["mean_score"] for r in results],
-            yerr=[r["mean_score_ci95"] for r in results],
+            yerr=[r.get("mean_score_ci95", 0.0) for r in results],
             marker="o",
             capsize=3,
             label=name,
         )
-    ax.set_xlabel("env noise level")
+    ax.set_xlabel(xlabel)
     ax.set_ylabel("mean score")
     ax.set_ylim(0, 1.02)
     ax.set_title(title, fontsize=8)
-    ax.legend()
+    ax.legend(fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
