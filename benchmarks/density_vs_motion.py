@@ -63,13 +63,33 @@ def decision_motion(
     return np.concatenate(motion), np.concatenate(density)
 
 
+def check_workdir(workdir: Path, settings: dict) -> None:
+    """Records `settings` (the checkpoint and the collection, episodes aside) in `workdir`, or checks that
+    the ones recorded there match: a store of another teacher or collection is not resumed into."""
+    path = Path(workdir) / "settings.json"
+    if path.exists():
+        recorded = json.loads(path.read_text())
+        if recorded != settings:
+            diff = sorted(k for k in settings.keys() | recorded.keys() if settings.get(k) != recorded.get(k))
+            raise SystemExit(
+                f"{workdir} holds rollouts of other settings (differing: {', '.join(diff)}); "
+                "pass a fresh --workdir or the same settings"
+            )
+    elif (Path(workdir) / "rollouts.zarr").exists():
+        raise SystemExit(f"{workdir} holds rollouts without recorded settings; pass a fresh --workdir")
+    else:
+        write_json_atomic(path, settings)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", required=True, help="teacher checkpoint folder")
     ap.add_argument("--variant", default="cpu", help="pusht_s2l variant whose collection settings are used")
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--mode-coef", type=float, default=0.0, help="d of the collection (0: uniform pick)")
-    ap.add_argument("--workdir", required=True, help="folder for the rollout store (resumed if present)")
+    ap.add_argument(
+        "--workdir", required=True, help="folder for the rollout store (resumed if its settings match)"
+    )
     ap.add_argument("--out", required=True, help="JSON path")
     args = ap.parse_args()
 
@@ -77,6 +97,10 @@ def main() -> None:
     cfg = pusht_s2l.get_config(args.variant).collect
     cfg.num_episodes, cfg.num_envs = args.episodes, min(args.episodes, cfg.num_envs)
     cfg.store_candidates, cfg.mode_coef = True, args.mode_coef
+    # more episodes of the same collection extend the store; any other change needs a fresh workdir
+    settings = {"checkpoint": str(Path(args.checkpoint).resolve()), "variant": args.variant}
+    settings |= {k: v for k, v in cfg.to_dict().items() if k not in ("num_episodes", "num_envs")}
+    check_workdir(args.workdir, settings)
     summary = collect_teacher_rollouts(policy, params, cfg, "pusht", args.workdir)
     s = policy.spec
     # the candidates are whole predicted chunks: the executed part ends at this slot

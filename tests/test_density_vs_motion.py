@@ -4,6 +4,7 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from s2l_jax.data.replay_store import ReplayWriter
 
@@ -41,3 +42,14 @@ def test_decision_motion_measures_from_the_agent_at_each_decision(tmp_path):
     motion, dens = dvm.decision_motion(tmp_path / "r.zarr", n_exec=2, agent_dims=(0, 1), slot=2)
     np.testing.assert_allclose(motion, [[5.0, 0.0], [1.0, 10.0], [0.0, 10.0]])
     np.testing.assert_array_equal(dens, z)
+
+
+def test_a_workdir_of_other_settings_is_not_resumed(tmp_path):
+    settings = {"checkpoint": "/t/ckpt", "variant": "cpu", "mode_coef": 0.0}
+    dvm.check_workdir(tmp_path / "w", settings)  # fresh: recorded
+    dvm.check_workdir(tmp_path / "w", settings)  # the same: resumed
+    with pytest.raises(SystemExit, match="differing: mode_coef"):
+        dvm.check_workdir(tmp_path / "w", settings | {"mode_coef": 0.5})
+    (tmp_path / "old" / "rollouts.zarr").mkdir(parents=True)  # a store from before settings were recorded
+    with pytest.raises(SystemExit, match="without recorded settings"):
+        dvm.check_workdir(tmp_path / "old", settings)

@@ -153,8 +153,11 @@ def test_smoke_pipeline_end_to_end(tmp_path):
     sw.run_dir, sw.sweep.grid, sw.sweep.num_steps = str(tmp_path / "run"), (8,), 20
     logged = []
     out = run_student_sweep(sw, log=logged.append)
-    assert "sweep collect.num_episodes=8: starting from the run's 4 rollouts" in logged
+    run_rollouts = tmp_path / "run" / "rollouts"
+    assert f"sweep collect.num_episodes=8: starting from a copy of the rollouts in {run_rollouts}" in logged
     assert out["runs"]["8"]["rollouts"]["num_episodes"] == 8
+    record = tmp_path / "run" / "sweep_collect.num_episodes" / "8" / "rollouts" / "collect.json"
+    assert json.loads(record.read_text())["num_episodes"] == 8  # what a later, larger value may start from
     more = ml_collections.ConfigDict(sw.collect.to_dict())
     more.num_episodes = 8
     collect_stage(sw, more, tmp_path / "fresh")

@@ -6,7 +6,14 @@ import ml_collections
 import numpy as np
 
 from s2l_jax.data.replay_store import ReplayWriter
-from s2l_jax.distill.sweep import _copy_atomic, _extends, _is_run_collection
+from s2l_jax.distill.sweep import (
+    COLLECT_RECORD,
+    _base_store,
+    _copy_atomic,
+    _extends,
+    _is_run_collection,
+    derived_student,
+)
 
 
 def _config(run_dir, num_episodes=3, num_envs=3):
@@ -55,3 +62,50 @@ def test_copy_atomic_replaces_a_leftover_partial_copy(tmp_path):
     _copy_atomic(src, tmp_path / "dest")
     assert sorted(p.name for p in (tmp_path / "dest").iterdir()) == ["a.txt"]
     assert not leftover.exists()
+
+
+def _value_store(sweep_dir, value, num_episodes, seeds):
+    """A sweep value's store of `seeds` with its collection settings recorded."""
+    folder = sweep_dir / str(value)
+    _store(folder, seeds)
+    record = _config("r", num_episodes=num_episodes).collect.to_dict()
+    (folder / "rollouts" / COLLECT_RECORD).write_text(json.dumps(record))
+    return folder / "rollouts"
+
+
+def test_base_store_is_the_largest_complete_collection_the_value_extends(tmp_path):
+    run = tmp_path / "run"
+    _store(run, [10, 11, 12])
+    config = _config(run)
+    sweep_dir = run / "sweep_collect.num_episodes"
+    want = _config(run, num_episodes=9).collect
+    # only the run's 3 episodes so far
+    assert _base_store(config, want, sweep_dir, run_is_base=True) == run / "rollouts"
+    assert _base_store(config, want, sweep_dir, run_is_base=False) is None
+    # a finished 6-episode value beats the run's 3
+    six = _value_store(sweep_dir, 6, 6, range(10, 16))
+    assert _base_store(config, want, sweep_dir, run_is_base=True) == six
+    # an interrupted copy-and-grow (the record copied from its 6-episode base, 7 episodes held) is no
+    # base, and neither is a collection larger than the one asked for
+    _value_store(sweep_dir, 8, 6, range(10, 17))
+    _value_store(sweep_dir, 12, 12, range(10, 22))
+    assert _base_store(config, want, sweep_dir, run_is_base=True) == six
+    # other settings do not extend
+    other = ml_collections.ConfigDict(want.to_dict() | {"mode_coef": 1.0})
+    assert _base_store(config, other, sweep_dir, run_is_base=True) is None
+
+
+def test_a_stall_patience_value_derives_the_students_stall_tail():
+    def config(tail):
+        return ml_collections.ConfigDict(
+            {
+                "collect": {"stall_patience": 15},
+                "teacher": {"policy": {"n_action_steps": 8}},
+                "student": {"data": {"stall_tail_steps": tail}},
+            }
+        )
+
+    assert derived_student(config(120), "stall_patience", 5).data.stall_tail_steps == 40
+    assert derived_student(config(0), "stall_patience", 5).data.stall_tail_steps == 0  # not derived: kept
+    assert derived_student(config(120), "mode_coef", 1.0).data.stall_tail_steps == 120
+    assert derived_student(config(120), None, 5).data.stall_tail_steps == 120

@@ -100,6 +100,9 @@ def base_config() -> ml_collections.ConfigDict:
             "method": "",
             "num_steps": 0,
             "n_action_steps": 0,
+            # `eval` only: the first seed (0 = the task's test seeds; e.g. val_seed_start to compare
+            # samplers on the validation seeds before reading the test seeds)
+            "seed_start": 0,
         }
     )
     # Data parallelism over a device mesh (docs/multi_gpu.md): data = devices on the `data` axis, -1 = all;

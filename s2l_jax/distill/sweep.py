@@ -66,18 +66,41 @@ def _extends(base: ml_collections.ConfigDict, other: ml_collections.ConfigDict) 
     )
 
 
-def _is_run_collection(config: ml_collections.ConfigDict, store: Path) -> bool:
-    """Whether the run's `store` is `config.collect`'s collection, complete: it holds exactly the seeds
-    seed_start .. seed_start + num_episodes − 1, and the settings the run recorded in report.json (where it
-    wrote one) are `config.collect`."""
+def _holds_seeds(store: Path, collect: ml_collections.ConfigDict) -> bool:
+    """Whether `store` exists and holds exactly the seeds seed_start .. seed_start + num_episodes − 1."""
     if not store.exists():
         return False
-    c = config.collect
     seeds = {int(x) for x in load_replay(store, keys=()).meta_values("seed")}
-    if seeds != set(range(c.seed_start, c.seed_start + c.num_episodes)):
+    return seeds == set(range(collect.seed_start, collect.seed_start + collect.num_episodes))
+
+
+def _is_run_collection(config: ml_collections.ConfigDict, store: Path) -> bool:
+    """Whether the run's `store` is `config.collect`'s collection, complete: it holds exactly its seeds,
+    and the settings the run recorded in report.json (where it wrote one) are `config.collect`."""
+    c = config.collect
+    if not _holds_seeds(store, c):
         return False
     report = store.parent.parent / "report.json"
     return not report.exists() or json.loads(report.read_text())["config"]["collect"] == c.to_dict()
+
+
+COLLECT_RECORD = "collect.json"  # a sweep value's collection settings, written once its store is complete
+
+
+def _base_store(
+    config: ml_collections.ConfigDict, collect: ml_collections.ConfigDict, out: Path, run_is_base: bool
+) -> Path | None:
+    """The folder of the largest complete collection that `collect` extends (`_extends`): the run's own
+    (where `run_is_base`) or another value's of this sweep (its settings recorded in COLLECT_RECORD and
+    its store holding exactly their seeds); None when there is none."""
+    found: list[tuple[int, str]] = []
+    if run_is_base and _extends(config.collect, collect):
+        found.append((config.collect.num_episodes, str(Path(config.run_dir) / "rollouts")))
+    for record in sorted(out.glob(f"*/rollouts/{COLLECT_RECORD}")):
+        c = ml_collections.ConfigDict(json.loads(record.read_text()))
+        if _extends(c, collect) and _holds_seeds(record.parent / "rollouts.zarr", c):
+            found.append((c.num_episodes, str(record.parent)))
+    return Path(max(found)[1]) if found else None
 
 
 def _summary_of(store: Path) -> dict[str, Any]:
@@ -100,9 +123,10 @@ def _rollouts_for(
 
     A student field trains on the run's own rollouts. A collection field reuses them where the value
     leaves the run's collection unchanged (and the run's store is that collection, complete); otherwise
-    it collects into `workdir/rollouts`, starting from a copy of the run's store where the value only asks
-    for more episodes of the same collection (each batch's key is folded from its first seed, so the copy
-    is how a fresh collection would begin). `run_is_base`: `_is_run_collection` of the run's store.
+    it collects into `workdir/rollouts`, starting from a copy of the largest complete store (the run's, or
+    another value's of this sweep, `_base_store`) whose collection the value only extends by more episodes
+    (each batch's key is folded from its first seed, so the copy is how a fresh collection would begin).
+    `run_is_base`: `_is_run_collection` of the run's store.
     """
     run = Path(config.run_dir)
     own = run / "rollouts" / "rollouts.zarr"
@@ -119,11 +143,27 @@ def _rollouts_for(
     if collect.to_dict() == config.collect.to_dict() and run_is_base:
         return own, _summary_of(own)
     dest = workdir / "rollouts"
-    if not dest.exists() and run_is_base and _extends(config.collect, collect):
-        log(f"sweep {field}={value}: starting from the run's {config.collect.num_episodes} rollouts")
-        _copy_atomic(own.parent, dest)
+    base = None if dest.exists() else _base_store(config, collect, workdir.parent, run_is_base)
+    if base is not None:
+        log(f"sweep {field}={value}: starting from a copy of the rollouts in {base}")
+        _copy_atomic(base, dest)
     log(f"sweep {field}={value}: teacher rollouts in {dest} (collecting those not stored yet)")
-    return dest / "rollouts.zarr", collect_stage(config, collect, dest)
+    summary = collect_stage(config, collect, dest)
+    write_json_atomic(dest / COLLECT_RECORD, collect.to_dict())
+    return dest / "rollouts.zarr", summary
+
+
+def derived_student(
+    config: ml_collections.ConfigDict, inner: str | None, value: Any
+) -> ml_collections.ConfigDict:
+    """A copy of the run's student config for collection field `inner` (None: a student field) set to
+    `value`: a stall patience that the run's stall tail was derived from (``data.stall_tail_steps`` =
+    patience × the teacher's executed actions) derives the student's stall tail anew."""
+    cfg = ml_collections.ConfigDict(config.student.to_dict())
+    per = config.teacher.policy.n_action_steps
+    if inner == "stall_patience" and cfg.data.stall_tail_steps == config.collect.stall_patience * per:
+        cfg.data.stall_tail_steps = int(value) * per
+    return cfg
 
 
 def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
@@ -134,9 +174,9 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     ``diffusion.num_train_steps+diffusion.num_inference_steps``; or ``collect.<field>`` for a field of the
     teacher's collection, whose values each get their own rollouts), ``sweep.grid`` and optionally
     ``sweep.num_steps`` (student training steps; 0 keeps the student's own). Students are evaluated on
-    the env backend of ``config.env``, as the pipeline's are. Student fields that the pipeline config
-    derives from collection fields (``data.stall_tail_steps`` from ``collect.stall_patience``) keep the
-    run's values.
+    the env backend of ``config.env``, as the pipeline's are. Where the run's student derives
+    ``data.stall_tail_steps`` from ``collect.stall_patience`` (patience × the teacher's executed actions),
+    a ``collect.stall_patience`` value derives it the same way (`derived_student`).
     """
     run = Path(config.run_dir)
     field, values = config.sweep.field, tuple(config.sweep.grid)
@@ -151,7 +191,7 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     for value in values:
         workdir = out / _slug(value)
         store, rollouts = _rollouts_for(config, field, value, workdir, run_is_base, log)
-        cfg = ml_collections.ConfigDict(config.student.to_dict())
+        cfg = derived_student(config, inner, value)
         if inner is None:
             apply_sweep_value(cfg, field, value)
         warm_start_from_teacher(cfg, teacher_checkpoint(config))

@@ -119,6 +119,8 @@ def make_batched_env(
     )
 
 
-def eval_seeds(name: str, n: int) -> np.ndarray:
-    """The standard test seeds of a task: test_seed_start + i for i < n."""
-    return task_spec(name).test_seed_start + np.arange(n)
+def eval_seeds(name: str, n: int, start: int = 0) -> np.ndarray:
+    """Evaluation seeds `start + i` for i < n; `start` 0 = the task's standard test seeds (test_seed_start)."""
+    if start < 0:
+        raise ValueError(f"seed start must be >= 0 (0 = the task's test seeds), got {start}")
+    return (start or task_spec(name).test_seed_start) + np.arange(n)

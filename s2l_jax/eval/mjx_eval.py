@@ -78,9 +78,10 @@ def evaluate_policy_mjx(
     num_candidates: int | None = None,
     mode_coef: float = 0.5,
     env: mp.MJXPushT | None = None,
+    seed_start: int = 0,
 ) -> dict[str, Any]:
     """`eval.run.evaluate_policy` on the twin: the same seeds, noise streams, keys and summary."""
-    seeds = eval_seeds(task, num_episodes)
+    seeds = eval_seeds(task, num_episodes, seed_start)
     final, _ = rollout_on_seeds(
         policy,
         params,

@@ -40,8 +40,10 @@ def evaluate_policy(
     max_envs: int = 0,
     physics: str = "",
     act_fn: ActFn | None = None,
+    seed_start: int = 0,
 ) -> dict[str, Any]:
-    """Mean score / success (with CIs) of `policy` over the task's first `num_episodes` test seeds.
+    """Mean score / success (with CIs) of `policy` over the task's first `num_episodes` test seeds
+    (`seed_start` > 0: the seeds from there instead, e.g. the validation seeds, to choose settings on).
 
     `backend="mjx"` runs the episodes on the MJX twin as one jitted scan (no GIFs). `max_envs` > 0 caps
     how many host envs exist at once: the seeds run in consecutive batches of at most that many (each
@@ -69,6 +71,7 @@ def evaluate_policy(
             num_steps,
             method,
             env=twin(physics),
+            seed_start=seed_start,
         )
     if physics:
         raise ValueError(f"env.physics={physics!r} only applies to the mjx backend, not {backend!r}")
@@ -76,7 +79,7 @@ def evaluate_policy(
         raise ValueError(f"unknown env backend {backend!r}; expected 'pymunk' or 'mjx'")
     if max_envs < 0:
         raise ValueError(f"max_envs must be >= 0 (0 = all episodes at once), got {max_envs}")
-    seeds = eval_seeds(task, num_episodes)
+    seeds = eval_seeds(task, num_episodes, seed_start)
     batch = num_episodes if max_envs == 0 else min(max_envs, num_episodes)
     s, spec = policy.spec, task_spec(task)
     if act_fn is None:
@@ -143,7 +146,8 @@ def evaluate_checkpoint(
 
     `overrides["eval"]` replaces fields of the checkpoint's eval config; `method` ("ddpm" | "ddim") and
     `num_steps` (> 0) sample with another sampler than the policy's own (e.g. a k-step DDIM student);
-    `n_action_steps` (> 0) executes that many actions of each predicted chunk instead of the policy's own.
+    `n_action_steps` (> 0) executes that many actions of each predicted chunk instead of the policy's own;
+    `seed_start` (> 0) evaluates the seeds from there instead of the task's test seeds.
     """
     policy, params, config = load_policy(checkpoint)
     ev = ml_collections.ConfigDict(config.eval.to_dict())
@@ -169,6 +173,7 @@ def evaluate_checkpoint(
             method=method,
             num_steps=num_steps,
             physics=physics,
+            seed_start=int(ev.get("seed_start", 0) or 0),
         )
         results.append(res)
     rows = [f"{'noise':>14} | {'mean score':>16} | {'success':>8} | n"]
