@@ -72,7 +72,7 @@ def masked_context_act_fn(policy, params, num_steps=None, method=None):
 def evaluate_setting(restored: tuple, setting: dict[str, Any], episodes: int) -> dict[str, Any]:
     """`restored` = load_policy's (policy, params, config), loaded once for all settings."""
     policy, params, config = restored
-    policy = run.with_n_action_steps(policy, config, setting.get("nact", 0))
+    policy = run.with_policy_fields(policy, config, n_action_steps=setting.get("nact", 0))
     method, steps = setting.get("method"), setting.get("steps")
     t0 = time.perf_counter()
     if setting.get("candidates", 0) > 1:

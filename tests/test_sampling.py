@@ -170,3 +170,24 @@ def test_step_counts_give_finite_samples():
             assert bool(jnp.all(jnp.isfinite(out)))
     with pytest.raises(ValueError, match="ddim"):
         sample(_eps_fn, _cond(), key, SHAPE, SCHEDULE, method="euler")
+
+
+def test_init_scale_scales_the_start_of_a_linear_sampler():
+    # For x_0 ~ N(0, v) the exact ε̂(x_t) = sqrt(1−ᾱ_t)·x_t / (ᾱ_t·v + 1 − ᾱ_t) is linear in x_t, so an
+    # unclipped deterministic DDIM run is a linear map of its start: scaling the start by s scales the
+    # sample by s.
+    v = 0.3
+    ab = SCHEDULE.alphas_cumprod
+
+    def eps(x, t, cond):
+        a = ab[t][:, None, None]
+        return jnp.sqrt(1.0 - a) * x / (a * v + 1.0 - a)
+
+    shape, key = (3, 4, 2), jax.random.key(5)
+    run = functools.partial(
+        sample, eps, None, key, shape, SCHEDULE, method="ddim", num_steps=10, clip=False, spacing="trailing"
+    )
+    one, half, zero = run(init_scale=1.0), run(init_scale=0.5), run(init_scale=0.0)
+    assert float(jnp.abs(one - zero).max()) > 0.1  # the start matters
+    np.testing.assert_allclose(half, 0.5 * one, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(zero, 0.0, atol=1e-9)  # no start, no noise: the mean, 0

@@ -73,6 +73,7 @@ def ddpm_sample(
     num_steps: int | None = None,
     spacing: str = "leading",
     unroll: int = 1,
+    init_scale: float = 1.0,
 ) -> jax.Array:
     """Ancestral DDPM sampling, step for step diffusers' DDPMScheduler (epsilon, fixed_small, clip).
 
@@ -87,6 +88,8 @@ def ddpm_sample(
       shape: (B, H, A), static.
       num_steps: static; None means all T steps.
       unroll: denoising steps per iteration of the compiled loop (``lax.scan``'s unroll; static).
+      init_scale: the initial x is ``init_scale`` × the drawn noise (1 = the sampler as published; < 1
+        draws from a colder start, fewer far-off samples, less spread between draws).
     """
     num_steps = schedule.num_train_steps if num_steps is None else num_steps
     ts, ab_t, ab_prev = _step_alpha_bars(
@@ -101,6 +104,7 @@ def ddpm_sample(
     std = jnp.where(ts > 0, std, 0.0)
 
     x_init, step_noise = _draw_noise(key, shape, num_steps)
+    x_init = init_scale * x_init
     batch = shape[0]
 
     def step(x, inputs):
@@ -124,6 +128,7 @@ def ddim_sample(
     clip: bool = True,
     spacing: str = "leading",
     unroll: int = 1,
+    init_scale: float = 1.0,
 ) -> jax.Array:
     """DDIM sampling over a k-step sub-sequence (see ``inference_timesteps``), as diffusers' DDIMScheduler.
 
@@ -131,7 +136,7 @@ def ddim_sample(
     x_prev = sqrt(ᾱ_prev)·x̂_0 + sqrt(1 − ᾱ_prev − σ_t²)·ε̂ + σ_t·z. The direction term uses the model's
     ε̂, not one re-derived from the clipped x̂_0 (diffusers' use_clipped_model_output=False).
     η = 0 is deterministic given the initial noise; η may be a traced scalar. Arguments and the key's
-    use (``normal(key, (k+1, *shape))``) are as in ``ddpm_sample``; num_steps is static.
+    use (``normal(key, (k+1, *shape))``, ``init_scale``) are as in ``ddpm_sample``; num_steps is static.
     """
     ts, ab_t, ab_prev = _step_alpha_bars(
         schedule, inference_timesteps(schedule.num_train_steps, num_steps, spacing)
@@ -142,6 +147,7 @@ def ddim_sample(
     dir_coef = jnp.sqrt(jnp.maximum(1.0 - ab_prev - sigma**2, 0.0))
 
     x_init, step_noise = _draw_noise(key, shape, num_steps)
+    x_init = init_scale * x_init
     batch = shape[0]
 
     def step(x, inputs):
@@ -166,6 +172,7 @@ def sample(
     clip: bool = True,
     spacing: str = "leading",
     unroll: int = 1,
+    init_scale: float = 1.0,
 ) -> jax.Array:
     """Dispatches to ``ddpm_sample`` or ``ddim_sample``; num_steps=None means all T steps."""
     if method == "ddpm":
@@ -179,6 +186,7 @@ def sample(
             num_steps=num_steps,
             spacing=spacing,
             unroll=unroll,
+            init_scale=init_scale,
         )
     if method == "ddim":
         num_steps = schedule.num_train_steps if num_steps is None else num_steps
@@ -193,5 +201,6 @@ def sample(
             clip=clip,
             spacing=spacing,
             unroll=unroll,
+            init_scale=init_scale,
         )
     raise ValueError(f"unknown sampling method {method!r}; valid: {', '.join(METHODS)}")

@@ -127,15 +127,16 @@ def sampler_info(policy, method: str | None, num_steps: int | None) -> dict[str,
     }
 
 
-def with_n_action_steps(policy, config: ml_collections.ConfigDict, n: int):
-    """`policy` executing `n` actions of each chunk (0 = as it is); its params fit, the denoiser is the same.
-
-    PolicySpec checks that the executed actions fit the chunk.
-    """
-    if not n or n == policy.spec.n_action_steps:
+def with_policy_fields(policy, config: ml_collections.ConfigDict, **fields: Any):
+    """`policy` with other values of PolicySpec fields that leave its parameters as they are (the actions
+    executed per chunk, `n_action_steps`; the sampler's `init_noise_scale`); a value of 0 or None keeps the
+    policy's own. PolicySpec checks the values (executed actions that fit the chunk, say)."""
+    fields = {k: v for k, v in fields.items() if v and v != getattr(policy.spec, k)}
+    if not fields:
         return policy
     config = ml_collections.ConfigDict(config.to_dict())
-    config.policy.n_action_steps = n
+    with config.policy.unlocked():
+        config.policy.update(fields)
     return make_policy(config, policy.obs_norm, policy.action_norm)
 
 
@@ -147,12 +148,18 @@ def evaluate_checkpoint(
     `overrides["eval"]` replaces fields of the checkpoint's eval config; `method` ("ddpm" | "ddim") and
     `num_steps` (> 0) sample with another sampler than the policy's own (e.g. a k-step DDIM student);
     `n_action_steps` (> 0) executes that many actions of each predicted chunk instead of the policy's own;
-    `seed_start` (> 0) evaluates the seeds from there instead of the task's test seeds.
+    `init_noise_scale` (> 0) starts the sampler from that multiple of its noise; `seed_start` (> 0)
+    evaluates the seeds from there instead of the task's test seeds.
     """
     policy, params, config = load_policy(checkpoint)
     ev = ml_collections.ConfigDict(config.eval.to_dict())
     ev.update(overrides.get("eval", {}))
-    policy = with_n_action_steps(policy, config, int(ev.get("n_action_steps", 0) or 0))
+    policy = with_policy_fields(
+        policy,
+        config,
+        n_action_steps=int(ev.get("n_action_steps", 0) or 0),
+        init_noise_scale=float(ev.get("init_noise_scale", 0.0) or 0.0),
+    )
     method, num_steps = ev.get("method", "") or None, int(ev.get("num_steps", 0) or 0) or None
     backend = overrides.get("env", {}).get("backend") or config.get("env", {}).get("backend", "pymunk")
     physics = overrides.get("env", {}).get("physics") or config.get("env", {}).get("physics", "")
@@ -189,6 +196,7 @@ def evaluate_checkpoint(
         "physics": physics or "default",
         "sampler": sampler_info(policy, method, num_steps),
         "n_action_steps": policy.spec.n_action_steps,
+        "init_noise_scale": policy.spec.init_noise_scale,
         "results": results,
         "table": "\n".join(rows),
     }

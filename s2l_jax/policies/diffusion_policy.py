@@ -45,6 +45,9 @@ class PolicySpec:
     # "trailing" starts few-step DDIM at t = T−1 (pure noise); diffusers' "leading" would start k=3 at
     # t=66 from pure noise, which ruins few-step samples. Both give the same 100-step sequence.
     timestep_spacing: str = "trailing"
+    # the sampler's initial noise is this × N(0, I): 1 = as published; < 1 a colder start (less spread
+    # between the draws of consecutive decisions; eval.init_noise_scale tries one on a checkpoint)
+    init_noise_scale: float = 1.0
     sample_unroll: int = 1  # denoising steps per compiled-loop iteration (speed only, same numbers)
     # U-Net only: compute every block's FiLM once per sample instead of at every denoising step
     # (models.unet.film_tables; same numbers up to float rounding, fewer kernels per step).
@@ -59,6 +62,8 @@ class PolicySpec:
                 f"action_origin {self.action_origin} needs one obs dim per action dim ({self.action_dim}) "
                 f"and a policy without action context (context={self.context})"
             )
+        if not self.init_noise_scale > 0:
+            raise ValueError(f"init_noise_scale must be > 0, got {self.init_noise_scale}")
         if self.context_mode not in CONTEXT_MODES:
             raise ValueError(f"unknown context_mode {self.context_mode!r}; valid: {CONTEXT_MODES}")
         if self.action_offset + self.n_action_steps > self.horizon:
@@ -182,6 +187,7 @@ class DiffusionPolicy:
             clip=s.clip_sample,
             spacing=s.timestep_spacing,
             unroll=s.sample_unroll,
+            init_scale=s.init_noise_scale,
         )
         return x[:, s.sample_horizon - s.horizon :]
 
