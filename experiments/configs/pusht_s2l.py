@@ -11,9 +11,10 @@ the `bid` stochastic env → report.json, report.md, report.png.
 Variants:
   cpu    the main job, on a 2-core CPU in under 30 minutes: the CPU U-Net teacher (pusht_teacher.py:cpu,
          DP's U-Net at 1/8 width) trained for 4000 steps, 150 mode-seeking rollouts sampled with DDIM-10,
-         and a U-Net student of the same size sampled with DDIM-10, warm-started from the teacher and
-         fine-tuned 2000 steps. Measured: 23:49 wall, teacher 0.648, student 0.384 static
-         (results/cpu_2core_main_fixed; from scratch, 8000 steps: 0.285, results/cpu_2core_main_unet).
+         and a U-Net student of the same size sampled with DDIM-3, warm-started from the teacher and
+         fine-tuned 2000 steps. Measured with DDIM-10 for the student: 23:49 wall, teacher 0.648, student
+         0.384 static (results/cpu_2core_main_fixed; from scratch, 8000 steps: 0.285,
+         results/cpu_2core_main_unet).
   cpu_mlp  the former main job: residual-MLP teacher (pusht_teacher.py:cpu_mlp, 7.5k steps) and a 256-wide
          MLP student, both with 100 DDPM steps (results/cpu_2core_main).
   cpu_unet  the U-Net teacher with its full 8k steps and a U-Net student sampled with DDPM-100: a
@@ -176,10 +177,11 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.student.policy.horizon, c.student.policy.action_offset = 16, 1
         c.student.train.lr = 1e-4
         c.student.train.num_steps, c.student.train.eval_every = 2000, 1000
-        # the main job's student decides with 10 DDIM steps (validation and evaluation): cpu_unet's
-        # student, trained with 100 steps, scored 0.447 ± 0.077 with DDIM-10 against 0.474 ± 0.075 with
-        # DDPM-100 on the test seeds, at a tenth of the cost
-        c.student.diffusion.sampler, c.student.diffusion.num_inference_steps = "ddim", 10
+        # the main job's student decides with 3 DDIM steps (validation and evaluation). Chosen on the 100
+        # validation seeds (200000..., `eval --config.eval.seed_start=200000`) with the DDIM-10 main job's
+        # student: DDIM-1 / 2 / 3 / 5 / 10 scored 0.096 / 0.580 / 0.534 / 0.459 / 0.420 static, and
+        # DDIM-2 / 3 / 10 0.478 / 0.534 / 0.523 at `bid` 1 (results/cpu_2core_student_ddim_k)
+        c.student.diffusion.sampler, c.student.diffusion.num_inference_steps = "ddim", 3
     # Rollouts stopped by the stall rule end in `stall_patience` decisions without coverage progress: the
     # student trains on what came before (on the CPU teacher's rollouts 62% of episodes stalled).
     c.student.data.stall_tail_steps = c.collect.stall_patience * c.teacher.policy.n_action_steps
