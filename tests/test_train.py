@@ -90,6 +90,19 @@ def test_checkpoint_restore_and_eval(circle_demos, tmp_path, monkeypatch):
         {"eval": {"num_episodes": 2, "noise_levels": (0.0,), "n_action_steps": 3}},
     )
     assert three["n_action_steps"] == 3 and [p.spec.n_action_steps for p in policies] == [3]
+
+    # a colder sampler start and the validation seeds instead of the test seeds
+    policies.clear()
+    val = evaluate_checkpoint(
+        tmp_path / "run" / "ckpt",
+        tmp_path / "eval_val",
+        {"eval": {"num_episodes": 2, "noise_levels": (0.0,), "init_noise_scale": 0.5, "seed_start": 200_000}},
+    )
+    assert val["init_noise_scale"] == 0.5 and [p.spec.init_noise_scale for p in policies] == [0.5]
+    assert val["results"][0]["seeds"] == [200_000, 200_001] and report["results"][0]["seeds"] == [
+        100_000,
+        100_001,
+    ]
     with pytest.raises(ValueError, match="exceeds horizon"):
         evaluate_checkpoint(
             tmp_path / "run" / "ckpt", tmp_path / "eval_bad", {"eval": {"n_action_steps": c.policy.horizon}}
