@@ -99,6 +99,15 @@ def test_checkpoint_restore_and_eval(circle_demos, tmp_path, monkeypatch):
         {"eval": {"num_episodes": 2, "noise_levels": (0.0,), "init_noise_scale": 0.5, "seed_start": 200_000}},
     )
     assert val["init_noise_scale"] == 0.5 and [p.spec.init_noise_scale for p in policies] == [0.5]
+    assert val["which"] == "best"
+    latest = evaluate_checkpoint(
+        tmp_path / "run" / "ckpt",
+        tmp_path / "eval_latest",
+        {"eval": {"num_episodes": 1, "noise_levels": (0.0,), "which": "latest"}},
+    )
+    assert latest["which"] == "latest" and latest["results"][0]["n_episodes"] == 1
+    with pytest.raises(ValueError, match="'best' or 'latest'"):
+        evaluate_checkpoint(tmp_path / "run" / "ckpt", tmp_path / "eval_bad", {"eval": {"which": "last"}})
     assert val["results"][0]["seeds"] == [200_000, 200_001] and report["results"][0]["seeds"] == [
         100_000,
         100_001,

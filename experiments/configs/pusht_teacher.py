@@ -102,6 +102,8 @@ def base_config() -> ml_collections.ConfigDict:
             "n_action_steps": 0,
             # `eval` only: the sampler's initial noise scale (0 = the policy's own; see PolicySpec)
             "init_noise_scale": 0.0,
+            # `eval` only: which checkpoint, "best" (by validation score) or "latest"
+            "which": "best",
             # `eval` only: the first seed (0 = the task's test seeds; e.g. val_seed_start to compare
             # samplers on the validation seeds before reading the test seeds)
             "seed_start": 0,

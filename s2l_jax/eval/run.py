@@ -149,9 +149,10 @@ def evaluate_checkpoint(
     `num_steps` (> 0) sample with another sampler than the policy's own (e.g. a k-step DDIM student);
     `n_action_steps` (> 0) executes that many actions of each predicted chunk instead of the policy's own;
     `init_noise_scale` (> 0) starts the sampler from that multiple of its noise; `seed_start` (> 0)
-    evaluates the seeds from there instead of the task's test seeds.
+    evaluates the seeds from there instead of the task's test seeds; `which` ("best", the default, or
+    "latest") picks the checkpoint.
     """
-    policy, params, config = load_policy(checkpoint)
+    policy, params, config = load_policy(checkpoint, which=overrides.get("eval", {}).get("which") or "best")
     ev = ml_collections.ConfigDict(config.eval.to_dict())
     ev.update(overrides.get("eval", {}))
     policy = with_policy_fields(
@@ -191,6 +192,7 @@ def evaluate_checkpoint(
         )
     report = {
         "checkpoint": str(checkpoint),
+        "which": overrides.get("eval", {}).get("which") or "best",
         "task": config.task,
         "backend": backend,
         "physics": physics or "default",

@@ -81,6 +81,8 @@ def load_policy(
 
     `which` is "best" (falls back to "latest" when no validation ran) or "latest".
     """
+    if which not in ("best", "latest"):
+        raise ValueError(f"which must be 'best' or 'latest', got {which!r}")
     ckpt_dir = Path(ckpt_dir).absolute()
     recipe_path = ckpt_dir / POLICY_FILE
     if not recipe_path.exists():
