@@ -55,6 +55,8 @@ def base_config() -> ml_collections.ConfigDict:
             "sampler": "ddpm",
             "num_inference_steps": 100,
             "clip_sample": True,
+            # the sampler starts from this × N(0, I) (1 = as published; PolicySpec.init_noise_scale)
+            "init_noise_scale": 1.0,
         }
     )
     c.model = ml_collections.ConfigDict(

@@ -135,8 +135,10 @@ def with_policy_fields(policy, config: ml_collections.ConfigDict, **fields: Any)
     if not fields:
         return policy
     config = ml_collections.ConfigDict(config.to_dict())
-    with config.policy.unlocked():
-        config.policy.update(fields)
+    for k, v in fields.items():  # a field sits in config.diffusion (which make_policy reads last) or policy
+        node = config.diffusion if k in config.get("diffusion", {}) else config.policy
+        with node.unlocked():
+            node[k] = v
     return make_policy(config, policy.obs_norm, policy.action_norm)
 
 

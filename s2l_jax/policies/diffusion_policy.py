@@ -46,7 +46,8 @@ class PolicySpec:
     # t=66 from pure noise, which ruins few-step samples. Both give the same 100-step sequence.
     timestep_spacing: str = "trailing"
     # the sampler's initial noise is this × N(0, I): 1 = as published; < 1 a colder start (less spread
-    # between the draws of consecutive decisions; eval.init_noise_scale tries one on a checkpoint)
+    # between the draws of consecutive decisions). Set by config.diffusion.init_noise_scale;
+    # eval.init_noise_scale tries another on a checkpoint.
     init_noise_scale: float = 1.0
     sample_unroll: int = 1  # denoising steps per compiled-loop iteration (speed only, same numbers)
     # U-Net only: compute every block's FiLM once per sample instead of at every denoising step
