@@ -12,9 +12,9 @@ Variants:
   cpu    the main job, on a 2-core CPU in under 30 minutes: the CPU U-Net teacher (pusht_teacher.py:cpu,
          DP's U-Net at 1/8 width) trained for 4000 steps, 150 mode-seeking rollouts sampled with DDIM-10,
          and a U-Net student of the same size sampled with DDIM-3, warm-started from the teacher and
-         fine-tuned 2000 steps. Measured with DDIM-10 for the student: 23:49 wall, teacher 0.648, student
-         0.384 static (results/cpu_2core_main_fixed; from scratch, 8000 steps: 0.285,
-         results/cpu_2core_main_unet).
+         fine-tuned 2000 steps. Measured: 23:42 wall, teacher 0.648, student 0.488 static
+         (results/cpu_2core_main_ddim3; 0.384 sampled with DDIM-10, results/cpu_2core_main_fixed; from
+         scratch, 8000 steps, DDIM-10: 0.285, results/cpu_2core_main_unet).
   cpu_mlp  the former main job: residual-MLP teacher (pusht_teacher.py:cpu_mlp, 7.5k steps) and a 256-wide
          MLP student, both with 100 DDPM steps (results/cpu_2core_main).
   cpu_unet  the U-Net teacher with its full 8k steps and a U-Net student sampled with DDPM-100: a
@@ -170,9 +170,10 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # The main job's student starts from its teacher's weights (a warm start; the paper trains its
         # student from scratch): it predicts the teacher's 16-action window (a_{t-1}..a_{t+14}, offset 1,
         # executing a_t) so every weight carries over, the new context rows of its FiLM condition start
-        # at zero, and it fine-tunes at lr 1e-4. On the main job's rollouts: 0.384 static / 0.534 at
-        # `bid` 1, against 0.285 / 0.341 from scratch, in 23:49 (results/cpu_2core_main_fixed).
-        # Validation falls as it trains (0.462 at 1000 steps, 0.432 at 2000).
+        # at zero, and it fine-tunes at lr 1e-4. On the main job's rollouts, sampled with DDIM-10: 0.384
+        # static / 0.534 at `bid` 1, against 0.285 / 0.341 from scratch (results/cpu_2core_main_fixed);
+        # with DDIM-3 0.488 / 0.523 (results/cpu_2core_main_ddim3). Validation falls as it trains
+        # (DDIM-3: 0.565 at 1000 steps, 0.448 at 2000).
         c.student.init_from_teacher = True
         c.student.policy.horizon, c.student.policy.action_offset = 16, 1
         c.student.train.lr = 1e-4

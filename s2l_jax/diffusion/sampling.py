@@ -53,14 +53,17 @@ def _predict_x0(x: jax.Array, eps: jax.Array, ab_t: jax.Array, clip: bool) -> ja
     return jnp.clip(x0, -1.0, 1.0) if clip else x0
 
 
-def _draw_noise(key: jax.Array, shape: Sequence[int], num_steps: int) -> tuple[jax.Array, jax.Array]:
-    """All of a sample's Gaussian noise in one draw: normal(key, (k+1, *shape)); [0] is x_T, [i+1] step i.
+def _draw_noise(
+    key: jax.Array, shape: Sequence[int], num_steps: int, init_scale: float = 1.0
+) -> tuple[jax.Array, jax.Array]:
+    """All of a sample's Gaussian noise in one draw: normal(key, (k+1, *shape)); [0] (× init_scale) is x_T,
+    [i+1] step i.
 
     One draw instead of one per step because each threefry call costs ~1 s of XLA compile on CPU, and
     one large draw is also the cheaper kernel on GPU.
     """
     z = jax.random.normal(key, (num_steps + 1, *shape), jnp.float32)
-    return z[0], z[1:]
+    return init_scale * z[0], z[1:]
 
 
 def ddpm_sample(
@@ -103,8 +106,7 @@ def ddpm_sample(
     std = jnp.sqrt(jnp.maximum((1.0 - ab_prev) / beta_prod_t * current_beta, MIN_VARIANCE))
     std = jnp.where(ts > 0, std, 0.0)
 
-    x_init, step_noise = _draw_noise(key, shape, num_steps)
-    x_init = init_scale * x_init
+    x_init, step_noise = _draw_noise(key, shape, num_steps, init_scale)
     batch = shape[0]
 
     def step(x, inputs):
@@ -146,8 +148,7 @@ def ddim_sample(
     # Rounding can push 1 − ᾱ_prev − σ² a hair below 0 when ᾱ_prev = 1; clamp before the sqrt.
     dir_coef = jnp.sqrt(jnp.maximum(1.0 - ab_prev - sigma**2, 0.0))
 
-    x_init, step_noise = _draw_noise(key, shape, num_steps)
-    x_init = init_scale * x_init
+    x_init, step_noise = _draw_noise(key, shape, num_steps, init_scale)
     batch = shape[0]
 
     def step(x, inputs):

@@ -154,7 +154,8 @@ def evaluate_checkpoint(
     evaluates the seeds from there instead of the task's test seeds; `which` ("best", the default, or
     "latest") picks the checkpoint.
     """
-    policy, params, config = load_policy(checkpoint, which=overrides.get("eval", {}).get("which") or "best")
+    which = overrides.get("eval", {}).get("which") or "best"
+    policy, params, config = load_policy(checkpoint, which=which)
     ev = ml_collections.ConfigDict(config.eval.to_dict())
     ev.update(overrides.get("eval", {}))
     policy = with_policy_fields(
@@ -194,7 +195,7 @@ def evaluate_checkpoint(
         )
     report = {
         "checkpoint": str(checkpoint),
-        "which": overrides.get("eval", {}).get("which") or "best",
+        "which": which,
         "task": config.task,
         "backend": backend,
         "physics": physics or "default",
