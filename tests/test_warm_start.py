@@ -91,6 +91,36 @@ def test_training_from_init_from_starts_at_the_checkpoint(circle_demos, tmp_path
         train_and_evaluate(sc, tmp_path / "student2")
 
 
+def test_trainable_new_trains_only_the_grown_rows(circle_demos, tmp_path):
+    tc = pusht_teacher.get_config("smoke")
+    tc.data.path, tc.eval.val_episodes = circle_demos, 0
+    train_and_evaluate(tc, tmp_path / "teacher")
+    sc = pusht_s2l.student_from(tc)
+    sc.policy.horizon, sc.policy.n_action_steps = 16, 1
+    sc.init_from = str(tmp_path / "teacher" / "ckpt")
+    sc.train.lr, sc.train.warmup_steps, sc.train.weight_decay = 1e-2, 0, 0.1
+    sc.train.trainable = "new"
+    summary = train_and_evaluate(sc, tmp_path / "student")
+    assert summary["trainable"] == "new"
+    _, t_params, _ = load_policy(tmp_path / "teacher" / "ckpt", which="latest")
+    _, s_params, _ = load_policy(tmp_path / "student" / "ckpt", which="latest")
+    moved = 0
+    for t_leaf, s_leaf in zip(jax.tree.leaves(t_params), jax.tree.leaves(s_params), strict=True):
+        t_leaf, s_leaf = np.asarray(t_leaf), np.asarray(s_leaf)
+        n = t_leaf.shape[0]
+        # carried-over weights are frozen exactly (weight decay included) ...
+        np.testing.assert_array_equal(s_leaf[:n], t_leaf)
+        if s_leaf.shape != t_leaf.shape:  # ... while the new context rows leave zero
+            moved += int(np.abs(s_leaf[n:]).max() > 1e-4)
+    assert moved == summary["warm_start"]["grown"] > 0
+    sc.init_from = ""
+    with pytest.raises(ValueError, match="trainable='new'"):
+        train_and_evaluate(sc, tmp_path / "cold")
+    sc.init_from, sc.train.trainable = str(tmp_path / "teacher" / "ckpt"), "some"
+    with pytest.raises(ValueError, match="valid"):
+        train_and_evaluate(sc, tmp_path / "bad")
+
+
 def test_pipeline_points_a_warm_student_at_its_teacher(tmp_path):
     c = pusht_s2l.get_config("cpu")
     c.run_dir = str(tmp_path / "run")

@@ -84,6 +84,9 @@ def base_config() -> ml_collections.ConfigDict:
             "steps_per_call": 100,
             "eval_every": 5000,
             "ckpt_every": 1000,
+            # "all" parameters, or only the "new" ones a warm start (init_from) added: the grown rows of
+            # its kernels (the student's context inputs), every weight carried over staying frozen
+            "trainable": "all",
         }
     )
     # backend: "pymunk" (DP's env, default) or "mjx" (the MJX twin, evaluated as one jitted scan);

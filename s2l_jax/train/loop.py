@@ -24,11 +24,14 @@ from s2l_jax.data.training_set import (
 )
 from s2l_jax.envs import NoiseConfig, make_batched_env, task_spec
 from s2l_jax.eval.rollout import make_act_fn, rollout
-from s2l_jax.parallel import data_sharding, mesh_from_config, place_for_training
+from s2l_jax.parallel import data_sharding, mesh_from_config, place_for_training, replicate
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy, make_policy
 from s2l_jax.train.checkpoint import CheckpointStore, load_policy, save_policy_recipe, write_json_atomic
 from s2l_jax.train.state import init_train_state, make_optimizer, make_train_steps
-from s2l_jax.train.warm_start import graft_params
+from s2l_jax.train.warm_start import graft_params, new_rows_mask
+
+# train.trainable: every parameter, or only what a warm start added (its grown rows; the rest stays frozen)
+TRAINABLE = ("all", "new")
 
 
 def load_demos(config: ml_collections.ConfigDict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -199,6 +202,12 @@ def train_and_evaluate(
     grafted: dict[str, int] = {}
     if warm is not None:  # new input rows (e.g. the student's context) start at zero
         params, grafted = graft_params(params, warm_params)
+    trainable = tcfg.get("trainable", "all")
+    if trainable not in TRAINABLE:
+        raise ValueError(f"train.trainable={trainable!r}; valid: {TRAINABLE}")
+    if trainable == "new" and warm is None:
+        raise ValueError("train.trainable='new' trains only what a warm start adds; set init_from as well")
+    update_mask = new_rows_mask(params, warm_params) if trainable == "new" else None
     state = init_train_state(params, tx)
     restored = store.restore_latest(state)
     if restored is not None:
@@ -207,6 +216,7 @@ def train_and_evaluate(
     mesh = mesh_from_config(config)
     if mesh is not None:
         state, data = place_for_training(state, data_np, mesh, tcfg.batch_size, config.mesh.dataset)
+        update_mask = None if update_mask is None else replicate(update_mask, mesh)
     k = tcfg.steps_per_call
     if tcfg.num_steps % k or tcfg.eval_every % k or tcfg.ckpt_every % k:
         raise ValueError(f"num_steps, eval_every and ckpt_every must be multiples of steps_per_call={k}")
@@ -219,6 +229,7 @@ def train_and_evaluate(
         ema_power=tcfg.ema_power,
         ema_max=tcfg.ema_max,
         batch_sharding=None if mesh is None else data_sharding(mesh),
+        update_mask=update_mask,
     )
     val_seeds = config.eval.val_seed_start + np.arange(config.eval.val_episodes)
     log_path = workdir / "metrics.jsonl"
@@ -259,6 +270,7 @@ def train_and_evaluate(
         "device": jax.devices()[0].device_kind,
         "num_devices": 1 if mesh is None else mesh.size,
         **({"warm_start": {"from": str(config.init_from), **grafted}} if grafted else {}),
+        **({"trainable": trainable} if trainable != "all" else {}),
     }
     write_json_atomic(workdir / "train_summary.json", summary)
     return summary

@@ -64,6 +64,7 @@ def make_train_steps(
     ema_power: float = 0.75,
     ema_max: float = 0.9999,
     batch_sharding: jax.sharding.Sharding | None = None,
+    update_mask: Any = None,
 ) -> Callable[[TrainState, jax.Array], tuple[TrainState, dict[str, jax.Array]]]:
     """A jitted `(state, base_key) -> (state, metrics)` running `steps_per_call` updates in one scan.
 
@@ -71,10 +72,12 @@ def make_train_steps(
     key is `fold_in(base_key, step)`, so a resumed run reproduces an uninterrupted one exactly.
     `batch_sharding` (e.g. `s2l_jax.parallel.data_sharding(mesh)`, with state and data placed on that mesh)
     splits each batch over devices: data parallelism, with gradients all-reduced by XLA.
+    `update_mask` (a params-shaped pytree of 0/1, e.g. `warm_start.new_rows_mask`) multiplies every update:
+    entries at 0 stay frozen (weight decay included), while the optimizer state keeps its usual structure.
     """
     num = next(iter(data.values())).shape[0]
 
-    def one_step(state: TrainState, base_key: jax.Array, data: dict[str, jax.Array]):
+    def one_step(state: TrainState, base_key: jax.Array, data: dict[str, jax.Array], mask: Any):
         key_idx, key_loss = jax.random.split(jax.random.fold_in(base_key, state.step))
         idx = jax.random.randint(key_idx, (batch_size,), 0, num)
         batch = jax.tree.map(lambda x: x[idx], data)
@@ -82,6 +85,8 @@ def make_train_steps(
             batch = jax.lax.with_sharding_constraint(batch, batch_sharding)
         (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, batch, key_loss)
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
+        if mask is not None:
+            updates = jax.tree.map(jnp.multiply, updates, mask)
         params = optax.apply_updates(state.params, updates)
         decay = ema_decay(state.step, ema_power, ema_max)
         ema = jax.tree.map(lambda e, p: decay * e + (1.0 - decay) * p, state.ema_params, params)
@@ -89,11 +94,11 @@ def make_train_steps(
         return TrainState(state.step + 1, params, ema, opt_state), metrics
 
     @jax.jit
-    def scan_steps(state: TrainState, base_key: jax.Array, data: dict[str, jax.Array]):
-        step = lambda s, _: one_step(s, base_key, data)
+    def scan_steps(state: TrainState, base_key: jax.Array, data: dict[str, jax.Array], mask: Any):
+        step = lambda s, _: one_step(s, base_key, data, mask)
         state, metrics = jax.lax.scan(step, state, None, length=steps_per_call)
         return state, jax.tree.map(jnp.mean, metrics)
 
-    # `data` is an argument rather than a closed-over constant: constants are copied into the compiled
-    # program, and an array spread over several hosts cannot be one.
-    return lambda state, base_key: scan_steps(state, base_key, data)
+    # `data` (and the mask) are arguments rather than closed-over constants: constants are copied into the
+    # compiled program, and an array spread over several hosts cannot be one.
+    return lambda state, base_key: scan_steps(state, base_key, data, update_mask)

@@ -51,3 +51,21 @@ def graft_params(target: Any, source: Any) -> tuple[Any, dict[str, int]]:
 
     params = jax.tree_util.tree_map_with_path(take, target)
     return jax.tree.map(jax.numpy.asarray, params), counts
+
+
+def new_rows_mask(target: Any, source: Any) -> Any:
+    """1.0 where `graft_params(target, source)` put fresh zeros (a grown kernel's extra rows), 0.0 elsewhere.
+
+    Multiplying the optimizer's updates by it trains only what the warm start added (e.g. the student's
+    context rows) and keeps every weight carried over from `source` as it was.
+    """
+    shapes = {_path_name(p): np.shape(v) for p, v in jax.tree_util.tree_flatten_with_path(source)[0]}
+
+    def mask(path, t):
+        out = np.zeros(t.shape, np.float32)
+        rows = shapes[_path_name(path)]
+        if rows != t.shape:
+            out[rows[0] :] = 1.0
+        return jax.numpy.asarray(out)
+
+    return jax.tree_util.tree_map_with_path(mask, target)
