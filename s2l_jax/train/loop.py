@@ -173,6 +173,11 @@ def train_and_evaluate(
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     tcfg = config.train
+    trainable = tcfg.get("trainable", "all")
+    if trainable not in TRAINABLE:
+        raise ValueError(f"train.trainable={trainable!r}; valid: {TRAINABLE}")
+    if trainable == "new" and not config.get("init_from", ""):
+        raise ValueError("train.trainable='new' trains only what a warm start adds; set init_from as well")
     obs, actions, ends = load_demos(config)
     abs_action = bool(config.data.get("abs_action", False))
     origin = tuple(config.policy.get("action_origin", ()))
@@ -202,11 +207,6 @@ def train_and_evaluate(
     grafted: dict[str, int] = {}
     if warm is not None:  # new input rows (e.g. the student's context) start at zero
         params, grafted = graft_params(params, warm_params)
-    trainable = tcfg.get("trainable", "all")
-    if trainable not in TRAINABLE:
-        raise ValueError(f"train.trainable={trainable!r}; valid: {TRAINABLE}")
-    if trainable == "new" and warm is None:
-        raise ValueError("train.trainable='new' trains only what a warm start adds; set init_from as well")
     update_mask = new_rows_mask(params, warm_params) if trainable == "new" else None
     state = init_train_state(params, tx)
     restored = store.restore_latest(state)
