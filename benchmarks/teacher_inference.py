@@ -10,9 +10,12 @@ Each setting is a comma-separated set of:
                  a deterministic policy of the observation, to see whether fresh noise helps or hurts
   candidates=N   N candidate chunks per decision and the mode-seeking pick (kNN density, d=0.5); runs
                  on the MJX twin, where the selection lives (the others run on pymunk)
+  d=X            the mode coefficient of that pick (default 0.5)
+  mjx=1          on the MJX twin without candidates: the baseline of a candidates=N setting
   masked_context=1  (a context student) its context masked out at every decision, as at an episode's
                  start: how much the student's score rests on its previous actions
-All settings use the same 100 test seeds and evaluation key; the JSON holds score, CI, success, wall time.
+All settings use the same seeds (the 100 test seeds, or --seed-start's) and evaluation key; the JSON holds
+score, CI, success, wall time.
 """
 
 from __future__ import annotations
@@ -38,6 +41,8 @@ KEYS = {
     "fixed_noise": int,
     "candidates": int,
     "masked_context": int,
+    "d": float,
+    "mjx": int,
 }
 
 
@@ -48,11 +53,19 @@ def parse_setting(text: str) -> dict[str, Any]:
         if not sep or key not in KEYS:
             raise ValueError(f"bad setting {item!r}: expected key=value with key in {sorted(KEYS)}")
         out[key] = KEYS[key](value)
-    if out.get("masked_context") and (out.get("fixed_noise") or out.get("candidates", 0) > 1):
+    if out.get("masked_context") and (out.get("fixed_noise") or _on_mjx(out)):
         raise ValueError(
-            f"bad setting {text!r}: masked_context combines with neither fixed_noise nor candidates"
+            f"bad setting {text!r}: masked_context combines with neither fixed_noise nor candidates/mjx"
         )
+    if out.get("fixed_noise") and _on_mjx(out):
+        raise ValueError(f"bad setting {text!r}: fixed_noise runs on pymunk, not with candidates/mjx")
+    if "d" in out and out.get("candidates", 0) <= 1:
+        raise ValueError(f"bad setting {text!r}: d is the mode coefficient of a candidates=N (N > 1) pick")
     return out
+
+
+def _on_mjx(setting: dict[str, Any]) -> bool:
+    return setting.get("candidates", 0) > 1 or bool(setting.get("mjx"))
 
 
 def fixed_key_act_fn(policy, params, key: jax.Array, num_steps=None, method=None):
@@ -69,18 +82,22 @@ def masked_context_act_fn(policy, params, num_steps=None, method=None):
     return lambda obs, ctx, mask, key: act(obs, ctx, np.zeros_like(mask), key)
 
 
-def evaluate_setting(restored: tuple, setting: dict[str, Any], episodes: int) -> dict[str, Any]:
-    """`restored` = load_policy's (policy, params, config), loaded once for all settings."""
+def evaluate_setting(
+    restored: tuple, setting: dict[str, Any], episodes: int, seed_start: int = 0
+) -> dict[str, Any]:
+    """`restored` = load_policy's (policy, params, config), loaded once for all settings; `seed_start`
+    0 = the task's test seeds."""
     policy, params, config = restored
     policy = run.with_policy_fields(policy, config, n_action_steps=setting.get("nact", 0))
     method, steps = setting.get("method"), setting.get("steps")
     t0 = time.perf_counter()
-    if setting.get("candidates", 0) > 1:
+    if _on_mjx(setting):
         from s2l_jax.eval.mjx_eval import evaluate_policy_mjx
 
+        n = setting.get("candidates", 0)
         res = evaluate_policy_mjx(
-            policy, params, config.task, episodes, NoiseConfig(),
-            num_candidates=setting["candidates"], num_steps=steps, method=method,
+            policy, params, config.task, episodes, NoiseConfig(), num_candidates=n if n > 1 else None,
+            mode_coef=setting.get("d", 0.5), num_steps=steps, method=method, seed_start=seed_start,
         )  # fmt: skip
     else:
         act_fn = None  # the policy's own decisions
@@ -97,11 +114,12 @@ def evaluate_setting(restored: tuple, setting: dict[str, Any], episodes: int) ->
             num_steps=steps,
             method=method,
             act_fn=act_fn,
+            seed_start=seed_start,
         )
     keep = ("mean_score", "mean_score_ci95", "success_rate", "success_rate_ci95", "mean_length", "scores")
     return {
         **{k: res[k] for k in keep},
-        "backend": "mjx" if setting.get("candidates", 0) > 1 else "pymunk",
+        "backend": "mjx" if _on_mjx(setting) else "pymunk",
         "n_action_steps": policy.spec.n_action_steps,
         "wall_s": time.perf_counter() - t0,
     }
@@ -112,14 +130,20 @@ def main() -> None:
     ap.add_argument("--checkpoint", required=True)
     ap.add_argument("--settings", required=True, help="';'-separated settings (see above)")
     ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--seed-start", type=int, default=0, help="first seed (0 = the test seeds; 200000 = val)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
     settings = [s.strip() for s in args.settings.split(";") if s.strip()]
     parsed = [parse_setting(s) for s in settings]  # every setting is checked before the first runs
     restored = load_policy(args.checkpoint)
-    out: dict[str, Any] = {"checkpoint": args.checkpoint, "device": str(jax.devices()[0]), "settings": {}}
+    out: dict[str, Any] = {
+        "checkpoint": args.checkpoint,
+        "device": str(jax.devices()[0]),
+        "seed_start": args.seed_start,
+        "settings": {},
+    }
     for text, setting in zip(settings, parsed, strict=True):
-        out["settings"][text] = evaluate_setting(restored, setting, args.episodes)
+        out["settings"][text] = evaluate_setting(restored, setting, args.episodes, args.seed_start)
         write_json_atomic(Path(args.out), out)  # after each: a run cut short keeps its numbers
         r = out["settings"][text]
         print(f"{text:32s} {r['mean_score']:.3f} ± {r['mean_score_ci95']:.3f}  success {r['success_rate']:.2f}"

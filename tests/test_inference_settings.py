@@ -9,6 +9,7 @@ import pytest
 
 from experiments.configs import pusht_s2l, pusht_teacher
 from s2l_jax.data.normalizer import min_max
+from s2l_jax.eval.jax_rollout import teacher_decide
 from s2l_jax.eval.rollout import make_act_fn
 from s2l_jax.policies.diffusion_policy import make_policy
 
@@ -37,6 +38,24 @@ def test_settings_parse_and_reject_unknown_keys():
     assert ti.parse_setting("nact=4,masked_context=1") == {"nact": 4, "masked_context": 1}
     with pytest.raises(ValueError, match="bad setting 'context=0'"):
         ti.parse_setting("context=0")
+    assert ti.parse_setting("candidates=16,d=1.0") == {"candidates": 16, "d": 1.0}
+    with pytest.raises(ValueError, match="d is the mode coefficient"):
+        ti.parse_setting("mjx=1,d=1.0")
+    with pytest.raises(ValueError, match="fixed_noise runs on pymunk"):
+        ti.parse_setting("mjx=1,fixed_noise=1")
+
+
+def test_mode_seeking_decision_of_a_student_sees_its_context():
+    policy, params = _tiny(student=True)
+    rng = np.random.default_rng(1)
+    obs = rng.uniform(0, 512, (3, 2, 20)).astype(np.float32)
+    ctx = rng.uniform(0, 512, (3, 8, 2)).astype(np.float32)
+    ones, zeros = np.ones((3, 8), bool), np.zeros((3, 8), bool)
+    decide = jax.jit(teacher_decide(policy, params, num_candidates=4, mode_coef=0.5))
+    key = jax.random.key(2)
+    seen, unseen = np.asarray(decide(obs, ctx, ones, key)), np.asarray(decide(obs, ctx, zeros, key))
+    assert seen.shape == (3, 1, 2)
+    assert np.abs(seen - unseen).max() > 1e-3
 
 
 def test_masked_context_is_the_policy_with_an_all_zero_mask():

@@ -49,12 +49,21 @@ def teacher_decide(
 
     The keys are split as in `distill.collect.make_propose_and_select`. `with_aux` also returns the
     chosen chunk (B, H, A), the densities z (B, N) and the chosen one's (B,), as teacher collection stores.
+    A policy with an action context (a student) conditions every candidate on it.
     """
+    use_ctx = policy.spec.context > 0
 
     def decide(obs, ctx, mask, key):
         key_sample, key_select = jax.random.split(key)
         cands = policy.predict(
-            params, obs, key_sample, num_candidates=num_candidates, num_steps=num_steps, method=method
+            params,
+            obs,
+            key_sample,
+            ctx if use_ctx else None,
+            mask if use_ctx else None,
+            num_candidates=num_candidates,
+            num_steps=num_steps,
+            method=method,
         )
         idx, _, z = select_batch(
             policy.action_norm.normalize(cands), key_select, jnp.float32(mode_coef), n_modes
