@@ -9,8 +9,7 @@ import pytest
 
 from experiments.configs import pusht_s2l, pusht_teacher
 from s2l_jax.data.normalizer import min_max
-from s2l_jax.eval.jax_rollout import teacher_decide
-from s2l_jax.eval.rollout import make_act_fn
+from s2l_jax.eval.rollout import make_act_fn, mode_seeking_decision_fn
 from s2l_jax.policies.diffusion_policy import make_policy
 
 _spec = importlib.util.spec_from_file_location(
@@ -51,7 +50,7 @@ def test_mode_seeking_decision_of_a_student_sees_its_context():
     obs = rng.uniform(0, 512, (3, 2, 20)).astype(np.float32)
     ctx = rng.uniform(0, 512, (3, 8, 2)).astype(np.float32)
     ones, zeros = np.ones((3, 8), bool), np.zeros((3, 8), bool)
-    decide = jax.jit(teacher_decide(policy, params, num_candidates=4, mode_coef=0.5))
+    decide = jax.jit(mode_seeking_decision_fn(policy, params, num_candidates=4, mode_coef=0.5))
     key = jax.random.key(2)
     seen, unseen = np.asarray(decide(obs, ctx, ones, key)), np.asarray(decide(obs, ctx, zeros, key))
     assert seen.shape == (3, 1, 2)

@@ -103,6 +103,10 @@ def eval_config(noise_kind: str, noise_levels: tuple[float, ...]) -> ml_collecti
             "noise_kind": noise_kind,
             "noise_levels": noise_levels,
             "student_ddim_steps": (),  # extra static-env evaluations of the student with k-step DDIM
+            # the student decides by mode seeking: N candidates per decision (0 = one sample, the paper's
+            # student) and one picked by kNN density with coefficient d (negative: the sparser ones)
+            "student_candidates": 0,
+            "student_mode_coef": 0.5,
             "max_envs": 0,  # host envs at once (0 = all episodes); a robosuite env holds ~120 MB
         }
     )

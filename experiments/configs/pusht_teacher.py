@@ -112,6 +112,10 @@ def base_config() -> ml_collections.ConfigDict:
             # `eval` only: the first seed (0 = the task's test seeds; e.g. val_seed_start to compare
             # samplers on the validation seeds before reading the test seeds)
             "seed_start": 0,
+            # `eval` only: decide by mode seeking, N candidate chunks per decision (0 = one sample) and
+            # one picked by kNN density with coefficient d (1 = densest, 0 = uniform, -1 = sparsest)
+            "num_candidates": 0,
+            "mode_coef": 0.5,
         }
     )
     # Data parallelism over a device mesh (docs/multi_gpu.md): data = devices on the `data` axis, -1 = all;

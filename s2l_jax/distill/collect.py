@@ -7,13 +7,12 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import ml_collections
 import numpy as np
 from tqdm.auto import tqdm
 
 from s2l_jax.data.replay_store import ReplayWriter, load_replay
-from s2l_jax.distill.mode_seeking import select_batch
+from s2l_jax.distill.mode_seeking import propose_and_pick
 from s2l_jax.envs import NoiseConfig, make_batched_env
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy
 from s2l_jax.train.checkpoint import write_json_atomic
@@ -35,14 +34,7 @@ def make_propose_and_select(
 
     @jax.jit
     def fn(obs, key, d):
-        key_sample, key_select = jax.random.split(key)
-        cands = policy.predict(
-            params, obs, key_sample, num_candidates=num_candidates, num_steps=num_steps, method=method
-        )
-        cands_n = policy.action_norm.normalize(cands)
-        idx, _, z = select_batch(cands_n, key_select, jnp.asarray(d, jnp.float32), n_modes)
-        chosen = jnp.take_along_axis(cands, idx[:, None, None, None], axis=1)[:, 0]
-        return chosen, idx, z, cands
+        return propose_and_pick(policy, params, obs, key, num_candidates, d, n_modes, num_steps, method)
 
     return fn
 

@@ -5,8 +5,13 @@ All functions are pure and jit/vmap-able; batch them over envs with `jax.vmap` (
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import jax
 import jax.numpy as jnp
+
+if TYPE_CHECKING:
+    from s2l_jax.policies.diffusion_policy import DiffusionPolicy
 
 
 def pairwise_distance(cands_NxHxA: jax.Array) -> jax.Array:
@@ -70,3 +75,39 @@ def select_batch(
     """`select` for B envs at once (one key per env, split from `key`): (B,), (B, H, A), (B, N)."""
     keys = jax.random.split(key, cands_BxNxHxA.shape[0])
     return jax.vmap(lambda c, k: select(c, k, d, n_modes))(cands_BxNxHxA, keys)
+
+
+def propose_and_pick(
+    policy: DiffusionPolicy,
+    params: Any,
+    obs: jax.Array,
+    key: jax.Array,
+    num_candidates: int,
+    d: jax.Array | float,
+    n_modes: int = 3,
+    num_steps: int | None = None,
+    method: str | None = None,
+    context: jax.Array | None = None,
+    context_mask: jax.Array | None = None,
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """N candidate chunks of `policy` for every env (vmapped in one call), kNN densities in normalized
+    action units, and the pick by `d`: (chosen (B, H, A) env units, index (B,), z (B, N), cands (B, N, H, A)).
+
+    A context policy (a student) conditions every candidate on `context` / `context_mask`.
+    """
+    key_sample, key_select = jax.random.split(key)
+    cands = policy.predict(
+        params,
+        obs,
+        key_sample,
+        context,
+        context_mask,
+        num_candidates=num_candidates,
+        num_steps=num_steps,
+        method=method,
+    )
+    idx, _, z = select_batch(
+        policy.action_norm.normalize(cands), key_select, jnp.asarray(d, jnp.float32), n_modes
+    )
+    chosen = jnp.take_along_axis(cands, idx[:, None, None, None], axis=1)[:, 0]
+    return chosen, idx, z, cands

@@ -15,7 +15,7 @@ import ml_collections
 
 from s2l_jax.distill.collect import collect_teacher_rollouts
 from s2l_jax.envs import NoiseConfig
-from s2l_jax.eval.run import evaluate_policy, plot_noise_curve, sampler_info
+from s2l_jax.eval.run import evaluate_policy, plot_noise_curve, sampler_info, selection_info
 from s2l_jax.experts.collect import collect_expert_demos
 from s2l_jax.train.checkpoint import load_policy, write_json_atomic
 from s2l_jax.train.loop import train_and_evaluate
@@ -64,13 +64,18 @@ def _eval_stage(
     levels: tuple[float, ...] | None = None,
     backend: str = "pymunk",
     physics: str = "",
+    num_candidates: int = 0,
+    mode_coef: float = 0.5,
 ) -> list[dict]:
     """Evaluates one policy at each noise level (and both context sources for a student in noise).
 
     ``method``/``num_steps`` override the checkpoint's sampler (e.g. DDIM with k steps for a student
-    trained with 100); ``levels`` overrides ``ev.noise_levels``.
+    trained with 100); ``levels`` overrides ``ev.noise_levels``; ``num_candidates`` (> 1) and
+    ``mode_coef`` decide by mode seeking. A cached result is reused only if it was sampled and picked
+    the same way.
     """
     policy, params, _ = load_policy(ckpt)
+    sampler, selection = sampler_info(policy, method, num_steps), selection_info(num_candidates, mode_coef)
     results = []
     for level in ev.noise_levels if levels is None else levels:
         sources = ["commanded"]
@@ -78,9 +83,11 @@ def _eval_stage(
             sources.append("executed")
         for source in sources:
             path = out / f"{name}_{ev.noise_kind}{level:g}_{source}.json"
-            if path.exists():
-                res = json.loads(path.read_text())
-            else:
+            res = json.loads(path.read_text()) if path.exists() else None
+            if res is not None and (res.get("sampler"), res.get("selection")) != (sampler, selection):
+                log(f"{path.name}: cached with another sampler or pick, evaluating again")
+                res = None
+            if res is None:
                 noise = NoiseConfig(kind=ev.noise_kind if level else "none", level=float(level))
                 t0 = time.time()
                 res = evaluate_policy(
@@ -95,8 +102,10 @@ def _eval_stage(
                     backend=backend,
                     max_envs=ev.get("max_envs", 0),
                     physics=physics,
+                    num_candidates=num_candidates,
+                    mode_coef=mode_coef,
                 )
-                res["sampler"] = sampler_info(policy, method, num_steps)
+                res["sampler"] = sampler
                 res["seconds"] = time.time() - t0
                 write_json_atomic(path, res)
             res["noise"]["level"] = float(level)  # "none" at level 0 is reported on the noise axis as 0
@@ -211,9 +220,18 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
         "demos": demos,
         "rollouts": rollouts,
     }
+    student_pick = {
+        "num_candidates": int(ev.get("student_candidates", 0)),
+        "mode_coef": float(ev.get("student_mode_coef", 0.5)),
+    }
     report["eval"] = {
-        name: _eval_stage(name, ckpt, ev, config.task, run / "eval", log, backend=backend, physics=physics)
-        for name, ckpt in (("teacher", teacher_ckpt), ("student", run / "student" / "ckpt"))
+        name: _eval_stage(
+            name, ckpt, ev, config.task, run / "eval", log, backend=backend, physics=physics, **pick
+        )
+        for name, ckpt, pick in (
+            ("teacher", teacher_ckpt, {}),
+            ("student", run / "student" / "ckpt", student_pick),
+        )
     }
     times["eval"] = time.time() - t0
     _write_report(report, times, run, config)  # written now so a job cut short still leaves it

@@ -16,65 +16,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from s2l_jax.distill.mode_seeking import select_batch
 from s2l_jax.envs import mjx_pusht as mp
 from s2l_jax.envs import noise_jax as nj
 from s2l_jax.envs.noise import NoiseConfig
-from s2l_jax.eval.rollout import decision_fn
+from s2l_jax.eval.rollout import decision_fn, mode_seeking_decision_fn
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy
 
 # (obs_hist (B, To, O), context (B, c, A), context_mask (B, c), key) -> actions to execute (B, n, A),
 # or (actions, aux) where aux is a dict of per-decision arrays (B, ...) traced under "decisions"
 DecideFn = Callable[[jax.Array, jax.Array, jax.Array, jax.Array], jax.Array]
-
-
-def student_decide(
-    policy: DiffusionPolicy, params: Any, num_steps: int | None = None, method: str | None = None
-) -> DecideFn:
-    """One closed-loop decision: sample a chunk (conditioned on the context if the policy has one)."""
-    return decision_fn(policy, params, num_steps, method)
-
-
-def teacher_decide(
-    policy: DiffusionPolicy,
-    params: Any,
-    num_candidates: int,
-    mode_coef: float,
-    n_modes: int = 3,
-    num_steps: int | None = None,
-    method: str | None = None,
-    with_aux: bool = False,
-) -> DecideFn:
-    """A chunked decision with mode seeking: N candidates, kNN densities in normalized units, one pick.
-
-    The keys are split as in `distill.collect.make_propose_and_select`. `with_aux` also returns the
-    chosen chunk (B, H, A), the densities z (B, N) and the chosen one's (B,), as teacher collection stores.
-    A policy with an action context (a student) conditions every candidate on it.
-    """
-    use_ctx = policy.spec.context > 0
-
-    def decide(obs, ctx, mask, key):
-        key_sample, key_select = jax.random.split(key)
-        cands = policy.predict(
-            params,
-            obs,
-            key_sample,
-            ctx if use_ctx else None,
-            mask if use_ctx else None,
-            num_candidates=num_candidates,
-            num_steps=num_steps,
-            method=method,
-        )
-        idx, _, z = select_batch(
-            policy.action_norm.normalize(cands), key_select, jnp.float32(mode_coef), n_modes
-        )
-        chosen = jnp.take_along_axis(cands, idx[:, None, None, None], axis=1)[:, 0]
-        if not with_aux:
-            return policy.executed(chosen)
-        chosen_z = jnp.take_along_axis(z, idx[:, None], axis=1)[:, 0]
-        return policy.executed(chosen), {"chunk": chosen, "z": z, "chosen_z": chosen_z}
-
-    return decide
 
 
 def _shift_in(buf_BxCx: jax.Array, new_Bx: jax.Array) -> jax.Array:
@@ -224,11 +174,11 @@ def policy_rollout(
     policy structure and settings, so repeated evaluations reuse the compiled program. `with_aux` traces
     the teacher's chosen chunks and densities; `stall_patience` applies the collection stall rule."""
     if num_candidates:
-        decide = teacher_decide(
+        decide = mode_seeking_decision_fn(
             policy, params, num_candidates, mode_coef, n_modes, num_steps, method, with_aux=with_aux
         )
     else:
-        decide = student_decide(policy, params, num_steps, method)
+        decide = decision_fn(policy, params, num_steps, method)
     s = policy.spec
     return rollout_scan(
         env,

@@ -6,10 +6,12 @@ from collections.abc import Callable
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
 from s2l_jax.data.sequences import still_steps
+from s2l_jax.distill.mode_seeking import propose_and_pick
 from s2l_jax.eval.metrics import still_summary, summarize
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy
 
@@ -56,11 +58,53 @@ def decision_fn(
     return decide
 
 
+def mode_seeking_decision_fn(
+    policy: DiffusionPolicy,
+    params: Any,
+    num_candidates: int,
+    mode_coef: float,
+    n_modes: int = 3,
+    num_steps: int | None = None,
+    method: str | None = None,
+    with_aux: bool = False,
+) -> Callable:
+    """A decision with mode seeking (pure, unjitted): N candidate chunks, kNN densities in normalized
+    units, one pick by the mode coefficient d, and its executed part (B, n, A).
+
+    The same pick as teacher collection (`distill.mode_seeking.propose_and_pick`). A policy with an action context
+    (a student) conditions every candidate on it. `with_aux` also returns the chosen chunk (B, H, A), the
+    densities z (B, N) and the chosen one's (B,), as teacher collection stores.
+    """
+    use_ctx = policy.spec.context > 0
+
+    def decide(obs, ctx, mask, key):
+        chosen, idx, z, _ = propose_and_pick(
+            policy, params, obs, key, num_candidates, mode_coef, n_modes, num_steps, method,
+            ctx if use_ctx else None, mask if use_ctx else None,
+        )  # fmt: skip
+        if not with_aux:
+            return policy.executed(chosen)
+        chosen_z = jnp.take_along_axis(z, idx[:, None], axis=1)[:, 0]
+        return policy.executed(chosen), {"chunk": chosen, "z": z, "chosen_z": chosen_z}
+
+    return decide
+
+
 def make_act_fn(
-    policy: DiffusionPolicy, params: Any, num_steps: int | None = None, method: str | None = None
+    policy: DiffusionPolicy,
+    params: Any,
+    num_steps: int | None = None,
+    method: str | None = None,
+    num_candidates: int | None = None,
+    mode_coef: float = 0.5,
 ) -> ActFn:
-    """The jitted decision function of `policy` for host rollouts (NumPy in and out)."""
-    act = jax.jit(decision_fn(policy, params, num_steps, method))
+    """The jitted decision function of `policy` for host rollouts (NumPy in and out); `num_candidates`
+    (> 1) decides by mode seeking over that many candidates with coefficient `mode_coef`."""
+    if num_candidates and num_candidates > 1:
+        decide = mode_seeking_decision_fn(policy, params, num_candidates, mode_coef, 3, num_steps, method)
+    else:
+        decide = decision_fn(policy, params, num_steps, method)
+    act = jax.jit(decide)
     return lambda obs, ctx, mask, key: np.asarray(act(obs, ctx, mask, key))
 
 

@@ -41,9 +41,14 @@ def evaluate_policy(
     physics: str = "",
     act_fn: ActFn | None = None,
     seed_start: int = 0,
+    num_candidates: int | None = None,
+    mode_coef: float = 0.5,
 ) -> dict[str, Any]:
     """Mean score / success (with CIs) of `policy` over the task's first `num_episodes` test seeds
     (`seed_start` > 0: the seeds from there instead, e.g. the validation seeds, to choose settings on).
+    `num_candidates` (> 1) decides by mode seeking: that many candidate chunks per decision, one picked by
+    their kNN density with coefficient `mode_coef` (as the teacher collects; a student conditions every
+    candidate on its context).
 
     `backend="mjx"` runs the episodes on the MJX twin as one jitted scan (no GIFs). `max_envs` > 0 caps
     how many host envs exist at once: the seeds run in consecutive batches of at most that many (each
@@ -60,7 +65,7 @@ def evaluate_policy(
                 "act_fn applies to the host backends only: the mjx backend jits the policy into its scan"
             )
 
-        return evaluate_policy_mjx(
+        out = evaluate_policy_mjx(
             policy,
             params,
             task,
@@ -70,9 +75,14 @@ def evaluate_policy(
             context_source,
             num_steps,
             method,
+            num_candidates=num_candidates if num_candidates and num_candidates > 1 else None,
+            mode_coef=mode_coef,
             env=twin(physics),
             seed_start=seed_start,
         )
+        if num_candidates and num_candidates > 1:
+            out["selection"] = selection_info(num_candidates, mode_coef)
+        return out
     if physics:
         raise ValueError(f"env.physics={physics!r} only applies to the mjx backend, not {backend!r}")
     if backend != "pymunk":
@@ -83,7 +93,7 @@ def evaluate_policy(
     batch = num_episodes if max_envs == 0 else min(max_envs, num_episodes)
     s, spec = policy.spec, task_spec(task)
     if act_fn is None:
-        act_fn = make_act_fn(policy, params, num_steps=num_steps, method=method)
+        act_fn = make_act_fn(policy, params, num_steps, method, num_candidates, mode_coef)
     parts, frames = [], []
     for i, start in enumerate(range(0, num_episodes, batch)):
         part_seeds = seeds[start : start + batch]
@@ -116,7 +126,16 @@ def evaluate_policy(
         ]
     out["noise"] = {"kind": noise.kind, "level": noise.level}
     out["context_source"] = context_source
+    if num_candidates and num_candidates > 1:
+        out["selection"] = selection_info(num_candidates, mode_coef)
     return out
+
+
+def selection_info(num_candidates: int | None, mode_coef: float) -> dict[str, Any] | None:
+    """How an evaluation's decisions were picked: None for one sample, else N candidates and d."""
+    if not num_candidates or num_candidates <= 1:
+        return None
+    return {"num_candidates": int(num_candidates), "mode_coef": float(mode_coef)}
 
 
 def sampler_info(policy, method: str | None, num_steps: int | None) -> dict[str, Any]:
@@ -152,7 +171,7 @@ def evaluate_checkpoint(
     `n_action_steps` (> 0) executes that many actions of each predicted chunk instead of the policy's own;
     `init_noise_scale` (> 0) starts the sampler from that multiple of its noise; `seed_start` (> 0)
     evaluates the seeds from there instead of the task's test seeds; `which` ("best", the default, or
-    "latest") picks the checkpoint.
+    "latest") picks the checkpoint; `num_candidates` (> 1) and `mode_coef` decide by mode seeking.
     """
     which = overrides.get("eval", {}).get("which") or "best"
     policy, params, config = load_policy(checkpoint, which=which)
@@ -185,6 +204,8 @@ def evaluate_checkpoint(
             num_steps=num_steps,
             physics=physics,
             seed_start=int(ev.get("seed_start", 0) or 0),
+            num_candidates=int(ev.get("num_candidates", 0) or 0),
+            mode_coef=float(ev.get("mode_coef", 0.5)),
         )
         results.append(res)
     rows = [f"{'noise':>14} | {'mean score':>16} | {'success':>8} | n"]
@@ -202,6 +223,7 @@ def evaluate_checkpoint(
         "sampler": sampler_info(policy, method, num_steps),
         "n_action_steps": policy.spec.n_action_steps,
         "init_noise_scale": policy.spec.init_noise_scale,
+        "selection": selection_info(int(ev.get("num_candidates", 0) or 0), float(ev.get("mode_coef", 0.5))),
         "results": results,
         "table": "\n".join(rows),
     }
