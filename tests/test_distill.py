@@ -221,6 +221,9 @@ def test_pusht_pipeline_variants_pick_their_teacher():
     assert (main.teacher.train.num_steps, long.teacher.train.num_steps) == (4000, 8000)
     assert (main.student.diffusion.sampler, main.student.diffusion.num_inference_steps) == ("ddim", 3)
     assert (long.student.diffusion.sampler, long.student.diffusion.num_inference_steps) == ("ddpm", 100)
+    # the main job's student picks among 8 draws, favouring the sparser; the others draw once (the paper)
+    assert (main.eval.student_candidates, main.eval.student_mode_coef) == (8, -0.5)
+    assert long.eval.student_candidates == 0 and pusht_s2l.get_config("gpu").eval.student_candidates == 0
     # the RoboMimic CPU pipelines keep the MLP teacher
     assert lift_s2l.get_config("cpu").teacher.model.kind == "mlp"
     # ... and their cpu_unet variant takes the main job's U-Nets, with DDIM-10 candidates in collection

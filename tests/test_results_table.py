@@ -43,6 +43,10 @@ def test_pipeline_rows_name_the_recorded_sampler():
     rows = pipeline_rows("run_b", report)
     assert rows[0].startswith("| run_b | teacher (mlp, 10 steps) |")  # no sampler recorded: none named
     assert rows[1].startswith("| run_b | student (mlp, 10 steps, DDIM-10) |")
+    report["eval"]["student"][0]["selection"] = {"num_candidates": 8, "mode_coef": -0.5}
+    assert pipeline_rows("run_b", report)[1].startswith(
+        "| run_b | student (mlp, 10 steps, DDIM-10, 8 draws, d=-0.5) |"
+    )
 
 
 def test_update_readme_needs_markers(tmp_path):

@@ -12,9 +12,11 @@ Variants:
   cpu    the main job, on a 2-core CPU in under 30 minutes: the CPU U-Net teacher (pusht_teacher.py:cpu,
          DP's U-Net at 1/8 width) trained for 4000 steps, 150 mode-seeking rollouts sampled with DDIM-10,
          and a U-Net student of the same size sampled with DDIM-3, warm-started from the teacher and
-         fine-tuned 2000 steps. Measured: 23:42 wall, teacher 0.648, student 0.488 static
-         (results/cpu_2core_main_ddim3; 0.384 sampled with DDIM-10, results/cpu_2core_main_fixed; from
-         scratch, 8000 steps, DDIM-10: 0.285, results/cpu_2core_main_unet).
+         fine-tuned 2000 steps; it picks each decision among 8 draws (kNN density, d = -0.5; with
+         --config.eval.student_candidates=0 it draws once, as the paper's student does). Measured: 28:47
+         wall, teacher 0.648, student 0.575 static (results/cpu_2core_main_pick); one draw: 23:42 and
+         0.488 (results/cpu_2core_main_ddim3); DDIM-10, one draw: 0.384 (results/cpu_2core_main_fixed);
+         from scratch, 8000 steps, DDIM-10: 0.285 (results/cpu_2core_main_unet).
   cpu_mlp  the former main job: residual-MLP teacher (pusht_teacher.py:cpu_mlp, 7.5k steps) and a 256-wide
          MLP student, both with 100 DDPM steps (results/cpu_2core_main).
   cpu_unet  the U-Net teacher with its full 8k steps and a U-Net student sampled with DDPM-100: a
@@ -187,6 +189,14 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # student: DDIM-1 / 2 / 3 / 5 / 10 scored 0.096 / 0.580 / 0.534 / 0.459 / 0.420 static, and
         # DDIM-2 / 3 / 10 0.478 / 0.534 / 0.523 at `bid` 1 (results/cpu_2core_student_ddim_k)
         c.student.diffusion.sampler, c.student.diffusion.num_inference_steps = "ddim", 3
+        # ... and picks each decision among 8 DDIM-3 candidates by kNN density with d = -0.5, favouring
+        # the sparser ones (a choice the paper does not make: its student draws one sample). The single
+        # draw of this student hovers near the block; the densest of several draws hovers more. Chosen on
+        # the 100 validation seeds with the DDIM-3 main job's student (results/cpu_2core_student_pick):
+        # static, one draw 0.534; 16 candidates d = 1 / 0.5 / 0 / -0.5 / -1: 0.386 / 0.418 / 0.573 / 0.624
+        # / 0.571 (MJX twin); pymunk, d = -0.5: 16 candidates 0.615, 8 candidates 0.626; `bid` 1: one
+        # draw 0.534, 16 candidates 0.529, 8 candidates 0.508
+        c.eval.student_candidates, c.eval.student_mode_coef = 8, -0.5
     # Rollouts stopped by the stall rule end in `stall_patience` decisions without coverage progress: the
     # student trains on what came before (on the CPU teacher's rollouts 62% of episodes stalled).
     c.student.data.stall_tail_steps = c.collect.stall_patience * c.teacher.policy.n_action_steps

@@ -48,6 +48,8 @@ def pipeline_rows(name: str, report: dict[str, Any]) -> list[str]:
             lo, hi = r["success_rate_ci95"]
             smp = r.get("sampler")  # reports that lack it sampled with the policy's own
             how = f", {smp['method'].upper()}-{smp['num_steps']}" if smp else ""
+            if pick := r.get("selection"):  # decisions picked among several draws by kNN density
+                how += f", {pick['num_candidates']} draws, d={pick['mode_coef']:g}"
             rows.append(
                 f"| {name} | {policy} ({model}, {steps} steps{how}) | {r['noise']['kind']} {r['noise']['level']:g} | {ctx} | "
                 f"{r['mean_score']:.3f} ± {r['mean_score_ci95']:.3f} | {r['success_rate']:.2f} [{lo:.2f}, {hi:.2f}] | "

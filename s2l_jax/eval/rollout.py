@@ -71,9 +71,9 @@ def mode_seeking_decision_fn(
     """A decision with mode seeking (pure, unjitted): N candidate chunks, kNN densities in normalized
     units, one pick by the mode coefficient d, and its executed part (B, n, A).
 
-    The same pick as teacher collection (`distill.mode_seeking.propose_and_pick`). A policy with an action context
-    (a student) conditions every candidate on it. `with_aux` also returns the chosen chunk (B, H, A), the
-    densities z (B, N) and the chosen one's (B,), as teacher collection stores.
+    The same pick as teacher collection (`distill.mode_seeking.propose_and_pick`). A policy with an
+    action context (a student) conditions every candidate on it. `with_aux` also returns the chosen chunk
+    (B, H, A), the densities z (B, N) and the chosen one's (B,), as teacher collection stores.
     """
     use_ctx = policy.spec.context > 0
 
