@@ -55,6 +55,22 @@ def test_a_given_act_fn_replaces_the_policy_decisions(monkeypatch):
     assert calls and set(calls) == {3}  # one decision for all 3 envs at a time
 
 
+def test_a_mode_seeking_pick_reaches_the_decision_function_and_the_summary(monkeypatch):
+    seen = []
+
+    def recording(policy, params, **kw):
+        seen.append(kw)
+        return _toward_block(policy, params)
+
+    monkeypatch.setattr(run, "make_act_fn", recording)
+    policy = SimpleNamespace(spec=SimpleNamespace(n_obs_steps=2, action_dim=2, context=0))
+    picked = run.evaluate_policy(policy, None, "pusht", 2, NoiseConfig(), num_candidates=8, mode_coef=-0.5)
+    single = run.evaluate_policy(policy, None, "pusht", 2, NoiseConfig(), num_candidates=1)
+    assert seen[0] == {"num_steps": None, "method": None, "num_candidates": 8, "mode_coef": -0.5}
+    assert seen[1] == {"num_steps": None, "method": None}  # one candidate is one draw
+    assert picked["selection"] == {"num_candidates": 8, "mode_coef": -0.5} and "selection" not in single
+
+
 def test_hovering_is_counted_for_a_parked_agent_and_not_for_a_circling_one():
     from s2l_jax.envs import make_batched_env
     from s2l_jax.eval.rollout import rollout

@@ -93,7 +93,8 @@ def evaluate_policy(
     batch = num_episodes if max_envs == 0 else min(max_envs, num_episodes)
     s, spec = policy.spec, task_spec(task)
     if act_fn is None:
-        act_fn = make_act_fn(policy, params, num_steps, method, num_candidates, mode_coef)
+        pick = selection_info(num_candidates, mode_coef) or {}  # {} = one draw per decision
+        act_fn = make_act_fn(policy, params, num_steps=num_steps, method=method, **pick)
     parts, frames = [], []
     for i, start in enumerate(range(0, num_episodes, batch)):
         part_seeds = seeds[start : start + batch]
