@@ -91,13 +91,11 @@ def evaluate_setting(
     policy = run.with_policy_fields(policy, config, n_action_steps=setting.get("nact", 0))
     method, steps = setting.get("method"), setting.get("steps")
     t0 = time.perf_counter()
-    if _on_mjx(setting):
-        from s2l_jax.eval.mjx_eval import evaluate_policy_mjx
-
-        n = setting.get("candidates", 0)
-        res = evaluate_policy_mjx(
-            policy, params, config.task, episodes, NoiseConfig(), num_candidates=n if n > 1 else None,
-            mode_coef=setting.get("d", 0.5), num_steps=steps, method=method, seed_start=seed_start,
+    if _on_mjx(setting):  # the MJX twin, where one candidate is one draw (evaluate_policy's rule)
+        res = run.evaluate_policy(
+            policy, params, config.task, episodes, NoiseConfig(), backend="mjx",
+            num_candidates=setting.get("candidates"), mode_coef=setting.get("d", 0.5),
+            num_steps=steps, method=method, seed_start=seed_start,
         )  # fmt: skip
     else:
         act_fn = None  # the policy's own decisions

@@ -101,7 +101,9 @@ def make_act_fn(
     """The jitted decision function of `policy` for host rollouts (NumPy in and out); `num_candidates`
     (> 1) decides by mode seeking over that many candidates with coefficient `mode_coef`."""
     if num_candidates and num_candidates > 1:
-        decide = mode_seeking_decision_fn(policy, params, num_candidates, mode_coef, 3, num_steps, method)
+        decide = mode_seeking_decision_fn(
+            policy, params, num_candidates, mode_coef, num_steps=num_steps, method=method
+        )
     else:
         decide = decision_fn(policy, params, num_steps, method)
     act = jax.jit(decide)

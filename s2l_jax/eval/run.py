@@ -57,6 +57,7 @@ def evaluate_policy(
     jitted decision function, `make_act_fn(policy, params, num_steps, method)`: pass one to reuse its
     compilation across evaluations, or to decide differently (benchmarks/teacher_inference.py).
     """
+    pick = selection_info(num_candidates, mode_coef)  # None = one draw per decision
     if backend == "mjx":
         from s2l_jax.eval.mjx_eval import evaluate_policy_mjx, twin
 
@@ -75,14 +76,12 @@ def evaluate_policy(
             context_source,
             num_steps,
             method,
-            num_candidates=num_candidates if num_candidates and num_candidates > 1 else None,
+            num_candidates=pick and pick["num_candidates"],
             mode_coef=mode_coef,
             env=twin(physics),
             seed_start=seed_start,
         )
-        if num_candidates and num_candidates > 1:
-            out["selection"] = selection_info(num_candidates, mode_coef)
-        return out
+        return {**out, "selection": pick} if pick else out
     if physics:
         raise ValueError(f"env.physics={physics!r} only applies to the mjx backend, not {backend!r}")
     if backend != "pymunk":
@@ -93,8 +92,7 @@ def evaluate_policy(
     batch = num_episodes if max_envs == 0 else min(max_envs, num_episodes)
     s, spec = policy.spec, task_spec(task)
     if act_fn is None:
-        pick = selection_info(num_candidates, mode_coef) or {}  # {} = one draw per decision
-        act_fn = make_act_fn(policy, params, num_steps=num_steps, method=method, **pick)
+        act_fn = make_act_fn(policy, params, num_steps=num_steps, method=method, **(pick or {}))
     parts, frames = [], []
     for i, start in enumerate(range(0, num_episodes, batch)):
         part_seeds = seeds[start : start + batch]
@@ -127,8 +125,8 @@ def evaluate_policy(
         ]
     out["noise"] = {"kind": noise.kind, "level": noise.level}
     out["context_source"] = context_source
-    if num_candidates and num_candidates > 1:
-        out["selection"] = selection_info(num_candidates, mode_coef)
+    if pick:
+        out["selection"] = pick
     return out
 
 
