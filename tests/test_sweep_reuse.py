@@ -5,6 +5,7 @@ import json
 import ml_collections
 import numpy as np
 
+from experiments.configs import lift_s2l, pusht_s2l
 from s2l_jax.data.replay_store import ReplayWriter
 from s2l_jax.distill.sweep import (
     COLLECT_RECORD,
@@ -96,16 +97,17 @@ def test_base_store_is_the_largest_complete_collection_the_value_extends(tmp_pat
 
 
 def test_a_stall_patience_value_derives_the_students_stall_tail():
-    def config(tail):
-        return ml_collections.ConfigDict(
-            {
-                "collect": {"stall_patience": 15},
-                "teacher": {"policy": {"n_action_steps": 8}},
-                "student": {"data": {"stall_tail_steps": tail}},
-            }
-        )
-
-    assert derived_student(config(120), "stall_patience", 5).data.stall_tail_steps == 40
-    assert derived_student(config(0), "stall_patience", 5).data.stall_tail_steps == 0  # not derived: kept
-    assert derived_student(config(120), "mode_coef", 1.0).data.stall_tail_steps == 120
-    assert derived_student(config(120), None, 5).data.stall_tail_steps == 120
+    config = pusht_s2l.get_config("cpu")
+    assert config.collect.stall_patience == 15 and config.teacher.policy.n_action_steps == 8
+    assert derived_student(config, "stall_patience", 5).data.stall_tail_steps == 40
+    assert derived_student(config, "mode_coef", 1.0).data.stall_tail_steps == 120
+    assert derived_student(config, None, 5).data.stall_tail_steps == 120
+    assert config.student.data.stall_tail_steps == 120  # the run's config is left as it was
+    # smoke sets its tail to 0 outright: no longer derived, so a patience value keeps it
+    assert derived_student(pusht_s2l.get_config("smoke"), "stall_patience", 5).data.stall_tail_steps == 0
+    # a command-line style override of the patience moves the tail too, on Push-T and RoboMimic
+    config.collect.stall_patience = 4
+    assert config.student.data.stall_tail_steps == 32
+    lift = lift_s2l.get_config("cpu")
+    lift.collect.stall_patience = 3
+    assert lift.student.data.stall_tail_steps == 3 * lift.teacher.policy.n_action_steps

@@ -128,7 +128,7 @@ def robomimic_s2l_config(task: str, arg: str) -> ml_collections.ConfigDict:
         c.student.model.width = 256
     if arg != "smoke":
         # as on Push-T: students do not train on the no-progress tails of stalled teacher rollouts
-        c.student.data.stall_tail_steps = patience * c.teacher.policy.n_action_steps
+        c.student.data.stall_tail_steps = pusht_s2l.stall_tail_ref(c)
         c.student.data.min_episode_steps = 16
     c.student.run_dir = ""
     c.teacher.run_dir = ""

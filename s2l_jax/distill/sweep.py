@@ -12,6 +12,7 @@ swept value, one line per env-noise level, with the rollouts' own score for a co
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -156,14 +157,13 @@ def _rollouts_for(
 def derived_student(
     config: ml_collections.ConfigDict, inner: str | None, value: Any
 ) -> ml_collections.ConfigDict:
-    """A copy of the run's student config for collection field `inner` (None: a student field) set to
-    `value`: a stall patience that the run's stall tail was derived from (``data.stall_tail_steps`` =
-    patience × the teacher's executed actions) derives the student's stall tail anew."""
-    cfg = ml_collections.ConfigDict(config.student.to_dict())
-    per = config.teacher.policy.n_action_steps
-    if inner == "stall_patience" and cfg.data.stall_tail_steps == config.collect.stall_patience * per:
-        cfg.data.stall_tail_steps = int(value) * per
-    return cfg
+    """The run's student config with collection field `inner` (None: none) set to `value`: student
+    fields that the config derives from the collection (FieldReferences, e.g. ``data.stall_tail_steps``
+    from ``collect.stall_patience``) follow it, as they do for a command-line override."""
+    full = copy.deepcopy(config)
+    if inner is not None:
+        apply_sweep_value(full.collect, inner, value)
+    return full.student
 
 
 def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
@@ -174,9 +174,9 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     ``diffusion.num_train_steps+diffusion.num_inference_steps``; or ``collect.<field>`` for a field of the
     teacher's collection, whose values each get their own rollouts), ``sweep.grid`` and optionally
     ``sweep.num_steps`` (student training steps; 0 keeps the student's own). Students are evaluated on
-    the env backend of ``config.env``, as the pipeline's are. Where the run's student derives
-    ``data.stall_tail_steps`` from ``collect.stall_patience`` (patience × the teacher's executed actions),
-    a ``collect.stall_patience`` value derives it the same way (`derived_student`).
+    the env backend of ``config.env``, as the pipeline's are. Student fields the config derives from the
+    collection (``data.stall_tail_steps`` from ``collect.stall_patience``) follow a collection value
+    (`derived_student`).
     """
     run = Path(config.run_dir)
     field, values = config.sweep.field, tuple(config.sweep.grid)
