@@ -224,6 +224,10 @@ def test_pusht_pipeline_variants_pick_their_teacher():
     # the main job's student picks among 8 draws, favouring the sparser; the others draw once (the paper)
     assert (main.eval.student_candidates, main.eval.student_mode_coef) == (8, -0.5)
     assert long.eval.student_candidates == 0 and pusht_s2l.get_config("gpu").eval.student_candidates == 0
+    # ... and validates (picks its best checkpoint) deciding the same way, also after an override
+    assert (main.student.eval.val_candidates, main.student.eval.val_mode_coef) == (8, -0.5)
+    main.eval.student_candidates = 0
+    assert main.student.eval.val_candidates == 0 and long.student.eval.val_candidates == 0
     # the RoboMimic CPU pipelines keep the MLP teacher
     assert lift_s2l.get_config("cpu").teacher.model.kind == "mlp"
     # ... and their cpu_unet variant takes the main job's U-Nets, with DDIM-10 candidates in collection

@@ -117,6 +117,19 @@ def test_checkpoint_restore_and_eval(circle_demos, tmp_path, monkeypatch):
             tmp_path / "run" / "ckpt", tmp_path / "eval_bad", {"eval": {"n_action_steps": c.policy.horizon}}
         )
 
+    # validation decides as config.eval.val_candidates / val_mode_coef say: one draw when 0
+    import s2l_jax.train.loop as loop
+
+    calls = []
+    monkeypatch.setattr(loop, "make_act_fn", lambda *a, **kw: calls.append(kw) or real(*a, **kw))
+    policy, params, _ = load_policy(tmp_path / "run" / "ckpt")
+    seeds, key = np.array([200_000]), jax.random.key(0)
+    one = loop.validate(policy, params, c, seeds, key)
+    c.eval.val_candidates, c.eval.val_mode_coef = 4, -0.5
+    picked = loop.validate(policy, params, c, seeds, key)
+    assert calls == [{}, {"num_candidates": 4, "mode_coef": -0.5}]
+    assert 0.0 <= one["mean_score"] <= 1.0 and 0.0 <= picked["mean_score"] <= 1.0
+
 
 def test_missing_checkpoint_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError, match=r"policy\.json is missing"):

@@ -126,9 +126,11 @@ def robomimic_s2l_config(task: str, arg: str) -> ml_collections.ConfigDict:
         # the student decides every step (400 decisions for a failing test episode): a 512-wide MLP took
         # 0.98 s per DDPM-100 decision for 100 envs here, a 256-wide one 0.45 s
         c.student.model.width = 256
-    if arg != "smoke":
-        # as on Push-T: students do not train on the no-progress tails of stalled teacher rollouts
-        c.student.data.stall_tail_steps = pusht_s2l.stall_tail_ref(c)
+    # as on Push-T: students do not train on the no-progress tails of stalled teacher rollouts
+    pusht_s2l.link_student(c)
+    if arg == "smoke":
+        c.student.data.stall_tail_steps = 0
+    else:
         c.student.data.min_episode_steps = 16
     c.student.run_dir = ""
     c.teacher.run_dir = ""

@@ -72,12 +72,14 @@ def student_from(teacher: ml_collections.ConfigDict) -> ml_collections.ConfigDic
     return s
 
 
-def stall_tail_ref(c: ml_collections.ConfigDict) -> ml_collections.FieldReference:
-    """The student's stall tail, derived from the collection: stall_patience × the teacher's executed actions.
-
-    A FieldReference, so the tail follows any later change of ``collect.stall_patience``.
-    """
-    return c.collect.get_ref("stall_patience") * c.teacher.policy.n_action_steps
+def link_student(c: ml_collections.ConfigDict) -> None:
+    """Derives student fields from the run's as FieldReferences, so they follow any later change (a
+    command-line override, a sweep value): the stall tail it does not train on (``collect.stall_patience``
+    × the teacher's executed actions) and its validation's decision rule (``eval.student_candidates``,
+    ``eval.student_mode_coef``: it picks its best checkpoint deciding as it is evaluated)."""
+    c.student.data.stall_tail_steps = c.collect.get_ref("stall_patience") * c.teacher.policy.n_action_steps
+    c.student.eval.val_candidates = c.eval.get_ref("student_candidates")
+    c.student.eval.val_mode_coef = c.eval.get_ref("student_mode_coef")
 
 
 def collect_config(stall_patience: int, **overrides) -> ml_collections.ConfigDict:
@@ -207,8 +209,7 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.eval.student_candidates, c.eval.student_mode_coef = 8, -0.5
     # Rollouts stopped by the stall rule end in `stall_patience` decisions without coverage progress: the
     # student trains on what came before (on the CPU teacher's rollouts 62% of episodes stalled).
-    # (a reference: overriding collect.stall_patience, on the command line or in a sweep, moves it too)
-    c.student.data.stall_tail_steps = stall_tail_ref(c)
+    link_student(c)
     c.student.data.min_episode_steps = 16
     if arg == "smoke":
         c.student.data.stall_tail_steps = 0  # an untrained teacher stalls in every (short) smoke episode

@@ -97,6 +97,9 @@ def base_config() -> ml_collections.ConfigDict:
         {
             "val_episodes": 20,
             "val_seed_start": 200_000,
+            # validation decides by mode seeking too: N candidates per decision (0 = one sample) and d
+            "val_candidates": 0,
+            "val_mode_coef": 0.5,
             "num_episodes": 100,
             "noise_kind": "bid",
             "noise_levels": (0.0, 1.0),

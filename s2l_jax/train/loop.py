@@ -125,9 +125,12 @@ def validate(
     key: jax.Array,
     noise=None,
 ) -> dict[str, Any]:
-    """Closed-loop evaluation of `params` over `seeds` (one batched env per call)."""
+    """Closed-loop evaluation of `params` over `seeds` (one batched env per call), deciding as
+    ``config.eval.val_candidates`` and ``val_mode_coef`` say (one sample when 0)."""
     env = make_batched_env(config.task, len(seeds), noise or NoiseConfig())
-    act = make_act_fn(policy, params)
+    n = int(config.eval.get("val_candidates", 0) or 0)
+    pick = {"num_candidates": n, "mode_coef": float(config.eval.get("val_mode_coef", 0.5))} if n > 1 else {}
+    act = make_act_fn(policy, params, **pick)
     s = policy.spec
     return rollout(env, act, seeds, key, s.n_obs_steps, s.action_dim, context=s.context, progress=False)
 
