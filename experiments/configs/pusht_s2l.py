@@ -143,9 +143,11 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # (results/cpu_2core_w256; the teacher's best validation was at 7.5k steps there)
         c.teacher.train.num_steps, c.teacher.train.eval_every = 7500, 2500
     if arg == "cpu":
-        # half the U-Net teacher's steps, one validation: 0.648 ± 0.073 on the test seeds after 4000 steps
-        # (590 s of training; results/cpu_2core_unet_teacher), where 8000 steps (0.817) take 19 minutes
+        # half the U-Net teacher's steps: 0.648 ± 0.073 on the test seeds after 4000 steps (590 s of
+        # training; results/cpu_2core_unet_teacher), where 8000 steps (0.817) take 19 minutes. No
+        # validation: its one checkpoint leaves nothing to choose, and 20 DDPM-100 episodes took ~35 s
         c.teacher.train.num_steps, c.teacher.train.eval_every = 4000, 4000
+        c.teacher.eval.val_episodes = 0
     if arg in ("cpu", "cpu_unet"):
         # the U-Net teacher collects with 10 DDIM steps (the 8k-step teacher: 0.731 on the test seeds
         # against 0.817 with its 100 DDPM steps, 5x cheaper: results/cpu_2core_unet_teacher)
