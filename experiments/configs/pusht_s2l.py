@@ -144,10 +144,8 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.teacher.train.num_steps, c.teacher.train.eval_every = 7500, 2500
     if arg == "cpu":
         # half the U-Net teacher's steps: 0.648 ± 0.073 on the test seeds after 4000 steps (590 s of
-        # training; results/cpu_2core_unet_teacher), where 8000 steps (0.817) take 19 minutes. No
-        # validation: its one checkpoint leaves nothing to choose, and 20 DDPM-100 episodes took ~35 s
+        # training; results/cpu_2core_unet_teacher), where 8000 steps (0.817) take 19 minutes
         c.teacher.train.num_steps, c.teacher.train.eval_every = 4000, 4000
-        c.teacher.eval.val_episodes = 0
     if arg in ("cpu", "cpu_unet"):
         # the U-Net teacher collects with 10 DDIM steps (the 8k-step teacher: 0.731 on the test seeds
         # against 0.817 with its 100 DDPM steps, 5x cheaper: results/cpu_2core_unet_teacher)
@@ -209,6 +207,9 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # / 0.571 (MJX twin); pymunk, d = -0.5: 16 candidates 0.615, 8 candidates 0.626; `bid` 1: one
         # draw 0.534, 16 candidates 0.529, 8 candidates 0.508
         c.eval.student_candidates, c.eval.student_mode_coef = 8, -0.5
+        # the teacher does not validate (its one checkpoint leaves nothing to choose; 20 DDPM-100
+        # episodes took ~35 s); set after student_from, whose student keeps its 20 validation episodes
+        c.teacher.eval.val_episodes = 0
     # Rollouts stopped by the stall rule end in `stall_patience` decisions without coverage progress: the
     # student trains on what came before (on the CPU teacher's rollouts 62% of episodes stalled).
     link_student(c)
