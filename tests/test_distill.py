@@ -221,6 +221,7 @@ def test_pusht_pipeline_variants_pick_their_teacher():
     assert (main.teacher.train.num_steps, long.teacher.train.num_steps) == (4000, 8000)
     assert main.teacher.eval.val_episodes == 0 and long.teacher.eval.val_episodes == 20
     assert main.student.eval.val_episodes == 20  # the student still validates (two checkpoints to choose)
+    assert (main.student.train.num_steps, main.student.train.eval_every) == (1000, 500)
     assert (main.student.diffusion.sampler, main.student.diffusion.num_inference_steps) == ("ddim", 3)
     assert (long.student.diffusion.sampler, long.student.diffusion.num_inference_steps) == ("ddpm", 100)
     # the main job's student picks among 8 draws, favouring the sparser; the others draw once (the paper)

@@ -12,7 +12,7 @@ Variants:
   cpu    the main job, on a 2-core CPU in under 30 minutes: the CPU U-Net teacher (pusht_teacher.py:cpu,
          DP's U-Net at 1/8 width) trained for 4000 steps, 150 mode-seeking rollouts sampled with DDIM-10,
          and a U-Net student of the same size sampled with DDIM-3, warm-started from the teacher and
-         fine-tuned 2000 steps; it picks each decision among 8 draws (kNN density, d = -0.5; with
+         fine-tuned 1000 steps; it picks each decision among 8 draws (kNN density, d = -0.5; with
          --config.eval.student_candidates=0 it draws once, as the paper's student does). Measured: 28:47
          wall, teacher 0.648, student 0.575 static (results/cpu_2core_main_pick); one draw: 23:42 and
          0.488 (results/cpu_2core_main_ddim3); DDIM-10, one draw: 0.384 (results/cpu_2core_main_fixed);
@@ -174,7 +174,7 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.demos.workers = 8
     if arg in CPU_VARIANTS:
         # two validations (20 episodes each), 10k steps for a student trained from scratch (the main
-        # job's, below, is warm-started and fine-tunes for 2k; from scratch it trained 8k to stay inside
+        # job's, below, is warm-started and fine-tunes for 1k; from scratch it trained 8k to stay inside
         # 30 min: 25:11 and 0.285, results/cpu_2core_main_unet)
         c.student.train.num_steps, c.student.train.eval_every = 10_000, 5000
     if arg == "cpu_mlp":
@@ -188,12 +188,14 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # executing a_t) so every weight carries over, the new context rows of its FiLM condition start
         # at zero, and it fine-tunes at lr 1e-4. On the main job's rollouts, sampled with DDIM-10: 0.384
         # static / 0.534 at `bid` 1, against 0.285 / 0.341 from scratch (results/cpu_2core_main_fixed);
-        # with DDIM-3 0.488 / 0.523 (results/cpu_2core_main_ddim3). Validation falls as it trains
-        # (DDIM-3: 0.565 at 1000 steps, 0.448 at 2000).
+        # with DDIM-3 0.488 / 0.523 (results/cpu_2core_main_ddim3). It fine-tunes 1000 steps: validated
+        # every 250 steps with its 8-draw pick, a 2000-step student showed no trend (0.57-0.68 on 20
+        # seeds from 250 steps on, results/cpu_2core_student_val_pick), and 2000 steps took the job past
+        # 30 minutes on a slower machine of the same kind (30:22)
         c.student.init_from_teacher = True
         c.student.policy.horizon, c.student.policy.action_offset = 16, 1
         c.student.train.lr = 1e-4
-        c.student.train.num_steps, c.student.train.eval_every = 2000, 1000
+        c.student.train.num_steps, c.student.train.eval_every = 1000, 500
         # the main job's student decides with 3 DDIM steps (validation and evaluation). Chosen on the 100
         # validation seeds (200000..., `eval --config.eval.seed_start=200000`) with the DDIM-10 main job's
         # student: DDIM-1 / 2 / 3 / 5 / 10 scored 0.096 / 0.580 / 0.534 / 0.459 / 0.420 static, and
