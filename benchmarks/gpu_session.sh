@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # One device call: denoiser benchmarks (optional), then (or resuming) the S2L pipeline on the GPU.
-# Results land in $OUT. Usage (on the GPU machine, from the repo root, with cp312 wheels in .whl/):
+# Results land in $OUT. Usage (on the GPU machine, from the repo root, with cp312 wheels in .whl/, from benchmarks/fetch_gpu_wheels.sh):
 #   BENCH=1 MJX=1 FID=1 PIPE=1 BUDGET_S=580 bash benchmarks/gpu_session.sh [extra --config.* overrides]
 # BENCH: denoiser + latency benchmarks; MJX: MJX env benchmark (needs .whl_mjx/); PHYS: MJX bare-env
 # speed of coarser physics (PHYS_VARIANTS) beside the default model; FID: MJX closed-loop fidelity of the
