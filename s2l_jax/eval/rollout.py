@@ -90,6 +90,13 @@ def mode_seeking_decision_fn(
     return decide
 
 
+def selection_info(num_candidates: int | None, mode_coef: float) -> dict[str, Any] | None:
+    """How decisions are picked, as `make_act_fn`'s keywords: None for one sample, else N candidates and d."""
+    if not num_candidates or num_candidates <= 1:
+        return None
+    return {"num_candidates": int(num_candidates), "mode_coef": float(mode_coef)}
+
+
 def make_act_fn(
     policy: DiffusionPolicy,
     params: Any,

@@ -14,7 +14,7 @@ from s2l_jax.envs import NoiseConfig, eval_seeds, make_batched_env, task_spec
 from s2l_jax.envs.pusht import PushTEnv, block_pose
 from s2l_jax.envs.render import render_pusht, save_gif
 from s2l_jax.eval.metrics import still_summary, summarize
-from s2l_jax.eval.rollout import ActFn, make_act_fn, rollout
+from s2l_jax.eval.rollout import ActFn, make_act_fn, rollout, selection_info
 from s2l_jax.policies.diffusion_policy import make_policy
 from s2l_jax.train.checkpoint import load_policy, write_json_atomic
 
@@ -130,13 +130,6 @@ def evaluate_policy(
     return out
 
 
-def selection_info(num_candidates: int | None, mode_coef: float) -> dict[str, Any] | None:
-    """How an evaluation's decisions were picked: None for one sample, else N candidates and d."""
-    if not num_candidates or num_candidates <= 1:
-        return None
-    return {"num_candidates": int(num_candidates), "mode_coef": float(mode_coef)}
-
-
 def sampler_info(policy, method: str | None, num_steps: int | None) -> dict[str, Any]:
     """The sampler an evaluation used: the override, else the policy's own."""
     return {
@@ -183,6 +176,7 @@ def evaluate_checkpoint(
         init_noise_scale=float(ev.get("init_noise_scale", 0.0) or 0.0),
     )
     method, num_steps = ev.get("method", "") or None, int(ev.get("num_steps", 0) or 0) or None
+    num_candidates, mode_coef = int(ev.get("num_candidates", 0) or 0), float(ev.get("mode_coef", 0.5))
     backend = overrides.get("env", {}).get("backend") or config.get("env", {}).get("backend", "pymunk")
     physics = overrides.get("env", {}).get("physics") or config.get("env", {}).get("physics", "")
     out_dir = Path(out_dir)
@@ -203,8 +197,8 @@ def evaluate_checkpoint(
             num_steps=num_steps,
             physics=physics,
             seed_start=int(ev.get("seed_start", 0) or 0),
-            num_candidates=int(ev.get("num_candidates", 0) or 0),
-            mode_coef=float(ev.get("mode_coef", 0.5)),
+            num_candidates=num_candidates,
+            mode_coef=mode_coef,
         )
         results.append(res)
     rows = [f"{'noise':>14} | {'mean score':>16} | {'success':>8} | n"]
@@ -222,7 +216,7 @@ def evaluate_checkpoint(
         "sampler": sampler_info(policy, method, num_steps),
         "n_action_steps": policy.spec.n_action_steps,
         "init_noise_scale": policy.spec.init_noise_scale,
-        "selection": selection_info(int(ev.get("num_candidates", 0) or 0), float(ev.get("mode_coef", 0.5))),
+        "selection": selection_info(num_candidates, mode_coef),
         "results": results,
         "table": "\n".join(rows),
     }

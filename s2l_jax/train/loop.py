@@ -23,7 +23,7 @@ from s2l_jax.data.training_set import (
     relative_to_origin,
 )
 from s2l_jax.envs import NoiseConfig, make_batched_env, task_spec
-from s2l_jax.eval.rollout import make_act_fn, rollout
+from s2l_jax.eval.rollout import make_act_fn, rollout, selection_info
 from s2l_jax.parallel import data_sharding, mesh_from_config, place_for_training, replicate
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy, make_policy
 from s2l_jax.train.checkpoint import CheckpointStore, load_policy, save_policy_recipe, write_json_atomic
@@ -128,9 +128,9 @@ def validate(
     """Closed-loop evaluation of `params` over `seeds` (one batched env per call), deciding as
     ``config.eval.val_candidates`` and ``val_mode_coef`` say (one sample when 0)."""
     env = make_batched_env(config.task, len(seeds), noise or NoiseConfig())
-    n = int(config.eval.get("val_candidates", 0) or 0)
-    pick = {"num_candidates": n, "mode_coef": float(config.eval.get("val_mode_coef", 0.5))} if n > 1 else {}
-    act = make_act_fn(policy, params, **pick)
+    ev = config.eval
+    pick = selection_info(int(ev.get("val_candidates", 0) or 0), float(ev.get("val_mode_coef", 0.5)))
+    act = make_act_fn(policy, params, **(pick or {}))
     s = policy.spec
     return rollout(env, act, seeds, key, s.n_obs_steps, s.action_dim, context=s.context, progress=False)
 
