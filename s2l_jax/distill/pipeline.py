@@ -220,10 +220,8 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
         "demos": demos,
         "rollouts": rollouts,
     }
-    student_pick = {
-        "num_candidates": int(ev.get("student_candidates", 0)),
-        "mode_coef": float(ev.get("student_mode_coef", 0.5)),
-    }
+    # the student's decision rule as _eval_stage's keywords ({} = one draw per decision)
+    student_pick = selection_info(ev.get("student_candidates", 0), ev.get("student_mode_coef", 0.5)) or {}
     report["eval"] = {
         name: _eval_stage(
             name, ckpt, ev, config.task, run / "eval", log, backend=backend, physics=physics, **pick

@@ -107,10 +107,9 @@ def make_act_fn(
 ) -> ActFn:
     """The jitted decision function of `policy` for host rollouts (NumPy in and out); `num_candidates`
     (> 1) decides by mode seeking over that many candidates with coefficient `mode_coef`."""
-    if num_candidates and num_candidates > 1:
-        decide = mode_seeking_decision_fn(
-            policy, params, num_candidates, mode_coef, num_steps=num_steps, method=method
-        )
+    pick = selection_info(num_candidates, mode_coef)
+    if pick is not None:
+        decide = mode_seeking_decision_fn(policy, params, **pick, num_steps=num_steps, method=method)
     else:
         decide = decision_fn(policy, params, num_steps, method)
     act = jax.jit(decide)
