@@ -42,7 +42,9 @@ def main(argv: list[str]) -> None:
 
     initialize_from_env()  # multi-host jobs only (docs/multi_gpu.md); a no-op for a single process
     try:
-        commands.COMMANDS[argv[1]](FLAGS.config, FLAGS.checkpoint, FLAGS.out)
+        # the --config.a.b=v values given on the command line, flat ({"a.b": v}); `eval` applies only these
+        cli = config_flags.get_override_values(FLAGS["config"]) if FLAGS.config is not None else {}
+        commands.COMMANDS[argv[1]](FLAGS.config, FLAGS.checkpoint, FLAGS.out, cli)
     except FileNotFoundError as e:
         raise SystemExit(f"error: {e}") from None
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import ml_collections
 
@@ -15,7 +16,7 @@ def _need(config: ml_collections.ConfigDict | None, command: str, example: str) 
     return config
 
 
-def collect_demos(config, checkpoint, out) -> None:
+def collect_demos(config, checkpoint, out, cli) -> None:
     config = _need(config, "collect_demos", "experiments/configs/pusht.py:default")
     if config.task in ("lift", "can", "square"):
         from s2l_jax.experts.robomimic_collect import collect_robomimic_demos
@@ -28,7 +29,7 @@ def collect_demos(config, checkpoint, out) -> None:
     print(json.dumps({k: v for k, v in summary.items() if not isinstance(v, list)}, indent=2))
 
 
-def train(config, checkpoint, out) -> None:
+def train(config, checkpoint, out, cli) -> None:
     from s2l_jax.train.loop import train_and_evaluate
 
     config = _need(config, "train", "experiments/configs/pusht_teacher.py:cpu")
@@ -36,24 +37,49 @@ def train(config, checkpoint, out) -> None:
     print(json.dumps(summary, indent=2))
 
 
-def evaluate(config, checkpoint, out) -> None:
+def eval_overrides(config: ml_collections.ConfigDict | None, cli: dict[str, Any]) -> dict[str, Any]:
+    """What `eval` changes in a checkpoint's own settings, as nested dicts (its `eval` and `env` fields).
+
+    An experiment config (one with a ``task``, e.g. ``pusht_teacher.py:cpu``) contributes only the values
+    given on the command line (``--config.eval.num_episodes=50``): its file's other eval fields (noise
+    kind, levels, ...) are another run's and would silently replace the checkpoint's. An override file
+    (``eval.py``, no ``task``) contributes all of its fields.
+    """
+    if config is None:
+        return {}
+    if "task" not in config:
+        return config.to_dict()
+    nested: dict[str, Any] = {}
+    for path, value in cli.items():
+        *parents, leaf = path.split(".")
+        node = nested
+        for name in parents:
+            node = node.setdefault(name, {})
+        node[leaf] = value
+    ignored = sorted(k for k in nested if k not in ("eval", "env"))
+    if ignored:
+        print(f"eval: ignoring --config.{{{','.join(ignored)}}}.* (eval reads only eval.* and env.*)")
+    return {k: v for k, v in nested.items() if k in ("eval", "env")}
+
+
+def evaluate(config, checkpoint, out, cli) -> None:
     from s2l_jax.eval.run import evaluate_checkpoint
 
     if checkpoint is None:
         raise SystemExit("`eval` needs --checkpoint DIR (a run's ckpt/ folder)")
-    overrides = config.to_dict() if config is not None else {}
+    overrides = eval_overrides(config, cli)
     report = evaluate_checkpoint(checkpoint, out or str(Path(checkpoint).parent / "eval"), overrides)
     print(report["table"])
 
 
-def render(config, checkpoint, out) -> None:
+def render(config, checkpoint, out, cli) -> None:
     from s2l_jax.eval.run import render_episode
 
     path = render_episode(config, checkpoint, out)
     print(f"wrote {path}")
 
 
-def pipeline(config, checkpoint, out) -> None:
+def pipeline(config, checkpoint, out, cli) -> None:
     from s2l_jax.distill.pipeline import run_pipeline
 
     config = _need(config, "pipeline", "experiments/configs/pusht_s2l.py:cpu")
@@ -65,7 +91,7 @@ def pipeline(config, checkpoint, out) -> None:
     print(f"report: {config.run_dir}/report.json, plot: {config.run_dir}/report.png")
 
 
-def sweep(config, checkpoint, out) -> None:
+def sweep(config, checkpoint, out, cli) -> None:
     from s2l_jax.distill.sweep import run_student_sweep
 
     config = _need(config, "sweep", "experiments/configs/pusht_sweep.py:context_noise")
@@ -75,7 +101,7 @@ def sweep(config, checkpoint, out) -> None:
     print(run_student_sweep(config)["table"])
 
 
-def import_dp_checkpoint(config, checkpoint, out) -> None:
+def import_dp_checkpoint(config, checkpoint, out, cli) -> None:
     from s2l_jax.train.dp_import import import_dp
 
     if checkpoint is None or out is None:
@@ -88,7 +114,7 @@ def import_dp_checkpoint(config, checkpoint, out) -> None:
     print(f"wrote {ckpt_dir}; evaluate with: python -m experiments eval --checkpoint {ckpt_dir}")
 
 
-def results(config, checkpoint, out) -> None:
+def results(config, checkpoint, out, cli) -> None:
     from s2l_jax.eval.results_table import update_readme
 
     print(update_readme(out or "README.md", "results"))

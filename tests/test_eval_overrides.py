@@ -1,0 +1,48 @@
+"""`eval`'s overrides: an experiment config contributes only its command-line values, an override file all."""
+
+from absl import flags
+from ml_collections import config_flags
+
+from experiments.commands import eval_overrides
+
+
+def _parse(*args: str):
+    argv = ["prog", *args]  # as `python -m experiments eval ...` would see them
+    fv = flags.FlagValues()
+    config_flags.DEFINE_config_file("config", None, "config", flag_values=fv, sys_argv=argv)
+    fv(argv)
+    return fv.config, config_flags.get_override_values(fv["config"])
+
+
+def test_experiment_config_contributes_only_command_line_values():
+    config, cli = _parse(
+        "--config=experiments/configs/pusht_teacher.py:cpu",
+        "--config.eval.num_episodes=50",
+        "--config.eval.noise_levels=(0.0,)",
+    )
+    assert cli == {"eval.num_episodes": 50, "eval.noise_levels": (0.0,)}
+    # the file's noise_kind ("bid"), seed range, validation fields, ... are not applied to the checkpoint
+    assert eval_overrides(config, cli) == {"eval": {"num_episodes": 50, "noise_levels": (0.0,)}}
+
+
+def test_experiment_config_without_overrides_keeps_the_checkpoint_settings():
+    config, cli = _parse("--config=experiments/configs/lift_s2l.py:smoke")
+    assert cli == {} and eval_overrides(config, cli) == {}
+
+
+def test_fields_outside_eval_and_env_are_ignored(capsys):
+    config, cli = _parse(
+        "--config=experiments/configs/pusht_teacher.py:cpu",
+        "--config.train.lr=0.5",
+        "--config.env.backend=mjx",
+    )
+    assert eval_overrides(config, cli) == {"env": {"backend": "mjx"}}
+    assert "ignoring --config.{train}.*" in capsys.readouterr().out
+
+
+def test_override_file_contributes_all_its_fields():
+    config, cli = _parse("--config=experiments/configs/eval.py:mjx")
+    assert eval_overrides(config, cli) == {"env": {"backend": "mjx"}}
+    config, cli = _parse("--config=experiments/configs/eval.py", "--config.env.backend=mjx")
+    assert eval_overrides(config, cli) == {"env": {"backend": "mjx"}}
+    assert eval_overrides(None, {}) == {}
