@@ -2,7 +2,7 @@
 # One device call: denoiser benchmarks (optional), then (or resuming) the S2L pipeline on the GPU.
 # Results land in $OUT. Usage (on the GPU machine, from the repo root, with cp312 wheels in .whl/, from benchmarks/fetch_gpu_wheels.sh):
 #   BENCH=1 MJX=1 FID=1 PIPE=1 BUDGET_S=580 bash benchmarks/gpu_session.sh [extra --config.* overrides]
-# BENCH: denoiser + latency benchmarks; MJX: MJX env benchmark (needs .whl_mjx/); PHYS: MJX bare-env
+# GPUTEST (default 1): pytest -m gpu (tests/test_gpu.py); BENCH: denoiser + latency benchmarks; MJX: MJX env benchmark (needs .whl_mjx/); PHYS: MJX bare-env
 # speed of coarser physics (PHYS_VARIANTS) beside the default model; FID: MJX closed-loop fidelity of the
 # pipeline's teacher (once trained; FID_PHYSICS picks the twin's physics); SEARCH: the CPU-teacher search
 # (benchmarks/teacher_search.py) in parallel processes while the pipeline runs in the background;
@@ -49,6 +49,10 @@ if [ "${UNETFAST:-0}" = 1 ]; then
 fi
 if [ -d .whl_mjx ]; then
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site .whl_mjx/*.whl || exit 1
+fi
+if [ "${GPUTEST:-1}" = 1 ]; then
+  # tests/test_gpu.py: the same U-Net forward pass and MJX steps on the GPU and on the CPU (seconds)
+  timeout 150 python3 -m pytest -q -m gpu -p no:cacheprovider tests/test_gpu.py 2>&1 | tail -4 | tee "$OUT/test_gpu.txt"
 fi
 if [ "${MJX:-0}" = 1 ]; then
   # MJX twin: bare env throughput and pymunk-vs-MJX evaluation wall time (untrained students: timing only)
