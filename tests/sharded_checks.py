@@ -112,6 +112,37 @@ def sampling_checks(mesh, config, num_envs: int = 8) -> dict:
     }
 
 
+def collect_checks(config) -> dict:
+    """Host teacher collection with `collect.mesh.enabled` (4 devices) vs without, and with padded batches."""
+    from experiments.configs import pusht_s2l
+    from s2l_jax.data.replay_store import load_replay
+    from s2l_jax.distill.collect import collect_teacher_rollouts
+
+    policy = _policy(config)
+    params = jax.jit(policy.init_params)(jax.random.key(3))
+    stores = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        # 8 envs split 2 per device; 6 envs padded to 8 (two of them repeats, dropped after sampling)
+        for name, enabled, num_envs in (("one", False, 8), ("mesh", True, 8), ("padded", True, 6)):
+            cfg = pusht_s2l.collect_config(0, num_episodes=num_envs, num_envs=num_envs, max_steps=16)
+            cfg.mesh.enabled = enabled
+            collect_teacher_rollouts(policy, params, cfg, "pusht", Path(tmp) / name)
+            replay = load_replay(Path(tmp) / name / "rollouts.zarr")
+            stores[name] = {
+                "actions": [replay.episode(i)["action"] for i in range(replay.num_episodes)],
+                "seeds": replay.meta_values("seed"),
+            }
+    one, mesh, padded = stores["one"], stores["mesh"], stores["padded"]
+    return {
+        "seeds": [one["seeds"], mesh["seeds"], padded["seeds"]],
+        "lengths": [len(a) for a in mesh["actions"]],
+        "action_max_diff": _max_diff(one["actions"], mesh["actions"]),
+        "action_spread": float(np.std(np.concatenate(one["actions"]))),
+        "padded_lengths": [len(a) for a in padded["actions"]],
+        "padded_finite": bool(all(np.isfinite(a).all() for a in padded["actions"])),
+    }
+
+
 def global_rows_checks(mesh) -> dict:
     local = np.arange(12 * 3, dtype=np.float32).reshape(12, 3)
     arr = global_rows({"x": local}, mesh)["x"]
@@ -164,6 +195,7 @@ def main() -> None:
         "train": lambda: train_checks(mesh, config),
         "sampling": lambda: sampling_checks(mesh, config),
         "global_rows": lambda: global_rows_checks(mesh),
+        "collect": lambda: collect_checks(config),
         "loop": lambda: loop_checks(config),
     }
     for name, check in checks.items():

@@ -66,6 +66,18 @@ def test_sharded_sampling_and_selection_match_unsharded(four_devices):
     assert r["z_max_diff"] < 1e-6
 
 
+def test_collection_on_four_device_mesh_matches_one_device(four_devices):
+    r = four_devices["collect"]
+    assert r["seeds"][0] == r["seeds"][1] == list(range(10_000, 10_008))
+    assert r["lengths"] == [16] * 8  # max_steps=16, no stall rule: every episode runs its 16 steps
+    assert (
+        r["action_spread"] > 50.0
+    )  # pixels: the untrained teacher's actions differ, so equality is not trivial
+    assert r["action_max_diff"] < 1e-2  # pixels, on a 512-px range
+    assert r["seeds"][2] == list(range(10_000, 10_006)) and r["padded_lengths"] == [16] * 6
+    assert r["padded_finite"]
+
+
 def test_global_rows_from_process_local_data(four_devices):
     r = four_devices["global_rows"]
     assert r["equal"] and r["shard_shapes"] == [[3, 3]] and r["spec"] == "P('data',)"

@@ -102,6 +102,8 @@ def collect_config(stall_patience: int, **overrides) -> ml_collections.ConfigDic
             "seed": 0,
             "noise_kind": "none",
             "noise_level": 0.0,
+            # split each decision's candidate sampling by env over the devices (docs/multi_gpu.md)
+            "mesh": {"enabled": False, "data": -1},
         }
     )
     c.update(overrides)

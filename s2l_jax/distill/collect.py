@@ -14,6 +14,7 @@ from tqdm.auto import tqdm
 from s2l_jax.data.replay_store import ReplayWriter, load_replay
 from s2l_jax.distill.mode_seeking import propose_and_pick
 from s2l_jax.envs import NoiseConfig, make_batched_env
+from s2l_jax.parallel import mesh_from_config, replicate, shard_propose_padded
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy
 from s2l_jax.train.checkpoint import write_json_atomic
 
@@ -151,17 +152,22 @@ def collect_teacher_rollouts(
 
     Resumable: seeds already committed are skipped, in batches of `cfg.num_envs` parallel envs.
     Writes `out_dir/summary.json` with success rate, mean score and mean chosen-chunk density.
+    With `cfg.mesh.enabled` the N-candidate sampling of each decision is split by env over the mesh's
+    devices (`shard_propose_padded`); the envs still step on the host.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    mesh = mesh_from_config(cfg)
     propose = make_propose_and_select(
         policy,
-        params,
+        params if mesh is None else replicate(params, mesh),
         cfg.num_candidates,
         cfg.n_modes,
         cfg.get("num_steps") or None,
         cfg.get("method") or None,
     )
+    if mesh is not None:
+        propose = shard_propose_padded(propose, mesh)
     return collect_into_store(
         cfg, out_dir, lambda seeds, key: collect_batch(propose, policy, seeds, key, cfg, task)
     )

@@ -57,9 +57,10 @@ def _slug(value: Any) -> str:
 
 def _extends(base: ml_collections.ConfigDict, other: ml_collections.ConfigDict) -> bool:
     """Whether collection `other` differs from `base` only by asking for more episodes, and `base`'s end
-    on a whole batch (num_episodes a multiple of num_envs), so that `base`'s store is how `other`'s begins."""
+    on a whole batch (num_episodes a multiple of num_envs), so that `base`'s store is how `other`'s begins.
+    Where the sampling ran (`mesh`, absent from older records) does not count."""
     a, b = base.to_dict(), other.to_dict()
-    rest = lambda d: {k: v for k, v in d.items() if k != "num_episodes"}
+    rest = lambda d: {k: v for k, v in d.items() if k not in ("num_episodes", "mesh")}
     return (
         rest(a) == rest(b)
         and b["num_episodes"] >= a["num_episodes"]

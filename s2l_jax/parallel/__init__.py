@@ -16,7 +16,12 @@ from s2l_jax.parallel.mesh import (
     replicated_sharding,
     shard_rows,
 )
-from s2l_jax.parallel.placement import place_for_training, place_training_set, shard_propose
+from s2l_jax.parallel.placement import (
+    place_for_training,
+    place_training_set,
+    shard_propose,
+    shard_propose_padded,
+)
 
 __all__ = [
     "DATA_AXIS",
@@ -33,5 +38,6 @@ __all__ = [
     "replicate",
     "replicated_sharding",
     "shard_propose",
+    "shard_propose_padded",
     "shard_rows",
 ]

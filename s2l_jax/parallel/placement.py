@@ -56,3 +56,26 @@ def shard_propose(propose: Callable[..., Any], mesh: Mesh, batch_size: int) -> C
     check_divisible(batch_size, mesh.shape[DATA_AXIS], "number of envs")
     batch, rep = data_sharding(mesh), replicated_sharding(mesh)
     return jax.jit(propose, in_shardings=(batch, rep, rep), out_shardings=batch)
+
+
+def shard_propose_padded(propose: Callable[..., Any], mesh: Mesh) -> Callable[..., Any]:
+    """`shard_propose` for any number of envs B: the obs rows are padded (repeating the last one) up to a
+    multiple of the `data` devices and every output is cut back to its first B rows, on the host.
+
+    A batch that divides evenly gives `shard_propose`'s result; a padded one draws its random numbers for
+    B + pad envs, so its envs see other draws than one device would give them. Single-process only.
+    """
+    if jax.process_count() > 1:
+        raise ValueError("sharded candidate sampling is single-process only (docs/multi_gpu.md, Limits)")
+    n = mesh.shape[DATA_AXIS]
+    batch, rep = data_sharding(mesh), replicated_sharding(mesh)
+    sharded = jax.jit(propose, in_shardings=(batch, rep, rep), out_shardings=batch)
+
+    def fn(obs: Any, key: jax.Array, d: Any) -> Any:
+        obs = np.asarray(obs)
+        b = obs.shape[0]
+        if b % n:
+            obs = np.concatenate([obs, np.repeat(obs[-1:], n - b % n, axis=0)])
+        return jax.tree.map(lambda x: np.asarray(x)[:b], jax.device_get(sharded(obs, key, d)))
+
+    return fn
