@@ -4,6 +4,7 @@ import contextlib
 import json
 import os
 import runpy
+import shutil
 import signal
 import subprocess
 import sys
@@ -336,3 +337,33 @@ def test_malformed_stores_raise_clear_errors(tmp_path):
         load_replay(ours)
     with pytest.raises(StoreError, match="data/action has 2 rows"):
         ReplayWriter(ours)
+
+
+def test_damaged_chunks_of_our_store_raise_clear_errors(tmp_path):
+    """zarr reads a missing chunk as zeros; our writer writes every chunk (zeros too), so loss shows."""
+    good = tmp_path / "good.zarr"
+    with ReplayWriter(good, chunk_steps=4) as writer:  # 10 rows: chunks of rows 0-3, 4-7, 8-9
+        writer.append(
+            {"action": np.ones((6, 2), np.float32), "flag": np.zeros((6, 1), np.float32)}, {"seed": 0}
+        )
+        writer.append(
+            {"action": np.ones((4, 2), np.float32), "flag": np.zeros((4, 1), np.float32)}, {"seed": 1}
+        )
+    assert sorted(os.listdir(good / "data" / "flag")) == [".zarray", ".zattrs", "0.0", "1.0", "2.0"]
+    assert load_replay(good).data["flag"].shape == (10, 1)
+
+    def damaged(name: str, damage) -> Path:
+        path = tmp_path / name
+        shutil.copytree(good, path)
+        damage(path / "data" / "action")
+        return path
+
+    gone = damaged("gone.zarr", lambda a: (a / "1.0").unlink())
+    with pytest.raises(StoreError, match=r"data/action: chunk file 1\.0 \(rows 4\.\.7\) is missing"):
+        load_replay(gone)
+    garbled = damaged("garbled.zarr", lambda a: (a / "0.0").write_bytes(b"not blosc" * 8))
+    with pytest.raises(StoreError, match=r"cannot read data/action .*damaged"):
+        load_replay(garbled)
+    bad_header = damaged("header.zarr", lambda a: (a / ".zarray").write_text("{not json"))
+    with pytest.raises(StoreError, match=r"cannot open data/action \(JSONDecodeError"):
+        load_replay(bad_header)

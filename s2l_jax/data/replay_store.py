@@ -9,7 +9,8 @@ On-disk layout (a zarr format-2 directory store, so DP's zarr-2 ``ReplayBuffer``
     X.zarr/meta/<key>_ends     (E,) int64 cumulative ends of extra/<key> (non-decreasing: may be empty)
     X.zarr/meta/.zattrs        {"s2l_replay": record}, the commit record:
                                {"format", "version", "spec": {"data"|"extra": {key: {"dtype", "shape"}}},
-                                "episodes": [per-episode metadata dict, one per committed episode]}
+                                "episodes": [per-episode metadata dict, one per committed episode],
+                                "all_chunks": true when every chunk was written, zeros included}
 
 ``extra/`` lives outside ``data/`` because DP's ReplayBuffer asserts every ``data/`` array has
 ``episode_ends[-1]`` rows. Per-episode metadata (seed, success, score, source, anything JSON-serializable)
@@ -26,11 +27,17 @@ the last committed episode, which is safe because zarr >= 3.1.3's LocalStore rep
 ``.zarray`` file atomically (temp file + rename): a chunk holds either its old or its new bytes, and both
 contain the committed prefix. This protects against process death, not power loss (nothing is fsynced).
 After a crash, ``ReplayWriter(path).close()`` truncates the tail so DP's strict reader accepts the store.
+
+zarr reads a missing chunk as its fill value, so a deleted chunk file would pass for rows of zeros. Stores
+this writer created write every chunk (zeros included) and say so in the record (``all_chunks``);
+``load_replay`` then checks that each chunk under the committed rows is on disk. Stores written before
+that, and DP's, cannot be checked this way.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import os
 import re
@@ -107,6 +114,23 @@ def _open_group(path: str | os.PathLike, mode: str) -> zarr.Group:
         raise StoreError(f"{path} is not a zarr store ({type(e).__name__}: {e})") from e
 
 
+def _check_chunks_on_disk(arr: zarr.Array, folder: str, rows: int, what: str) -> None:
+    """Raises a StoreError naming the first chunk file under the first `rows` rows of `arr` that is missing."""
+    if not os.path.isdir(folder) or rows == 0:
+        return
+    grid = [range(-(-rows // arr.chunks[0]))] + [
+        range(-(-s // c)) for s, c in zip(arr.shape[1:], arr.chunks[1:])
+    ]
+    for coords in itertools.product(*grid):
+        key = arr.metadata.encode_chunk_key(coords)
+        if not os.path.exists(os.path.join(folder, key)):
+            first = coords[0] * arr.chunks[0]
+            raise StoreError(
+                f"{what}: chunk file {key} (rows {first}..{min(rows, first + arr.chunks[0]) - 1}) is missing; "
+                "the store is damaged"
+            )
+
+
 def _read_record(root: zarr.Group) -> dict[str, Any] | None:
     record = dict(root["meta"].attrs).get(RECORD_KEY) if "meta" in root else None
     if record is not None and record.get("version") != _VERSION:
@@ -181,8 +205,13 @@ def load_replay(
         raise StoreError(f"{where}: required key {missing[0]!r} is missing (store has {sorted(available)})")
 
     def check(group: str, k: str, end: int) -> zarr.Array:
-        arr = root[group][k]
+        try:
+            arr = root[group][k]
+        except Exception as e:  # a corrupt .zarray, say
+            raise StoreError(f"{where}: cannot open {group}/{k} ({type(e).__name__}: {e})") from e
         _check_length(arr, f"{group}/{k}", end, tail_ok=record is not None, where=where)
+        if record is not None and record.get("all_chunks"):
+            _check_chunks_on_disk(arr, os.path.join(where, group, k), end, f"{where}: {group}/{k}")
         want, got = (expected_shapes or {}).get(k), tuple(arr.shape[1:])
         if want is not None and (len(want) != len(got) or any(w not in (None, g) for w, g in zip(want, got))):
             raise StoreError(f"{where}: {group}/{k} has trailing shape {got}, expected {tuple(want)}")
@@ -194,11 +223,20 @@ def load_replay(
     extra_ends = {k: _read_ends(root["meta"], f"{k}_ends", committed, False, where) for k in extra_keys}
     extra_n = {k: int(e[-1]) if len(e) else 0 for k, e in extra_ends.items()}
     extras = {k: check("extra", k, extra_n[k]) for k in extra_keys}
+
+    def read(arr: zarr.Array, end: int) -> np.ndarray:
+        try:
+            return np.asarray(arr[:end])
+        except Exception as e:  # undecodable chunk bytes
+            raise StoreError(
+                f"{where}: cannot read {arr.path} ({type(e).__name__}: {e}); the store is damaged"
+            ) from e
+
     return Replay(
-        data={k: np.asarray(a[:n]) for k, a in data.items() if k in wanted},
+        data={k: read(a, n) for k, a in data.items() if k in wanted},
         episode_ends=ends,
         episodes=episodes,
-        extras={k: np.asarray(a[: extra_n[k]]) for k, a in extras.items() if k in wanted},
+        extras={k: read(a, extra_n[k]) for k, a in extras.items() if k in wanted},
         extra_ends={k: e for k, e in extra_ends.items() if k in wanted},
     )
 
@@ -353,14 +391,16 @@ class ReplayWriter:
             self._extra_n = dict.fromkeys(extra, 0)
 
         e = len(self._episodes)
-        for k, v in steps.items():
-            _write_rows(self._root["data"][k], self._n, v)
-        for k, v in extra.items():
-            _write_rows(self._root["extra"][k], self._extra_n[k], v)
         t = next(iter(lengths.values()))
-        _write_rows(self._root["meta"]["episode_ends"], e, np.array([self._n + t], np.int64))
-        for k, v in extra.items():
-            _write_rows(self._root["meta"][f"{k}_ends"], e, np.array([self._extra_n[k] + len(v)], np.int64))
+        with zarr.config.set({"array.write_empty_chunks": True}):  # every chunk on disk (`all_chunks`)
+            for k, v in steps.items():
+                _write_rows(self._root["data"][k], self._n, v)
+            for k, v in extra.items():
+                _write_rows(self._root["extra"][k], self._extra_n[k], v)
+            _write_rows(self._root["meta"]["episode_ends"], e, np.array([self._n + t], np.int64))
+            for k, v in extra.items():
+                ends = np.array([self._extra_n[k] + len(v)], np.int64)
+                _write_rows(self._root["meta"][f"{k}_ends"], e, ends)
         self._commit(spec, [*self._episodes, record_meta])
         # in-memory state changes only after the commit, so a failed append can simply be retried
         self._spec, self._episodes = spec, [*self._episodes, record_meta]
@@ -398,6 +438,7 @@ class ReplayWriter:
     def _load_or_adopt(self) -> tuple[dict[str, Any] | None, list[dict[str, Any]]]:
         record = _read_record(self._root)
         if record is not None:
+            self._all_chunks = bool(record.get("all_chunks", False))
             return record["spec"], [dict(ep) for ep in record["episodes"]]
         # no record: a fresh store, one killed before its first record, or DP's (adopted, empty metadata)
         replay = load_replay(self.path, keys=[])  # validates ends against every data/ array
@@ -408,6 +449,7 @@ class ReplayWriter:
                              for k in data.array_keys()}, "extra": {}}  # fmt: skip
             self._root.require_group("extra")
         episodes: list[dict[str, Any]] = [{} for _ in range(replay.num_episodes)]
+        self._all_chunks = replay.num_episodes == 0  # an adopted store's chunks were written by another
         self._commit(spec, episodes)
         return spec, episodes
 
@@ -437,7 +479,13 @@ class ReplayWriter:
             _truncate(arr, end)
 
     def _commit(self, spec: dict[str, Any] | None, episodes: list[dict[str, Any]]) -> None:
-        record = {"format": "s2l_jax.replay", "version": _VERSION, "spec": spec, "episodes": episodes}
+        record = {
+            "format": "s2l_jax.replay",
+            "version": _VERSION,
+            "spec": spec,
+            "episodes": episodes,
+            "all_chunks": self._all_chunks,
+        }
         _replace_json(os.path.join(self.path, "meta", ".zattrs"), {**self._meta_attrs, RECORD_KEY: record})
 
     def _new_array(self, group: zarr.Group, name: str, dtype: np.dtype, trail: tuple[int, ...]) -> None:
