@@ -9,10 +9,11 @@ Commands:
   sweep          student ablations on a finished pipeline run's rollouts (or on re-collected ones)
   import_dp      a Diffusion Policy (PyTorch) checkpoint as one of ours
   results        rebuilds the README's results table from results/*/
-Each one parses its config and calls into `s2l_jax`; a missing file (checkpoint, dataset) ends with a
-one-line error instead of a traceback.
+Each one parses its config and calls into `s2l_jax`; a missing or malformed input (checkpoint, dataset,
+config value) ends with a one-line error instead of a traceback (S2L_TRACEBACK=1 shows the traceback).
 """
 
+import os
 import sys
 
 from absl import app, flags, logging
@@ -33,10 +34,11 @@ FLAGS = flags.FLAGS
 
 
 def main(argv: list[str]) -> None:
-    if len(argv) != 2 or argv[1] not in commands.COMMANDS:
-        raise app.UsageError(
-            f"usage: python -m experiments <{'|'.join(commands.COMMANDS)}> --config FILE:VARIANT"
-        )
+    usage = f"usage: python -m experiments <{'|'.join(commands.COMMANDS)}> --config FILE:VARIANT"
+    if len(argv) != 2:
+        raise SystemExit(f"error: expected one command, got {argv[1:] or 'none'}\n{usage}")
+    if argv[1] not in commands.COMMANDS:
+        raise SystemExit(f"error: unknown command {argv[1]!r}\n{usage}")
     logging.set_verbosity(logging.WARNING)  # keep orbax's per-checkpoint INFO lines out of the progress bars
     from s2l_jax.parallel import initialize_from_env
 
@@ -45,8 +47,10 @@ def main(argv: list[str]) -> None:
         # the --config.a.b=v values given on the command line, flat ({"a.b": v}); `eval` applies only these
         cli = config_flags.get_override_values(FLAGS["config"]) if FLAGS.config is not None else {}
         commands.COMMANDS[argv[1]](FLAGS.config, FLAGS.checkpoint, FLAGS.out, cli)
-    except FileNotFoundError as e:
-        raise SystemExit(f"error: {e}") from None
+    except (FileNotFoundError, ValueError) as e:  # missing or malformed input (StoreError is a ValueError)
+        if os.environ.get("S2L_TRACEBACK"):
+            raise
+        raise SystemExit(f"error: {e}") from None  # S2L_TRACEBACK=1: the traceback instead
 
 
 if __name__ == "__main__":

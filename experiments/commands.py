@@ -17,15 +17,11 @@ def _need(config: ml_collections.ConfigDict | None, command: str, example: str) 
 
 
 def collect_demos(config, checkpoint, out, cli) -> None:
+    from s2l_jax.experts.collect import collect_expert_demos
+
     config = _need(config, "collect_demos", "experiments/configs/pusht.py:default")
-    if config.task in ("lift", "can", "square"):
-        from s2l_jax.experts.robomimic_collect import collect_robomimic_demos
-
-        summary = collect_robomimic_demos(config.task, config.demos, out or config.run_dir)
-    else:
-        from s2l_jax.experts.collect import collect_expert_demos
-
-        summary = collect_expert_demos(config.demos, out or config.run_dir)
+    # the task's scripted expert (Push-T, or RoboMimic's lift/can/square); an unknown task is an error
+    summary = collect_expert_demos(config.demos, out or config.run_dir, task=config.task)
     print(json.dumps({k: v for k, v in summary.items() if not isinstance(v, list)}, indent=2))
 
 

@@ -367,3 +367,9 @@ def test_damaged_chunks_of_our_store_raise_clear_errors(tmp_path):
     bad_header = damaged("header.zarr", lambda a: (a / ".zarray").write_text("{not json"))
     with pytest.raises(StoreError, match=r"cannot open data/action \(JSONDecodeError"):
         load_replay(bad_header)
+    no_array = damaged("no_array.zarr", shutil.rmtree)
+    with pytest.raises(StoreError, match=r"data/action is missing \(the store's record lists it\)"):
+        load_replay(no_array)
+    no_ends = damaged("no_ends.zarr", lambda a: (a.parent.parent / "meta" / "episode_ends" / "0").unlink())
+    with pytest.raises(StoreError, match=r"meta/episode_ends: chunk file 0 \(rows 0\.\.1\) is missing"):
+        load_replay(no_ends)

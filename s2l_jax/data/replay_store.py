@@ -190,6 +190,11 @@ def load_replay(
             raise StoreError(f"{where}: group {group}/ is missing (need data/<key> and meta/episode_ends)")
     record = _read_record(root)
     committed = None if record is None else len(record["episodes"])
+    if record is not None and record.get("all_chunks") and "episode_ends" in root["meta"]:
+        arr = root["meta"]["episode_ends"]
+        _check_chunks_on_disk(
+            arr, os.path.join(where, "meta", "episode_ends"), committed, f"{where}: meta/episode_ends"
+        )
     ends = _read_ends(root["meta"], "episode_ends", committed, strict=True, where=where)
     if record is None:
         step_keys = sorted(root["data"].array_keys())
@@ -207,6 +212,8 @@ def load_replay(
     def check(group: str, k: str, end: int) -> zarr.Array:
         try:
             arr = root[group][k]
+        except KeyError:
+            raise StoreError(f"{where}: {group}/{k} is missing (the store's record lists it)") from None
         except Exception as e:  # a corrupt .zarray, say
             raise StoreError(f"{where}: cannot open {group}/{k} ({type(e).__name__}: {e})") from e
         _check_length(arr, f"{group}/{k}", end, tail_ok=record is not None, where=where)

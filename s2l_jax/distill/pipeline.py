@@ -14,7 +14,7 @@ from typing import Any
 import ml_collections
 
 from s2l_jax.distill.collect import collect_teacher_rollouts
-from s2l_jax.envs import NoiseConfig
+from s2l_jax.envs import NoiseConfig, task_spec
 from s2l_jax.eval.run import evaluate_policy, plot_noise_curve, sampler_info, selection_info
 from s2l_jax.experts.collect import collect_expert_demos
 from s2l_jax.train.checkpoint import load_policy, write_json_atomic
@@ -168,6 +168,18 @@ def env_backend(config: ml_collections.ConfigDict) -> tuple[str, str]:
     return env.get("backend", "pymunk"), env.get("physics", "")
 
 
+def check_pipeline_config(config: ml_collections.ConfigDict) -> None:
+    """Raises a ValueError naming a task, env backend or physics setting that no stage could run."""
+    task_spec(config.task)
+    backend, physics = env_backend(config)
+    if backend not in ("pymunk", "mjx"):
+        raise ValueError(f"unknown env.backend {backend!r}; expected 'pymunk' or 'mjx'")
+    if backend == "mjx" and config.task != "pusht":
+        raise ValueError(f"env.backend='mjx' has only Push-T, not task {config.task!r}")
+    if physics and backend != "mjx":
+        raise ValueError(f"env.physics={physics!r} only applies to env.backend='mjx', not {backend!r}")
+
+
 def collect_stage(
     config: ml_collections.ConfigDict, collect: ml_collections.ConfigDict, out: Path
 ) -> dict[str, Any]:
@@ -185,6 +197,7 @@ def collect_stage(
 
 def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
     """Runs every stage of `config` in `config.run_dir` and writes report.json, report.md and report.png."""
+    check_pipeline_config(config)  # before any stage, so a typo does not surface after 25 minutes
     run = Path(config.run_dir)
     run.mkdir(parents=True, exist_ok=True)
     times: dict[str, float] = {}

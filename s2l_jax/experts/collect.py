@@ -62,7 +62,10 @@ def collect_expert_demos(
 
         return collect_robomimic_demos(task.removesuffix("_abs"), d, run_dir)
     if task != "pusht":
-        raise ValueError(f"no scripted expert for task {task!r}")
+        known = ["pusht", *sorted(robomimic_tasks.TASKS)]
+        raise ValueError(
+            f"no scripted expert for task {task!r}; experts: {known} (RoboMimic ones also as <task>_abs)"
+        )
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     seeds = d.seed_start + np.arange(d.num_episodes)

@@ -91,10 +91,20 @@ def load_policy(
         recipe = json.loads(recipe_path.read_text())
     except json.JSONDecodeError as e:
         raise ValueError(f"corrupt checkpoint recipe {recipe_path}: {e}") from e
-    config = ml_collections.ConfigDict(recipe["config"])
-    policy = make_policy(
-        config, Normalizer.from_dict(recipe["obs_norm"]), Normalizer.from_dict(recipe["action_norm"])
-    )
+    missing = [
+        k for k in ("config", "obs_norm", "action_norm") if not isinstance(recipe, dict) or k not in recipe
+    ]
+    if missing:
+        raise ValueError(f"corrupt checkpoint recipe {recipe_path}: no {', '.join(missing)}")
+    try:
+        config = ml_collections.ConfigDict(recipe["config"])
+        obs_norm, act_norm = (
+            Normalizer.from_dict(recipe["obs_norm"]),
+            Normalizer.from_dict(recipe["action_norm"]),
+        )
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"corrupt checkpoint recipe {recipe_path}: {type(e).__name__}: {e}") from e
+    policy = make_policy(config, obs_norm, act_norm)
     like = abstract_train_state(policy, config)
     order = ["best", "latest"] if which == "best" else [which]
     for name in order:
@@ -102,9 +112,22 @@ def load_policy(
         step = mngr.best_step() if name == "best" else mngr.latest_step()
         if step is None:
             continue
-        state = mngr.restore(step, args=ocp.args.StandardRestore(like))
+        folder = ckpt_dir / name / str(step)
+        if not (folder / "default").is_dir():  # orbax's own error for this names "Composite" args instead
+            raise ValueError(f"damaged checkpoint {folder}: its state folder default/ is missing")
+        try:
+            state = mngr.restore(step, args=ocp.args.StandardRestore(like))
+        except Exception as e:  # unreadable or truncated array files, mismatched tree
+            raise ValueError(f"cannot restore {folder}: {_root_cause(e)}") from e
         return policy, state.ema_params, config
     raise FileNotFoundError(f"checkpoint folder {ckpt_dir} holds no saved train state under {order}")
+
+
+def _root_cause(e: BaseException) -> str:
+    """The first line of the innermost exception in `e`'s chain (orbax wraps TensorStore's errors)."""
+    while (e.__cause__ or e.__context__) is not None:
+        e = e.__cause__ or e.__context__
+    return f"{type(e).__name__}: {(str(e).splitlines() or [''])[0][:300]}"
 
 
 def abstract_train_state(policy: DiffusionPolicy, config: ml_collections.ConfigDict) -> TrainState:

@@ -189,7 +189,12 @@ def load_dp_checkpoint(path: str | Path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no DP checkpoint at {path}")
-    ckpt = torch.load(path, map_location="cpu", weights_only=False, pickle_module=_restricted_pickle_module())
+    try:
+        ckpt = torch.load(
+            path, map_location="cpu", weights_only=False, pickle_module=_restricted_pickle_module()
+        )
+    except Exception as e:  # not a torch file at all: pickle, zip and format errors of several types
+        raise ValueError(f"{path} is not a DP checkpoint: torch.load failed ({type(e).__name__}: {e})") from e
     if not isinstance(ckpt, Mapping) or "state_dicts" not in ckpt:
         raise ValueError(f"{path} is not a DP checkpoint: expected a dict with 'cfg' and 'state_dicts'")
     ckpt = dict(ckpt)

@@ -221,6 +221,10 @@ def train_and_evaluate(
         state, data = place_for_training(state, data_np, mesh, tcfg.batch_size, config.mesh.dataset)
         update_mask = None if update_mask is None else replicate(update_mask, mesh)
     k = tcfg.steps_per_call
+    if tcfg.num_steps <= 0 or k <= 0:
+        raise ValueError(
+            f"train.num_steps and train.steps_per_call must be positive, got {tcfg.num_steps}, {k}"
+        )
     if tcfg.num_steps % k or tcfg.eval_every % k or tcfg.ckpt_every % k:
         raise ValueError(f"num_steps, eval_every and ckpt_every must be multiples of steps_per_call={k}")
     train_steps = make_train_steps(

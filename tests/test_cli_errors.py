@@ -1,0 +1,113 @@
+"""Bad input ends in one line that names the problem: damaged checkpoints, unknown tasks and backends."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from experiments.configs import pusht_s2l, pusht_teacher
+from s2l_jax.distill.pipeline import check_pipeline_config
+from s2l_jax.train.checkpoint import load_policy
+from s2l_jax.train.loop import train_and_evaluate
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    env.pop("S2L_TRACEBACK", None)
+    return subprocess.run(
+        [sys.executable, "-m", "experiments", *args],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    from conftest import write_circle_demos
+
+    tmp = tmp_path_factory.mktemp("ckpt")
+    c = pusht_teacher.get_config("smoke")
+    c.data.path = write_circle_demos(tmp / "demos.zarr")
+    c.eval.val_episodes = 0
+    train_and_evaluate(c, tmp / "run", stop_at=20)
+    return tmp / "run" / "ckpt"
+
+
+def _damaged(checkpoint: Path, tmp_path: Path, damage) -> Path:
+    copy = tmp_path / "ckpt"
+    shutil.copytree(checkpoint, copy)
+    damage(copy)
+    return copy
+
+
+def test_damaged_checkpoints_name_the_problem(checkpoint, tmp_path):
+    assert load_policy(checkpoint, which="latest")[2].task == "pusht"
+    recipe = json.loads((checkpoint / "policy.json").read_text())
+
+    as_list = _damaged(checkpoint, tmp_path / "a", lambda c: (c / "policy.json").write_text("[1, 2]"))
+    with pytest.raises(
+        ValueError, match=r"corrupt checkpoint recipe .*policy\.json: no config, obs_norm, action_norm"
+    ):
+        load_policy(as_list)
+    no_norms = _damaged(
+        checkpoint,
+        tmp_path / "b",
+        lambda c: (c / "policy.json").write_text(json.dumps({"config": recipe["config"]})),
+    )
+    with pytest.raises(ValueError, match=r"policy\.json: no obs_norm, action_norm"):
+        load_policy(no_norms)
+    no_state = _damaged(checkpoint, tmp_path / "c", lambda c: shutil.rmtree(c / "latest" / "20" / "default"))
+    with pytest.raises(
+        ValueError, match=r"damaged checkpoint .*latest/20: its state folder default/ is missing"
+    ):
+        load_policy(no_state, which="latest")
+
+    def garble(c: Path) -> None:
+        for f in (c / "latest" / "20" / "default").rglob("d/*"):
+            f.write_bytes(b"x" * 50)
+
+    garbled = _damaged(checkpoint, tmp_path / "d", garble)
+    with pytest.raises(ValueError, match=r"cannot restore .*latest/20: "):
+        load_policy(garbled, which="latest")
+
+    # the command line prints such errors as one line, without a traceback
+    out = _cli("eval", "--checkpoint", str(as_list))
+    assert out.returncode == 1 and "Traceback" not in out.stderr
+    assert out.stderr.strip().splitlines()[-1].startswith("error: corrupt checkpoint recipe")
+
+
+def test_unknown_command_is_named():
+    out = _cli("evaluate")
+    assert (
+        out.returncode == 1
+        and "error: unknown command 'evaluate'" in out.stderr
+        and "Traceback" not in out.stderr
+    )
+
+
+def test_pipeline_config_is_checked_before_any_stage():
+    c = pusht_s2l.get_config("smoke")
+    check_pipeline_config(c)
+    for field, value, match in (
+        ("task", "foo", r"unknown task 'foo'; known tasks: \[.*'pusht'"),
+        ("env.backend", "foo", r"unknown env\.backend 'foo'"),
+        ("env.physics", "iterations=10", r"env\.physics='iterations=10' only applies to env\.backend='mjx'"),
+    ):
+        bad = pusht_s2l.get_config("smoke")
+        parent, _, leaf = field.rpartition(".")
+        setattr(bad[parent] if parent else bad, leaf, value)
+        with pytest.raises(ValueError, match=match):
+            check_pipeline_config(bad)
+    lift = pusht_s2l.get_config("smoke")
+    lift.task, lift.env.backend = "lift", "mjx"
+    with pytest.raises(ValueError, match="has only Push-T, not task 'lift'"):
+        check_pipeline_config(lift)
