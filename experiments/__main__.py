@@ -43,6 +43,14 @@ def main(argv: list[str]) -> None:
     from s2l_jax.parallel import initialize_from_env
 
     initialize_from_env()  # multi-host jobs only (docs/multi_gpu.md); a no-op for a single process
+    if FLAGS.config is not None:
+        try:
+            FLAGS.config.get("task")  # config_flags defers a config file's load error to first use
+        except OSError as e:
+            where = [
+                line.strip() for line in str(e).splitlines() if "No such file" in line or "Errno" in line
+            ]
+            raise SystemExit(f"error: cannot load --config: {where[-1] if where else e}") from None
     try:
         # the --config.a.b=v values given on the command line, flat ({"a.b": v}); `eval` applies only these
         cli = config_flags.get_override_values(FLAGS["config"]) if FLAGS.config is not None else {}
@@ -53,6 +61,24 @@ def main(argv: list[str]) -> None:
         raise SystemExit(f"error: {e}") from None  # S2L_TRACEBACK=1: the traceback instead
 
 
+def parse_flags(argv: list[str]) -> list[str]:
+    """absl's flag parsing, with a bad --config (file, variant, field, value) as one error line."""
+    try:
+        return FLAGS(argv)
+    except flags.Error as e:  # config_flags embeds the config file's traceback in its message
+        lines = [line for line in str(e).splitlines() if line.strip()]
+        head, last = lines[0].rstrip(":"), lines[-1].strip()
+        raise SystemExit(f"error: {head}" + (f": {last}" if last != lines[0] else "")) from None
+    except AttributeError as e:  # ml_collections: an override names a field the config does not have
+        name = str(e).strip("\"'")
+        bad = [
+            a.split("=")[0] for a in argv if a.startswith("--config.") and name in a.split("=")[0].split(".")
+        ]
+        raise SystemExit(
+            f"error: the config has no field {name!r} (in {', '.join(bad) or 'an override'})"
+        ) from None
+
+
 if __name__ == "__main__":
     sys.argv[0] = "python -m experiments"
-    app.run(main)
+    app.run(main, flags_parser=parse_flags)

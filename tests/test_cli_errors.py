@@ -111,3 +111,31 @@ def test_pipeline_config_is_checked_before_any_stage():
     lift.task, lift.env.backend = "lift", "mjx"
     with pytest.raises(ValueError, match="has only Push-T, not task 'lift'"):
         check_pipeline_config(lift)
+
+
+@pytest.mark.parametrize(
+    "config_args,line",
+    [
+        (
+            ["--config=experiments/configs/pusht_teacher.py:cpu", "--config.train.nosuch=3"],
+            "error: the config has no field 'nosuch' (in --config.train.nosuch)",
+        ),
+        (
+            ["--config=experiments/configs/pusht_teacher.py:nosuch"],
+            "error: flag --config=experiments/configs/pusht_teacher.py:nosuch: Error whilst parsing config file: "
+            "ValueError: unknown variant 'nosuch'; valid: ('cpu', 'cpu_mlp', 'gpu', 'paper', 'smoke')",
+        ),
+        (
+            ["--config=experiments/configs/nosuch.py:cpu"],
+            "error: cannot load --config: [Errno 2] No such file or directory: 'experiments/configs/nosuch.py'",
+        ),
+        (
+            ["--config=experiments/configs/pusht_teacher.py:cpu", "--config.train.num_steps=abc"],
+            "error: flag --config.train.num_steps=abc: invalid literal for int() with base 10: 'abc'",
+        ),
+    ],
+)
+def test_bad_config_flags_are_one_line(config_args, line):
+    out = _cli("train", *config_args, "--out", "/nonexistent/never_written")
+    assert out.returncode == 1 and "Traceback" not in out.stderr
+    assert out.stderr.strip().splitlines()[-1] == line
