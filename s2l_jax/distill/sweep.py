@@ -28,6 +28,7 @@ from s2l_jax.distill.collect import rollout_summary
 from s2l_jax.distill.pipeline import (
     _eval_stage,
     _train_stage,
+    check_pipeline_config,
     collect_stage,
     env_backend,
     teacher_checkpoint,
@@ -179,6 +180,7 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     collection (``data.stall_tail_steps`` from ``collect.stall_patience``) follow a collection value
     (`derived_student`).
     """
+    check_pipeline_config(config)
     run = Path(config.run_dir)
     field, values = config.sweep.field, tuple(config.sweep.grid)
     if not values:
