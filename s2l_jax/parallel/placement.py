@@ -68,8 +68,7 @@ def shard_propose_padded(propose: Callable[..., Any], mesh: Mesh) -> Callable[..
     if jax.process_count() > 1:
         raise ValueError("sharded candidate sampling is single-process only (docs/multi_gpu.md, Limits)")
     n = mesh.shape[DATA_AXIS]
-    batch, rep = data_sharding(mesh), replicated_sharding(mesh)
-    sharded = jax.jit(propose, in_shardings=(batch, rep, rep), out_shardings=batch)
+    sharded = shard_propose(propose, mesh, batch_size=n)  # every padded batch is a multiple of n
 
     def fn(obs: Any, key: jax.Array, d: Any) -> Any:
         obs = np.asarray(obs)
