@@ -1,10 +1,34 @@
-"""Shared fixtures: a tiny Push-T demo store written the same way the collectors write theirs."""
+"""Shared fixtures: a tiny Push-T demo store written the same way the collectors write theirs.
 
-import numpy as np
-import pytest
+The suite shares one XLA compilation cache, in a fresh temporary folder per run (so every run starts cold,
+as CI does), subprocesses included: many tests jit the same computations through new closures, which the
+in-memory cache misses and the on-disk one, keyed by the compiled program, hits. A JAX_COMPILATION_CACHE_DIR
+set by the caller is used (and kept) instead.
+"""
 
-from s2l_jax.data.replay_store import ReplayWriter
-from s2l_jax.envs.pusht import PushTEnv
+import os
+import shutil
+import tempfile
+
+_OWN_CACHE = "JAX_COMPILATION_CACHE_DIR" not in os.environ
+if _OWN_CACHE:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="s2l_jax_tests_xla_cache_")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+
+import jax  # noqa: E402  (after the cache settings above, which jax reads when imported)
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from s2l_jax.data.replay_store import ReplayWriter  # noqa: E402
+from s2l_jax.envs.pusht import PushTEnv  # noqa: E402
+
+assert jax.config.jax_compilation_cache_dir == os.environ["JAX_COMPILATION_CACHE_DIR"]
+
+
+def pytest_unconfigure(config):
+    if _OWN_CACHE:
+        shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
 
 
 def write_circle_demos(path, num_episodes: int = 3, length: int = 30) -> str:

@@ -227,7 +227,7 @@ def test_backend_switch_rejects_unknown_backend_and_eval_config_loads():
     assert eval_config.get_config("mjx").env.backend == "mjx"
     assert pusht_teacher.get_config("smoke").env.backend == "pymunk"
     policy, params = _tiny_policy()
-    with pytest.raises(ValueError, match="unknown env backend"):
+    with pytest.raises(ValueError, match=r"unknown env\.backend 'bullet'"):
         evaluate_policy(policy, params, "pusht", 1, NoiseConfig(), backend="bullet")
 
 
@@ -292,7 +292,7 @@ def test_env_physics_config_picks_the_twin():
     assert twin("") is twin("") and twin("").params == PhysicsParams()
     slow = twin("iterations=10")
     assert slow.params.iterations == 10 and slow.params.timestep == PhysicsParams().timestep
-    with pytest.raises(ValueError, match="only applies to the mjx backend"):
+    with pytest.raises(ValueError, match=r"only applies to env\.backend='mjx'"):
         evaluate_policy(None, None, "pusht", 1, NoiseConfig(), physics="iterations=10")
     with pytest.raises(ValueError, match="act_fn applies to the host backends only"):
         evaluate_policy(None, None, "pusht", 1, NoiseConfig(), backend="mjx", act_fn=lambda *a: None)

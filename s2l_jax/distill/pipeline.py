@@ -15,7 +15,13 @@ import ml_collections
 
 from s2l_jax.distill.collect import collect_teacher_rollouts
 from s2l_jax.envs import NoiseConfig, task_spec
-from s2l_jax.eval.run import evaluate_policy, plot_noise_curve, sampler_info, selection_info
+from s2l_jax.eval.run import (
+    check_env_backend,
+    evaluate_policy,
+    plot_noise_curve,
+    sampler_info,
+    selection_info,
+)
 from s2l_jax.experts.collect import collect_expert_demos
 from s2l_jax.train.checkpoint import load_policy, write_json_atomic
 from s2l_jax.train.loop import train_and_evaluate
@@ -171,13 +177,7 @@ def env_backend(config: ml_collections.ConfigDict) -> tuple[str, str]:
 def check_pipeline_config(config: ml_collections.ConfigDict) -> None:
     """Raises a ValueError naming a task, env backend or physics setting that no stage could run."""
     task_spec(config.task)
-    backend, physics = env_backend(config)
-    if backend not in ("pymunk", "mjx"):
-        raise ValueError(f"unknown env.backend {backend!r}; expected 'pymunk' or 'mjx'")
-    if backend == "mjx" and config.task != "pusht":
-        raise ValueError(f"env.backend='mjx' has only Push-T, not task {config.task!r}")
-    if physics and backend != "mjx":
-        raise ValueError(f"env.physics={physics!r} only applies to env.backend='mjx', not {backend!r}")
+    check_env_backend(config.task, *env_backend(config))
 
 
 def collect_stage(

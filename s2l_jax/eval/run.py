@@ -24,6 +24,20 @@ def render_pusht_env(env: PushTEnv, action: np.ndarray | None) -> np.ndarray:
     return render_pusht(block_pose(env.bodies), np.asarray(env.bodies.agent.position), action, size=256)
 
 
+ENV_BACKENDS = ("pymunk", "mjx")
+
+
+def check_env_backend(task: str, backend: str, physics: str = "") -> None:
+    """Raises a ValueError, in the config's field names, for an env backend that cannot run `task`:
+    an unknown backend, MJX for anything but Push-T, or MJX physics overrides on a host backend."""
+    if backend not in ENV_BACKENDS:
+        raise ValueError(f"unknown env.backend {backend!r}; expected 'pymunk' or 'mjx'")
+    if backend == "mjx" and task != "pusht":
+        raise ValueError(f"env.backend='mjx' has only Push-T, not task {task!r}")
+    if physics and backend != "mjx":
+        raise ValueError(f"env.physics={physics!r} only applies to env.backend='mjx', not {backend!r}")
+
+
 def evaluate_policy(
     policy,
     params,
@@ -57,6 +71,7 @@ def evaluate_policy(
     jitted decision function, `make_act_fn(policy, params, num_steps, method)`: pass one to reuse its
     compilation across evaluations, or to decide differently (benchmarks/teacher_inference.py).
     """
+    check_env_backend(task, backend, physics)
     pick = selection_info(num_candidates, mode_coef)  # None = one draw per decision
     if backend == "mjx":
         from s2l_jax.eval.mjx_eval import evaluate_policy_mjx, twin
@@ -82,10 +97,6 @@ def evaluate_policy(
             seed_start=seed_start,
         )
         return {**out, "selection": pick} if pick else out
-    if physics:
-        raise ValueError(f"env.physics={physics!r} only applies to the mjx backend, not {backend!r}")
-    if backend != "pymunk":
-        raise ValueError(f"unknown env backend {backend!r}; expected 'pymunk' or 'mjx'")
     if max_envs < 0:
         raise ValueError(f"max_envs must be >= 0 (0 = all episodes at once), got {max_envs}")
     seeds = eval_seeds(task, num_episodes, seed_start)
