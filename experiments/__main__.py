@@ -58,11 +58,29 @@ def main(argv: list[str]) -> None:
     except (FileNotFoundError, ValueError) as e:  # missing or malformed input (StoreError is a ValueError)
         if os.environ.get("S2L_TRACEBACK"):
             raise
+        sys.unraisablehook = _quiet_abandoned_io(sys.unraisablehook)
         raise SystemExit(f"error: {e}") from None  # S2L_TRACEBACK=1: the traceback instead
+
+
+def _quiet_abandoned_io(hook):
+    """An unraisable-exception hook without the "Event loop is closed" errors that a failed orbax restore's
+    remaining reads raise in their threads after the command has given up (and printed its error)."""
+
+    def quiet(u) -> None:
+        if not (isinstance(u.exc_value, RuntimeError) and str(u.exc_value) == "Event loop is closed"):
+            hook(u)
+
+    return quiet
 
 
 def parse_flags(argv: list[str]) -> list[str]:
     """absl's flag parsing, with a bad --config (file, variant, field, value) as one error line."""
+    given = [a.split("=")[0] for a in argv[1:]]
+    if "--config" not in given and (overrides := [a for a in given if a.startswith("--config.")]):
+        raise SystemExit(
+            f"error: {overrides[0]} overrides a field of a --config file, and none was given; add one, "
+            "e.g. --config experiments/configs/pusht_teacher.py:cpu (for eval: only its eval/env fields apply)"
+        )
     try:
         return FLAGS(argv)
     except flags.Error as e:  # config_flags embeds the config file's traceback in its message

@@ -83,6 +83,20 @@ def test_damaged_checkpoints_name_the_problem(checkpoint, tmp_path):
     out = _cli("eval", "--checkpoint", str(as_list))
     assert out.returncode == 1 and "Traceback" not in out.stderr
     assert out.stderr.strip().splitlines()[-1].startswith("error: corrupt checkpoint recipe")
+    # nor do the abandoned reads of a failed restore print theirs ("Event loop is closed")
+    out = _cli("eval", "--checkpoint", str(garbled))
+    assert out.returncode == 1 and "Traceback" not in out.stderr and "Event loop" not in out.stderr
+    (line,) = [x for x in out.stderr.splitlines() if x.startswith("error:")]
+    assert line.startswith(f"error: cannot restore {garbled}/latest/20: ") and "tensorstore_spec" not in line
+
+
+def test_overrides_without_a_config_file_are_named():
+    out = _cli("eval", "--checkpoint", "somewhere", "--config.eval.num_episodes=3")
+    assert out.returncode == 1 and "Traceback" not in out.stderr
+    assert out.stderr.strip() == (
+        "error: --config.eval.num_episodes overrides a field of a --config file, and none was given; add one, "
+        "e.g. --config experiments/configs/pusht_teacher.py:cpu (for eval: only its eval/env fields apply)"
+    )
 
 
 def test_unknown_command_is_named():
@@ -139,3 +153,17 @@ def test_bad_config_flags_are_one_line(config_args, line):
     out = _cli("train", *config_args, "--out", "/nonexistent/never_written")
     assert out.returncode == 1 and "Traceback" not in out.stderr
     assert out.stderr.strip().splitlines()[-1] == line
+
+
+def test_quiet_hook_drops_only_closed_loop_errors():
+    from types import SimpleNamespace
+
+    from experiments.__main__ import _quiet_abandoned_io
+
+    seen = []
+    quiet = _quiet_abandoned_io(seen.append)
+    closed, other = RuntimeError("Event loop is closed"), RuntimeError("something else")
+    for exc in (closed, other, ValueError("Event loop is closed")):
+        quiet(SimpleNamespace(exc_value=exc))
+    assert [u.exc_value for u in seen] == [other, seen[1].exc_value]
+    assert isinstance(seen[1].exc_value, ValueError)

@@ -127,7 +127,8 @@ def _root_cause(e: BaseException) -> str:
     """The first line of the innermost exception in `e`'s chain (orbax wraps TensorStore's errors)."""
     while (e.__cause__ or e.__context__) is not None:
         e = e.__cause__ or e.__context__
-    return f"{type(e).__name__}: {(str(e).splitlines() or [''])[0][:300]}"
+    first = (str(e).splitlines() or [""])[0].split(" [tensorstore_spec=")[0]  # the spec is a page of JSON
+    return f"{type(e).__name__}: {first[:600]}"
 
 
 def abstract_train_state(policy: DiffusionPolicy, config: ml_collections.ConfigDict) -> TrainState:
