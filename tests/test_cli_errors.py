@@ -125,6 +125,10 @@ def test_pipeline_config_is_checked_before_any_stage():
     lift.task, lift.env.backend = "lift", "mjx"
     with pytest.raises(ValueError, match="has only Push-T, not task 'lift'"):
         check_pipeline_config(lift)
+    sharded = pusht_s2l.get_config("smoke")
+    sharded.env.backend, sharded.collect.mesh.enabled = "mjx", True
+    with pytest.raises(ValueError, match=r"the MJX collection \(env\.backend='mjx'\) runs on one device"):
+        check_pipeline_config(sharded)
 
 
 @pytest.mark.parametrize(

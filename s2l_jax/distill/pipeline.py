@@ -177,7 +177,13 @@ def env_backend(config: ml_collections.ConfigDict) -> tuple[str, str]:
 def check_pipeline_config(config: ml_collections.ConfigDict) -> None:
     """Raises a ValueError naming a task, env backend or physics setting that no stage could run."""
     task_spec(config.task)
-    check_env_backend(config.task, *env_backend(config))
+    backend, physics = env_backend(config)
+    check_env_backend(config.task, backend, physics)
+    if backend == "mjx" and config.collect.get("mesh", {}).get("enabled", False):
+        raise ValueError(
+            "collect.mesh.enabled splits the pymunk collection's sampling over devices; the MJX collection "
+            "(env.backend='mjx') runs on one device, so drop one of the two"
+        )
 
 
 def collect_stage(
