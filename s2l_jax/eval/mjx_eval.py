@@ -17,8 +17,6 @@ from s2l_jax.eval.jax_rollout import policy_rollout
 from s2l_jax.eval.metrics import summarize
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy
 
-BACKENDS = ("pymunk", "mjx")
-
 
 @functools.cache
 def default_env(params: PhysicsParams | None = None) -> mp.MJXPushT:

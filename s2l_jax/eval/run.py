@@ -31,7 +31,7 @@ def check_env_backend(task: str, backend: str, physics: str = "") -> None:
     """Raises a ValueError, in the config's field names, for an env backend that cannot run `task`:
     an unknown backend, MJX for anything but Push-T, or MJX physics overrides on a host backend."""
     if backend not in ENV_BACKENDS:
-        raise ValueError(f"unknown env.backend {backend!r}; expected 'pymunk' or 'mjx'")
+        raise ValueError(f"unknown env.backend {backend!r}; expected one of {ENV_BACKENDS}")
     if backend == "mjx" and task != "pusht":
         raise ValueError(f"env.backend='mjx' has only Push-T, not task {task!r}")
     if physics and backend != "mjx":
