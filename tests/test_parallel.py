@@ -123,6 +123,56 @@ def test_two_processes_train_like_one_device():
     np.testing.assert_allclose(*r["loss"], rtol=1e-6)
 
 
+@pytest.mark.slow
+def test_two_process_train_command_writes_its_files_once(tmp_path, circle_demos):
+    """`python -m experiments train` started twice as one 2-process job: process 0 alone writes the recipe,
+    metrics log and summary (they used to race: duplicated log lines, a vanished .tmp file)."""
+    root = Path(__file__).resolve().parents[1]
+    env = {
+        **os.environ,
+        "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{_free_port()}",
+        "JAX_NUM_PROCESSES": "2",
+        "JAX_PLATFORMS": "cpu",
+        "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+        "PYTHONPATH": str(root),
+    }
+    args = [
+        sys.executable,
+        "-m",
+        "experiments",
+        "train",
+        "--config",
+        str(root / "experiments/configs/pusht_teacher.py:smoke"),
+        f"--config.data.path={circle_demos}",
+        "--config.mesh.enabled=True",
+        "--config.eval.val_episodes=0",
+        f"--out={tmp_path / 'run'}",
+    ]
+    procs = [
+        subprocess.Popen(
+            args,
+            env={**env, "JAX_PROCESS_ID": str(i)},
+            cwd=root,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for i in range(2)
+    ]
+    outs = [p.communicate(timeout=400) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [err[-2000:] for _, err in outs]
+    c = pusht_teacher.get_config("smoke")
+    steps = [
+        json.loads(line)["step"] for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
+    ]
+    k = c.train.steps_per_call
+    assert steps == list(range(k, c.train.num_steps + 1, k))  # one record per call, not one per process
+    summary = json.loads((tmp_path / "run" / "train_summary.json").read_text())
+    assert summary["num_devices"] == 4 and summary["finished"]
+    assert (tmp_path / "run" / "ckpt" / "policy.json").exists()
+    assert not list((tmp_path / "run").rglob("*.tmp"))
+
+
 def test_one_device_mesh_is_bit_identical():
     """One device is the degenerate mesh: the sharded train step gives exactly today's numbers."""
     c = pusht_teacher.get_config("smoke")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -205,7 +206,11 @@ def train_and_evaluate(
     key = jax.random.key(tcfg.seed)
     key_init, key_train, key_val = jax.random.split(key, 3)
     store = CheckpointStore(workdir / "ckpt")
-    save_policy_recipe(workdir / "ckpt", config, policy)
+    # In a job of several processes every one trains (and calls orbax, which coordinates the checkpoint
+    # writes); only the first writes the recipe, the metrics log and the summary, or they would race.
+    primary = jax.process_index() == 0
+    if primary:
+        save_policy_recipe(workdir / "ckpt", config, policy)
     params = policy.init_params(key_init)
     grafted: dict[str, int] = {}
     if warm is not None:  # new input rows (e.g. the student's context) start at zero
@@ -243,8 +248,9 @@ def train_and_evaluate(
     end = tcfg.num_steps if stop_at is None else min(stop_at, tcfg.num_steps)
     start_step = int(state.step)
     t0 = time.time()
-    bar = tqdm(total=tcfg.num_steps, initial=start_step, desc="train", unit="step")
-    with open(log_path, "a") as log:
+    quiet = {} if primary else {"disable": True}  # (an explicit disable=False would override TQDM_DISABLE)
+    bar = tqdm(total=tcfg.num_steps, initial=start_step, desc="train", unit="step", **quiet)
+    with open(log_path if primary else os.devnull, "a") as log:
         while int(state.step) < end:
             state, metrics = train_steps(state, key_train)
             step = int(state.step)
@@ -279,5 +285,6 @@ def train_and_evaluate(
         **({"warm_start": {"from": str(config.init_from), **grafted}} if grafted else {}),
         **({"trainable": trainable} if trainable != "all" else {}),
     }
-    write_json_atomic(workdir / "train_summary.json", summary)
+    if primary:
+        write_json_atomic(workdir / "train_summary.json", summary)
     return summary
