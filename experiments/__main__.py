@@ -39,6 +39,8 @@ def main(argv: list[str]) -> None:
         raise SystemExit(f"error: expected one command, got {argv[1:] or 'none'}\n{usage}")
     if argv[1] not in commands.COMMANDS:
         raise SystemExit(f"error: unknown command {argv[1]!r}\n{usage}")
+    # a failed orbax restore leaves reads running in threads that then report "Event loop is closed"
+    sys.unraisablehook = _quiet_abandoned_io(sys.unraisablehook)
     logging.set_verbosity(logging.WARNING)  # keep orbax's per-checkpoint INFO lines out of the progress bars
     from s2l_jax.parallel import initialize_from_env
 
@@ -58,13 +60,12 @@ def main(argv: list[str]) -> None:
     except (FileNotFoundError, ValueError) as e:  # missing or malformed input (StoreError is a ValueError)
         if os.environ.get("S2L_TRACEBACK"):
             raise
-        sys.unraisablehook = _quiet_abandoned_io(sys.unraisablehook)
         raise SystemExit(f"error: {e}") from None  # S2L_TRACEBACK=1: the traceback instead
 
 
 def _quiet_abandoned_io(hook):
     """An unraisable-exception hook without the "Event loop is closed" errors that a failed orbax restore's
-    remaining reads raise in their threads after the command has given up (and printed its error)."""
+    remaining reads raise in their threads while the command gives up (and prints its one-line error)."""
 
     def quiet(u) -> None:
         if not (isinstance(u.exc_value, RuntimeError) and str(u.exc_value) == "Event loop is closed"):
@@ -87,8 +88,8 @@ def parse_flags(argv: list[str]) -> list[str]:
         lines = [line for line in str(e).splitlines() if line.strip()]
         head, last = lines[0].rstrip(":"), lines[-1].strip()
         raise SystemExit(f"error: {head}" + (f": {last}" if last != lines[0] else "")) from None
-    except AttributeError as e:  # ml_collections: an override names a field the config does not have
-        name = str(e).strip("\"'")
+    except (AttributeError, KeyError) as e:  # ml_collections: an override names a field the config lacks
+        name = str(e).strip("\"'")  # (KeyError when a middle part of the dotted name is missing)
         bad = [
             a.split("=")[0] for a in argv if a.startswith("--config.") and name in a.split("=")[0].split(".")
         ]

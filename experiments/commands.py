@@ -12,7 +12,7 @@ import ml_collections
 
 def _need(config: ml_collections.ConfigDict | None, command: str, example: str) -> ml_collections.ConfigDict:
     if config is None:
-        raise SystemExit(f"`{command}` needs --config, e.g. --config {example}")
+        raise SystemExit(f"error: `{command}` needs --config, e.g. --config {example}")
     return config
 
 
@@ -36,16 +36,13 @@ def train(config, checkpoint, out, cli) -> None:
 def eval_overrides(config: ml_collections.ConfigDict | None, cli: dict[str, Any]) -> dict[str, Any]:
     """What `eval` changes in a checkpoint's own settings, as nested dicts (its `eval` and `env` fields).
 
-    An experiment config (one with a ``task``, e.g. ``pusht_teacher.py:cpu``) contributes only the values
-    given on the command line (``--config.eval.num_episodes=50``): its file's other eval fields (noise
-    kind, levels, ...) are another run's and would silently replace the checkpoint's. An override file
-    (``eval.py``, no ``task``) contributes all of its fields.
+    Only the values given on the command line (``--config.eval.num_episodes=50``) apply: a config file's
+    other eval fields (noise kind, levels, ...) are another run's and would silently replace the
+    checkpoint's. ``eval.py`` (no ``task``) adds its variant's ``env.backend``.
     """
     if config is None:
         return {}
-    if "task" not in config:
-        return config.to_dict()
-    nested: dict[str, Any] = {}
+    nested: dict[str, Any] = {} if "task" in config else {"env": {"backend": config.env.backend}}
     for path, value in cli.items():
         *parents, leaf = path.split(".")
         node = nested
@@ -62,7 +59,7 @@ def evaluate(config, checkpoint, out, cli) -> None:
     from s2l_jax.eval.run import evaluate_checkpoint
 
     if checkpoint is None:
-        raise SystemExit("`eval` needs --checkpoint DIR (a run's ckpt/ folder)")
+        raise SystemExit("error: `eval` needs --checkpoint DIR (a run's ckpt/ folder)")
     overrides = eval_overrides(config, cli)
     report = evaluate_checkpoint(checkpoint, out or str(Path(checkpoint).parent / "eval"), overrides)
     print(report["table"])
@@ -102,7 +99,7 @@ def import_dp_checkpoint(config, checkpoint, out, cli) -> None:
 
     if checkpoint is None or out is None:
         raise SystemExit(
-            "`import_dp` needs --checkpoint path/to/epoch=XXXX.ckpt (a DP checkpoint) and --out DIR"
+            "error: `import_dp` needs --checkpoint path/to/epoch=XXXX.ckpt (a DP checkpoint) and --out DIR"
         )
     # --config, if given, supplies the train/eval fields (default: experiments/configs/pusht_teacher.py:gpu);
     # everything about the policy itself comes from the DP checkpoint's cfg.

@@ -229,8 +229,11 @@ def test_pusht_pipeline_variants_pick_their_teacher():
     assert long.eval.student_candidates == 0 and pusht_s2l.get_config("gpu").eval.student_candidates == 0
     # ... and validates (picks its best checkpoint) deciding the same way, also after an override
     assert (main.student.eval.val_candidates, main.student.eval.val_mode_coef) == (8, -0.5)
+    # ... and its checkpoint records the rule, so `eval` of it decides as the pipeline did
+    assert (main.student.eval.num_candidates, main.student.eval.mode_coef) == (8, -0.5)
     main.eval.student_candidates = 0
     assert main.student.eval.val_candidates == 0 and long.student.eval.val_candidates == 0
+    assert main.student.eval.num_candidates == 0
     # the RoboMimic CPU pipelines keep the MLP teacher
     assert lift_s2l.get_config("cpu").teacher.model.kind == "mlp"
     # ... and their cpu_unet variant takes the main job's U-Nets, with DDIM-10 candidates in collection

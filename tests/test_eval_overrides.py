@@ -1,4 +1,4 @@
-"""`eval`'s overrides: an experiment config contributes only its command-line values, an override file all."""
+"""`eval`'s overrides: a config contributes only its command-line values (eval.py also its env backend)."""
 
 from absl import flags
 from ml_collections import config_flags
@@ -40,9 +40,31 @@ def test_fields_outside_eval_and_env_are_ignored(capsys):
     assert "ignoring --config.{train}.*" in capsys.readouterr().out
 
 
-def test_override_file_contributes_all_its_fields():
+def test_eval_config_contributes_its_backend_and_the_command_line_values():
     config, cli = _parse("--config=experiments/configs/eval.py:mjx")
     assert eval_overrides(config, cli) == {"env": {"backend": "mjx"}}
     config, cli = _parse("--config=experiments/configs/eval.py", "--config.env.backend=mjx")
     assert eval_overrides(config, cli) == {"env": {"backend": "mjx"}}
+    # every eval option can be set on it, and only those given replace the checkpoint's
+    config, cli = _parse(
+        "--config=experiments/configs/eval.py:mjx",
+        "--config.env.physics=fast",
+        "--config.eval.num_episodes=20",
+        "--config.eval.seed_start=200000",
+        "--config.eval.max_envs=25",
+        "--config.eval.num_candidates=8",
+        "--config.eval.mode_coef=-0.5",
+    )
+    assert eval_overrides(config, cli) == {
+        "env": {"backend": "mjx", "physics": "fast"},
+        "eval": {
+            "num_episodes": 20,
+            "seed_start": 200000,
+            "max_envs": 25,
+            "num_candidates": 8,
+            "mode_coef": -0.5,
+        },
+    }
+    config, cli = _parse("--config=experiments/configs/eval.py")
+    assert eval_overrides(config, cli) == {"env": {"backend": "pymunk"}}
     assert eval_overrides(None, {}) == {}

@@ -76,11 +76,17 @@ def student_from(teacher: ml_collections.ConfigDict) -> ml_collections.ConfigDic
 def link_student(c: ml_collections.ConfigDict) -> None:
     """Derives student fields from the run's as FieldReferences, so they follow any later change (a
     command-line override, a sweep value): the stall tail it does not train on (``collect.stall_patience``
-    × the teacher's executed actions) and its validation's decision rule (``eval.student_candidates``,
-    ``eval.student_mode_coef``: it picks its best checkpoint deciding as it is evaluated)."""
+    × the teacher's executed actions) and its decision rule (``eval.student_candidates``,
+    ``eval.student_mode_coef``): its validation picks the best checkpoint deciding as it is evaluated, and
+    the checkpoint records the rule, so ``python -m experiments eval`` of it decides as the pipeline did."""
     c.student.data.stall_tail_steps = c.collect.get_ref("stall_patience") * c.teacher.policy.n_action_steps
-    c.student.eval.val_candidates = c.eval.get_ref("student_candidates")
-    c.student.eval.val_mode_coef = c.eval.get_ref("student_mode_coef")
+    for student_field, run_field in (
+        ("val_candidates", "student_candidates"),
+        ("val_mode_coef", "student_mode_coef"),
+        ("num_candidates", "student_candidates"),
+        ("mode_coef", "student_mode_coef"),
+    ):
+        c.student.eval[student_field] = c.eval.get_ref(run_field)
 
 
 def collect_config(stall_patience: int, **overrides) -> ml_collections.ConfigDict:

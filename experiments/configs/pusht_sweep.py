@@ -17,7 +17,7 @@ Variants:
   diffusion_steps  a student trained and sampled (DDPM) with T ∈ {10, 20, 100} diffusion steps
   width          MLP student width ∈ {128, 256, 512} (MLP variants only, e.g. width,cpu_mlp)
   min_score      the student trains only on teacher rollouts scoring ≥ {0, 0.3, 0.5} (score filtering)
-  train_steps    student training steps ∈ {5k, 10k, 20k, 40k} (validation every 5k)
+  train_steps    student training steps ∈ {5k, 10k, 20k, 40k} (validated every student.train.eval_every)
   episodes       the student trains on the first {50, 100, 200} teacher rollouts (0 = all; data scaling)
   mode_coef      the mode-seeking coefficient d ∈ {-0.5, 0, 0.5, 1} of the teacher's collection (Fig. 3b):
                  each d other than the run's own collects its own rollouts (same seeds), then trains the

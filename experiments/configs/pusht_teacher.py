@@ -24,6 +24,8 @@ train_summary.json under `run_dir`.
 
 import ml_collections
 
+from experiments.configs.eval import eval_options
+
 VARIANTS = ("cpu", "cpu_mlp", "gpu", "paper", "smoke")
 
 
@@ -100,25 +102,9 @@ def base_config() -> ml_collections.ConfigDict:
             # validation decides by mode seeking too: N candidates per decision (0 = one sample) and d
             "val_candidates": 0,
             "val_mode_coef": 0.5,
-            "num_episodes": 100,
-            "noise_kind": "bid",
-            "noise_levels": (0.0, 1.0),
-            # `eval` only: another sampler than the policy's own ("" / 0 = its own), e.g. ddim and 3, and
-            # another number of actions executed per chunk (0 = its own)
-            "method": "",
-            "num_steps": 0,
-            "n_action_steps": 0,
-            # `eval` only: the sampler's initial noise scale (0 = the policy's own; see PolicySpec)
-            "init_noise_scale": 0.0,
-            # `eval` only: which checkpoint, "best" (by validation score) or "latest"
-            "which": "best",
-            # `eval` only: the first seed (0 = the task's test seeds; e.g. val_seed_start to compare
-            # samplers on the validation seeds before reading the test seeds)
-            "seed_start": 0,
-            # `eval` only: decide by mode seeking, N candidate chunks per decision (0 = one sample) and
-            # one picked by kNN density with coefficient d (1 = densest, 0 = uniform, -1 = sparsest)
-            "num_candidates": 0,
-            "mode_coef": 0.5,
+            # what `eval` reads (episodes, noise, and its eval-only options: another sampler, seeds,
+            # which checkpoint, mode seeking, ...), as in the eval command's own config
+            **eval_options().to_dict(),
         }
     )
     # Data parallelism over a device mesh (docs/multi_gpu.md): data = devices on the `data` axis, -1 = all;

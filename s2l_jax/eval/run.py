@@ -216,7 +216,8 @@ def evaluate_checkpoint(
     for r in results:
         rows.append(
             f"{r['noise']['kind'] + ' ' + format(r['noise']['level'], 'g'):>14} | "
-            f"{r['mean_score']:.3f} ± {r['mean_score_ci95']:.3f} | {r['success_rate']:8.2f} | {r['n_episodes']}"
+            f"{format(r['mean_score'], '.3f') + ' ± ' + format(r['mean_score_ci95'], '.3f'):>16} | "
+            f"{r['success_rate']:8.2f} | {r['n_episodes']}"
         )
     report = {
         "checkpoint": str(checkpoint),
