@@ -104,6 +104,13 @@ def test_trains_from_robomimic_hdf5(tmp_path):
     c.data.path, c.data.format, c.data.filter_key = path, "robomimic_hdf5", "train"
     obs, actions, ends = load_demos(c)
     assert obs.shape == (33, 19) and actions.shape == (33, 7) and ends.tolist() == [9, 23, 33]
+    # the config's own fields (settable as --config.data.*): () = DP's obs keys, "" = every demo
+    assert pusht_teacher.get_config("cpu").data.obs_keys == () and c.data.abs_action is False
+    c.data.obs_keys = ("object", "robot0_eef_pos")
+    assert load_demos(c)[0].shape == (33, 13)
+    c.data.obs_keys, c.data.filter_key = (), ""
+    assert load_demos(c)[2].tolist() == [9, 23, 34, 44]
+    c.data.filter_key = "train"
     summary = train_and_evaluate(c, tmp_path / "run")
     assert summary["finished"] and summary["num_episodes"] == 3
     policy, _, _ = load_policy(tmp_path / "run" / "ckpt", which="latest")

@@ -33,9 +33,19 @@ def base_config() -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict()
     c.task = "pusht"
     c.run_dir = "runs/pusht_teacher"
-    # format: "replay" (our store) or "dp_zarr" (DP's pusht_cchi_v7_replay.zarr, e.g. the public human demos)
+    # format: "replay" (our store), "dp_zarr" (DP's pusht_cchi_v7_replay.zarr, e.g. the public human demos)
+    # or "robomimic_hdf5" (a robomimic low_dim.hdf5: obs_keys, () = DP's; filter_key, a mask/ split, "" =
+    # all demos); abs_action: train on absolute actions (a replay store's data/abs_action, or robomimic's
+    # deltas converted through robosuite's controller)
     c.data = ml_collections.ConfigDict(
-        {"path": "runs/pusht_demos_default/demos.zarr", "format": "replay", "max_episodes": 0}
+        {
+            "path": "runs/pusht_demos_default/demos.zarr",
+            "format": "replay",
+            "max_episodes": 0,
+            "obs_keys": (),
+            "filter_key": "",
+            "abs_action": False,
+        }
     )
     c.policy = ml_collections.ConfigDict(
         {
