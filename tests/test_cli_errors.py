@@ -171,3 +171,16 @@ def test_quiet_hook_drops_only_closed_loop_errors():
         quiet(SimpleNamespace(exc_value=exc))
     assert [u.exc_value for u in seen] == [other, seen[1].exc_value]
     assert isinstance(seen[1].exc_value, ValueError)
+
+
+def test_render_and_gifs_refuse_tasks_they_cannot_draw():
+    from s2l_jax.envs import NoiseConfig
+    from s2l_jax.eval.run import evaluate_policy
+
+    out = _cli("render", "--config", "experiments/configs/lift.py:smoke")
+    assert (
+        out.returncode == 1
+        and out.stderr.strip() == "error: render draws Push-T only; the config's task is 'lift'"
+    )
+    with pytest.raises(ValueError, match=r"GIFs \(gif_episodes\) are drawn for Push-T only, not task 'lift'"):
+        evaluate_policy(None, None, "lift", 1, NoiseConfig(), gif_episodes=1)

@@ -97,6 +97,8 @@ def evaluate_policy(
             seed_start=seed_start,
         )
         return {**out, "selection": pick} if pick else out
+    if gif_episodes and task != "pusht":
+        raise ValueError(f"GIFs (gif_episodes) are drawn for Push-T only, not task {task!r}")
     if max_envs < 0:
         raise ValueError(f"max_envs must be >= 0 (0 = all episodes at once), got {max_envs}")
     seeds = eval_seeds(task, num_episodes, seed_start)
@@ -281,8 +283,14 @@ def plot_score_curves(
 def render_episode(config: ml_collections.ConfigDict | None, checkpoint: str | None, out: str | None) -> Path:
     """A GIF of one episode: the policy at `checkpoint`, or the scripted expert when none is given."""
     seed = int(config.get("seed", 100000)) if config is not None else 100000
+    if config is not None and config.get("task", "pusht") != "pusht" and not checkpoint:
+        raise ValueError(f"render draws Push-T only; the config's task is {config.task!r}")
     if checkpoint:
         policy, params, cfg = load_policy(checkpoint)
+        if cfg.task != "pusht":
+            raise ValueError(
+                f"render draws Push-T only; the checkpoint {checkpoint} is a {cfg.task!r} policy"
+            )
         res = evaluate_policy(
             policy,
             params,
