@@ -241,6 +241,9 @@ def test_evaluate_policy_on_mjx_backend():
     )
     assert res["backend"] == "mjx" and res["n_episodes"] == 2 and res["seeds"] == [100000, 100001]
     assert all(0.0 <= s <= 1.0 for s in res["scores"]) and res["lengths"] == [300, 300]
+    # hovering is counted as on the host backends: steps after which the agent moves < 5 px in 8 steps
+    assert len(res["still_steps"]) == 2 and all(0 <= n <= 300 - 8 for n in res["still_steps"])
+    assert res["still_fraction"] == sum(res["still_steps"]) / 600
 
 
 def _collect_cfg(**kw):

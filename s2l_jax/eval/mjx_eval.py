@@ -14,7 +14,8 @@ from s2l_jax.envs import noise_jax as nj
 from s2l_jax.envs.mjx_pusht_model import PhysicsParams, parse_physics
 from s2l_jax.envs.noise import NoiseConfig
 from s2l_jax.eval.jax_rollout import policy_rollout
-from s2l_jax.eval.metrics import summarize
+from s2l_jax.eval.metrics import still_summary, summarize
+from s2l_jax.eval.rollout import still_counts
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy
 
 
@@ -80,7 +81,7 @@ def evaluate_policy_mjx(
 ) -> dict[str, Any]:
     """`eval.run.evaluate_policy` on the twin: the same seeds, noise streams, keys and summary."""
     seeds = eval_seeds(task, num_episodes, seed_start)
-    final, _ = rollout_on_seeds(
+    final, traces = rollout_on_seeds(
         policy,
         params,
         task,
@@ -94,8 +95,14 @@ def evaluate_policy_mjx(
         num_steps=num_steps,
         method=method,
     )
-    final = jax.device_get(final)
+    spec = task_spec(task)
+    # the agent's position before each action, as the host rollouts record it for their hovering count
+    final, agent = jax.device_get((final, traces["obs"][..., list(spec.agent_obs_dims)]))
     out = summarize(final.score, final.success, final.steps, seeds)
+    if spec.agent_obs_dims:
+        lengths = np.asarray(final.steps)
+        counts = still_counts(list(np.moveaxis(agent, 1, 0)), lengths, spec.still_steps, spec.still_motion)
+        out.update(still_summary(counts, lengths))
     out["noise"] = {"kind": noise.kind, "level": noise.level}
     out["context_source"] = context_source
     out["backend"] = "mjx"
