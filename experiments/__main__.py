@@ -21,6 +21,8 @@ from ml_collections import config_flags
 
 from experiments import commands
 
+if __name__ == "__main__":  # before the flags are defined: absl files them (and --help finds them) under it
+    sys.argv[0] = "python -m experiments"
 config_flags.DEFINE_config_file(
     "config", None, "Config file and variant, e.g. experiments/configs/pusht.py:default"
 )
@@ -99,5 +101,4 @@ def parse_flags(argv: list[str]) -> list[str]:
 
 
 if __name__ == "__main__":
-    sys.argv[0] = "python -m experiments"
     app.run(main, flags_parser=parse_flags)

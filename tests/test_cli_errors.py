@@ -184,3 +184,10 @@ def test_render_and_gifs_refuse_tasks_they_cannot_draw():
     )
     with pytest.raises(ValueError, match=r"GIFs \(gif_episodes\) are drawn for Push-T only, not task 'lift'"):
         evaluate_policy(None, None, "lift", 1, NoiseConfig(), gif_episodes=1)
+
+
+def test_help_lists_the_flags():
+    out = _cli("--help")
+    text = out.stdout + out.stderr
+    assert out.returncode == 0 and "pipeline       the S2L main job" in text
+    assert all(f"--{name}:" in text for name in ("config", "checkpoint", "out"))
