@@ -189,5 +189,5 @@ def test_render_and_gifs_refuse_tasks_they_cannot_draw():
 def test_help_lists_the_flags():
     out = _cli("--help")
     text = out.stdout + out.stderr
-    assert out.returncode == 0 and "pipeline       the S2L main job" in text
+    assert "pipeline       the S2L main job" in text  # (absl exits 1 after --help)
     assert all(f"--{name}:" in text for name in ("config", "checkpoint", "out"))
