@@ -114,6 +114,13 @@ def test_smoke_pipeline_end_to_end(tmp_path):
     # a re-run finds every stage cached and gives the same numbers
     again = run_pipeline(c, log=lambda *_: None)
     assert again["table"] == report["table"]
+    # ... but not a stage trained with other settings: that is refused, naming the fields
+    changed = pusht_s2l.get_config("smoke")
+    changed.run_dir, changed.student.train.lr = c.run_dir, 3 * c.student.train.lr
+    with pytest.raises(
+        ValueError, match=r"run/student holds a run trained with other settings \(train\.lr differ\)"
+    ):
+        run_pipeline(changed, log=lambda *_: None)
     # a given teacher checkpoint (as `import_dp` writes) replaces teacher training
     c2 = pusht_s2l.get_config("smoke")
     c2.run_dir = str(tmp_path / "run2")
@@ -261,3 +268,15 @@ def test_horizon_sweep_of_a_unet_student_keeps_horizons_it_can_take():
     for variant in ("cpu", "gpu"):
         grid = tuple(pusht_sweep.get_config(f"horizon,{variant}").sweep.grid)
         assert grid == (4, 8, 16)
+
+
+def test_config_changes_names_changed_fields_only():
+    from s2l_jax.distill.pipeline import config_changes
+
+    recorded = {"train": {"lr": 1e-4, "steps_per_call": 10, "seed": 0}, "eval": {"num_episodes": 100},
+                "data": {"path": "a.zarr", "min_score": 0.0}, "run_dir": "runs/a"}  # fmt: skip
+    current = {"train": {"lr": 3e-4, "steps_per_call": 50, "seed": 0}, "eval": {"num_episodes": 5},
+               "data": {"path": "b.zarr", "min_score": 0.3, "new_field": 1}, "run_dir": "runs/b"}  # fmt: skip
+    assert config_changes(recorded, current) == ["data.min_score", "train.lr"]
+    assert config_changes(recorded, recorded) == []
+    assert config_changes({"policy": {"context": 8}}, {}) == ["policy"]

@@ -35,10 +35,48 @@ def _stage_done(path: Path) -> dict[str, Any] | None:
     return None
 
 
+# Config fields that may differ between a cached training stage and a re-run without making it another
+# run: paths (a moved run folder), evaluation settings, device placement and the steps fused per call.
+RERUN_FREE = ("eval", "run_dir", "data.path", "init_from", "mesh", "train.steps_per_call")
+
+
+def config_changes(recorded: dict[str, Any], current: dict[str, Any], prefix: str = "") -> list[str]:
+    """Dotted names of the fields whose values differ between two config dicts (JSON-normalized), except
+    those under RERUN_FREE and those the recorded one lacks (fields added to the code since it ran)."""
+    changed = []
+    for name in sorted(recorded):
+        path = f"{prefix}{name}"
+        if path in RERUN_FREE:
+            continue
+        a, b = recorded.get(name), current.get(name)
+        if isinstance(a, dict) and isinstance(b, dict):
+            changed += config_changes(a, b, f"{path}.")
+        elif a != b:
+            changed.append(path)
+    return changed
+
+
+def _check_cached_config(cfg: ml_collections.ConfigDict, workdir: Path) -> None:
+    """Refuses to reuse or resume a training stage whose checkpoint was made with other settings."""
+    recipe = workdir / "ckpt" / "policy.json"
+    if not recipe.exists():
+        return
+    recorded = json.loads(recipe.read_text()).get("config", {})
+    changed = config_changes(recorded, json.loads(cfg.to_json_best_effort()))
+    if changed:
+        raise ValueError(
+            f"{workdir} holds a run trained with other settings ({', '.join(changed[:6])}"
+            f"{', ...' if len(changed) > 6 else ''} differ); pass another --out, or delete {workdir} "
+            "to train it again"
+        )
+
+
 def _train_stage(cfg: ml_collections.ConfigDict, data_path: Path, workdir: Path, log) -> dict[str, Any]:
-    """Trains `cfg` on the store at `data_path` in `workdir`, unless a finished run is cached there."""
+    """Trains `cfg` on the store at `data_path` in `workdir`, unless a finished run is cached there
+    (with the same settings: see `_check_cached_config`)."""
     with cfg.unlocked():
         cfg.data.path = str(data_path)
+    _check_cached_config(cfg, workdir)
     done = _stage_done(workdir / "train_summary.json")
     if done is not None and done.get("steps") == cfg.train.num_steps:
         log(f"{workdir.name}: cached ({done['steps']} steps)")
