@@ -97,22 +97,35 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.mark.slow
-def test_two_processes_train_like_one_device():
-    """A 2-process job on CPU (2 devices each, gloo collectives): each process feeds half the rows."""
-    env = {**os.environ, "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{_free_port()}", "JAX_NUM_PROCESSES": "2"}
+def _run_two_processes(args: list[str], env: dict[str, str], timeout: int, cwd=None) -> list[tuple[str, str]]:
+    """Runs `args` as a 2-process JAX job on this machine (a fresh coordinator port, process ids 0 and 1,
+    `env` on top of this one's); asserts both exit 0 and returns their (stdout, stderr)."""
+    job = {
+        **os.environ,
+        **env,
+        "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{_free_port()}",
+        "JAX_NUM_PROCESSES": "2",
+    }
     procs = [
         subprocess.Popen(
-            [sys.executable, str(MULTIPROCESS)],
-            env={**env, "JAX_PROCESS_ID": str(i)},
+            args,
+            env={**job, "JAX_PROCESS_ID": str(i)},
+            cwd=cwd,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
         )
         for i in range(2)
     ]
-    outs = [p.communicate(timeout=300) for p in procs]
+    outs = [p.communicate(timeout=timeout) for p in procs]
     assert all(p.returncode == 0 for p in procs), [err[-2000:] for _, err in outs]
+    return outs
+
+
+@pytest.mark.slow
+def test_two_processes_train_like_one_device():
+    """A 2-process job on CPU (2 devices each, gloo collectives): each process feeds half the rows."""
+    outs = _run_two_processes([sys.executable, str(MULTIPROCESS)], {}, timeout=300)
     # gloo logs its connections on stdout too; the JSON is process 0's last line
     r = json.loads([line for line in outs[0][0].splitlines() if line.startswith("{")][-1])
     assert (
@@ -129,9 +142,6 @@ def test_two_process_train_command_writes_its_files_once(tmp_path, circle_demos)
     metrics log and summary (they used to race: duplicated log lines, a vanished .tmp file)."""
     root = Path(__file__).resolve().parents[1]
     env = {
-        **os.environ,
-        "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{_free_port()}",
-        "JAX_NUM_PROCESSES": "2",
         "JAX_PLATFORMS": "cpu",
         "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
         "PYTHONPATH": str(root),
@@ -148,19 +158,7 @@ def test_two_process_train_command_writes_its_files_once(tmp_path, circle_demos)
         "--config.eval.val_episodes=0",
         f"--out={tmp_path / 'run'}",
     ]
-    procs = [
-        subprocess.Popen(
-            args,
-            env={**env, "JAX_PROCESS_ID": str(i)},
-            cwd=root,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        for i in range(2)
-    ]
-    outs = [p.communicate(timeout=400) for p in procs]
-    assert all(p.returncode == 0 for p in procs), [err[-2000:] for _, err in outs]
+    _run_two_processes(args, env, cwd=root, timeout=400)
     c = pusht_teacher.get_config("smoke")
     steps = [
         json.loads(line)["step"] for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()

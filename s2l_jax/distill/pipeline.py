@@ -23,7 +23,7 @@ from s2l_jax.eval.run import (
     selection_info,
 )
 from s2l_jax.experts.collect import collect_expert_demos
-from s2l_jax.train.checkpoint import load_policy, write_json_atomic
+from s2l_jax.train.checkpoint import POLICY_FILE, load_policy, write_json_atomic
 from s2l_jax.train.loop import train_and_evaluate
 
 
@@ -58,7 +58,7 @@ def config_changes(recorded: dict[str, Any], current: dict[str, Any], prefix: st
 
 def _check_cached_config(cfg: ml_collections.ConfigDict, workdir: Path) -> None:
     """Refuses to reuse or resume a training stage whose checkpoint was made with other settings."""
-    recipe = workdir / "ckpt" / "policy.json"
+    recipe = workdir / "ckpt" / POLICY_FILE
     if not recipe.exists():
         return
     recorded = json.loads(recipe.read_text()).get("config", {})

@@ -286,11 +286,7 @@ def render_episode(config: ml_collections.ConfigDict | None, checkpoint: str | N
     if config is not None and config.get("task", "pusht") != "pusht" and not checkpoint:
         raise ValueError(f"render draws Push-T only; the config's task is {config.task!r}")
     if checkpoint:
-        policy, params, cfg = load_policy(checkpoint)
-        if cfg.task != "pusht":
-            raise ValueError(
-                f"render draws Push-T only; the checkpoint {checkpoint} is a {cfg.task!r} policy"
-            )
+        policy, params, cfg = load_policy(checkpoint)  # (evaluate_policy refuses GIFs of other tasks)
         res = evaluate_policy(
             policy,
             params,
