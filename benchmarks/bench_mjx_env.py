@@ -212,22 +212,34 @@ def main() -> None:
         "quick": args.quick,
     }
     reps = 2 if args.quick else 3
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+
+    def timed(physics: str) -> list[dict[str, float]]:
+        # each row printed and saved as it comes: a run cut short keeps what it measured
+        rows = []
+        for b in batches:
+            rows.append(bench_mjx(b, steps, reps, physics=parse_physics(physics)))
+            r = rows[-1]
+            print(
+                f"mjx {physics or 'default'}: B={b} {r['steps_per_s']:,.0f} steps/s (compile {r['compile_s']:.1f} s)",
+                flush=True,
+            )
+            out.write_text(json.dumps({**res, "partial": {physics or "default": rows}}, indent=1))
+        return rows
+
     res["physics_overrides"] = args.physics
-    res["mjx"] = [bench_mjx(b, steps, reps, physics=parse_physics(args.physics)) for b in batches]
+    res["mjx"] = timed(args.physics)
     if args.physics_variants:
         # the same batches with other physics, in this process: speed against the default model's
         res["mjx_physics_variants"] = {args.physics or "default": res["mjx"]}
         for v in args.physics_variants.split(";"):
-            res["mjx_physics_variants"][v] = [
-                bench_mjx(b, steps, reps, physics=parse_physics(v)) for b in batches
-            ]
+            res["mjx_physics_variants"][v] = timed(v)
     pb = 16 if args.quick else 64
     res["pymunk"] = {
         "one_core": bench_pymunk(pb, steps, 1),
         "all_cores": bench_pymunk(pb, steps, cores),
     }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     if not args.skip_eval:
         variants = [None] if args.checkpoint else args.students.split(",")
         res["eval"] = []
