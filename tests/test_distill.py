@@ -1,6 +1,7 @@
 """Teacher collection, context student training data, and the end-to-end smoke pipeline."""
 
 import json
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -121,6 +122,18 @@ def test_smoke_pipeline_end_to_end(tmp_path):
         ValueError, match=r"run/student holds a run trained with other settings \(train\.lr differ\)"
     ):
         run_pipeline(changed, log=lambda *_: None)
+    # nor teacher rollouts collected with other settings, nor a student trained on other rollouts
+    changed = pusht_s2l.get_config("smoke")
+    changed.run_dir, changed.collect.mode_coef = c.run_dir, 1.0
+    refused = r"run/rollouts holds teacher rollouts made from other inputs \(collect\.mode_coef differ\)"
+    with pytest.raises(ValueError, match=refused):
+        run_pipeline(changed, log=lambda *_: None)
+    shutil.copytree(tmp_path / "run", tmp_path / "run3", ignore=shutil.ignore_patterns("rollouts"))
+    changed.run_dir = str(tmp_path / "run3")
+    refused = r"run3/student holds a policy trained on data made from other inputs \(data\.collect\.mode_coef"
+    with pytest.raises(ValueError, match=refused):
+        run_pipeline(changed, log=lambda *_: None)
+    assert load_replay(tmp_path / "run3" / "rollouts" / "rollouts.zarr").num_episodes == 4  # recollected
     # a given teacher checkpoint (as `import_dp` writes) replaces teacher training
     c2 = pusht_s2l.get_config("smoke")
     c2.run_dir = str(tmp_path / "run2")
@@ -271,12 +284,14 @@ def test_horizon_sweep_of_a_unet_student_keeps_horizons_it_can_take():
 
 
 def test_config_changes_names_changed_fields_only():
-    from s2l_jax.distill.pipeline import config_changes
+    from s2l_jax.distill.lineage import config_changes
+    from s2l_jax.distill.pipeline import RERUN_FREE
 
     recorded = {"train": {"lr": 1e-4, "steps_per_call": 10, "seed": 0}, "eval": {"num_episodes": 100},
                 "data": {"path": "a.zarr", "min_score": 0.0}, "run_dir": "runs/a"}  # fmt: skip
     current = {"train": {"lr": 3e-4, "steps_per_call": 50, "seed": 0}, "eval": {"num_episodes": 5},
                "data": {"path": "b.zarr", "min_score": 0.3, "new_field": 1}, "run_dir": "runs/b"}  # fmt: skip
-    assert config_changes(recorded, current) == ["data.min_score", "train.lr"]
-    assert config_changes(recorded, recorded) == []
-    assert config_changes({"policy": {"context": 8}}, {}) == ["policy"]
+    assert config_changes(recorded, current, RERUN_FREE) == ["data.min_score", "train.lr"]
+    assert config_changes(recorded, recorded, RERUN_FREE) == []
+    assert config_changes({"policy": {"context": 8}}, {}, RERUN_FREE) == ["policy"]
+    assert config_changes(recorded, current)[:3] == ["data.min_score", "data.path", "eval.num_episodes"]

@@ -14,6 +14,7 @@ from typing import Any
 import ml_collections
 
 from s2l_jax.distill.collect import collect_teacher_rollouts
+from s2l_jax.distill.lineage import check_inputs, config_changes, read_inputs, without
 from s2l_jax.envs import NoiseConfig, task_spec
 from s2l_jax.eval.run import (
     check_env_backend,
@@ -40,29 +41,13 @@ def _stage_done(path: Path) -> dict[str, Any] | None:
 RERUN_FREE = ("eval", "run_dir", "data.path", "init_from", "mesh", "train.steps_per_call")
 
 
-def config_changes(recorded: dict[str, Any], current: dict[str, Any], prefix: str = "") -> list[str]:
-    """Dotted names of the fields whose values differ between two config dicts (JSON-normalized), except
-    those under RERUN_FREE and those the recorded one lacks (fields added to the code since it ran)."""
-    changed = []
-    for name in sorted(recorded):
-        path = f"{prefix}{name}"
-        if path in RERUN_FREE:
-            continue
-        a, b = recorded.get(name), current.get(name)
-        if isinstance(a, dict) and isinstance(b, dict):
-            changed += config_changes(a, b, f"{path}.")
-        elif a != b:
-            changed.append(path)
-    return changed
-
-
 def _check_cached_config(cfg: ml_collections.ConfigDict, workdir: Path) -> None:
     """Refuses to reuse or resume a training stage whose checkpoint was made with other settings."""
     recipe = workdir / "ckpt" / POLICY_FILE
     if not recipe.exists():
         return
     recorded = json.loads(recipe.read_text()).get("config", {})
-    changed = config_changes(recorded, json.loads(cfg.to_json_best_effort()))
+    changed = config_changes(recorded, json.loads(cfg.to_json_best_effort()), RERUN_FREE)
     if changed:
         raise ValueError(
             f"{workdir} holds a run trained with other settings ({', '.join(changed[:6])}"
@@ -71,12 +56,23 @@ def _check_cached_config(cfg: ml_collections.ConfigDict, workdir: Path) -> None:
         )
 
 
+def checkpoint_lineage(ckpt: Path) -> dict[str, Any]:
+    """What the policy in checkpoint folder `ckpt` was made from: its training config (RERUN_FREE fields
+    aside) and the inputs recorded for the data it trained on (`lineage.read_inputs` of its stage)."""
+    recipe = ckpt / POLICY_FILE
+    if not recipe.exists():
+        raise FileNotFoundError(f"no checkpoint at {ckpt}: {POLICY_FILE} is missing")
+    config = json.loads(recipe.read_text()).get("config", {})
+    return {"config": without(config, RERUN_FREE), "inputs": read_inputs(ckpt.parent)}
+
+
 def _train_stage(cfg: ml_collections.ConfigDict, data_path: Path, workdir: Path, log) -> dict[str, Any]:
     """Trains `cfg` on the store at `data_path` in `workdir`, unless a finished run is cached there
-    (with the same settings: see `_check_cached_config`)."""
+    with the same settings (`_check_cached_config`) and data (the inputs recorded beside the store)."""
     with cfg.unlocked():
         cfg.data.path = str(data_path)
     _check_cached_config(cfg, workdir)
+    check_inputs(workdir, {"data": read_inputs(Path(data_path).parent)}, "a policy trained on data")
     done = _stage_done(workdir / "train_summary.json")
     if done is not None and done.get("steps") == cfg.train.num_steps:
         log(f"{workdir.name}: cached ({done['steps']} steps)")
@@ -116,10 +112,16 @@ def _eval_stage(
     ``method``/``num_steps`` override the checkpoint's sampler (e.g. DDIM with k steps for a student
     trained with 100); ``levels`` overrides ``ev.noise_levels``; ``num_candidates`` (> 1) and
     ``mode_coef`` decide by mode seeking. A cached result is reused only if it was sampled and picked
-    the same way.
+    the same way, of a policy with the same lineage (`checkpoint_lineage`), on as many episodes of the
+    same env backend.
     """
     policy, params, _ = load_policy(ckpt)
     sampler, selection = sampler_info(policy, method, num_steps), selection_info(num_candidates, mode_coef)
+    inputs = {
+        "policy": checkpoint_lineage(ckpt),
+        "num_episodes": int(ev.num_episodes),
+        "env": {"backend": backend, "physics": physics},
+    }
     results = []
     for level in ev.noise_levels if levels is None else levels:
         sources = ["commanded"]
@@ -130,6 +132,13 @@ def _eval_stage(
             res = json.loads(path.read_text()) if path.exists() else None
             if res is not None and (res.get("sampler"), res.get("selection")) != (sampler, selection):
                 log(f"{path.name}: cached with another sampler or pick, evaluating again")
+                res = None
+            if res is not None and "inputs" not in res:
+                log(f"{path.name}: cached without a record of its policy and env, evaluating again")
+                res = None
+            changed = config_changes(res["inputs"], inputs) if res is not None else []
+            if changed:
+                log(f"{path.name}: cached with other {', '.join(changed[:4])}, evaluating again")
                 res = None
             if res is None:
                 noise = NoiseConfig(kind=ev.noise_kind if level else "none", level=float(level))
@@ -149,7 +158,7 @@ def _eval_stage(
                     num_candidates=num_candidates,
                     mode_coef=mode_coef,
                 )
-                res["sampler"] = sampler
+                res["sampler"], res["inputs"] = sampler, inputs
                 res["seconds"] = time.time() - t0
                 write_json_atomic(path, res)
             res["noise"]["level"] = float(level)  # "none" at level 0 is reported on the noise axis as 0
@@ -162,7 +171,7 @@ def _eval_stage(
                     else ""
                 )
             )
-            results.append(res)
+            results.append({k: v for k, v in res.items() if k != "inputs"})  # the file keeps them
     return results
 
 
@@ -229,8 +238,16 @@ def collect_stage(
 ) -> dict[str, Any]:
     """Mode-seeking teacher rollouts of the pipeline's teacher with the `collect` settings into `out`
     (resumable), on the env backend of `config.env`; returns the collection summary."""
-    policy, params, _ = load_policy(teacher_checkpoint(config))
+    ckpt = teacher_checkpoint(config)
     backend, physics = env_backend(config)
+    inputs = {
+        "task": config.task,
+        "env": {"backend": backend, "physics": physics},
+        "collect": without(collect.to_dict(), ("num_envs", "mesh")),
+        "teacher": checkpoint_lineage(ckpt),
+    }
+    check_inputs(out, inputs, "teacher rollouts", grow=("collect.num_episodes",))
+    policy, params, _ = load_policy(ckpt)
     if backend == "mjx":  # the whole collection as jitted scans on the MJX twin
         from s2l_jax.distill.collect_mjx import collect_teacher_rollouts_mjx
         from s2l_jax.eval.mjx_eval import twin

@@ -12,6 +12,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from s2l_jax.data.replay_store import ReplayWriter, load_replay
+from s2l_jax.distill.lineage import check_inputs, without
 from s2l_jax.envs import robomimic_tasks
 from s2l_jax.train.checkpoint import write_json_atomic
 
@@ -55,17 +56,21 @@ def collect_expert_demos(
 
     `d` is a config's `demos` block; the store is `<run_dir>/demos.zarr`, the summary `<run_dir>/summary.json`.
     RoboMimic tasks (`lift`, `can`, `square`, with or without `_abs`) go to `collect_robomimic_demos`, whose
-    store holds both the delta and the absolute actions.
+    store holds both the delta and the absolute actions. A store collected with other settings (task, or
+    `d`'s fields but `num_episodes` and `workers`, recorded in `<run_dir>/inputs.json`) is refused.
     """
-    if task.removesuffix("_abs") in robomimic_tasks.TASKS:
-        from s2l_jax.experts.robomimic_collect import collect_robomimic_demos
-
-        return collect_robomimic_demos(task.removesuffix("_abs"), d, run_dir)
-    if task != "pusht":
+    robomimic = task.removesuffix("_abs") in robomimic_tasks.TASKS
+    if task != "pusht" and not robomimic:
         known = ["pusht", *sorted(robomimic_tasks.TASKS)]
         raise ValueError(
             f"no scripted expert for task {task!r}; experts: {known} (RoboMimic ones also as <task>_abs)"
         )
+    inputs = {"task": task.removesuffix("_abs"), "demos": without(d.to_dict(), ("workers",))}
+    check_inputs(run_dir, inputs, "expert demos", grow=("demos.num_episodes",))
+    if robomimic:
+        from s2l_jax.experts.robomimic_collect import collect_robomimic_demos
+
+        return collect_robomimic_demos(task.removesuffix("_abs"), d, run_dir)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     seeds = d.seed_start + np.arange(d.num_episodes)

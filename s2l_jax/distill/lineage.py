@@ -1,0 +1,80 @@
+"""What a cached stage of a run was made from, so that a re-run reuses or extends it only when that holds.
+
+Each stage folder of a run (``demos/``, ``rollouts/``, ``teacher/``, ``student/``) keeps ``inputs.json``:
+the settings that decide its content (a collection's config and, for teacher rollouts, the teacher that
+ran; for a trained policy, the inputs of the store it trained on). A stage that finds a record of other
+settings refuses to go on and names the fields that differ, rather than adding one collection's
+episodes to another's store or reusing a policy trained on other data. Downstream records nest the
+upstream ones, so a change anywhere up the chain is caught at every stage below it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from s2l_jax.train.checkpoint import write_json_atomic
+
+INPUTS_FILE = "inputs.json"
+
+
+def config_changes(
+    recorded: dict[str, Any], current: dict[str, Any], free: tuple[str, ...] = (), prefix: str = ""
+) -> list[str]:
+    """Dotted names of the fields whose values differ between two config dicts (JSON-normalized), except
+    those under `free` (dotted paths) and those the recorded one lacks (fields added to the code since)."""
+    changed = []
+    for name in sorted(recorded):
+        path = f"{prefix}{name}"
+        if path in free:
+            continue
+        a, b = recorded.get(name), current.get(name)
+        if isinstance(a, dict) and isinstance(b, dict):
+            changed += config_changes(a, b, free, f"{path}.")
+        elif a != b:
+            changed.append(path)
+    return changed
+
+
+def without(d: dict[str, Any], fields: tuple[str, ...]) -> dict[str, Any]:
+    """A copy of the nested dict `d` with the dotted `fields` removed (those absent are ignored)."""
+    out = json.loads(json.dumps(d, default=float))
+    for dotted in fields:
+        *parents, leaf = dotted.split(".")
+        node = out
+        for p in parents:
+            node = node.get(p) if isinstance(node, dict) else None
+        if isinstance(node, dict):
+            node.pop(leaf, None)
+    return out
+
+
+def read_inputs(folder: str | Path) -> dict[str, Any]:
+    """The inputs recorded in `folder` ({} where none are: a folder made before records were kept, or a
+    store written outside the pipeline)."""
+    path = Path(folder) / INPUTS_FILE
+    if not path.exists():
+        return {}
+    try:
+        out = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"corrupt {path}: {e}; delete it to record this run's inputs afresh") from e
+    if not isinstance(out, dict):
+        raise ValueError(f"corrupt {path}: not a JSON object; delete it to record this run's inputs afresh")
+    return out
+
+
+def check_inputs(folder: str | Path, inputs: dict[str, Any], what: str, grow: tuple[str, ...] = ()) -> None:
+    """Raises a ValueError if `folder` records inputs other than `inputs` (the dotted fields in `grow`
+    aside: a store may grow by more episodes); otherwise records `inputs` there."""
+    folder = Path(folder)
+    changed = config_changes(read_inputs(folder), inputs, grow)
+    if changed:
+        names = ", ".join(changed[:6]) + (", ..." if len(changed) > 6 else "")
+        raise ValueError(
+            f"{folder} holds {what} made from other inputs ({names} differ); pass another --out, or "
+            f"delete {folder} to make it again"
+        )
+    folder.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(folder / INPUTS_FILE, inputs)

@@ -1,0 +1,56 @@
+"""Records of what a cached stage was made from (distill.lineage), and the demo store's refusal to mix."""
+
+import json
+
+import ml_collections
+import pytest
+
+from experiments.configs import pusht
+from s2l_jax.distill.lineage import INPUTS_FILE, check_inputs, read_inputs, without
+from s2l_jax.experts.collect import collect_expert_demos
+
+
+def test_without_removes_dotted_fields_and_leaves_the_original():
+    d = {"a": {"b": 1, "c": {"d": 2, "e": 3}}, "f": 4}
+    assert without(d, ("a.c.d", "f", "a.missing", "x.y")) == {"a": {"b": 1, "c": {"e": 3}}}
+    assert d["a"]["c"]["d"] == 2 and d["f"] == 4
+
+
+def test_check_inputs_records_accepts_growth_and_refuses_other_settings(tmp_path):
+    stage = tmp_path / "rollouts"
+    inputs = {"collect": {"num_episodes": 10, "mode_coef": 0.5, "seed": 0}, "task": "pusht"}
+    assert read_inputs(stage) == {}
+    check_inputs(stage, inputs, "teacher rollouts", grow=("collect.num_episodes",))
+    assert read_inputs(stage) == inputs
+    grown = json.loads(json.dumps(inputs))
+    grown["collect"]["num_episodes"] = 20
+    check_inputs(stage, grown, "teacher rollouts", grow=("collect.num_episodes",))
+    assert read_inputs(stage)["collect"]["num_episodes"] == 20  # the record follows the store
+    other = json.loads(json.dumps(grown))
+    other["collect"]["mode_coef"], other["task"] = 1.0, "lift"
+    with pytest.raises(ValueError, match=r"made from other inputs \(collect\.mode_coef, task differ\)"):
+        check_inputs(stage, other, "teacher rollouts", grow=("collect.num_episodes",))
+    assert read_inputs(stage) == grown  # a refused check leaves the record as it was
+    with pytest.raises(ValueError, match=r"collect\.num_episodes differ"):  # a policy's data may not grow
+        check_inputs(stage, inputs, "a policy trained on data")
+    (stage / INPUTS_FILE).write_text("{not json")
+    with pytest.raises(ValueError, match=r"corrupt .*inputs\.json"):
+        check_inputs(stage, inputs, "teacher rollouts")
+
+
+def test_demo_store_refuses_a_collection_with_other_settings_before_any_episode(tmp_path):
+    d = ml_collections.ConfigDict(pusht.get_config("default").demos.to_dict())
+    d.num_episodes, d.workers = 1, 1
+    assert collect_expert_demos(d, tmp_path)["num_episodes"] == 1
+    recorded = read_inputs(tmp_path)
+    assert recorded["task"] == "pusht" and "workers" not in recorded["demos"]
+    d.workers = 2  # where the expert runs does not change the demos, and the stored seed is skipped
+    assert collect_expert_demos(d, tmp_path)["num_episodes"] == 1
+    d.style = 1
+    with pytest.raises(
+        ValueError, match=r"holds expert demos made from other inputs \(demos\.style differ\)"
+    ):
+        collect_expert_demos(d, tmp_path)
+    with pytest.raises(ValueError, match="no scripted expert for task 'pusht2'"):
+        collect_expert_demos(d, tmp_path / "typo", task="pusht2")
+    assert not (tmp_path / "typo").exists()
