@@ -54,3 +54,23 @@ def test_demo_store_refuses_a_collection_with_other_settings_before_any_episode(
     with pytest.raises(ValueError, match="no scripted expert for task 'pusht2'"):
         collect_expert_demos(d, tmp_path / "typo", task="pusht2")
     assert not (tmp_path / "typo").exists()
+
+
+def test_train_stage_refuses_a_policy_whose_extra_store_came_from_other_inputs(tmp_path):
+    from experiments.configs import pusht_s2l
+    from s2l_jax.distill.pipeline import _train_stage
+
+    def record(folder, inputs):
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / INPUTS_FILE).write_text(json.dumps(inputs))
+
+    cfg = pusht_s2l.get_config("smoke").student
+    with cfg.unlocked():
+        cfg.data.extra_paths = (str(tmp_path / "demos" / "demos.zarr"),)
+    record(tmp_path / "rollouts", {"collect": {"seed": 0}})
+    record(tmp_path / "student", {"data": {"collect": {"seed": 0}}, "extra_data": [{"demos": {"style": 0}}]})
+    record(tmp_path / "demos", {"demos": {"style": 1}})  # the demos were made again, otherwise
+    with pytest.raises(
+        ValueError, match=r"a policy trained on data made from other inputs \(extra_data differ\)"
+    ):
+        _train_stage(cfg, tmp_path / "rollouts" / "rollouts.zarr", tmp_path / "student", print)

@@ -68,11 +68,14 @@ def checkpoint_lineage(ckpt: Path) -> dict[str, Any]:
 
 def _train_stage(cfg: ml_collections.ConfigDict, data_path: Path, workdir: Path, log) -> dict[str, Any]:
     """Trains `cfg` on the store at `data_path` in `workdir`, unless a finished run is cached there
-    with the same settings (`_check_cached_config`) and data (the inputs recorded beside the store)."""
+    with the same settings (`_check_cached_config`) and data (the inputs recorded beside the store and
+    beside each of `data.extra_paths`)."""
     with cfg.unlocked():
         cfg.data.path = str(data_path)
     _check_cached_config(cfg, workdir)
-    check_inputs(workdir, {"data": read_inputs(Path(data_path).parent)}, "a policy trained on data")
+    extra = [read_inputs(Path(p).parent) for p in cfg.data.get("extra_paths", ()) or ()]
+    data = {"data": read_inputs(Path(data_path).parent), "extra_data": extra}
+    check_inputs(workdir, data, "a policy trained on data")
     done = _stage_done(workdir / "train_summary.json")
     if done is not None and done.get("steps") == cfg.train.num_steps:
         log(f"{workdir.name}: cached ({done['steps']} steps)")
