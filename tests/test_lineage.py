@@ -6,7 +6,7 @@ import ml_collections
 import pytest
 
 from experiments.configs import pusht
-from s2l_jax.distill.lineage import INPUTS_FILE, check_inputs, read_inputs, without
+from s2l_jax.distill.lineage import INPUTS_FILE, check_inputs, config_changes, read_inputs, without
 from s2l_jax.experts.collect import collect_expert_demos
 
 
@@ -31,6 +31,8 @@ def test_check_inputs_records_accepts_growth_and_refuses_other_settings(tmp_path
     with pytest.raises(ValueError, match=r"made from other inputs \(collect\.mode_coef, task differ\)"):
         check_inputs(stage, other, "teacher rollouts", grow=("collect.num_episodes",))
     assert read_inputs(stage) == grown  # a refused check leaves the record as it was
+    check_inputs(stage, inputs, "teacher rollouts", grow=("collect.num_episodes",))
+    assert read_inputs(stage) == grown  # asked for fewer episodes, the store keeps (and records) its 20
     with pytest.raises(ValueError, match=r"collect\.num_episodes differ"):  # a policy's data may not grow
         check_inputs(stage, inputs, "a policy trained on data")
     (stage / INPUTS_FILE).write_text("{not json")
@@ -71,6 +73,35 @@ def test_train_stage_refuses_a_policy_whose_extra_store_came_from_other_inputs(t
     record(tmp_path / "student", {"data": {"collect": {"seed": 0}}, "extra_data": [{"demos": {"style": 0}}]})
     record(tmp_path / "demos", {"demos": {"style": 1}})  # the demos were made again, otherwise
     with pytest.raises(
-        ValueError, match=r"a policy trained on data made from other inputs \(extra_data differ\)"
+        ValueError,
+        match=r"a policy trained on data made from other inputs \(extra_data\[0\]\.demos\.style differ\)",
     ):
         _train_stage(cfg, tmp_path / "rollouts" / "rollouts.zarr", tmp_path / "student", print)
+
+
+def test_config_changes_compares_lists_of_records_item_by_item_and_adopts_missing_fields():
+    recorded = {"extra_data": [{}, {"demos": {"style": 0}}], "paths": [1, 2]}
+    assert (
+        config_changes(
+            recorded, {"extra_data": [{"demos": {"style": 3}}, {"demos": {"style": 0}}], "paths": [1, 2]}
+        )
+        == []
+    )
+    assert config_changes(recorded, {"extra_data": [{}, {"demos": {"style": 1}}], "paths": [1, 2]}) == [
+        "extra_data[1].demos.style"
+    ]
+    assert config_changes(recorded, {"extra_data": [{}], "paths": [2, 1]}) == ["extra_data", "paths"]
+
+
+def test_checkpoint_lineage_tells_two_runs_of_one_config_apart(tmp_path):
+    from s2l_jax.distill.pipeline import checkpoint_lineage
+
+    for name, run_id in (("a", "1" * 32), ("b", "2" * 32), ("old", None)):
+        ckpt = tmp_path / name / "ckpt"
+        ckpt.mkdir(parents=True)
+        recipe = {"config": {"train": {"lr": 1e-3}, "run_dir": name}}
+        (ckpt / "policy.json").write_text(json.dumps({**recipe, "id": run_id} if run_id else recipe))
+    a, b, old = (checkpoint_lineage(tmp_path / n / "ckpt") for n in ("a", "b", "old"))
+    assert a["config"] == b["config"] == old["config"] == {"train": {"lr": 1e-3}}  # run_dir is free
+    assert config_changes(a, b) == ["id"]
+    assert config_changes(old, a) == []  # a record made before ids were kept adopts the checkpoint

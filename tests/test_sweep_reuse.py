@@ -7,6 +7,8 @@ import numpy as np
 
 from experiments.configs import lift_s2l, pusht_s2l
 from s2l_jax.data.replay_store import ReplayWriter
+from s2l_jax.distill.lineage import check_inputs
+from s2l_jax.distill.pipeline import collection_inputs
 from s2l_jax.distill.sweep import (
     COLLECT_RECORD,
     _base_store,
@@ -19,10 +21,16 @@ from s2l_jax.distill.sweep import (
 
 def _config(run_dir, num_episodes=3, num_envs=3):
     collect = {"seed_start": 10, "num_episodes": num_episodes, "num_envs": num_envs, "mode_coef": 0.5}
-    return ml_collections.ConfigDict({"run_dir": str(run_dir), "collect": collect})
+    return ml_collections.ConfigDict(
+        {"run_dir": str(run_dir), "task": "pusht", "teacher": {}, "collect": collect}
+    )
 
 
 def _store(run_dir, seeds):
+    """The run's `seeds` stored as rollouts, beside a teacher checkpoint recipe of the run."""
+    teacher = run_dir / "teacher" / "ckpt"
+    teacher.mkdir(parents=True, exist_ok=True)
+    (teacher / "policy.json").write_text(json.dumps({"id": "t" * 32, "config": {"train": {"lr": 1e-3}}}))
     store = run_dir / "rollouts" / "rollouts.zarr"
     with ReplayWriter(store) as w:
         for s in seeds:
@@ -43,6 +51,15 @@ def test_only_a_complete_store_of_the_recorded_collection_counts_as_the_runs(tmp
     assert not _is_run_collection(
         _config(tmp_path / "none"), tmp_path / "none" / "rollouts" / "rollouts.zarr"
     )
+    # a store recorded as collected by another teacher, or on another env backend, is not the run's
+    config = _config(tmp_path / "whole")
+    (tmp_path / "whole" / "report.json").unlink()
+    for field, value in (("teacher", {"id": "other"}), ("env", {"backend": "mjx", "physics": ""})):
+        check_inputs(whole.parent, collection_inputs(config, config.collect) | {field: value}, "rollouts")
+        assert not _is_run_collection(config, whole)
+        (whole.parent / "inputs.json").unlink()
+    check_inputs(whole.parent, collection_inputs(config, config.collect), "rollouts")
+    assert _is_run_collection(config, whole)
 
 
 def test_extends_needs_the_same_settings_more_episodes_and_whole_batches():
@@ -94,6 +111,10 @@ def test_base_store_is_the_largest_complete_collection_the_value_extends(tmp_pat
     # other settings do not extend
     other = ml_collections.ConfigDict(want.to_dict() | {"mode_coef": 1.0})
     assert _base_store(config, other, sweep_dir, run_is_base=True) is None
+    # nor does a value's store that records another env backend (a sweep of the run on MJX, say)
+    inputs = collection_inputs(config, _config(run, num_episodes=6).collect)
+    check_inputs(six, inputs | {"env": {"backend": "mjx", "physics": ""}}, "rollouts")
+    assert _base_store(config, want, sweep_dir, run_is_base=True) == run / "rollouts"
 
 
 def test_a_stall_patience_value_derives_the_students_stall_tail():

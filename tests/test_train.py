@@ -36,7 +36,12 @@ def test_resume_is_bit_identical(circle_demos, tmp_path):
     full = train_and_evaluate(c, tmp_path / "full")
     part = train_and_evaluate(c, tmp_path / "resumed", stop_at=20)  # "killed" after the step-20 checkpoint
     assert part["steps"] == 20 and not part["finished"]
+    run_id = lambda d: json.loads((tmp_path / d / "ckpt" / "policy.json").read_text())["id"]
+    first_id = run_id("resumed")
     rest = train_and_evaluate(c, tmp_path / "resumed")
+    assert (
+        run_id("resumed") == first_id != run_id("full")
+    )  # a resumed run keeps its id; another run has its own
     assert rest["resumed_from"] == 20 and rest["finished"] and full["finished"]
     _, ema_full, _ = load_policy(tmp_path / "full" / "ckpt", which="latest")
     _, ema_res, _ = load_policy(tmp_path / "resumed" / "ckpt", which="latest")

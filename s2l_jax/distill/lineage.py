@@ -23,18 +23,23 @@ def config_changes(
     recorded: dict[str, Any], current: dict[str, Any], free: tuple[str, ...] = (), prefix: str = ""
 ) -> list[str]:
     """Dotted names of the fields whose values differ between two config dicts (JSON-normalized), except
-    those under `free` (dotted paths) and those the recorded one lacks (fields added to the code since)."""
+    those under `free` (dotted paths) and those the recorded one lacks (fields added to the code since).
+    Lists of dicts of equal length are compared item by item (``extra_data[1].demos.style``)."""
     changed = []
     for name in sorted(recorded):
         path = f"{prefix}{name}"
         if path in free:
             continue
-        a, b = recorded.get(name), current.get(name)
-        if isinstance(a, dict) and isinstance(b, dict):
-            changed += config_changes(a, b, free, f"{path}.")
-        elif a != b:
-            changed.append(path)
+        changed += _value_changes(recorded.get(name), current.get(name), free, path)
     return changed
+
+
+def _value_changes(a: Any, b: Any, free: tuple[str, ...], path: str) -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return config_changes(a, b, free, f"{path}.")
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b) and a and isinstance(a[0], dict):
+        return [c for i, (x, y) in enumerate(zip(a, b)) for c in _value_changes(x, y, free, f"{path}[{i}]")]
+    return [path] if a != b else []
 
 
 def without(d: dict[str, Any], fields: tuple[str, ...]) -> dict[str, Any]:
@@ -67,14 +72,26 @@ def read_inputs(folder: str | Path) -> dict[str, Any]:
 
 def check_inputs(folder: str | Path, inputs: dict[str, Any], what: str, grow: tuple[str, ...] = ()) -> None:
     """Raises a ValueError if `folder` records inputs other than `inputs` (the dotted fields in `grow`
-    aside: a store may grow by more episodes); otherwise records `inputs` there."""
+    aside: a store may grow by more episodes); otherwise records `inputs` there, each `grow` field at the
+    larger of its recorded and requested values (a store asked for fewer episodes keeps those it has)."""
     folder = Path(folder)
-    changed = config_changes(read_inputs(folder), inputs, grow)
+    recorded = read_inputs(folder)
+    changed = config_changes(recorded, inputs, grow)
     if changed:
         names = ", ".join(changed[:6]) + (", ..." if len(changed) > 6 else "")
         raise ValueError(
             f"{folder} holds {what} made from other inputs ({names} differ); pass another --out, or "
-            f"delete {folder} to make it again"
+            f"delete {folder} (and the stages made from it) to make it again"
         )
+    inputs = without(inputs, ())
+    for dotted in grow:
+        *parents, leaf = dotted.split(".")
+        old, new = recorded, inputs
+        for p in parents:
+            old, new = (old or {}).get(p), (new or {}).get(p)
+        before = (old or {}).get(leaf) if isinstance(old, dict) else None
+        after = new.get(leaf) if isinstance(new, dict) else None
+        if isinstance(before, (int, float)) and isinstance(after, (int, float)) and before > after:
+            new[leaf] = before
     folder.mkdir(parents=True, exist_ok=True)
     write_json_atomic(folder / INPUTS_FILE, inputs)

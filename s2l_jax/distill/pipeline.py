@@ -57,13 +57,17 @@ def _check_cached_config(cfg: ml_collections.ConfigDict, workdir: Path) -> None:
 
 
 def checkpoint_lineage(ckpt: Path) -> dict[str, Any]:
-    """What the policy in checkpoint folder `ckpt` was made from: its training config (RERUN_FREE fields
-    aside) and the inputs recorded for the data it trained on (`lineage.read_inputs` of its stage)."""
-    recipe = ckpt / POLICY_FILE
-    if not recipe.exists():
+    """What the policy in checkpoint folder `ckpt` is: the id of the run that trained (or imported) it,
+    its training config (RERUN_FREE fields aside) and the inputs recorded for the data it trained on
+    (`lineage.read_inputs` of its stage). A checkpoint written before ids were kept has none."""
+    recipe_path = ckpt / POLICY_FILE
+    if not recipe_path.exists():
         raise FileNotFoundError(f"no checkpoint at {ckpt}: {POLICY_FILE} is missing")
-    config = json.loads(recipe.read_text()).get("config", {})
-    return {"config": without(config, RERUN_FREE), "inputs": read_inputs(ckpt.parent)}
+    recipe = json.loads(recipe_path.read_text())
+    out = {"config": without(recipe.get("config", {}), RERUN_FREE), "inputs": read_inputs(ckpt.parent)}
+    if recipe.get("id"):
+        out["id"] = recipe["id"]
+    return out
 
 
 def _train_stage(cfg: ml_collections.ConfigDict, data_path: Path, workdir: Path, log) -> dict[str, Any]:
@@ -236,6 +240,32 @@ def check_pipeline_config(config: ml_collections.ConfigDict) -> None:
         )
 
 
+COLLECTION_GROWS = ("collect.num_episodes",)  # a store of teacher rollouts may grow by more episodes
+
+
+def collection_inputs(
+    config: ml_collections.ConfigDict, collect: ml_collections.ConfigDict
+) -> dict[str, Any]:
+    """What teacher rollouts collected with `collect` by the pipeline `config` are made from (recorded by
+    `collect_stage` in the store's folder): task, env backend, the collection's settings but where they
+    ran (`num_envs`, `mesh`), and the teacher's `checkpoint_lineage`."""
+    backend, physics = env_backend(config)
+    return {
+        "task": config.task,
+        "env": {"backend": backend, "physics": physics},
+        "collect": without(collect.to_dict(), ("num_envs", "mesh")),
+        "teacher": checkpoint_lineage(teacher_checkpoint(config)),
+    }
+
+
+def same_collection_source(
+    folder: Path, config: ml_collections.ConfigDict, collect: ml_collections.ConfigDict
+) -> bool:
+    """Whether the rollouts in `folder` record no inputs other than `collection_inputs(config, collect)`
+    (episode counts aside); a folder without a record passes."""
+    return not config_changes(read_inputs(folder), collection_inputs(config, collect), COLLECTION_GROWS)
+
+
 def collect_stage(
     config: ml_collections.ConfigDict, collect: ml_collections.ConfigDict, out: Path
 ) -> dict[str, Any]:
@@ -243,13 +273,7 @@ def collect_stage(
     (resumable), on the env backend of `config.env`; returns the collection summary."""
     ckpt = teacher_checkpoint(config)
     backend, physics = env_backend(config)
-    inputs = {
-        "task": config.task,
-        "env": {"backend": backend, "physics": physics},
-        "collect": without(collect.to_dict(), ("num_envs", "mesh")),
-        "teacher": checkpoint_lineage(ckpt),
-    }
-    check_inputs(out, inputs, "teacher rollouts", grow=("collect.num_episodes",))
+    check_inputs(out, collection_inputs(config, collect), "teacher rollouts", grow=COLLECTION_GROWS)
     policy, params, _ = load_policy(ckpt)
     if backend == "mjx":  # the whole collection as jitted scans on the MJX twin
         from s2l_jax.distill.collect_mjx import collect_teacher_rollouts_mjx

@@ -31,6 +31,7 @@ from s2l_jax.distill.pipeline import (
     check_pipeline_config,
     collect_stage,
     env_backend,
+    same_collection_source,
     teacher_checkpoint,
     warm_start_from_teacher,
 )
@@ -79,9 +80,10 @@ def _holds_seeds(store: Path, collect: ml_collections.ConfigDict) -> bool:
 
 def _is_run_collection(config: ml_collections.ConfigDict, store: Path) -> bool:
     """Whether the run's `store` is `config.collect`'s collection, complete: it holds exactly its seeds,
-    and the settings the run recorded in report.json (where it wrote one) are `config.collect`."""
+    its recorded inputs are this config's (`same_collection_source`: env backend, teacher), and the
+    settings the run recorded in report.json (where it wrote one) are `config.collect`."""
     c = config.collect
-    if not _holds_seeds(store, c):
+    if not _holds_seeds(store, c) or not same_collection_source(store.parent, config, c):
         return False
     report = store.parent.parent / "report.json"
     return not report.exists() or json.loads(report.read_text())["config"]["collect"] == c.to_dict()
@@ -95,13 +97,18 @@ def _base_store(
 ) -> Path | None:
     """The folder of the largest complete collection that `collect` extends (`_extends`): the run's own
     (where `run_is_base`) or another value's of this sweep (its settings recorded in COLLECT_RECORD and
-    its store holding exactly their seeds); None when there is none."""
+    its store holding exactly their seeds and recording no other env or teacher,
+    `same_collection_source`); None when there is none."""
     found: list[tuple[int, str]] = []
     if run_is_base and _extends(config.collect, collect):
         found.append((config.collect.num_episodes, str(Path(config.run_dir) / "rollouts")))
     for record in sorted(out.glob(f"*/rollouts/{COLLECT_RECORD}")):
         c = ml_collections.ConfigDict(json.loads(record.read_text()))
-        if _extends(c, collect) and _holds_seeds(record.parent / "rollouts.zarr", c):
+        if (
+            _extends(c, collect)
+            and _holds_seeds(record.parent / "rollouts.zarr", c)
+            and same_collection_source(record.parent, config, c)
+        ):
             found.append((c.num_episodes, str(record.parent)))
     return Path(max(found)[1]) if found else None
 

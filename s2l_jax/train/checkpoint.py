@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -28,12 +29,25 @@ def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
 
 
 def save_policy_recipe(
-    ckpt_dir: str | os.PathLike, config: ml_collections.ConfigDict, policy: DiffusionPolicy
+    ckpt_dir: str | os.PathLike,
+    config: ml_collections.ConfigDict,
+    policy: DiffusionPolicy,
+    keep_id: bool = False,
 ) -> None:
-    """Stores what `load_policy` needs to rebuild the policy: the config and the fitted normalizers."""
+    """Stores what `load_policy` needs to rebuild the policy: the config and the fitted normalizers, and
+    an `id` naming this training run (or import), so that two checkpoints of one config are told apart
+    (`distill.pipeline.checkpoint_lineage`). `keep_id`: a resumed run keeps the id it already has."""
+    path = Path(ckpt_dir) / POLICY_FILE
+    run_id = uuid.uuid4().hex
+    if keep_id and path.exists():
+        try:
+            run_id = json.loads(path.read_text()).get("id") or run_id
+        except (json.JSONDecodeError, AttributeError):
+            pass  # an unreadable recipe is rewritten whole below
     write_json_atomic(
-        Path(ckpt_dir) / POLICY_FILE,
+        path,
         {
+            "id": run_id,
             "config": json.loads(config.to_json_best_effort()),
             "obs_norm": policy.obs_norm.to_dict(),
             "action_norm": policy.action_norm.to_dict(),

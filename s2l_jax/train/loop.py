@@ -209,8 +209,8 @@ def train_and_evaluate(
     # In a job of several processes every one trains (and calls orbax, which coordinates the checkpoint
     # writes); only the first writes the recipe, the metrics log and the summary, or they would race.
     primary = jax.process_index() == 0
-    if primary:
-        save_policy_recipe(workdir / "ckpt", config, policy)
+    if primary:  # a run that resumes keeps its id
+        save_policy_recipe(workdir / "ckpt", config, policy, keep_id=store.latest.latest_step() is not None)
     params = policy.init_params(key_init)
     grafted: dict[str, int] = {}
     if warm is not None:  # new input rows (e.g. the student's context) start at zero
