@@ -42,15 +42,22 @@ def _value_changes(a: Any, b: Any, free: tuple[str, ...], path: str) -> list[str
     return [path] if a != b else []
 
 
+def _parent(d: Any, dotted: str) -> tuple[dict[str, Any] | None, str]:
+    """The dict holding dotted field `dotted` of the nested dict `d` (None where a level is missing),
+    and the field's last name."""
+    *parents, leaf = dotted.split(".")
+    for p in parents:
+        d = d.get(p) if isinstance(d, dict) else None
+    return (d if isinstance(d, dict) else None), leaf
+
+
 def without(d: dict[str, Any], fields: tuple[str, ...]) -> dict[str, Any]:
-    """A copy of the nested dict `d` with the dotted `fields` removed (those absent are ignored)."""
+    """A JSON-normalized copy of the nested dict `d` with the dotted `fields` removed (those absent are
+    ignored)."""
     out = json.loads(json.dumps(d, default=float))
     for dotted in fields:
-        *parents, leaf = dotted.split(".")
-        node = out
-        for p in parents:
-            node = node.get(p) if isinstance(node, dict) else None
-        if isinstance(node, dict):
+        node, leaf = _parent(out, dotted)
+        if node is not None:
             node.pop(leaf, None)
     return out
 
@@ -85,12 +92,8 @@ def check_inputs(folder: str | Path, inputs: dict[str, Any], what: str, grow: tu
         )
     inputs = without(inputs, ())
     for dotted in grow:
-        *parents, leaf = dotted.split(".")
-        old, new = recorded, inputs
-        for p in parents:
-            old, new = (old or {}).get(p), (new or {}).get(p)
-        before = (old or {}).get(leaf) if isinstance(old, dict) else None
-        after = new.get(leaf) if isinstance(new, dict) else None
+        (old, leaf), (new, _) = _parent(recorded, dotted), _parent(inputs, dotted)
+        before, after = (old or {}).get(leaf), (new or {}).get(leaf)
         if isinstance(before, (int, float)) and isinstance(after, (int, float)) and before > after:
             new[leaf] = before
     folder.mkdir(parents=True, exist_ok=True)

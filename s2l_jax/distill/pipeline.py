@@ -99,6 +99,19 @@ def warm_start_from_teacher(student: ml_collections.ConfigDict, teacher_ckpt: Pa
             student.init_from = str(teacher_ckpt)
 
 
+def _stale_eval(
+    res: dict[str, Any], sampler: dict[str, Any], selection: dict[str, Any] | None, inputs: dict[str, Any]
+) -> str:
+    """Why the cached evaluation `res` does not stand for one sampled with `sampler`, picked by
+    `selection` and made from `inputs` ("" when it does)."""
+    if (res.get("sampler"), res.get("selection")) != (sampler, selection):
+        return "with another sampler or pick"
+    if "inputs" not in res:
+        return "without a record of its policy and env"
+    changed = config_changes(res["inputs"], inputs)
+    return f"with other {', '.join(changed[:4])}" if changed else ""
+
+
 def _eval_stage(
     name: str,
     ckpt: Path,
@@ -137,15 +150,9 @@ def _eval_stage(
         for source in sources:
             path = out / f"{name}_{ev.noise_kind}{level:g}_{source}.json"
             res = json.loads(path.read_text()) if path.exists() else None
-            if res is not None and (res.get("sampler"), res.get("selection")) != (sampler, selection):
-                log(f"{path.name}: cached with another sampler or pick, evaluating again")
-                res = None
-            if res is not None and "inputs" not in res:
-                log(f"{path.name}: cached without a record of its policy and env, evaluating again")
-                res = None
-            changed = config_changes(res["inputs"], inputs) if res is not None else []
-            if changed:
-                log(f"{path.name}: cached with other {', '.join(changed[:4])}, evaluating again")
+            stale = _stale_eval(res, sampler, selection, inputs) if res is not None else None
+            if stale:
+                log(f"{path.name}: cached {stale}, evaluating again")
                 res = None
             if res is None:
                 noise = NoiseConfig(kind=ev.noise_kind if level else "none", level=float(level))
