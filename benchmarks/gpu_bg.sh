@@ -1,0 +1,59 @@
+#!/usr/bin/env bash
+# The :gpu pipeline as a background job that outlives one device call (a call runs at most 10 minutes; the
+# pipeline takes ~15-20). On the GPU machine, from the repo root, after benchmarks/gpu_session.sh installed
+# the carried wheels into /tmp/site:
+#   bash benchmarks/gpu_bg.sh start [extra --config.* overrides]   # starts it in its own session, returns
+#   bash benchmarks/gpu_bg.sh wait SECONDS                         # waits until it ends or SECONDS pass
+# Each `wait` copies what exists so far into $OUT (log, report, metrics; the rest in pipeline.tgz), so a
+# lease that ends early still brings back the finished stages' numbers. Stages are cached in the run folder.
+set -uo pipefail
+CONFIG=${CONFIG:-experiments/configs/pusht_s2l.py:gpu}
+R=${RUN:-runs/pusht_s2l_gpu}
+LOG=$R.log
+PID=$R.pid
+OUT=${OUT:-/tmp/out}
+mkdir -p "$OUT" "$(dirname "$R")"
+export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 TQDM_MININTERVAL=30
+
+running() { [ -f "$PID" ] && kill -0 "$(cat "$PID")" 2>/dev/null; }
+
+collect() {  # quietly unless asked to print the log's last lines and the files
+  cp "$LOG" "$OUT/pipeline.log"
+  for f in report.json report.md report.png; do cp "$R/$f" "$OUT/" 2>/dev/null; done
+  local extra=()
+  for f in teacher/metrics.jsonl student/metrics.jsonl rollouts/summary.json teacher/train_summary.json \
+    student/train_summary.json eval; do
+    [ -e "$R/$f" ] && extra+=("$f")
+  done
+  [ ${#extra[@]} -gt 0 ] && tar czf "$OUT/pipeline.tgz" -C "$R" "${extra[@]}"
+  if [ "${1:-}" = print ]; then
+    grep -v -E "it/s\]|step/s|ep/s|s/it\]" "$LOG" | tail -30
+    ls -la "$OUT"
+  fi
+}
+
+case "${1:-}" in
+  start)
+    shift
+    running && { echo "already running: pid $(cat "$PID")"; exit 0; }
+    setsid nohup python3 -m experiments pipeline --config "$CONFIG" --out "$R" "$@" \
+      > "$LOG" 2>&1 < /dev/null &
+    echo $! > "$PID"
+    echo "started pid $(cat "$PID"), log $LOG"
+    ;;
+  wait)
+    limit=${2:?wait SECONDS}
+    t0=$SECONDS
+    # collected every minute too: a call cut off by the lease still brings back what was done
+    while running && [ $(( SECONDS - t0 )) -lt "$limit" ]; do
+      sleep 5
+      [ $(( (SECONDS - t0) % 60 )) -lt 5 ] && collect
+    done
+    running && echo "still running after $(( SECONDS - t0 ))s" || echo "pipeline finished after $(( SECONDS - t0 ))s"
+    collect print
+    ;;
+  *)
+    echo "usage: $0 start [overrides] | wait SECONDS" >&2
+    exit 2
+    ;;
+esac
