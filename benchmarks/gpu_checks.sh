@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# One device call's worth of the GPU acceptance checks, on the GPU machine from the repo root, with the cp312
+# wheels of benchmarks/fetch_gpu_wheels.sh carried in .whl/ and .whl_mjx/; numbers land in $OUT:
+#   bash benchmarks/gpu_checks.sh
+# 1. DP's U-Net (bf16) under XLA command buffers: train step at batch 256 and 100-step sampling at batch 1
+#    (scan unroll 1 and 25), 16 and 1600 (bench_denoisers_cmdbuf.json), and 8 train steps fused per call
+#    (profile_unet_scan8_cmdbuf.json);
+# 2. the MJX twin: bare-env steps/s at B = 1, 64, 1024, 4096 against pymunk on one and on all cores, and a
+#    100-episode evaluation of the (untrained) smoke student with DDIM-1 on both backends (bench_mjx_env.json);
+# 3. tests/test_gpu.py (GPU against CPU), run beside whatever follows (GPUTEST_BG=1) or alone.
+# Then benchmarks/gpu_bg.sh can start the :gpu pipeline in the background.
+set -uo pipefail
+OUT=${OUT:-/tmp/out}
+mkdir -p "$OUT"
+CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE --xla_gpu_graph_min_graph_size=1"
+for w in .whl .whl_mjx; do
+  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site $w/*.whl || exit 1
+done
+export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
+XLA_FLAGS="$CB" timeout 120 python3 benchmarks/bench_denoisers.py --variants unet_bf16_film --unroll 1,25 --iters 20 \
+  --sample-iters 5 --out "$OUT/bench_denoisers_cmdbuf.json" 2>&1 | grep -v "^  " | tail -6
+XLA_FLAGS="$CB" timeout 90 python3 benchmarks/profile_unet.py --only step,scan --scan 8 \
+  --out "$OUT/profile_unet_scan8_cmdbuf.json" 2>&1 | tail -5
+timeout 170 python3 benchmarks/bench_mjx_env.py --students smoke --eval-samplers ddim:1 --out "$OUT/bench_mjx_env.json" \
+  2>&1 | grep -v "^\s\|warp" | tail -14
