@@ -8,7 +8,7 @@
 # 2. the MJX twin: bare-env steps/s at B = 1, 64, 1024, 4096 against pymunk on one and on all cores, and a
 #    100-episode evaluation of the (untrained) smoke student with DDIM-1 on both backends (bench_mjx_env.json);
 # 3. tests/test_gpu.py (GPU against CPU).
-# PARTS picks and orders them (default "gputest unet mjx").
+# PARTS picks and orders them (default "gputest unet unetscan mjx").
 # Then benchmarks/gpu_bg.sh can start the :gpu pipeline in the background.
 set -uo pipefail
 OUT=${OUT:-/tmp/out}
@@ -22,6 +22,8 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$OUT/gpu.t
 unet() {
   XLA_FLAGS="$CB" timeout 120 python3 benchmarks/bench_denoisers.py --variants unet_bf16_film --unroll 1,25 --iters 20 \
     --sample-iters 5 --out "$OUT/bench_denoisers_cmdbuf.json" 2>&1 | grep -v "^  " | tail -6
+}
+unetscan() {
   XLA_FLAGS="$CB" timeout 90 python3 benchmarks/profile_unet.py --only step,scan --scan 8 \
     --out "$OUT/profile_unet_scan8_cmdbuf.json" 2>&1 | tail -5
 }
@@ -32,4 +34,4 @@ mjx() {
 gputest() {
   timeout 150 python3 -m pytest -q -m gpu -p no:cacheprovider tests/test_gpu.py 2>&1 | tail -4 | tee "$OUT/test_gpu.txt"
 }
-for part in ${PARTS:-gputest unet mjx}; do $part; done
+for part in ${PARTS:-gputest unet unetscan mjx}; do $part; done
