@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
 # The :gpu pipeline as a background job that outlives one device call (a call runs at most 10 minutes; the
-# pipeline takes ~15-20). On the GPU machine, from the repo root, after benchmarks/gpu_session.sh installed
+# pipeline takes ~15-20). On the GPU machine, from the repo root, after benchmarks/gpu_checks.sh installed
 # the carried wheels into /tmp/site:
 #   bash benchmarks/gpu_bg.sh start [extra --config.* overrides]   # starts it in its own session, returns
-#   bash benchmarks/gpu_bg.sh teacher_eval   # once the teacher is trained: its 100 test seeds, static env
 #   bash benchmarks/gpu_bg.sh wait SECONDS                         # waits until it ends or SECONDS pass
 # Each `wait` copies what exists so far into $OUT (log, report, metrics; the rest in pipeline.tgz), so a
-# lease that ends early still brings back the finished stages' numbers. Stages are cached in the run folder.
+# lease that ends early still brings back the finished stages' numbers (the pipeline evaluates its teacher
+# as soon as it is trained). Stages are cached in the run folder.
 set -uo pipefail
 CONFIG=${CONFIG:-experiments/configs/pusht_s2l.py:gpu}
 R=${RUN:-runs/pusht_s2l_gpu}
@@ -26,8 +26,6 @@ collect() {  # quietly unless asked to print the log's last lines and the files
     student/train_summary.json eval; do
     [ -e "$R/$f" ] && extra+=("$f")
   done
-  cp "${R}_teacher_test/eval.json" "$OUT/teacher_test_eval.json" 2>/dev/null
-  cp "${R}_teacher_test.log" "$OUT/teacher_test.log" 2>/dev/null
   [ ${#extra[@]} -gt 0 ] && tar czf "$OUT/pipeline.tgz" -C "$R" "${extra[@]}"
   if [ "${1:-}" = print ]; then
     grep -v -E "it/s\]|step/s|ep/s|s/it\]" "$LOG" | tail -30
@@ -43,15 +41,6 @@ case "${1:-}" in
       > "$LOG" 2>&1 < /dev/null &
     echo $! > "$PID"
     echo "started pid $(cat "$PID"), log $LOG"
-    ;;
-  teacher_eval)
-    # beside the pipeline (which evaluates its teacher only after the student is trained): the teacher's
-    # best checkpoint on the 100 test seeds as soon as its training ends, on the GPU memory left over
-    setsid nohup bash -c "until [ -f $R/teacher/train_summary.json ]; do sleep 10; done;
-      XLA_PYTHON_CLIENT_PREALLOCATE=false python3 -m experiments eval --checkpoint $R/teacher/ckpt \
-        --config experiments/configs/eval.py --config.eval.noise_levels='(0.0,)' --out ${R}_teacher_test" \
-      > "${R}_teacher_test.log" 2>&1 < /dev/null &
-    echo "teacher evaluation waits for $R/teacher/train_summary.json"
     ;;
   wait)
     limit=${2:?wait SECONDS}

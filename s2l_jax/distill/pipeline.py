@@ -1,4 +1,5 @@
-"""The S2L main job: expert demos → teacher → mode-seeking collection → student → evaluation → report.
+"""The S2L main job: expert demos → teacher (and its evaluation) → mode-seeking collection → student →
+its evaluation → report.
 
 Every stage caches its artifacts in the run folder; a re-run skips finished stages and resumes an
 interrupted one (the demo and rollout stores skip committed seeds, training resumes from its checkpoint).
@@ -310,8 +311,17 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
         _train_stage(config.teacher, run / "demos" / "demos.zarr", run / "teacher", log)
     times["teacher"] = time.time() - t0
 
+    # the teacher is evaluated as soon as it is trained: a run cut off later (or stopped on purpose after a
+    # weak teacher) still has its test scores in run/eval
     t0 = time.time()
+    ev = config.eval
     backend, physics = env_backend(config)
+    teacher_eval = _eval_stage(
+        "teacher", teacher_ckpt, ev, config.task, run / "eval", log, backend=backend, physics=physics
+    )
+    times["eval"] = time.time() - t0
+
+    t0 = time.time()
     rollouts = collect_stage(config, config.collect, run / "rollouts")
     times["collect"] = time.time() - t0
     log(f"teacher rollouts: {rollouts['num_episodes']} episodes, score {rollouts['mean_score']:.3f}")
@@ -321,8 +331,7 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
     _train_stage(config.student, run / "rollouts" / "rollouts.zarr", run / "student", log)
     times["student"] = time.time() - t0
 
-    t0 = time.time()
-    ev = config.eval
+    t0 = time.time() - times["eval"]  # the evaluation time counts the teacher's too
     report: dict[str, Any] = {
         "config": json.loads(config.to_json_best_effort()),
         "demos": demos,
@@ -331,13 +340,18 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
     # the student's decision rule as _eval_stage's keywords ({} = one draw per decision)
     student_pick = selection_info(ev.get("student_candidates", 0), ev.get("student_mode_coef", 0.5)) or {}
     report["eval"] = {
-        name: _eval_stage(
-            name, ckpt, ev, config.task, run / "eval", log, backend=backend, physics=physics, **pick
-        )
-        for name, ckpt, pick in (
-            ("teacher", teacher_ckpt, {}),
-            ("student", run / "student" / "ckpt", student_pick),
-        )
+        "teacher": teacher_eval,
+        "student": _eval_stage(
+            "student",
+            run / "student" / "ckpt",
+            ev,
+            config.task,
+            run / "eval",
+            log,
+            backend=backend,
+            physics=physics,
+            **student_pick,
+        ),
     }
     times["eval"] = time.time() - t0
     _write_report(report, times, run, config)  # written now so a job cut short still leaves it
