@@ -105,3 +105,19 @@ def test_checkpoint_lineage_tells_two_runs_of_one_config_apart(tmp_path):
     assert a["config"] == b["config"] == old["config"] == {"train": {"lr": 1e-3}}  # run_dir is free
     assert config_changes(a, b) == ["id"]
     assert config_changes(old, a) == []  # a record made before ids were kept adopts the checkpoint
+
+
+def test_pipeline_refuses_up_front_to_retrain_a_teacher_beside_its_predecessors_rollouts(tmp_path):
+    from experiments.configs import pusht_s2l
+    from s2l_jax.distill.pipeline import run_pipeline
+
+    c = pusht_s2l.get_config("smoke")
+    c.run_dir = str(tmp_path / "run")
+    rollouts = tmp_path / "run" / "rollouts"
+    rollouts.mkdir(parents=True)
+    (rollouts / INPUTS_FILE).write_text(json.dumps({"task": "pusht", "teacher": {"id": "gone"}}))
+    with pytest.raises(
+        ValueError, match=r"run/rollouts holds the rollouts of a teacher that .*run/teacher no"
+    ):
+        run_pipeline(c, log=lambda *_: None)
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["rollouts"]  # nothing was made first

@@ -291,10 +291,26 @@ def collect_stage(
     return collect_teacher_rollouts(policy, params, collect, config.task, out)
 
 
+def check_orphaned_stages(config: ml_collections.ConfigDict, run: Path) -> None:
+    """Raises a ValueError, before any work, where a teacher would be trained afresh (its checkpoint is
+    gone) beside the rollouts of an earlier one: a new training run gets a new id, so those rollouts would
+    be refused only after the teacher's training."""
+    rollouts = run / "rollouts"
+    if config.teacher.get("checkpoint", "") or (run / "teacher" / "ckpt" / POLICY_FILE).exists():
+        return
+    if read_inputs(rollouts).get("teacher"):
+        raise ValueError(
+            f"{rollouts} holds the rollouts of a teacher that {run / 'teacher'} no longer holds, and a teacher "
+            f"trained now would not match them; delete {rollouts} (and the stages made from it), or pass "
+            "another --out"
+        )
+
+
 def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
     """Runs every stage of `config` in `config.run_dir` and writes report.json, report.md and report.png."""
     check_pipeline_config(config)  # before any stage, so a typo does not surface after 25 minutes
     run = Path(config.run_dir)
+    check_orphaned_stages(config, run)
     run.mkdir(parents=True, exist_ok=True)
     times: dict[str, float] = {}
 
