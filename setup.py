@@ -29,7 +29,7 @@ EXTRAS = {
     # equivalence tests need it (they skip without it)
     "test": ["pytest>=8", "ruff>=0.6", "torch==2.13.0", "dill>=0.3.8", "omegaconf>=2.3"],
     "import": ["torch==2.13.0", "dill>=0.3.8", "omegaconf>=2.3"],
-    # jax with its CUDA 12 plugin and libraries, for NVIDIA GPUs (resolves on Python 3.11 and 3.12)
+    # jax with its CUDA 12 plugin and libraries, for NVIDIA GPUs (`pip install --dry-run` resolves it on 3.11)
     "gpu": ["jax[cuda12]>=0.10.2,<0.13"],
 }
 
