@@ -57,8 +57,10 @@ def student_from(teacher: ml_collections.ConfigDict) -> ml_collections.ConfigDic
     # (eval.student_ddim_steps): on CPU an MLP student scored 0.46 with DDPM-100 but 0.14 with DDIM-3
     # (20 test seeds, trained on the H200 teacher's rollouts).
     s.data.min_score = 0.0
-    # further stores whose episodes join the rollouts whole (e.g. the run's demos/demos.zarr); () = none
+    # further stores whose episodes join the rollouts whole; () = none
     s.data.extra_paths = ()
+    # ... and the run's own expert demos (run_dir/demos/demos.zarr, the teacher's data) among them
+    s.data.add_run_demos = False
     # drop the windows of steps after which the point at obs dims still_dims (() = the task's agent
     # position, TaskSpec.agent_obs_dims) moves less than drop_still_px over the next still_steps steps
     # (hovering; 0 = keep all; see train.loop.drop_still_windows)
@@ -205,6 +207,11 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.student.policy.horizon, c.student.policy.action_offset = 16, 1
         c.student.train.lr = 1e-4
         c.student.train.num_steps, c.student.train.eval_every = 1000, 500
+        # ... on the teacher's 150 rollouts plus the 200 expert demos the teacher learned from (a choice
+        # the paper does not make: its student learns from 500 rollouts alone). With the main job's
+        # teacher and rollouts (results/cpu_2core_main_s24): 0.648 on the 100 validation seeds against
+        # 0.591 without the demos (teacher 0.719; results/cpu_2core_main_demos)
+        c.student.data.add_run_demos = True
         # the main job's student decides with 3 DDIM steps (validation and evaluation). Chosen on the 100
         # validation seeds (200000..., `eval --config.eval.seed_start=200000`) with the DDIM-10 main job's
         # student: DDIM-1 / 2 / 3 / 5 / 10 scored 0.096 / 0.580 / 0.534 / 0.459 / 0.420 static, and

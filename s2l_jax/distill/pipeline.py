@@ -93,6 +93,16 @@ def teacher_checkpoint(config: ml_collections.ConfigDict) -> Path:
     return Path(config.teacher.get("checkpoint", "") or Path(config.run_dir) / "teacher" / "ckpt")
 
 
+def add_run_demos(student: ml_collections.ConfigDict, run: Path) -> None:
+    """Appends the run's expert demos (``run/demos/demos.zarr``) to ``student.data.extra_paths`` when
+    ``student.data.add_run_demos`` is set, so the option follows ``--out``."""
+    demos = str(run / "demos" / "demos.zarr")
+    extra = tuple(student.data.get("extra_paths", ()) or ())
+    if student.data.get("add_run_demos", False) and demos not in extra:
+        with student.unlocked():
+            student.data.extra_paths = (*extra, demos)
+
+
 def warm_start_from_teacher(student: ml_collections.ConfigDict, teacher_ckpt: Path) -> None:
     """Points ``student.init_from`` at the teacher when ``student.init_from_teacher`` is set."""
     if student.get("init_from_teacher", False):
@@ -344,6 +354,7 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
 
     t0 = time.time()
     warm_start_from_teacher(config.student, teacher_ckpt)
+    add_run_demos(config.student, run)
     _train_stage(config.student, run / "rollouts" / "rollouts.zarr", run / "student", log)
     times["student"] = time.time() - t0
 

@@ -28,6 +28,7 @@ from s2l_jax.distill.collect import rollout_summary
 from s2l_jax.distill.pipeline import (
     _eval_stage,
     _train_stage,
+    add_run_demos,
     check_pipeline_config,
     collect_stage,
     env_backend,
@@ -205,6 +206,7 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
         if inner is None:
             apply_sweep_value(cfg, field, value)
         warm_start_from_teacher(cfg, teacher_checkpoint(config))
+        add_run_demos(cfg, run)
         if config.sweep.get("num_steps", 0):
             n = int(config.sweep.num_steps)
             t = cfg.train
