@@ -1,4 +1,5 @@
-"""Warm start: the student initialized from its teacher computes what the teacher did until trained."""
+"""Warm start: the student initialized from its teacher computes what the teacher did until trained; the
+student's other inputs from the run (its expert demos)."""
 
 import jax
 import jax.numpy as jnp
@@ -7,7 +8,7 @@ import pytest
 
 from experiments.configs import pusht_s2l, pusht_teacher
 from s2l_jax.data.normalizer import min_max
-from s2l_jax.distill.pipeline import teacher_checkpoint, warm_start_from_teacher
+from s2l_jax.distill.pipeline import add_run_demos, teacher_checkpoint, warm_start_from_teacher
 from s2l_jax.policies.diffusion_policy import make_policy
 from s2l_jax.train.checkpoint import load_policy
 from s2l_jax.train.loop import train_and_evaluate
@@ -132,3 +133,14 @@ def test_pipeline_points_a_warm_student_at_its_teacher(tmp_path):
     cold = pusht_s2l.get_config("cpu_unet")
     warm_start_from_teacher(cold.student, teacher_checkpoint(cold))
     assert cold.student.init_from == ""
+
+
+def test_the_main_jobs_student_adds_the_run_demos_under_any_out(tmp_path):
+    c = pusht_s2l.get_config("cpu")
+    assert c.student.data.add_run_demos and not pusht_s2l.get_config("gpu").student.data.add_run_demos
+    for _ in range(2):  # once, however often it is applied
+        add_run_demos(c.student, tmp_path / "other_out")
+    assert tuple(c.student.data.extra_paths) == (str(tmp_path / "other_out" / "demos" / "demos.zarr"),)
+    off = pusht_s2l.get_config("cpu_unet")
+    add_run_demos(off.student, tmp_path)
+    assert tuple(off.student.data.extra_paths) == ()
