@@ -47,6 +47,12 @@ def test_pipeline_rows_name_the_recorded_sampler():
     assert pipeline_rows("run_b", report)[1].startswith(
         "| run_b | student (mlp, 10 steps, DDIM-10, 8 draws, d=-0.5) |"
     )
+    # what it trained on beyond the rollouts: a score filter and the further stores, by folder
+    data = {"min_score": 0.9, "extra_paths": ["runs/r/demos/demos.zarr"]}
+    report["config"]["student"] = dict(report["config"]["student"], data=data)
+    assert pipeline_rows("run_b", report)[1].startswith(
+        "| run_b | student (mlp, 10 steps, score ≥ 0.9, + demos, DDIM-10, 8 draws, d=-0.5) |"
+    )
 
 
 def test_update_readme_needs_markers(tmp_path):

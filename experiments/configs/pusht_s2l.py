@@ -12,9 +12,11 @@ Variants:
   cpu    the main job, on a 2-core CPU in under 30 minutes: the CPU U-Net teacher (pusht_teacher.py:cpu,
          DP's U-Net at 1/8 width) trained for 4000 steps, 150 mode-seeking rollouts sampled with DDIM-10,
          and a U-Net student of the same size sampled with DDIM-3, warm-started from the teacher and
-         fine-tuned 1000 steps; it picks each decision among 8 draws (kNN density, d = -0.5; with
-         --config.eval.student_candidates=0 it draws once, as the paper's student does). Measured: 28:35
-         wall, teacher 0.653, student 0.535 static (results/cpu_2core_main_1000); with 2000 fine-tuning
+         fine-tuned 1000 steps on the rollouts plus the run's expert demos (student.data.add_run_demos);
+         it picks each decision among 8 draws (kNN density, d = -0.5; with
+         --config.eval.student_candidates=0 it draws once, as the paper's student does). Measured: 22:13
+         wall, teacher 0.652, student 0.611 static (results/cpu_2core_main_s25); on the rollouts alone
+         28:35, teacher 0.653, student 0.535 (results/cpu_2core_main_1000); with 2000 fine-tuning
          steps 28:47, 0.648 and 0.575 on a faster machine (results/cpu_2core_main_pick); one draw: 23:42 and
          0.488 (results/cpu_2core_main_ddim3); DDIM-10, one draw: 0.384 (results/cpu_2core_main_fixed);
          from scratch, 8000 steps, DDIM-10: 0.285 (results/cpu_2core_main_unet).

@@ -43,11 +43,15 @@ def pipeline_rows(name: str, report: dict[str, Any]) -> list[str]:
         base = policy.split("_")[0]  # "student_ddim3" is the student evaluated with 3-step DDIM
         model = cfg[base]["model"]["kind"]
         steps = cfg[base]["train"]["num_steps"]
+        data = cfg[base].get("data", {})
+        # what a policy trained on beyond its stage's own store: a score filter, further stores (by folder)
+        trained = f", score ≥ {data['min_score']:g}" if data.get("min_score") else ""
+        trained += "".join(f", + {Path(p).parent.name}" for p in data.get("extra_paths") or ())
         for r in results:
             ctx = r.get("context_source", "-") if cfg[base]["policy"]["context"] else "-"
             lo, hi = r["success_rate_ci95"]
             smp = r.get("sampler")  # reports that lack it sampled with the policy's own
-            how = f", {smp['method'].upper()}-{smp['num_steps']}" if smp else ""
+            how = trained + (f", {smp['method'].upper()}-{smp['num_steps']}" if smp else "")
             if pick := r.get("selection"):  # decisions picked among several draws by kNN density
                 how += f", {pick['num_candidates']} draws, d={pick['mode_coef']:g}"
             rows.append(
