@@ -14,7 +14,8 @@ LOG=$R.log
 PID=$R.pid
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT" "$(dirname "$R")"
-export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 TQDM_MININTERVAL=30
+source "$(dirname "$0")/gpu_env.sh"  # PYTHONPATH to the installed wheels
+export TQDM_MININTERVAL=30
 
 running() { [ -f "$PID" ] && kill -0 "$(cat "$PID")" 2>/dev/null; }
 

@@ -38,8 +38,9 @@ def _stage_done(path: Path) -> dict[str, Any] | None:
 
 
 # Config fields that may differ between a cached training stage and a re-run without making it another
-# run: paths (a moved run folder), evaluation settings, device placement and the steps fused per call.
-RERUN_FREE = ("eval", "run_dir", "data.path", "init_from", "mesh", "train.steps_per_call")
+# run: paths (a moved run folder; what the data stores hold is traced by their records, lineage.py),
+# evaluation settings, device placement and the steps fused per call.
+RERUN_FREE = ("eval", "run_dir", "data.path", "data.extra_paths", "init_from", "mesh", "train.steps_per_call")
 
 
 def _check_cached_config(cfg: ml_collections.ConfigDict, workdir: Path) -> None:
@@ -101,6 +102,13 @@ def add_run_demos(student: ml_collections.ConfigDict, run: Path) -> None:
     if student.data.get("add_run_demos", False) and demos not in extra:
         with student.unlocked():
             student.data.extra_paths = (*extra, demos)
+
+
+def link_student_inputs(student: ml_collections.ConfigDict, config: ml_collections.ConfigDict) -> None:
+    """Points `student` (the pipeline `config`'s, or a sweep's copy) at what it starts from and trains on
+    beyond the rollouts: the run's teacher (warm start) and the run's expert demos, where set."""
+    warm_start_from_teacher(student, teacher_checkpoint(config))
+    add_run_demos(student, Path(config.run_dir))
 
 
 def warm_start_from_teacher(student: ml_collections.ConfigDict, teacher_ckpt: Path) -> None:
@@ -353,8 +361,7 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
     log(f"teacher rollouts: {rollouts['num_episodes']} episodes, score {rollouts['mean_score']:.3f}")
 
     t0 = time.time()
-    warm_start_from_teacher(config.student, teacher_ckpt)
-    add_run_demos(config.student, run)
+    link_student_inputs(config.student, config)
     _train_stage(config.student, run / "rollouts" / "rollouts.zarr", run / "student", log)
     times["student"] = time.time() - t0
 

@@ -28,13 +28,11 @@ from s2l_jax.distill.collect import rollout_summary
 from s2l_jax.distill.pipeline import (
     _eval_stage,
     _train_stage,
-    add_run_demos,
     check_pipeline_config,
     collect_stage,
     env_backend,
+    link_student_inputs,
     same_collection_source,
-    teacher_checkpoint,
-    warm_start_from_teacher,
 )
 from s2l_jax.distill.sweep_fields import collection_field, field_parent
 from s2l_jax.eval.results_table import sweep_table
@@ -205,8 +203,7 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
         cfg = derived_student(config, inner, value)
         if inner is None:
             apply_sweep_value(cfg, field, value)
-        warm_start_from_teacher(cfg, teacher_checkpoint(config))
-        add_run_demos(cfg, run)
+        link_student_inputs(cfg, config)
         if config.sweep.get("num_steps", 0):
             n = int(config.sweep.num_steps)
             t = cfg.train

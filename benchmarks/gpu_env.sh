@@ -1,0 +1,12 @@
+# Sourced by the GPU-machine scripts (gpu_session.sh, gpu_checks.sh, gpu_bg.sh), from the repo root: XLA's
+# command-buffer flags (CUDA graphs, loops and conditionals included) as $CB, the carried cp312 wheels of
+# benchmarks/fetch_gpu_wheels.sh installed into /tmp/site by `install_wheels DIR...`, and the paths.
+CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE --xla_gpu_graph_min_graph_size=1"
+install_wheels() {
+  local w
+  for w in "$@"; do
+    python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site "$w"/*.whl ||
+      return 1
+  done
+}
+export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
