@@ -8,7 +8,8 @@
 # 2. the MJX twin: bare-env steps/s at B = 1, 64, 1024, 4096 against pymunk on one and on all cores, and a
 #    100-episode evaluation of the (untrained) smoke student with DDIM-1 on both backends (bench_mjx_env.json);
 # 3. tests/test_gpu.py (GPU against CPU).
-# PARTS picks and orders them (default "gputest unet unetscan mjx"); MJX_BATCHES: other bare-env batch sizes.
+# PARTS picks and orders them (default "gputest unet unetscan mjx"); MJX_BATCHES: other bare-env batch sizes;
+# MJX_ARGS: more bench_mjx_env.py arguments (e.g. '--physics-variants fast --eval-physics ;fast'); MJX_S: its timeout.
 # Then benchmarks/gpu_bg.sh can start the :gpu pipeline in the background.
 set -uo pipefail
 OUT=${OUT:-/tmp/out}
@@ -25,7 +26,7 @@ unetscan() {
     --out "$OUT/profile_unet_scan8_cmdbuf.json" 2>&1 | tail -5
 }
 mjx() {
-  timeout ${MJX_S:-170} python3 benchmarks/bench_mjx_env.py ${MJX_BATCHES:+--batches $MJX_BATCHES} --students smoke --eval-samplers ddim:1 --out "$OUT/bench_mjx_env.json" \
+  timeout ${MJX_S:-170} python3 benchmarks/bench_mjx_env.py ${MJX_BATCHES:+--batches $MJX_BATCHES} --students smoke --eval-samplers ddim:1 ${MJX_ARGS:-} --out "$OUT/bench_mjx_env.json" \
     2>&1 | grep -v "^\s\|warp" | tail -14
 }
 gputest() {
