@@ -211,7 +211,7 @@ def _one_torch_thread():
 
 
 def test_torch_reference_has_dp_parameter_count():
-    net = TorchUnet(2, 40, down_dims=(256, 512, 1024), dsed=256)  # DP's Push-T U-Net (SPEC §3)
+    net = TorchUnet(2, 40, down_dims=(256, 512, 1024), dsed=256)  # DP's Push-T U-Net
     assert sum(p.numel() for p in net.parameters()) == 65_783_298
 
 

@@ -1,4 +1,4 @@
-"""Mode-seeking selection on hand-built candidate sets (SPEC §2)."""
+"""Mode-seeking selection on hand-built candidate sets."""
 
 import jax
 import jax.numpy as jnp

@@ -1,4 +1,4 @@
-"""Push-T fidelity tests against values derived by hand from DP's env semantics (SPEC §5)."""
+"""Push-T fidelity tests against values derived by hand from DP's env semantics."""
 
 import numpy as np
 import pytest

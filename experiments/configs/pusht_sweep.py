@@ -6,6 +6,9 @@
 
 The argument is `SWEEP[,VARIANT]`: the swept student field, and the pipeline variant (default cpu) whose
 run folder (`--out`) holds `rollouts/rollouts.zarr`. `--config.sweep.num_steps=N` shortens training.
+On the cpu base the students also train on the run's expert demos (student.data.add_run_demos), which the
+data sweeps (episodes, min_score, rollouts) leave whole; --config.student.data.add_run_demos=False sweeps
+the rollouts alone, as the paper's ablations do.
 
 Variants:
   context_noise  σ ∈ {0, 0.1, 0.2, 0.3, 0.4}      (Fig. 3a)

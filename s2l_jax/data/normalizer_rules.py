@@ -1,4 +1,4 @@
-"""Which normalizers each task family fits (SPEC §3): Push-T per-dim min-max, robomimic DP's rule."""
+"""Which normalizers each task family fits, as DP does: Push-T per-dim min-max, robomimic DP's rule."""
 
 from __future__ import annotations
 

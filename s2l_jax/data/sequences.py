@@ -78,7 +78,7 @@ def gather_windows(array: np.ndarray, indices: np.ndarray, horizon: int) -> np.n
 def context_windows(
     actions: np.ndarray, episode_ends: np.ndarray, context: int, horizon: int, offset: int = 0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Student training windows (SPEC §4): one per env step t, over the commanded action stream.
+    """Student training windows: one per env step t, over the commanded action stream.
 
     Args:
       actions: ``(N, A)`` commanded actions of all episodes, concatenated.

@@ -1,4 +1,4 @@
-"""Teacher demo collection with mode seeking (SPEC §1.3, §4): batched rollouts into a resumable store."""
+"""Teacher demo collection with mode seeking: batched rollouts into a resumable store."""
 
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ def make_propose_and_select(
     """One jitted call: N candidate chunks for every env (vmapped), kNN densities, and the mode-seeking pick.
 
     Returns `fn(obs (B, To, O), key, d) -> (chosen (B, H, A) env units, index (B,), z (B, N), cands (B, N, H, A))`.
-    Densities are computed in normalized action units, as SPEC §2 prescribes.
+    Densities are computed in normalized action units, so that no action dimension's scale dominates the distances.
     """
 
     @jax.jit

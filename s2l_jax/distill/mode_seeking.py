@@ -1,4 +1,4 @@
-"""Mode-seeking chunk selection (SPEC §2): kNN density over N candidate chunks and coupled truncation by d.
+"""Mode-seeking chunk selection: kNN density over N candidate chunks and coupled truncation by d.
 
 All functions are pure and jit/vmap-able; batch them over envs with `jax.vmap` (see `select_batch`).
 """

@@ -1,4 +1,4 @@
-"""Stochastic environments (SPEC §5): `bid`, `gaussian` and `push` noise around a batched env.
+"""Stochastic environments: `bid`, `gaussian` and `push` noise around a batched env.
 
 Every wrapper is policy-independent (the random draws made at a step never depend on the actions, so two
 policies see the same noise stream), deterministic per (noise seed, env seed), and level 0 is exactly the

@@ -1,4 +1,4 @@
-"""Push-T on pymunk with Diffusion Policy's exact semantics (SPEC §5): PD agent, quasi-static T, legacy reset."""
+"""Push-T on pymunk with Diffusion Policy's exact semantics: PD agent, quasi-static T, legacy reset."""
 
 from __future__ import annotations
 

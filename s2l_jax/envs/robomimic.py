@@ -1,4 +1,4 @@
-"""RoboMimic tasks (Lift, Can, Square) on robosuite: Panda, OSC_POSE at 20 Hz, headless, low-dim obs (SPEC §5)."""
+"""RoboMimic tasks (Lift, Can, Square) on robosuite: Panda, OSC_POSE at 20 Hz, headless, low-dim obs."""
 
 from __future__ import annotations
 
@@ -131,7 +131,7 @@ class RobomimicEnv:
         return {"success": self.success, "abs_action": self.controller_target(), "progress": self.progress()}
 
     def progress(self) -> float:
-        """Task progress for early stopping (SPEC §4), higher is better, 0 at the goal: −(reach + place) in m.
+        """Task progress for early stopping, higher is better, 0 at the goal: −(reach + place) in m.
 
         reach = distance from the eef to the grasp point (the object's centre; Square: the nut's handle);
         place = Lift: how far the cube is below the success height (table + 4 cm), Can: horizontal distance

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 START, END = "<!-- results:start -->", "<!-- results:end -->"
-# DP's PyTorch U-Net on one H100 (SPEC §7), the baseline our benchmark rows are compared with.
+# DP's PyTorch U-Net on one H100 (as reported for DP), the baseline our benchmark rows are compared with.
 DP_TORCH_MS = {"train": 23.0, "1": 470.0, "16": 481.0, "1600": 1124.0}
 
 
