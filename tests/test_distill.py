@@ -17,7 +17,7 @@ from s2l_jax.distill.collect import collect_batch, make_propose_and_select
 from s2l_jax.distill.pipeline import collect_stage, run_pipeline
 from s2l_jax.distill.sweep import apply_sweep_value, run_student_sweep
 from s2l_jax.policies.diffusion_policy import make_policy
-from s2l_jax.train.checkpoint import load_policy
+from s2l_jax.train.checkpoint import load_policy, saved_step
 
 
 def _tiny_policy(context: int = 0, noise: float = 0.0):
@@ -109,6 +109,9 @@ def test_smoke_pipeline_end_to_end(tmp_path):
     for name in ("teacher", "student"):
         levels = [r["noise"]["level"] for r in report["eval"][name]]
         assert 0.0 in levels and 1.0 in levels
+        # each result names the train state it evaluated (the report's row label uses its step)
+        restored = saved_step(tmp_path / "run" / name / "ckpt")
+        assert restored["step"] > 0 and all(r["checkpoint"] == restored for r in report["eval"][name])
     saved = json.loads((tmp_path / "run" / "report.json").read_text())
     assert saved["rollouts"]["num_episodes"] == 4
     assert (tmp_path / "run" / "report.png").exists()

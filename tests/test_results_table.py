@@ -53,6 +53,12 @@ def test_pipeline_rows_name_the_recorded_sampler():
     assert pipeline_rows("run_b", report)[1].startswith(
         "| run_b | student (mlp, 10 steps, score ≥ 0.9, + demos, DDIM-10, 8 draws, d=-0.5) |"
     )
+    # a recorded checkpoint step other than the last names the state evaluated
+    report["eval"]["student"][0]["checkpoint"] = {"which": "best", "step": 5}
+    report["eval"]["teacher"][0]["checkpoint"] = {"which": "latest", "step": 10}
+    rows = pipeline_rows("run_b", report)
+    assert rows[0].startswith("| run_b | teacher (mlp, 10 steps) |")
+    assert rows[1].startswith("| run_b | student (mlp, step 5 of 10, score ≥ 0.9, + demos, DDIM-10,")
 
 
 def test_update_readme_needs_markers(tmp_path):

@@ -111,6 +111,16 @@ def test_checkpoint_restore_and_eval(circle_demos, tmp_path, monkeypatch):
         {"eval": {"num_episodes": 1, "noise_levels": (0.0,), "which": "latest"}},
     )
     assert latest["which"] == "latest" and latest["results"][0]["n_episodes"] == 1
+    # eval.json names the train state it restored: the last step's, or the best validation's
+    assert latest["restored"] == {"which": "latest", "step": c.train.num_steps}
+    vals = {
+        r["step"]: r["val_score"]
+        for r in map(json.loads, open(tmp_path / "run" / "metrics.jsonl"))
+        if "val_score" in r
+    }
+    assert sorted(vals) == [20, 40] and report["restored"]["which"] == "best"
+    if vals[20] != vals[40]:
+        assert report["restored"]["step"] == max(vals, key=vals.get)
     with pytest.raises(ValueError, match="'best' or 'latest'"):
         evaluate_checkpoint(tmp_path / "run" / "ckpt", tmp_path / "eval_bad", {"eval": {"which": "last"}})
     assert val["results"][0]["seeds"] == [200_000, 200_001] and report["results"][0]["seeds"] == [

@@ -25,7 +25,7 @@ from s2l_jax.eval.run import (
     selection_info,
 )
 from s2l_jax.experts.collect import collect_expert_demos
-from s2l_jax.train.checkpoint import POLICY_FILE, load_policy, write_json_atomic
+from s2l_jax.train.checkpoint import POLICY_FILE, load_policy, saved_step, write_json_atomic
 from s2l_jax.train.loop import train_and_evaluate
 
 
@@ -192,6 +192,7 @@ def _eval_stage(
                     mode_coef=mode_coef,
                 )
                 res["sampler"], res["inputs"] = sampler, inputs
+                res["checkpoint"] = saved_step(ckpt)  # the train state evaluated: best or latest, its step
                 res["seconds"] = time.time() - t0
                 write_json_atomic(path, res)
             res["noise"]["level"] = float(level)  # "none" at level 0 is reported on the noise axis as 0

@@ -54,8 +54,11 @@ def pipeline_rows(name: str, report: dict[str, Any]) -> list[str]:
             how = trained + (f", {smp['method'].upper()}-{smp['num_steps']}" if smp else "")
             if pick := r.get("selection"):  # decisions picked among several draws by kNN density
                 how += f", {pick['num_candidates']} draws, d={pick['mode_coef']:g}"
+            # the checkpoint evaluated, where the report records it and it is not the last step's
+            saved = (r.get("checkpoint") or {}).get("step", steps)
+            trained_for = f"{steps} steps" if saved == steps else f"step {saved} of {steps}"
             rows.append(
-                f"| {name} | {policy} ({model}, {steps} steps{how}) | {r['noise']['kind']} {r['noise']['level']:g} | {ctx} | "
+                f"| {name} | {policy} ({model}, {trained_for}{how}) | {r['noise']['kind']} {r['noise']['level']:g} | {ctx} | "
                 f"{r['mean_score']:.3f} ± {r['mean_score_ci95']:.3f} | {r['success_rate']:.2f} [{lo:.2f}, {hi:.2f}] | "
                 f"{r['n_episodes']} |"
             )

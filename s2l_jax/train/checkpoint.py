@@ -120,12 +120,7 @@ def load_policy(
         raise ValueError(f"corrupt checkpoint recipe {recipe_path}: {type(e).__name__}: {e}") from e
     policy = make_policy(config, obs_norm, act_norm)
     like = abstract_train_state(policy, config)
-    order = ["best", "latest"] if which == "best" else [which]
-    for name in order:
-        mngr = ocp.CheckpointManager(ckpt_dir / name, options=ocp.CheckpointManagerOptions(create=False))
-        step = mngr.best_step() if name == "best" else mngr.latest_step()
-        if step is None:
-            continue
+    for name, mngr, step in _saved(ckpt_dir, which):
         folder = ckpt_dir / name / str(step)
         if not (folder / "default").is_dir():  # orbax's own error for this names "Composite" args instead
             raise ValueError(f"damaged checkpoint {folder}: its state folder default/ is missing")
@@ -134,7 +129,29 @@ def load_policy(
         except Exception as e:  # unreadable or truncated array files, mismatched tree
             raise ValueError(f"cannot restore {folder}: {_root_cause(e)}") from e
         return policy, state.ema_params, config
-    raise FileNotFoundError(f"checkpoint folder {ckpt_dir} holds no saved train state under {order}")
+    raise FileNotFoundError(f"checkpoint folder {ckpt_dir} holds no saved train state under {_order(which)}")
+
+
+def _order(which: str) -> list[str]:
+    return ["best", "latest"] if which == "best" else [which]
+
+
+def _saved(ckpt_dir: Path, which: str):
+    """(sub-folder, its manager, step) of each saved train state `load_policy(ckpt_dir, which)` would try,
+    in its order."""
+    for name in _order(which):
+        mngr = ocp.CheckpointManager(ckpt_dir / name, options=ocp.CheckpointManagerOptions(create=False))
+        step = mngr.best_step() if name == "best" else mngr.latest_step()
+        if step is not None:
+            yield name, mngr, step
+
+
+def saved_step(ckpt_dir: str | os.PathLike, which: str = "best") -> dict[str, Any] | None:
+    """Which train state `load_policy(ckpt_dir, which)` restores: {"which": "best" | "latest", "step": the
+    training step it was saved at}; None if there is none (`load_policy` then raises)."""
+    for name, _, step in _saved(Path(ckpt_dir).absolute(), which):
+        return {"which": name, "step": int(step)}
+    return None
 
 
 def _root_cause(e: BaseException) -> str:
