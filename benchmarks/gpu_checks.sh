@@ -7,7 +7,8 @@
 #    (profile_unet_scan8_cmdbuf.json);
 # 2. the MJX twin: bare-env steps/s at B = 1, 64, 1024, 4096 against pymunk on one and on all cores, and a
 #    100-episode evaluation of the (untrained) smoke student with DDIM-1 on both backends (bench_mjx_env.json);
-# 3. tests/test_gpu.py (GPU against CPU).
+# 3. tests/test_gpu.py (GPU against CPU);
+# 4. (unetflags, not in the default PARTS) the batch-1 sample under other XLA flag sets (UNET_FLAGS, |-separated).
 # PARTS picks and orders them (default "gputest unet unetscan mjx"); MJX_BATCHES: other bare-env batch sizes;
 # MJX_ARGS: more bench_mjx_env.py arguments (e.g. '--physics-variants fast --eval-physics ;fast'); MJX_S: its timeout.
 # Then benchmarks/gpu_bg.sh can start the :gpu pipeline in the background.
@@ -28,6 +29,15 @@ unetscan() {
 mjx() {
   timeout ${MJX_S:-170} python3 benchmarks/bench_mjx_env.py ${MJX_BATCHES:+--batches $MJX_BATCHES} --students smoke --eval-samplers ddim:1 ${MJX_ARGS:-} --out "$OUT/bench_mjx_env.json" \
     2>&1 | grep -v "^\s\|warp" | tail -14
+}
+unetflags() {  # the batch-1 100-step sample (scan unroll 25) under command buffers plus each of UNET_FLAGS
+  local f i=0
+  IFS='|' read -ra sets <<< "${UNET_FLAGS:-|--xla_gpu_triton_gemm_any=true|--xla_gpu_enable_triton_gemm=false}"
+  for f in "${sets[@]}"; do
+    XLA_FLAGS="$CB $f" timeout ${UNETF_S:-60} python3 benchmarks/profile_unet.py --only sample --unroll 25 \
+      --out "$OUT/profile_unet_b1_flags$i.json" 2>&1 | tail -1 | sed "s|^|[${f:-cmdbuf only}] |"
+    i=$((i + 1))
+  done
 }
 gputest() {
   timeout 150 python3 -m pytest -q -m gpu -p no:cacheprovider tests/test_gpu.py 2>&1 | tail -4 | tee "$OUT/test_gpu.txt"

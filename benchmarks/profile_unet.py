@@ -10,6 +10,7 @@ Usage (GPU; on CPU it runs, slowly, with --quick):
   python benchmarks/profile_unet.py --out profile_unet.json
   XLA_FLAGS=--xla_gpu_enable_triton_gemm=false python benchmarks/profile_unet.py --only step,sample \\
       --out profile_unet_notriton.json
+  python benchmarks/profile_unet.py --only sample --unroll 25 --out profile_unet_b1.json   # batch-1 sample
 """
 
 import argparse
@@ -93,6 +94,7 @@ def main() -> None:
     parser.add_argument("--top", type=int, default=25, help="kernels listed per trace line")
     parser.add_argument("--quick", action="store_true", help="tiny U-Net and 3 iterations (CPU check)")
     parser.add_argument("--conv-impl", default="matmul", help="unet.Conv1d impl: matmul | shift | xla")
+    parser.add_argument("--unroll", type=int, default=1, help="denoising steps per loop iteration (sample)")
     args = parser.parse_args()
     parts = args.only.split(",")
     unknown = sorted(set(parts) - set(PARTS))
@@ -120,6 +122,7 @@ def main() -> None:
         "train_batch": batch,
         "dtype": dtype,
         "conv_impl": args.conv_impl,
+        "sample_unroll": args.unroll,
         "ms": {},
     }
 
@@ -210,7 +213,7 @@ def main() -> None:
     def sample(p, c, key):
         tables = film_tables(p, c, NUM_STEPS)
         denoise = lambda x, t, cc: model.apply({"params": p}, x, t, cc, film=film_at(tables, t))
-        return ddpm_sample(denoise, c, key, (1, HORIZON, ACTION_DIM), schedule)
+        return ddpm_sample(denoise, c, key, (1, HORIZON, ACTION_DIM), schedule, unroll=args.unroll)
 
     sample_fn = jax.jit(sample)
     c1 = cond[:1]
