@@ -155,6 +155,7 @@ def _eval_stage(
     same env backend.
     """
     policy, params, _ = load_policy(ckpt)
+    restored = saved_step(ckpt)  # the train state evaluated: best or latest, its step
     sampler, selection = sampler_info(policy, method, num_steps), selection_info(num_candidates, mode_coef)
     inputs = {
         "policy": checkpoint_lineage(ckpt),
@@ -192,7 +193,7 @@ def _eval_stage(
                     mode_coef=mode_coef,
                 )
                 res["sampler"], res["inputs"] = sampler, inputs
-                res["checkpoint"] = saved_step(ckpt)  # the train state evaluated: best or latest, its step
+                res["checkpoint"] = restored
                 res["seconds"] = time.time() - t0
                 write_json_atomic(path, res)
             res["noise"]["level"] = float(level)  # "none" at level 0 is reported on the noise axis as 0

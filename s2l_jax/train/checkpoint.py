@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -136,7 +137,7 @@ def _order(which: str) -> list[str]:
     return ["best", "latest"] if which == "best" else [which]
 
 
-def _saved(ckpt_dir: Path, which: str):
+def _saved(ckpt_dir: Path, which: str) -> Iterator[tuple[str, ocp.CheckpointManager, int]]:
     """(sub-folder, its manager, step) of each saved train state `load_policy(ckpt_dir, which)` would try,
     in its order."""
     for name in _order(which):
