@@ -13,7 +13,7 @@ Variants:
          DP's U-Net at 1/8 width) trained for 4000 steps, 150 mode-seeking rollouts sampled with DDIM-10,
          and a U-Net student of the same size sampled with DDIM-3, warm-started from the teacher and
          fine-tuned 1000 steps on the rollouts plus the run's expert demos (student.data.add_run_demos);
-         it picks each decision among 8 draws (kNN density, d = -0.5; with
+         it picks each decision among 4 draws (kNN density, d = -0.5; with
          --config.eval.student_candidates=0 it draws once, as the paper's student does). Measured: 22:13
          wall, teacher 0.652, student 0.611 static (results/cpu_2core_main_s25); 33-39 min, 0.647 and
          0.581 on a machine 1.5-1.7x slower (results/cpu_2core_main_s26, _s27); on the rollouts alone
@@ -226,8 +226,11 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # the 100 validation seeds with the DDIM-3 main job's student (results/cpu_2core_student_pick):
         # static, one draw 0.534; 16 candidates d = 1 / 0.5 / 0 / -0.5 / -1: 0.386 / 0.418 / 0.573 / 0.624
         # / 0.571 (MJX twin); pymunk, d = -0.5: 16 candidates 0.615, 8 candidates 0.626; `bid` 1: one
-        # draw 0.534, 16 candidates 0.529, 8 candidates 0.508
-        c.eval.student_candidates, c.eval.student_mode_coef = 8, -0.5
+        # draw 0.534, 16 candidates 0.529, 8 candidates 0.508. It draws 4: with the current main job's
+        # student (results/cpu_2core_main_s27's; results/cpu_2core_student_candidates) 1 / 2 / 4 / 8
+        # draws scored 0.547 / 0.512 / 0.622 / 0.619 static and 4 / 8 draws 0.521 / 0.525 at `bid` 1 on
+        # the validation seeds, 4 in 55% of 8's evaluation time
+        c.eval.student_candidates, c.eval.student_mode_coef = 4, -0.5
         # the teacher does not validate (its one checkpoint leaves nothing to choose; 20 DDPM-100
         # episodes took ~35 s); set after student_from, whose student keeps its 20 validation episodes
         c.teacher.eval.val_episodes = 0
