@@ -114,6 +114,11 @@ def test_smoke_pipeline_end_to_end(tmp_path):
         assert restored["step"] > 0 and all(r["checkpoint"] == restored for r in report["eval"][name])
     saved = json.loads((tmp_path / "run" / "report.json").read_text())
     assert saved["rollouts"]["num_episodes"] == 4
+    # every stage's wall and CPU seconds, and the machine they were measured on
+    stages = {"demos", "teacher", "eval", "collect", "student"}
+    assert set(saved["seconds"]) == stages and set(saved["cpu_seconds"]) == stages
+    assert saved["cpu_seconds"]["teacher"] > 0 and saved["seconds"]["teacher"] > 0
+    assert saved["machine"]["backend"] == jax.default_backend() and saved["machine"]["cores"] >= 1
     assert (tmp_path / "run" / "report.png").exists()
     # a re-run finds every stage cached and gives the same numbers
     again = run_pipeline(c, log=lambda *_: None)

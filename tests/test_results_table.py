@@ -124,3 +124,17 @@ def test_notes_render_collapsed_with_their_headings_nested(tmp_path):
 def test_nest_headings_keeps_order_caps_at_h6_and_skips_code():
     text = "# a\n#### b\n##### c\n```\n# a shell comment\n```\nnot#heading"
     assert nest_headings(text) == "### a\n###### b\n###### c\n```\n# a shell comment\n```\nnot#heading"
+
+
+def test_report_hardware_prefers_gpu_txt_then_the_machine_record(tmp_path):
+    from s2l_jax.eval.results_table import report_hardware
+
+    cpu = {"machine": {"backend": "cpu", "cpu": "AMD EPYC", "cores": 2, "devices": ["cpu"]}}
+    gpu = {
+        "machine": {"backend": "gpu", "cpu": "Intel Xeon", "cores": 16, "devices": ["NVIDIA H100 80GB HBM3"]}
+    }
+    assert report_hardware(cpu, tmp_path) == "AMD EPYC, 2 cores"
+    assert report_hardware(gpu, tmp_path) == "NVIDIA H100 80GB HBM3"
+    assert report_hardware({}, tmp_path) == "CPU"  # a report written before the record
+    (tmp_path / "gpu.txt").write_text("NVIDIA H200, 143771 MiB\n")
+    assert report_hardware(cpu, tmp_path) == "NVIDIA H200"

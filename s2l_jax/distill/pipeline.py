@@ -17,6 +17,7 @@ import ml_collections
 from s2l_jax.distill.collect import collect_teacher_rollouts
 from s2l_jax.distill.lineage import check_inputs, config_changes, read_inputs, without
 from s2l_jax.envs import NoiseConfig, task_spec
+from s2l_jax.eval.machine import StageClock, machine_info
 from s2l_jax.eval.run import (
     check_env_backend,
     evaluate_policy,
@@ -231,9 +232,13 @@ def format_table(report: dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
-def _write_report(report: dict[str, Any], times: dict[str, float], run: Path, config) -> None:
-    """report.json, report.md and report.png (score vs env noise, teacher vs student) in `run`."""
-    report["seconds"] = dict(times)
+def _write_report(report: dict[str, Any], clock: StageClock, run: Path, config) -> None:
+    """report.json, report.md and report.png (score vs env noise, teacher vs student) in `run`; the report
+    also records each stage's wall (`seconds`) and CPU seconds (`cpu_seconds`, user + system of this
+    process and its ended worker processes) and the machine (`machine`)."""
+    report["seconds"] = dict(clock.wall)
+    report["cpu_seconds"] = dict(clock.cpu)
+    report["machine"] = machine_info()
     report["table"] = format_table(report)
     write_json_atomic(run / "report.json", report)
     (run / "report.md").write_text(report["table"] + "\n")
@@ -332,42 +337,36 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
     run = Path(config.run_dir)
     check_orphaned_stages(config, run)
     run.mkdir(parents=True, exist_ok=True)
-    times: dict[str, float] = {}
+    clock = StageClock()  # the evaluation stage's time counts the teacher's evaluation and the student's
 
-    t0 = time.time()
-    demos = collect_expert_demos(config.demos, run / "demos", task=config.task)
-    times["demos"] = time.time() - t0
+    with clock("demos"):
+        demos = collect_expert_demos(config.demos, run / "demos", task=config.task)
     log(f"demos: {demos['num_episodes']} episodes, success {demos['success_rate']:.2f}")
 
-    t0 = time.time()
     teacher_ckpt = teacher_checkpoint(config)
-    if config.teacher.get("checkpoint", ""):
-        log(f"teacher: using the checkpoint {teacher_ckpt} (e.g. one made by `import_dp`)")
-    else:
-        _train_stage(config.teacher, run / "demos" / "demos.zarr", run / "teacher", log)
-    times["teacher"] = time.time() - t0
+    with clock("teacher"):
+        if config.teacher.get("checkpoint", ""):
+            log(f"teacher: using the checkpoint {teacher_ckpt} (e.g. one made by `import_dp`)")
+        else:
+            _train_stage(config.teacher, run / "demos" / "demos.zarr", run / "teacher", log)
 
     # the teacher is evaluated as soon as it is trained: a run cut off later (or stopped on purpose after a
     # weak teacher) still has its test scores in run/eval
-    t0 = time.time()
     ev = config.eval
     backend, physics = env_backend(config)
-    teacher_eval = _eval_stage(
-        "teacher", teacher_ckpt, ev, config.task, run / "eval", log, backend=backend, physics=physics
-    )
-    times["eval"] = time.time() - t0
+    with clock("eval"):
+        teacher_eval = _eval_stage(
+            "teacher", teacher_ckpt, ev, config.task, run / "eval", log, backend=backend, physics=physics
+        )
 
-    t0 = time.time()
-    rollouts = collect_stage(config, config.collect, run / "rollouts")
-    times["collect"] = time.time() - t0
+    with clock("collect"):
+        rollouts = collect_stage(config, config.collect, run / "rollouts")
     log(f"teacher rollouts: {rollouts['num_episodes']} episodes, score {rollouts['mean_score']:.3f}")
 
-    t0 = time.time()
-    link_student_inputs(config.student, config)
-    _train_stage(config.student, run / "rollouts" / "rollouts.zarr", run / "student", log)
-    times["student"] = time.time() - t0
+    with clock("student"):
+        link_student_inputs(config.student, config)
+        _train_stage(config.student, run / "rollouts" / "rollouts.zarr", run / "student", log)
 
-    t0 = time.time() - times["eval"]  # the evaluation time counts the teacher's too
     report: dict[str, Any] = {
         "config": json.loads(config.to_json_best_effort()),
         "demos": demos,
@@ -375,9 +374,8 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
     }
     # the student's decision rule as _eval_stage's keywords ({} = one draw per decision)
     student_pick = selection_info(ev.get("student_candidates", 0), ev.get("student_mode_coef", 0.5)) or {}
-    report["eval"] = {
-        "teacher": teacher_eval,
-        "student": _eval_stage(
+    with clock("eval"):
+        student_eval = _eval_stage(
             "student",
             run / "student" / "ckpt",
             ev,
@@ -387,25 +385,24 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
             backend=backend,
             physics=physics,
             **student_pick,
-        ),
-    }
-    times["eval"] = time.time() - t0
-    _write_report(report, times, run, config)  # written now so a job cut short still leaves it
+        )
+    report["eval"] = {"teacher": teacher_eval, "student": student_eval}
+    _write_report(report, clock, run, config)  # written now so a job cut short still leaves it
     # Few-step inference of the same student (the paper's k axis): DDIM with k steps, static env.
     for k in ev.get("student_ddim_steps", ()):
-        report["eval"][f"student_ddim{k}"] = _eval_stage(
-            f"student_ddim{k}",
-            run / "student" / "ckpt",
-            ev,
-            config.task,
-            run / "eval",
-            log,
-            method="ddim",
-            num_steps=int(k),
-            levels=(0.0,),
-            backend=backend,
-            physics=physics,
-        )
-        times["eval"] = time.time() - t0
-        _write_report(report, times, run, config)
+        with clock("eval"):
+            report["eval"][f"student_ddim{k}"] = _eval_stage(
+                f"student_ddim{k}",
+                run / "student" / "ckpt",
+                ev,
+                config.task,
+                run / "eval",
+                log,
+                method="ddim",
+                num_steps=int(k),
+                levels=(0.0,),
+                backend=backend,
+                physics=physics,
+            )
+        _write_report(report, clock, run, config)
     return report

@@ -155,6 +155,20 @@ def fidelity_lines(path: Path, fid: dict[str, Any]) -> list[str]:
     return [*out, ""]
 
 
+def report_hardware(report: dict[str, Any], folder: Path) -> str:
+    """What a pipeline report was measured on: the GPU named in the folder's gpu.txt (written by the GPU
+    scripts), else the report's `machine` record ("AMD EPYC, 2 cores"; a GPU's device kind), else "CPU"
+    (reports written before the record)."""
+    if (folder / "gpu.txt").exists():
+        return (folder / "gpu.txt").read_text().split(",")[0].strip()
+    machine = report.get("machine")
+    if not machine:
+        return "CPU"
+    if machine.get("backend") == "cpu":
+        return f"{machine['cpu']}, {machine['cores']} cores"
+    return str(machine["devices"][0])
+
+
 def render(results_dir: str | Path) -> str:
     """Markdown for every `results/<run>/` folder: pipeline reports, denoiser and latency benchmarks."""
     results_dir = Path(results_dir)
@@ -166,12 +180,8 @@ def render(results_dir: str | Path) -> str:
             "|---|---|---|---|---|---|---|",
         ]
         for path in reports:
-            hw = (
-                (path.parent / "gpu.txt").read_text().split(",")[0].strip()
-                if (path.parent / "gpu.txt").exists()
-                else "CPU"
-            )
-            out += pipeline_rows(f"{path.parent.name} ({hw})", _load(path))
+            report = _load(path)
+            out += pipeline_rows(f"{path.parent.name} ({report_hardware(report, path.parent)})", report)
         out.append("")
         for path in reports:
             note = path.parent / "NOTE.md"
