@@ -73,7 +73,7 @@ def render(config, checkpoint, out, cli) -> None:
 
 
 def pipeline(config, checkpoint, out, cli) -> None:
-    from s2l_jax.distill.pipeline import run_pipeline
+    from s2l_jax.distill.pipeline import format_timing, run_pipeline
 
     config = _need(config, "pipeline", "experiments/configs/pusht_s2l.py:cpu")
     if out:
@@ -81,6 +81,7 @@ def pipeline(config, checkpoint, out, cli) -> None:
             config.run_dir = out
     report = run_pipeline(config)
     print(report["table"])
+    print(format_timing(report))
     print(f"report: {config.run_dir}/report.json, plot: {config.run_dir}/report.png")
 
 

@@ -14,7 +14,7 @@ from s2l_jax.data.normalizer import min_max
 from s2l_jax.data.replay_store import load_replay
 from s2l_jax.data.training_set import build_training_set
 from s2l_jax.distill.collect import collect_batch, make_propose_and_select
-from s2l_jax.distill.pipeline import collect_stage, run_pipeline
+from s2l_jax.distill.pipeline import collect_stage, format_timing, run_pipeline
 from s2l_jax.distill.sweep import apply_sweep_value, run_student_sweep
 from s2l_jax.policies.diffusion_policy import make_policy
 from s2l_jax.train.checkpoint import load_policy, saved_step
@@ -102,6 +102,21 @@ def test_context_noise_is_fresh_per_use():
     assert float(l3) == float(l4) and float(l1) != float(l2)
 
 
+def test_format_timing_sums_the_stages():
+    report = {
+        "seconds": {"demos": 30.4, "teacher": 95.0},
+        "cpu_seconds": {"demos": 50.0, "teacher": 180.2},
+        "machine": {"cpu": "AMD EPYC", "cores": 2, "devices": ["cpu"]},
+    }
+    assert (
+        format_timing(report)
+        == "stages: demos 30 s, teacher 95 s; 2:05 in all, 230 CPU s (AMD EPYC, 2 cores, cpu)"
+    )
+    del report["cpu_seconds"], report["machine"]  # a report from before those records
+    assert format_timing(report) == "stages: demos 30 s, teacher 95 s; 2:05 in all"
+    assert format_timing({}) == ""
+
+
 def test_smoke_pipeline_end_to_end(tmp_path):
     c = pusht_s2l.get_config("smoke")
     c.run_dir = str(tmp_path / "run")
@@ -119,6 +134,8 @@ def test_smoke_pipeline_end_to_end(tmp_path):
     assert set(saved["seconds"]) == stages and set(saved["cpu_seconds"]) == stages
     assert saved["cpu_seconds"]["teacher"] > 0 and saved["seconds"]["teacher"] > 0
     assert saved["machine"]["backend"] == jax.default_backend() and saved["machine"]["cores"] >= 1
+    assert format_timing(saved).startswith("stages: demos ")
+    assert format_timing(saved) in (tmp_path / "run" / "report.md").read_text()
     assert (tmp_path / "run" / "report.png").exists()
     # a re-run finds every stage cached and gives the same numbers
     again = run_pipeline(c, log=lambda *_: None)

@@ -232,6 +232,22 @@ def format_table(report: dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
+def format_timing(report: dict[str, Any]) -> str:
+    """One line of this invocation's stage times, their sum, the CPU seconds and the machine (stages
+    found cached take ~0 s; empty for a report written before the times were recorded)."""
+    wall, cpu, machine = report.get("seconds"), report.get("cpu_seconds"), report.get("machine")
+    if not wall:
+        return ""
+    total = sum(wall.values())
+    line = ", ".join(f"{k} {v:.0f} s" for k, v in wall.items())
+    line = f"stages: {line}; {int(total // 60)}:{int(total % 60):02d} in all"
+    if cpu:
+        line += f", {sum(cpu.values()):.0f} CPU s"
+    if machine:
+        line += f" ({machine['cpu']}, {machine['cores']} cores, {', '.join(sorted(set(machine['devices'])))})"
+    return line
+
+
 def _write_report(report: dict[str, Any], clock: StageClock, run: Path, config) -> None:
     """report.json, report.md and report.png (score vs env noise, teacher vs student) in `run`; the report
     also records each stage's wall (`seconds`) and CPU seconds (`cpu_seconds`, user + system of this
@@ -241,7 +257,7 @@ def _write_report(report: dict[str, Any], clock: StageClock, run: Path, config) 
     report["machine"] = machine_info()
     report["table"] = format_table(report)
     write_json_atomic(run / "report.json", report)
-    (run / "report.md").write_text(report["table"] + "\n")
+    (run / "report.md").write_text(report["table"] + "\n\n" + format_timing(report) + "\n")
     curves = {
         name: [r for r in results if r.get("context_source", "commanded") == "commanded"]
         for name, results in report["eval"].items()
