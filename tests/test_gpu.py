@@ -71,8 +71,11 @@ def test_mjx_twin_on_gpu_matches_cpu():
         state, obs = jax.lax.scan(lambda s, a: (mp.batch_step(env, s, a),) * 2, state, acts)
         return obs.obs, obs.reward
 
-    cpu_obs, cpu_rew = _on(jax.devices("cpu")[0], run, init, acts)
-    gpu_obs, gpu_rew = _on(GPU, run, init, acts)
+    # fp32 matmuls on both: at the default precision XLA runs them in TF32 on the GPU, and the pushed
+    # block drifts 0.18 px from the CPU's in 12 steps (H100; benchmarks/mjx_gpu_vs_cpu.py)
+    with jax.default_matmul_precision("highest"):
+        cpu_obs, cpu_rew = _on(jax.devices("cpu")[0], run, init, acts)
+        gpu_obs, gpu_rew = _on(GPU, run, init, acts)
     assert not np.isnan(gpu_obs).any()
     # the agent's PD law is kinematic: the same to float precision; the block, pushed, to a hundredth of a px
     np.testing.assert_allclose(gpu_obs[..., 18:], cpu_obs[..., 18:], atol=1e-3)
