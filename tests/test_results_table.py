@@ -73,9 +73,13 @@ def test_mjx_benchmark_and_fidelity_lines(tmp_path):
     bench = {
         "device_kind": "H100", "cpu_count": 16, "jax": "0.0",
         "mjx": [{"batch": 4096, "steps_per_s": 335_000.0, "compile_s": 8.0}],
+        "mjx_physics_variants": {"default": [{"batch": 4096, "steps_per_s": 335_000.0, "compile_s": 8.0}],
+                                 "fast": [{"batch": 4096, "steps_per_s": 810_000.0, "compile_s": 7.0}]},
         "pymunk": {"one_core": {"workers": 1, "batch_per_worker": 64, "steps_per_s": 3300.0}},
         "eval": [{"policy": "p", "episodes": 100, "pymunk": {"wall_s": 12.0},
-                  "mjx_first_call": {"wall_s": 9.0}, "mjx_second_call": {"wall_s": 3.0}}],
+                  "mjx_first_call": {"wall_s": 9.0}, "mjx_second_call": {"wall_s": 3.0}},
+                 {"policy": "p", "episodes": 100, "pymunk_second_call": {"wall_s": 12.0}, "mjx_physics": "fast",
+                  "mjx_first_call": {"wall_s": 8.0}, "mjx_second_call": {"wall_s": 0.5}}],
     }  # fmt: skip
     side = {"n_episodes": 100, "mean_score_ci95": 0.05, "success_rate": 0.6}
     fid = {
@@ -91,6 +95,9 @@ def test_mjx_benchmark_and_fidelity_lines(tmp_path):
     body = update_readme(readme, tmp_path / "results")
     assert "| MJX twin, jitted scan | 4096 | 335,000 | 8.0 |" in body
     assert "pymunk 12.0 s" in body and "4.0× faster" in body
+    # a named physics variant gets its own rows (its "default" repeats the twin's) and eval line
+    assert "| MJX twin, physics `fast` | 4096 | 810,000 | 7.0 |" in body and "physics `default`" not in body
+    assert "300 steps, MJX physics `fast`: pymunk 12.0 s (second call)" in body and "24.0× faster" in body
     assert "pymunk 0.800 ± 0.050 (success 0.60), MJX 0.810 ± 0.050" in body and "score gap +0.010" in body
 
 

@@ -96,6 +96,14 @@ def mjx_bench_lines(path: Path, bench: dict[str, Any]) -> list[str]:
         f"| MJX twin, jitted scan | {r['batch']} | {r['steps_per_s']:,.0f} | {r['compile_s']:.1f} |"
         for r in bench["mjx"]
     ]
+    # --physics-variants: the same batches under named physics ("default" repeats the rows above)
+    for name, rows in bench.get("mjx_physics_variants", {}).items():
+        if name == "default":
+            continue
+        out += [
+            f"| MJX twin, physics `{name}` | {r['batch']} | {r['steps_per_s']:,.0f} | {r['compile_s']:.1f} |"
+            for r in rows
+        ]
     for r in bench.get("pymunk", {}).values():
         out.append(
             f"| pymunk, {r['workers']} process(es) | {r['batch_per_worker'] * r['workers']} | {r['steps_per_s']:,.0f} | - |"
@@ -105,9 +113,10 @@ def mjx_bench_lines(path: Path, bench: dict[str, Any]) -> list[str]:
         # runs before pymunk was timed warm hold one pymunk call, its policy compile included
         warm = "pymunk_second_call" in e
         pymunk_s = e["pymunk_second_call" if warm else "pymunk"]["wall_s"]
+        physics = f", MJX physics `{e['mjx_physics']}`" if "mjx_physics" in e else ""
         out += [
             "",
-            f"Evaluation of {e['policy']}, {e['episodes']} episodes × 300 steps: pymunk {pymunk_s:.1f} s"
+            f"Evaluation of {e['policy']}, {e['episodes']} episodes × 300 steps{physics}: pymunk {pymunk_s:.1f} s"
             f"{' (second call)' if warm else ' (with the policy compile)'}, "
             f"MJX {e['mjx_first_call']['wall_s']:.1f} s (first call, with compilation) / "
             f"{e['mjx_second_call']['wall_s']:.1f} s (second call): "
