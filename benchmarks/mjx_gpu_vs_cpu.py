@@ -27,14 +27,10 @@ def main() -> None:
     t, i = np.arange(args.steps)[:, None], np.arange(8)[None]
     acts = np.stack([256 + 90 * np.cos(t / 4 + i), 256 + 90 * np.sin(t / 4 + i)], -1).astype(np.float32)
 
-    def run(init, acts):
-        state = mp.batch_reset(env, init)
-        state, obs = jax.lax.scan(lambda s, a: (mp.batch_step(env, s, a),) * 2, state, acts)
-        return obs.obs, obs.reward
-
     def on(device, precision):
         with jax.default_matmul_precision(precision):
-            return jax.device_get(jax.jit(run)(*jax.device_put((init, acts), device)))
+            run = jax.jit(lambda init, acts: mp.open_loop(env, init, acts))
+            return jax.device_get(run(*jax.device_put((init, acts), device)))
 
     out = {"device": gpu.device_kind, "steps": args.steps, "jax": jax.__version__, "max_abs_diff": {}}
     for precision in ("default", "highest"):

@@ -67,9 +67,7 @@ def test_mjx_twin_on_gpu_matches_cpu():
     acts = np.stack([256 + 90 * np.cos(t / 4 + i), 256 + 90 * np.sin(t / 4 + i)], -1).astype(np.float32)
 
     def run(init, acts):
-        state = mp.batch_reset(env, init)
-        state, obs = jax.lax.scan(lambda s, a: (mp.batch_step(env, s, a),) * 2, state, acts)
-        return obs.obs, obs.reward
+        return mp.open_loop(env, init, acts)
 
     # fp32 matmuls on both: at the default precision XLA runs them in TF32 on the GPU, and the pushed
     # block drifts 0.18 px from the CPU's in 12 steps (H100; benchmarks/mjx_gpu_vs_cpu.py)

@@ -63,6 +63,10 @@ def test_jit_vmap_shapes_no_nan_deterministic(env):
     for act in acts:
         obs, _, _, _ = host.step(act)
     np.testing.assert_allclose(np.asarray(last.obs)[:, 18:], obs[:, 18:], atol=1e-2)
+    # open_loop is the same steps as one jitted scan: every step's obs and reward
+    obs_t, rew_t = jax.jit(lambda i, x: mp.open_loop(env, i, x))(jnp.asarray(init, jnp.float32), acts)
+    np.testing.assert_allclose(np.asarray(obs_t), np.stack([np.asarray(s.obs) for s in a[1:]]), atol=1e-4)
+    np.testing.assert_allclose(np.asarray(rew_t), np.stack([np.asarray(s.reward) for s in a[1:]]), atol=1e-6)
 
 
 def test_reset_matches_pymunk_initial_obs(env):

@@ -254,7 +254,7 @@ def _write_report(report: dict[str, Any], clock: StageClock, run: Path, config) 
     process and its ended worker processes) and the machine (`machine`)."""
     report["seconds"] = dict(clock.wall)
     report["cpu_seconds"] = dict(clock.cpu)
-    report["machine"] = machine_info()
+    report.setdefault("machine", machine_info())  # once per invocation, not once per write
     report["table"] = format_table(report)
     write_json_atomic(run / "report.json", report)
     (run / "report.md").write_text(report["table"] + "\n\n" + format_timing(report) + "\n")

@@ -162,6 +162,14 @@ def batch_step(env: MJXPushT, state: State, action_Bx2: jax.Array) -> State:
     return jax.vmap(step, in_axes=(None, 0, 0))(env, state, action_Bx2)
 
 
+def open_loop(env: MJXPushT, init_Bx5: jax.Array, actions_TxBx2: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """B envs reset to `init_Bx5` and driven by T given actions: (obs (T, B, O), reward (T, B)) after each
+    step (pure; jit it, e.g. on a chosen device)."""
+    state = batch_reset(env, init_Bx5)
+    _, states = jax.lax.scan(lambda s, a: (batch_step(env, s, a),) * 2, state, actions_TxBx2)
+    return states.obs, states.reward
+
+
 batch_reset_jit = jax.jit(batch_reset)
 batch_step_jit = jax.jit(batch_step)
 
