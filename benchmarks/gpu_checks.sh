@@ -8,7 +8,11 @@
 # 2. the MJX twin: bare-env steps/s at B = 1, 64, 1024, 4096 against pymunk on one and on all cores, and a
 #    100-episode evaluation of the (untrained) smoke student with DDIM-1 on both backends (bench_mjx_env.json);
 # 3. tests/test_gpu.py (GPU against CPU);
-# 4. (unetflags, not in the default PARTS) the batch-1 sample under other XLA flag sets (UNET_FLAGS, |-separated).
+# 4. (unetflags, not in the default PARTS) the batch-1 sample under other XLA flag sets (UNET_FLAGS, |-separated);
+# 5. (b1, not in the default PARTS) the batch-1 sample per U-Net layout and scan unroll in one process
+#    (benchmarks/bench_unet_b1.py, B1_VARIANTS), under command buffers and then each of B1_FLAGS (|-separated);
+# 6. (trainscan, not in the default PARTS) SCANS train steps fused per call (a list) per resampling impl
+#    (SCAN_RESAMPLE, a list): profile_unet_scan{N}_{impl}_cmdbuf.json.
 # PARTS picks and orders them (default "gputest unet unetscan mjx"); MJX_BATCHES: other bare-env batch sizes;
 # MJX_ARGS: more bench_mjx_env.py arguments (e.g. '--physics-variants fast --eval-physics ;fast'); MJX_S: its timeout.
 # Then benchmarks/gpu_bg.sh can start the :gpu pipeline in the background.
@@ -37,6 +41,26 @@ unetflags() {  # the batch-1 100-step sample (scan unroll 25) under command buff
     XLA_FLAGS="$CB $f" timeout ${UNETF_S:-60} python3 benchmarks/profile_unet.py --only sample --unroll 25 \
       --out "$OUT/profile_unet_b1_flags$i.json" 2>&1 | tail -1 | sed "s|^|[${f:-cmdbuf only}] |"
     i=$((i + 1))
+  done
+}
+b1() {
+  local f i=0
+  IFS='|' read -ra sets <<< "${B1_FLAGS:-}"
+  for f in "" "${sets[@]}"; do
+    XLA_FLAGS="$CB $f" timeout ${B1_S:-150} python3 benchmarks/bench_unet_b1.py \
+      --variants "${B1_VARIANTS:-matmul:xla@25,matmul:matmul@25,matmul:matmul@50}" \
+      --out "$OUT/bench_unet_b1_flags$i.json" 2>&1 | grep "ms (\|Error" | sed "s|^|[${f:-cmdbuf only}] |"
+    i=$((i + 1))
+  done
+}
+trainscan() {
+  local n impl
+  for n in ${SCANS:-16}; do
+    for impl in ${SCAN_RESAMPLE:-xla}; do
+      XLA_FLAGS="$CB" timeout ${SCAN_S:-90} python3 benchmarks/profile_unet.py --only scan --scan "$n" \
+        --resample-impl "$impl" --out "$OUT/profile_unet_scan${n}_${impl}_cmdbuf.json" 2>&1 | tail -1 |
+        sed "s|^|[scan $n, resample $impl] |"
+    done
   done
 }
 gputest() {

@@ -94,6 +94,9 @@ def main() -> None:
     parser.add_argument("--top", type=int, default=25, help="kernels listed per trace line")
     parser.add_argument("--quick", action="store_true", help="tiny U-Net and 3 iterations (CPU check)")
     parser.add_argument("--conv-impl", default="matmul", help="unet.Conv1d impl: matmul | shift | xla")
+    parser.add_argument(
+        "--resample-impl", default="xla", help="unet.Downsample1d/Upsample1d impl: xla | matmul"
+    )
     parser.add_argument("--unroll", type=int, default=1, help="denoising steps per loop iteration (sample)")
     args = parser.parse_args()
     parts = args.only.split(",")
@@ -106,7 +109,15 @@ def main() -> None:
     iters, batch = (3, 8) if args.quick else (args.iters, TRAIN_BATCH)
     dtype = "float32" if args.quick else "bfloat16"
     model = make_denoiser(
-        ml_collections.ConfigDict({"kind": "unet", "dtype": dtype, "conv_impl": args.conv_impl, **unet})
+        ml_collections.ConfigDict(
+            {
+                "kind": "unet",
+                "dtype": dtype,
+                "conv_impl": args.conv_impl,
+                "resample_impl": args.resample_impl,
+                **unet,
+            }
+        )
     )
     schedule = make_schedule(NUM_STEPS)
     rng = np.random.default_rng(0)
@@ -122,6 +133,7 @@ def main() -> None:
         "train_batch": batch,
         "dtype": dtype,
         "conv_impl": args.conv_impl,
+        "resample_impl": args.resample_impl,
         "sample_unroll": args.unroll,
         "ms": {},
     }
