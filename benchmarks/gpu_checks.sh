@@ -58,7 +58,7 @@ trainscan() {
   for n in ${SCANS:-16}; do
     for impl in ${SCAN_RESAMPLE:-xla}; do
       XLA_FLAGS="$CB" timeout ${SCAN_S:-90} python3 benchmarks/profile_unet.py --only scan --scan "$n" \
-        --resample-impl "$impl" --out "$OUT/profile_unet_scan${n}_${impl}_cmdbuf.json" 2>&1 | tail -1 |
+        --resample-impl "$impl" --out "$OUT/profile_unet_scan${n}_${impl}_cmdbuf.json" 2>&1 | grep "ms  (\\|Error" |
         sed "s|^|[scan $n, resample $impl] |"
     done
   done
