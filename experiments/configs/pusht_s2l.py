@@ -28,7 +28,8 @@ Variants:
          stronger teacher, a longer run than the main job's 30 min.
   gpu    the paper's settings (Tables 1–2): DP U-Net teacher, 500 teacher episodes, c=8, h=1, σ=0.2, d=0.5,
          batch 256, lr 1e-4; the student is DP's U-Net too (FiLM context, predicts 4 actions, executes 1,
-         100 DDPM steps; also evaluated with k-step DDIM); one H100.
+         100 DDPM steps; also evaluated with k-step DDIM); one H100: 18:11 in all, teacher 0.890 and
+         student 0.828 static (results/gpu_h100_s29).
   smoke  seconds-long run of every stage, for tests.
 """
 
