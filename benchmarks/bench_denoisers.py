@@ -222,6 +222,11 @@ def main() -> None:
         "--unroll", default="1", help="comma-separated scan unroll factors tried at the smallest batch"
     )
     parser.add_argument("--sample-iters", type=int, default=0, help="timed samples (default 10, quick 2)")
+    parser.add_argument(
+        "--batches",
+        default="",
+        help="comma-separated sampling batch sizes (default 1,16,1600; CPU U-Net 1,16)",
+    )
     args = parser.parse_args()
 
     device = jax.devices()[0]
@@ -235,6 +240,8 @@ def main() -> None:
         batches = [1, 16, 1600]
         if on_cpu and spec["kind"] == "unet":
             batches = [1, 16]  # a 65M-param U-Net at batch 1600 × 100 steps takes many minutes on CPU
+        if args.batches:
+            batches = [int(b) for b in args.batches.split(",")]
         print(f"{name} ...", flush=True)
         unrolls = tuple(int(u) for u in args.unroll.split(","))
         results.append(bench_variant(name, spec, batches, warmup, iters, sample_iters, unrolls))

@@ -124,8 +124,11 @@ def base_config() -> ml_collections.ConfigDict:
     return c
 
 
-def unet_model(down_dims: tuple[int, ...], step_embed_dim: int, dtype: str) -> ml_collections.ConfigDict:
-    """DP's ConditionalUnet1D (kernel 5, 8 groups) at the given widths."""
+def unet_model(
+    down_dims: tuple[int, ...], step_embed_dim: int, dtype: str, resample_impl: str = "xla"
+) -> ml_collections.ConfigDict:
+    """DP's ConditionalUnet1D (kernel 5, 8 groups) at the given widths; `resample_impl` is how its stride-2
+    convs run ("xla" or "matmul": the same params and sums, see models.unet.Downsample1d)."""
     return ml_collections.ConfigDict(
         {
             "kind": "unet",
@@ -134,6 +137,7 @@ def unet_model(down_dims: tuple[int, ...], step_embed_dim: int, dtype: str) -> m
             "n_groups": 8,
             "diffusion_step_embed_dim": step_embed_dim,
             "dtype": dtype,
+            "resample_impl": resample_impl,
         }
     )
 
@@ -145,8 +149,10 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
     c.run_dir = f"runs/pusht_teacher_{arg}"
     if arg == "cpu":
         # DP's U-Net at 1/8 of its widths (1.39M parameters, 0.14 s per batch-256 step on 2 cores): its
-        # temporal convolutions learn Push-T far faster per CPU-second than a residual MLP
-        c.model = unet_model((32, 64, 128), 128, "float32")
+        # temporal convolutions learn Push-T far faster per CPU-second than a residual MLP. Its stride-2
+        # convs run as matmuls: on the 2-core CPU a batch-256 train step takes 146 ms against 180-190 ms
+        # with lax.conv, and a batch-400 100-step sample 6.2 s against 7.7-7.8 s (results/cpu_2core_resample)
+        c.model = unet_model((32, 64, 128), 128, "float32", resample_impl="matmul")
         c.train.lr = 1e-3
         c.train.num_steps, c.train.eval_every, c.train.steps_per_call = 8000, 4000, 50
     elif arg == "cpu_mlp":
