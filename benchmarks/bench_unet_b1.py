@@ -9,7 +9,7 @@ the whole process: compare flag sets by running the script once per set on the s
 
 Usage (GPU; with --quick a tiny fp32 U-Net runs on CPU, to check the script):
   XLA_FLAGS="$CB" python benchmarks/bench_unet_b1.py \\
-      --variants matmul:xla@25,matmul:matmul@25,matmul:matmul@100 --out bench_unet_b1.json
+      --variants matmul:xla@25,matmul:matmul@25 --out bench_unet_b1.json   # @100 compiles for minutes
 """
 
 import argparse

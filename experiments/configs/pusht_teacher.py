@@ -148,7 +148,7 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
     c = base_config()
     c.run_dir = f"runs/pusht_teacher_{arg}"
     if arg == "cpu":
-        # DP's U-Net at 1/8 of its widths (1.39M parameters, 0.14 s per batch-256 step on 2 cores): its
+        # DP's U-Net at 1/8 of its widths (1.39M parameters, 0.14-0.19 s per batch-256 step on 2 cores): its
         # temporal convolutions learn Push-T far faster per CPU-second than a residual MLP. Its stride-2
         # convs run as matmuls: on the 2-core CPU a batch-256 train step takes 146 ms against 180-190 ms
         # with lax.conv, and a batch-400 100-step sample 6.2 s against 7.7-7.8 s (results/cpu_2core_resample)
