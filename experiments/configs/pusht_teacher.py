@@ -4,8 +4,9 @@
 
 Variants:
   cpu    DP's U-Net at 1/8 of its widths (down_dims 32/64/128, 1.39M parameters), lr 1e-3, 8000 steps:
-         test score 0.817 ± 0.060 (54% success, 100 seeds), 18:48 wall for the whole `train` command on
-         the 2-core CPU, alone (results/cpu_2core_unet_teacher/).
+         test score 0.817 ± 0.060 (57% success, 100 seeds), 15:27 wall for the whole `train` command on
+         the 2-core CPU, alone, with its stride-2 convs as matmuls (results/cpu_2core_unet_teacher_s29/;
+         18:48 and 0.817 with lax.conv ones, results/cpu_2core_unet_teacher/).
   cpu_mlp  the former CPU teacher, a residual MLP with a condition encoder (encode_cond), 20k steps; it
          stays the teacher of the RoboMimic CPU pipelines (lift/can/square_s2l.py:cpu) and of
          pusht_s2l.py:cpu_mlp (pusht_s2l.py:cpu, the main job, trains the `cpu` U-Net for 4000 steps).
