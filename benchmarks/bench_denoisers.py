@@ -87,6 +87,28 @@ def _random_params(model, x, t, c, seed: int = 0):
     return jax.tree.map(lambda s: jnp.asarray(0.02 * rng.standard_normal(s.shape, np.float32)), shapes)
 
 
+def run_header(quick: bool) -> dict:
+    """The device, jax version, XLA flags and --quick of a benchmark run, first keys of its JSON."""
+    return {
+        "device_kind": jax.devices()[0].device_kind,
+        "jax_version": jax.__version__,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "quick": quick,
+    }
+
+
+def film_ddpm_sampler(model, shape: tuple[int, ...], schedule, unroll: int = 1) -> Callable:
+    """(params, cond, key) -> a 100-step DDPM sample of `shape`, every block's FiLM precomputed once per
+    sample (models.unet.film_tables); unjitted."""
+
+    def sample(p, c, key):
+        tables = film_tables(p, c, NUM_STEPS)
+        denoise = lambda x, t, cc: model.apply({"params": p}, x, t, cc, film=film_at(tables, t))
+        return ddpm_sample(denoise, c, key, shape, schedule, unroll=unroll)
+
+    return sample
+
+
 def bench_variant(
     name: str,
     spec: dict,
@@ -140,14 +162,13 @@ def bench_variant(
     result["sample_ms_by_unroll"] = {}
     for unroll in unrolls:
         for batch in batches if unroll == 1 else batches[:1]:  # unrolling matters where launches dominate
+            shape = (batch, HORIZON, ACTION_DIM)
 
-            def sample(p, c, key, batch=batch, unroll=unroll):
+            def plain_sample(p, c, key, shape=shape, unroll=unroll):
                 denoise = lambda x, t, cc: model.apply({"params": p}, x, t, cc)
-                if film:
-                    tables = film_tables(p, c, NUM_STEPS)
-                    denoise = lambda x, t, cc: model.apply({"params": p}, x, t, cc, film=film_at(tables, t))
-                return ddpm_sample(denoise, c, key, (batch, HORIZON, ACTION_DIM), schedule, unroll=unroll)
+                return ddpm_sample(denoise, c, key, shape, schedule, unroll=unroll)
 
+            sample = film_ddpm_sampler(model, shape, schedule, unroll) if film else plain_sample
             sample_fn = jax.jit(sample)
             c = jnp.asarray(rng.standard_normal((batch, COND_DIM)), jnp.float32)
             key = jax.random.key(2)
@@ -171,12 +192,9 @@ def bench_variant(
 
 def _write_report(path: str, device, args, iters: dict, results: list[dict]) -> None:
     report = {
-        "device_kind": device.device_kind,
+        **run_header(args.quick),
         "platform": device.platform,
-        "jax_version": jax.__version__,
         "device_note": args.device_note,
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
-        "quick": args.quick,
         "iters": iters,
         "config": {
             "horizon": HORIZON,

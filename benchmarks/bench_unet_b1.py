@@ -14,18 +14,27 @@ Usage (GPU; with --quick a tiny fp32 U-Net runs on CPU, to check the script):
 
 import argparse
 import json
-import os
 import statistics
 
 import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
-from bench_denoisers import ACTION_DIM, COND_DIM, H100_BANDWIDTH, HORIZON, NUM_STEPS, _random_params, _timed
+from bench_denoisers import (
+    ACTION_DIM,
+    COND_DIM,
+    H100_BANDWIDTH,
+    HORIZON,
+    NUM_STEPS,
+    _random_params,
+    _timed,
+    film_ddpm_sampler,
+    run_header,
+)
 
-from s2l_jax.diffusion import ddpm_sample, make_schedule
+from s2l_jax.diffusion import make_schedule
 from s2l_jax.models import make_denoiser
-from s2l_jax.models.unet import CONV_IMPLS, RESAMPLE_IMPLS, film_at, film_tables
+from s2l_jax.models.unet import CONV_IMPLS, RESAMPLE_IMPLS
 
 
 def parse_variant(text: str) -> tuple[str, str, int]:
@@ -64,12 +73,8 @@ def main() -> None:
     infer = jax.tree.map(lambda p: p.astype(dtype), params)
     param_bytes = sum(p.size * p.dtype.itemsize for p in jax.tree.leaves(infer))
     floor_ms = param_bytes * NUM_STEPS / H100_BANDWIDTH * 1e3
-    dev = jax.devices()[0]
     report: dict = {
-        "device_kind": dev.device_kind,
-        "jax_version": jax.__version__,
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
-        "quick": args.quick,
+        **run_header(args.quick),
         "dtype": dtype.__name__,
         "inference_param_bytes": param_bytes,
         "h100_bandwidth_floor_ms": floor_ms,
@@ -88,13 +93,7 @@ def main() -> None:
                 }
             )
         )
-
-        def sample(p, c, k, model=model, unroll=unroll):
-            tables = film_tables(p, c, NUM_STEPS)
-            denoise = lambda x, t, cc: model.apply({"params": p}, x, t, cc, film=film_at(tables, t))
-            return ddpm_sample(denoise, c, k, shape, schedule, unroll=unroll)
-
-        fn = jax.jit(sample)
+        fn = jax.jit(film_ddpm_sampler(model, shape, schedule, unroll))
         first_s, times = _timed(lambda fn=fn: fn(infer, cond, key), 2, args.iters)
         out = np.asarray(fn(infer, cond, key), np.float32)
         reference = out if reference is None else reference

@@ -36,11 +36,12 @@ from bench_denoisers import (
     _random_params,
     _timed,
     dp_adamw,
+    film_ddpm_sampler,
+    run_header,
 )
 
-from s2l_jax.diffusion import ddpm_sample, diffusion_loss, make_schedule
+from s2l_jax.diffusion import diffusion_loss, make_schedule
 from s2l_jax.models import make_denoiser
-from s2l_jax.models.unet import film_at, film_tables
 
 PARTS = ("fwd", "grad", "opt", "opt_flat", "step", "step_flat", "scan", "scan_flat", "sample", "trace")
 
@@ -124,12 +125,8 @@ def main() -> None:
     x0 = jnp.asarray(rng.uniform(-1, 1, (batch, HORIZON, ACTION_DIM)), jnp.float32)
     cond = jnp.asarray(rng.standard_normal((batch, COND_DIM)), jnp.float32)
     params = _random_params(model, x0, jnp.zeros((batch,), jnp.int32), cond)
-    dev = jax.devices()[0]
     report: dict = {
-        "device_kind": dev.device_kind,
-        "jax_version": jax.__version__,
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
-        "quick": args.quick,
+        **run_header(args.quick),
         "train_batch": batch,
         "dtype": dtype,
         "conv_impl": args.conv_impl,
@@ -222,12 +219,7 @@ def main() -> None:
 
     infer = jax.tree.map(lambda p: p.astype(jnp.bfloat16), params)
 
-    def sample(p, c, key):
-        tables = film_tables(p, c, NUM_STEPS)
-        denoise = lambda x, t, cc: model.apply({"params": p}, x, t, cc, film=film_at(tables, t))
-        return ddpm_sample(denoise, c, key, (1, HORIZON, ACTION_DIM), schedule, unroll=args.unroll)
-
-    sample_fn = jax.jit(sample)
+    sample_fn = jax.jit(film_ddpm_sampler(model, (1, HORIZON, ACTION_DIM), schedule, args.unroll))
     c1 = cond[:1]
     if "sample" in parts or "trace" in parts:
         record("sample_b1", lambda: sample_fn(infer, c1, key))
