@@ -17,7 +17,9 @@ Variants:
          --config.eval.student_candidates=0 it draws once, as the paper's student does). Measured: 22:13
          wall, teacher 0.652, student 0.611 static with 8 draws (results/cpu_2core_main_s25); 33-39 min,
          0.647 and 0.581 with 8 draws on a machine 1.5-1.7x slower (results/cpu_2core_main_s26, _s27), and
-         31:28, 0.647 and 0.571 with 4 on that machine (results/cpu_2core_main_s28); on the rollouts alone
+         31:28, 0.647 and 0.571 with 4 on that machine (results/cpu_2core_main_s28), and 21:25, 0.641 and
+         0.563 there with the U-Net's stride-2 convs as matmuls, the configs' layout since 2026-12-21
+         (results/cpu_2core_main_s29); on the rollouts alone
          28:35, teacher 0.653, student 0.535 (results/cpu_2core_main_1000); with 2000 fine-tuning
          steps 28:47, 0.648 and 0.575 on a faster machine (results/cpu_2core_main_pick); one draw: 23:42 and
          0.488 (results/cpu_2core_main_ddim3); DDIM-10, one draw: 0.384 (results/cpu_2core_main_fixed);
