@@ -14,8 +14,9 @@ from s2l_jax.data.normalizer import min_max
 from s2l_jax.data.replay_store import load_replay
 from s2l_jax.data.training_set import build_training_set
 from s2l_jax.distill.collect import collect_batch, make_propose_and_select
-from s2l_jax.distill.pipeline import collect_stage, format_timing, run_pipeline
+from s2l_jax.distill.pipeline import collect_stage, format_timing, run_pipeline, stage_history
 from s2l_jax.distill.sweep import apply_sweep_value, run_student_sweep
+from s2l_jax.eval.machine import StageClock
 from s2l_jax.policies.diffusion_policy import make_policy
 from s2l_jax.train.checkpoint import load_policy, saved_step
 
@@ -115,6 +116,25 @@ def test_format_timing_sums_the_stages():
     del report["cpu_seconds"], report["machine"]  # a report from before those records
     assert format_timing(report) == "stages: demos 30 s, teacher 95 s; 2:05 in all"
     assert format_timing({}) == ""
+    report["invocations"] = [{"started": "a"}, {"started": "b"}]
+    report["stage_seconds"] = {"demos": 30.4, "teacher": 300.0}  # the first invocation trained longer
+    assert (
+        format_timing(report) == "stages: demos 30 s, teacher 95 s; 2:05 in all; 2 invocations, 5:30 in all"
+    )
+
+
+def test_stage_history_replaces_this_invocation_and_keeps_the_others():
+    clock = StageClock()
+    clock.wall, clock.cpu = {"demos": 2.0}, {"demos": 3.0}
+    legacy = {"seconds": {"demos": 40.0, "teacher": 500.0}, "cpu_seconds": {"demos": 70.0}}
+    first = stage_history(legacy, clock, {"cpu": "x"})
+    # a report from before the history becomes its first entry; this invocation comes last
+    assert [r["started"] for r in first] == [None, clock.started]
+    assert first[0]["seconds"] == {"demos": 40.0, "teacher": 500.0} and first[1]["seconds"] == {"demos": 2.0}
+    clock.wall["teacher"] = 7.0  # the same invocation writes its report again, later
+    again = stage_history({"invocations": first}, clock, {"cpu": "x"})
+    assert len(again) == 2 and again[1]["seconds"] == {"demos": 2.0, "teacher": 7.0}
+    assert stage_history({}, clock, {})[0]["started"] == clock.started
 
 
 def test_smoke_pipeline_end_to_end(tmp_path):
@@ -140,6 +160,14 @@ def test_smoke_pipeline_end_to_end(tmp_path):
     # a re-run finds every stage cached and gives the same numbers
     again = run_pipeline(c, log=lambda *_: None)
     assert again["table"] == report["table"]
+    # ... and keeps the first invocation's stage times next to its own (~0 s for the cached stages)
+    resaved = json.loads((tmp_path / "run" / "report.json").read_text())
+    first, second = resaved["invocations"]
+    assert first["seconds"] == saved["seconds"] and second["seconds"] == resaved["seconds"]
+    assert resaved["stage_seconds"]["teacher"] == pytest.approx(
+        saved["seconds"]["teacher"] + resaved["seconds"]["teacher"]
+    )
+    assert resaved["seconds"]["teacher"] < saved["seconds"]["teacher"]
     # ... but not a stage trained with other settings: that is refused, naming the fields
     changed = pusht_s2l.get_config("smoke")
     changed.run_dir, changed.student.train.lr = c.run_dir, 3 * c.student.train.lr

@@ -33,7 +33,8 @@ Variants:
          batch 256, lr 1e-4; the student is DP's U-Net too (FiLM context, predicts 4 actions, executes 1,
          100 DDPM steps; also evaluated with k-step DDIM); the teacher learns from 500 expert demos. One
          H200: 19:59 in all, teacher 0.944 and student 0.864 static (results/gpu_h200_s30); with 200
-         demos on one H100, 18:11, 0.890 and 0.828 (results/gpu_h100_s29).
+         demos on one H100, 18:11, 0.890 and 0.828 (results/gpu_h100_s29). Both runs had the U-Nets'
+         stride-2 convs as cuDNN convs, where the config now has matmuls (pusht_teacher.py).
   smoke  seconds-long run of every stage, for tests.
 """
 

@@ -15,11 +15,12 @@ Variants:
          results/cpu_2core_unet_teacher/): lr 1e-3 0.444, 1000 demos 0.438, horizon 32 (16 executed)
          0.268; relative actions, one expert style and noise-injected demos did not help at 5k steps
          (results/cpu_2core/teacher_search_ab.json).
-  gpu    DP's 65.8M-parameter U-Net in bf16 compute, 30k steps. On 500 expert demos (the `:gpu` pipeline's,
-         `collect_demos --config experiments/configs/pusht.py:default --config.demos.num_episodes=500`):
-         test score on 100 seeds 0.944 ± 0.030 (79% success) after 316 s of training on one H200
-         (results/gpu_h200_s30). On 200 demos: 0.890 ± 0.050 (74%) after 324 s on one H100
-         (results/gpu_h100_s29), 0.906 ± 0.046 on one H200; 12k steps on an H100 gave 0.885 ± 0.049.
+  gpu    DP's 65.8M-parameter U-Net in bf16 compute, its stride-2 convs as matmuls (below), 30k steps. On
+         500 expert demos (the `:gpu` pipeline's, `collect_demos --config experiments/configs/pusht.py:default
+         --config.demos.num_episodes=500`): test score on 100 seeds 0.944 ± 0.030 (79% success) after
+         316 s of training on one H200, with cuDNN's convs (results/gpu_h200_s30). On 200 demos: 0.890 ±
+         0.050 (74%) after 324 s on one H100 (results/gpu_h100_s29), 0.906 ± 0.046 on one H200; 12k
+         steps on an H100 gave 0.885 ± 0.049.
   paper  DP's exact hyperparameters (U-Net fp32, batch 256, lr 1e-4, 3000 epochs' worth of steps).
   smoke  a tiny MLP for tests (seconds).
 Reads demos from `data.path` (make them with `collect_demos`); writes checkpoints, metrics.jsonl and
@@ -161,7 +162,18 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
     elif arg == "cpu_mlp":
         c.train.lr = 3e-4  # the small MLP trains for far fewer steps than DP's U-Net; a higher lr pays
     elif arg in ("gpu", "paper"):
-        c.model = unet_model((256, 512, 1024), 256, "bfloat16" if arg == "gpu" else "float32")
+        # `gpu` runs the four stride-2 convs as one matmul each: the same sums (chunks within 4e-5 of the
+        # cuDNN layout's), faster in every benchmark on Hopper: 16 fused train steps 4.53 vs 4.70 ms and a
+        # batch-16 sample 34.7 vs 38.1 ms on an H200 (batch 1600 even, 316 vs 318 ms; results/gpu_h200_s30),
+        # a batch-1 sample 24.5-24.9 vs 27.7-28.0 ms on an H100 (results/gpu_h100_s29). Its pipeline runs
+        # in results/gpu_* were made with the cuDNN layout (--config.teacher.model.resample_impl=xla).
+        # `paper` keeps cuDNN's, unmeasured in fp32.
+        c.model = unet_model(
+            (256, 512, 1024),
+            256,
+            "bfloat16" if arg == "gpu" else "float32",
+            resample_impl="matmul" if arg == "gpu" else "xla",
+        )
         c.train.num_steps = 30_000 if arg == "gpu" else 300_000
         c.train.eval_every = 5000 if arg == "gpu" else 25_000
         c.eval.val_episodes = 50

@@ -234,27 +234,63 @@ def format_table(report: dict[str, Any]) -> str:
 
 def format_timing(report: dict[str, Any]) -> str:
     """One line of this invocation's stage times, their sum, the CPU seconds and the machine (stages
-    found cached take ~0 s; empty for a report written before the times were recorded)."""
+    found cached take ~0 s; empty for a report written before the times were recorded), and where the run
+    folder saw earlier invocations, every invocation's sum (`stage_seconds`)."""
     wall, cpu, machine = report.get("seconds"), report.get("cpu_seconds"), report.get("machine")
     if not wall:
         return ""
-    total = sum(wall.values())
     line = ", ".join(f"{k} {v:.0f} s" for k, v in wall.items())
-    line = f"stages: {line}; {int(total // 60)}:{int(total % 60):02d} in all"
+    line = f"stages: {line}; {_minutes(sum(wall.values()))} in all"
     if cpu:
         line += f", {sum(cpu.values()):.0f} CPU s"
     if machine:
         line += f" ({machine['cpu']}, {machine['cores']} cores, {', '.join(sorted(set(machine['devices'])))})"
+    runs = report.get("invocations", [])
+    if len(runs) > 1:
+        line += f"; {len(runs)} invocations, {_minutes(sum(report['stage_seconds'].values()))} in all"
     return line
+
+
+def _minutes(seconds: float) -> str:
+    return f"{int(seconds // 60)}:{int(seconds % 60):02d}"
+
+
+def stage_history(previous: dict[str, Any], clock: StageClock, machine: dict[str, Any]) -> list[dict]:
+    """The stage times of every invocation that wrote a run folder's report, this one (`clock`) last:
+    `previous` is the report found on disk, whose entry for this invocation (an earlier write of it) is
+    replaced, and whose bare `seconds` (a report from before the history was kept) become one entry."""
+    runs = previous.get("invocations")
+    if runs is None:
+        legacy = {k: previous[k] for k in ("seconds", "cpu_seconds", "machine") if k in previous}
+        runs = [{"started": None, **legacy}] if "seconds" in legacy else []
+    now = {
+        "started": clock.started,
+        "seconds": dict(clock.wall),
+        "cpu_seconds": dict(clock.cpu),
+        "machine": machine,
+    }
+    return [r for r in runs if r["started"] != clock.started] + [now]
 
 
 def _write_report(report: dict[str, Any], clock: StageClock, run: Path, config) -> None:
     """report.json, report.md and report.png (score vs env noise, teacher vs student) in `run`; the report
     also records each stage's wall (`seconds`) and CPU seconds (`cpu_seconds`, user + system of this
-    process and its ended worker processes) and the machine (`machine`)."""
+    process and its ended worker processes) and the machine (`machine`) of this invocation; and, as a
+    re-run finds finished stages cached (~0 s), every invocation's (`invocations`, see `stage_history`)
+    with their per-stage sums (`stage_seconds`), which is what the run folder's stages cost."""
     report["seconds"] = dict(clock.wall)
     report["cpu_seconds"] = dict(clock.cpu)
     report.setdefault("machine", machine_info())  # once per invocation, not once per write
+    try:
+        previous = json.loads((run / "report.json").read_text())
+    except (FileNotFoundError, json.JSONDecodeError):  # none yet, or unreadable: its history is lost
+        previous = {}
+    report["invocations"] = stage_history(previous, clock, report["machine"])
+    totals: dict[str, float] = {}
+    for r in report["invocations"]:
+        for stage, t in r["seconds"].items():
+            totals[stage] = totals.get(stage, 0.0) + t
+    report["stage_seconds"] = totals
     report["table"] = format_table(report)
     write_json_atomic(run / "report.json", report)
     (run / "report.md").write_text(report["table"] + "\n\n" + format_timing(report) + "\n")

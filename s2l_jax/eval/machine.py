@@ -4,6 +4,7 @@ only with these (the same job's wall time differed 1.5-1.7x between two 2-core m
 from __future__ import annotations
 
 import contextlib
+import datetime
 import os
 import platform
 import resource
@@ -59,11 +60,14 @@ class StageClock:
     with clock("teacher"):
         ...
     clock.wall["teacher"], clock.cpu["teacher"]
+
+    `started` (UTC, ISO 8601) names the clock's invocation in a report's stage history.
     """
 
     def __init__(self) -> None:
         self.wall: dict[str, float] = {}
         self.cpu: dict[str, float] = {}
+        self.started = datetime.datetime.now(datetime.UTC).isoformat(timespec="microseconds")
 
     @contextlib.contextmanager
     def __call__(self, name: str) -> Iterator[None]:
