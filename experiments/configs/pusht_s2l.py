@@ -19,7 +19,8 @@ Variants:
          0.647 and 0.581 with 8 draws on a machine 1.5-1.7x slower (results/cpu_2core_main_s26, _s27), and
          31:28, 0.647 and 0.571 with 4 on that machine (results/cpu_2core_main_s28), and 21:25, 0.641 and
          0.563 there with the U-Net's stride-2 convs as matmuls, the configs' layout since 2026-12-21
-         (results/cpu_2core_main_s29); with --config.demos.num_episodes=400, 23:21, 0.744 and 0.648
+         (results/cpu_2core_main_s29), and 28:45 with the same numbers, bit for bit, on a slow hour
+         (results/cpu_2core_main_s30); with --config.demos.num_episodes=400, 23:21, 0.744 and 0.648
          (results/cpu_2core_main_demos400); on the rollouts alone
          28:35, teacher 0.653, student 0.535 (results/cpu_2core_main_1000); with 2000 fine-tuning
          steps 28:47, 0.648 and 0.575 on a faster machine (results/cpu_2core_main_pick); one draw: 23:42 and
