@@ -272,19 +272,27 @@ def stage_history(previous: dict[str, Any], clock: StageClock, machine: dict[str
     return [r for r in runs if r["started"] != clock.started] + [now]
 
 
-def _write_report(report: dict[str, Any], clock: StageClock, run: Path, config) -> None:
+def previous_report(run: Path) -> dict[str, Any]:
+    """The report.json an earlier invocation left in `run`; {} if there is none or it is unreadable (its
+    stage history is then lost, the run folder's artifacts are not)."""
+    try:
+        return json.loads((run / "report.json").read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return {}
+
+
+def _write_report(
+    report: dict[str, Any], clock: StageClock, run: Path, config, previous: dict[str, Any]
+) -> None:
     """report.json, report.md and report.png (score vs env noise, teacher vs student) in `run`; the report
     also records each stage's wall (`seconds`) and CPU seconds (`cpu_seconds`, user + system of this
     process and its ended worker processes) and the machine (`machine`) of this invocation; and, as a
-    re-run finds finished stages cached (~0 s), every invocation's (`invocations`, see `stage_history`)
-    with their per-stage sums (`stage_seconds`), which is what the run folder's stages cost."""
+    re-run finds finished stages cached (~0 s), every invocation's (`invocations`, see `stage_history`;
+    `previous` is the report found on disk when this invocation began) with their per-stage sums
+    (`stage_seconds`), which is what the run folder's stages cost."""
     report["seconds"] = dict(clock.wall)
     report["cpu_seconds"] = dict(clock.cpu)
     report.setdefault("machine", machine_info())  # once per invocation, not once per write
-    try:
-        previous = json.loads((run / "report.json").read_text())
-    except (FileNotFoundError, json.JSONDecodeError):  # none yet, or unreadable: its history is lost
-        previous = {}
     report["invocations"] = stage_history(previous, clock, report["machine"])
     totals: dict[str, float] = {}
     for r in report["invocations"]:
@@ -390,6 +398,7 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
     check_orphaned_stages(config, run)
     run.mkdir(parents=True, exist_ok=True)
     clock = StageClock()  # the evaluation stage's time counts the teacher's evaluation and the student's
+    previous = previous_report(run)  # earlier invocations' stage times, read before this one writes
 
     with clock("demos"):
         demos = collect_expert_demos(config.demos, run / "demos", task=config.task)
@@ -439,7 +448,7 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
             **student_pick,
         )
     report["eval"] = {"teacher": teacher_eval, "student": student_eval}
-    _write_report(report, clock, run, config)  # written now so a job cut short still leaves it
+    _write_report(report, clock, run, config, previous)  # written now so a job cut short still leaves it
     # Few-step inference of the same student (the paper's k axis): DDIM with k steps, static env.
     for k in ev.get("student_ddim_steps", ()):
         with clock("eval"):
@@ -456,5 +465,5 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
                 backend=backend,
                 physics=physics,
             )
-        _write_report(report, clock, run, config)
+        _write_report(report, clock, run, config, previous)
     return report
