@@ -11,7 +11,7 @@ import pytest
 
 from experiments.configs import pusht_s2l, pusht_teacher
 from s2l_jax.distill.pipeline import check_pipeline_config
-from s2l_jax.train.checkpoint import load_policy, saved_step
+from s2l_jax.train.checkpoint import load_policy, restore_policy, saved_step
 from s2l_jax.train.loop import train_and_evaluate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,6 +54,7 @@ def test_damaged_checkpoints_name_the_problem(checkpoint, tmp_path):
     # no validation ran, so "best" falls back to the latest state, as load_policy does
     assert saved_step(checkpoint) == saved_step(checkpoint, "latest") == {"which": "latest", "step": 20}
     assert saved_step(tmp_path) is None
+    assert restore_policy(checkpoint).restored == {"which": "latest", "step": 20}
     recipe = json.loads((checkpoint / "policy.json").read_text())
 
     as_list = _damaged(checkpoint, tmp_path / "a", lambda c: (c / "policy.json").write_text("[1, 2]"))

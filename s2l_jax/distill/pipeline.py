@@ -26,7 +26,7 @@ from s2l_jax.eval.run import (
     selection_info,
 )
 from s2l_jax.experts.collect import collect_expert_demos
-from s2l_jax.train.checkpoint import POLICY_FILE, load_policy, saved_step, write_json_atomic
+from s2l_jax.train.checkpoint import POLICY_FILE, load_policy, restore_policy, write_json_atomic
 from s2l_jax.train.loop import train_and_evaluate
 
 
@@ -155,8 +155,7 @@ def _eval_stage(
     the same way, of a policy with the same lineage (`checkpoint_lineage`), on as many episodes of the
     same env backend.
     """
-    policy, params, _ = load_policy(ckpt)
-    restored = saved_step(ckpt)  # the train state evaluated: best or latest, its step
+    policy, params, _, restored = restore_policy(ckpt)  # restored: the train state evaluated, its step
     sampler, selection = sampler_info(policy, method, num_steps), selection_info(num_candidates, mode_coef)
     inputs = {
         "policy": checkpoint_lineage(ckpt),

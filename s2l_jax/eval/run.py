@@ -16,7 +16,7 @@ from s2l_jax.envs.render import render_pusht, save_gif
 from s2l_jax.eval.metrics import still_summary, summarize
 from s2l_jax.eval.rollout import ActFn, make_act_fn, rollout, selection_info
 from s2l_jax.policies.diffusion_policy import make_policy
-from s2l_jax.train.checkpoint import load_policy, saved_step, write_json_atomic
+from s2l_jax.train.checkpoint import load_policy, restore_policy, write_json_atomic
 
 
 def render_pusht_env(env: PushTEnv, action: np.ndarray | None) -> np.ndarray:
@@ -179,7 +179,7 @@ def evaluate_checkpoint(
     "latest") picks the checkpoint; `num_candidates` (> 1) and `mode_coef` decide by mode seeking.
     """
     which = overrides.get("eval", {}).get("which") or "best"
-    policy, params, config = load_policy(checkpoint, which=which)
+    policy, params, config, restored = restore_policy(checkpoint, which=which)
     ev = ml_collections.ConfigDict(config.eval.to_dict())
     ev.update(overrides.get("eval", {}))
     policy = with_policy_fields(
@@ -224,7 +224,7 @@ def evaluate_checkpoint(
     report = {
         "checkpoint": str(checkpoint),
         "which": which,
-        "restored": saved_step(checkpoint, which),  # the train state evaluated: best or latest, its step
+        "restored": restored,  # the train state evaluated: best or latest, its step
         "task": config.task,
         "backend": backend,
         "physics": physics or "default",

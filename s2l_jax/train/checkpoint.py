@@ -7,7 +7,7 @@ import os
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import ml_collections
@@ -89,6 +89,15 @@ class CheckpointStore:
         return self.latest.restore(step, args=ocp.args.StandardRestore(like))
 
 
+class RestoredPolicy(NamedTuple):
+    """A policy rebuilt from a checkpoint folder, and which train state it came from."""
+
+    policy: DiffusionPolicy
+    params: Any  # the EMA params
+    config: ml_collections.ConfigDict
+    restored: dict[str, Any]  # {"which": "best" | "latest", "step": the training step it was saved at}
+
+
 def load_policy(
     ckpt_dir: str | os.PathLike, which: str = "best"
 ) -> tuple[DiffusionPolicy, Any, ml_collections.ConfigDict]:
@@ -96,6 +105,11 @@ def load_policy(
 
     `which` is "best" (falls back to "latest" when no validation ran) or "latest".
     """
+    return restore_policy(ckpt_dir, which)[:3]
+
+
+def restore_policy(ckpt_dir: str | os.PathLike, which: str = "best") -> RestoredPolicy:
+    """`load_policy`, which also says which train state it restored (`RestoredPolicy.restored`)."""
     if which not in ("best", "latest"):
         raise ValueError(f"which must be 'best' or 'latest', got {which!r}")
     ckpt_dir = Path(ckpt_dir).absolute()
@@ -129,7 +143,7 @@ def load_policy(
             state = mngr.restore(step, args=ocp.args.StandardRestore(like))
         except Exception as e:  # unreadable or truncated array files, mismatched tree
             raise ValueError(f"cannot restore {folder}: {_root_cause(e)}") from e
-        return policy, state.ema_params, config
+        return RestoredPolicy(policy, state.ema_params, config, {"which": name, "step": int(step)})
     raise FileNotFoundError(f"checkpoint folder {ckpt_dir} holds no saved train state under {_order(which)}")
 
 
