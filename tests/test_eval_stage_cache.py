@@ -18,7 +18,9 @@ def test_cached_result_is_reused_only_for_the_same_sampler_and_pick(tmp_path, mo
     data = {"data": {"collect": {"mode_coef": 0.5}}}
     (ckpt.parent / "inputs.json").write_text(json.dumps(data))
     spec = types.SimpleNamespace(context=0, sampler="ddim", num_inference_steps=3)
-    monkeypatch.setattr(pipeline, "load_policy", lambda ckpt: (types.SimpleNamespace(spec=spec), None, None))
+    monkeypatch.setattr(
+        pipeline, "restore_policy", lambda ckpt: (types.SimpleNamespace(spec=spec), None, None, None)
+    )
     calls = []
 
     def fake_evaluate(policy, params, task, n, noise, **kw):
