@@ -13,6 +13,7 @@ Each one parses its config and calls into `s2l_jax`; a missing or malformed inpu
 config value) ends with a one-line error instead of a traceback (S2L_TRACEBACK=1 shows the traceback).
 """
 
+import logging as py_logging
 import os
 import sys
 
@@ -41,8 +42,10 @@ def main(argv: list[str]) -> None:
         raise SystemExit(f"error: expected one command, got {argv[1:] or 'none'}\n{usage}")
     if argv[1] not in commands.COMMANDS:
         raise SystemExit(f"error: unknown command {argv[1]!r}\n{usage}")
-    # a failed orbax restore leaves reads running in threads that then report "Event loop is closed"
+    # a failed orbax restore leaves reads running in threads that then report "Event loop is closed", or
+    # whose failures asyncio logs as never retrieved when their tasks are collected
     sys.unraisablehook = _quiet_abandoned_io(sys.unraisablehook)
+    py_logging.getLogger("asyncio").addFilter(abandoned_read_filter)
     logging.set_verbosity(logging.WARNING)  # keep orbax's per-checkpoint INFO lines out of the progress bars
     from s2l_jax.parallel import initialize_from_env
 
@@ -74,6 +77,14 @@ def _quiet_abandoned_io(hook):
             hook(u)
 
     return quiet
+
+
+def abandoned_read_filter(record: py_logging.LogRecord) -> bool:
+    """False for asyncio's "Task/Future exception was never retrieved" report of a TensorStore read (the
+    ones a failed orbax restore abandons, after the restore's own error was raised); True otherwise."""
+    exc = record.exc_info[1] if record.exc_info else None
+    unretrieved = str(record.msg).startswith(("Task exception was never", "Future exception was never"))
+    return not (unretrieved and exc is not None and "tensorstore_spec" in str(exc))
 
 
 def parse_flags(argv: list[str]) -> list[str]:

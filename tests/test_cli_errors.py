@@ -177,6 +177,24 @@ def test_quiet_hook_drops_only_closed_loop_errors():
     assert isinstance(seen[1].exc_value, ValueError)
 
 
+def test_asyncio_filter_drops_only_unretrieved_tensorstore_reads():
+    import logging
+
+    from experiments.__main__ import abandoned_read_filter
+
+    def record(msg: str, exc: BaseException | None) -> logging.LogRecord:
+        info = (type(exc), exc, None) if exc is not None else None
+        return logging.LogRecord("asyncio", logging.ERROR, "base_events.py", 1, msg, None, info)
+
+    read = ValueError('OUT_OF_RANGE: Error reading "x" [tensorstore_spec=\'{"driver":"zarr"}\']')
+    assert not abandoned_read_filter(record("Task exception was never retrieved\nfuture: <Task>", read))
+    assert not abandoned_read_filter(record("Future exception was never retrieved\nfuture: <Future>", read))
+    # another failure never retrieved, any other asyncio error, or a record without an exception: kept
+    assert abandoned_read_filter(record("Task exception was never retrieved", ValueError("other")))
+    assert abandoned_read_filter(record("Unclosed client session", read))
+    assert abandoned_read_filter(record("Task exception was never retrieved", None))
+
+
 def test_render_and_gifs_refuse_tasks_they_cannot_draw():
     from s2l_jax.envs import NoiseConfig
     from s2l_jax.eval.run import evaluate_policy
