@@ -44,14 +44,7 @@ case "${1:-}" in
     echo "started pid $(cat "$PID"), log $LOG"
     ;;
   wait)
-    limit=${2:?wait SECONDS}
-    t0=$SECONDS
-    # collected every minute too: a call cut off by the lease still brings back what was done
-    while running && [ $(( SECONDS - t0 )) -lt "$limit" ]; do
-      sleep 5
-      [ $(( (SECONDS - t0) % 60 )) -lt 5 ] && collect
-    done
-    running && echo "still running after $(( SECONDS - t0 ))s" || echo "pipeline finished after $(( SECONDS - t0 ))s"
+    wait_job "${2:?wait SECONDS}" pipeline
     collect print
     ;;
   *)

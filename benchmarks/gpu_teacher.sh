@@ -43,13 +43,7 @@ EOF
     echo "started pid $(cat "$R/pid"), log $R/job.log"
     ;;
   wait)
-    limit=${2:?wait SECONDS}
-    t0=$SECONDS
-    while running && [ $(( SECONDS - t0 )) -lt "$limit" ]; do
-      sleep 5
-      [ $(( (SECONDS - t0) % 60 )) -lt 5 ] && collect
-    done
-    running && echo "still running after $(( SECONDS - t0 ))s" || echo "teacher job finished after $(( SECONDS - t0 ))s"
+    wait_job "${2:?wait SECONDS}" "teacher job"
     collect
     grep -v -E "it/s\]|step/s|ep/s|s/it\]" "$R/job.log" | tail -25
     ;;
