@@ -232,7 +232,7 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # student: DDIM-1 / 2 / 3 / 5 / 10 scored 0.096 / 0.580 / 0.534 / 0.459 / 0.420 static, and
         # DDIM-2 / 3 / 10 0.478 / 0.534 / 0.523 at `bid` 1 (results/cpu_2core_student_ddim_k)
         c.student.diffusion.sampler, c.student.diffusion.num_inference_steps = "ddim", 3
-        # ... and picks each decision among 8 DDIM-3 candidates by kNN density with d = -0.5, favouring
+        # ... and picks each decision among DDIM-3 candidates (4, below) by kNN density with d = -0.5, favouring
         # the sparser ones (a choice the paper does not make: its student draws one sample). The single
         # draw of this student hovers near the block; the densest of several draws hovers more. Chosen on
         # the 100 validation seeds with the DDIM-3 main job's student (results/cpu_2core_student_pick):
