@@ -19,7 +19,7 @@ import numpy as np
 
 import s2l_jax.diffusion.sampling as sampling
 from s2l_jax.envs.noise import NoiseConfig
-from s2l_jax.eval.rollout import mode_seeking_decision_fn
+from s2l_jax.eval.rollout import make_act_fn, mode_seeking_decision_fn
 from s2l_jax.eval.run import evaluate_policy
 from s2l_jax.train.checkpoint import restore_policy
 
@@ -52,23 +52,14 @@ def main(argv: list[str]) -> None:
         sampling.inference_timesteps = lambda *_args, **_kw: ts
         steps = len(ts)
     policy, params, config, _ = restore_policy(ckpt, "best")
-    s = policy.spec
-    decide = mode_seeking_decision_fn(
-        policy,
-        params,
-        candidates,
-        float(config.eval.mode_coef),
-        num_steps=steps,
-        method=method,
-        with_aux=True,
-    )
-    chunk_fn = jax.jit(lambda o, c, k, key: decide(o, c, k, key)[1]["chunk"])
-    if ensemble == "off":
-        act = lambda o, c, k, key: np.asarray(chunk_fn(o, c, k, key))[
-            :, s.action_offset : s.action_offset + 1
-        ]
+    rule = {"num_steps": steps, "method": method, "num_candidates": candidates}
+    rule["mode_coef"] = float(config.eval.mode_coef)
+    if ensemble == "off":  # the library's decision function: the pick's executed action
+        act = make_act_fn(policy, params, **rule)
     else:
-        act = ensembled(chunk_fn, s.action_offset, float(ensemble))
+        decide = mode_seeking_decision_fn(policy, params, **rule, with_aux=True)
+        chunk_fn = jax.jit(lambda o, c, k, key: decide(o, c, k, key)[1]["chunk"])
+        act = ensembled(chunk_fn, policy.spec.action_offset, float(ensemble))
     res = evaluate_policy(policy, params, "pusht", 100, NoiseConfig(), seed=0, seed_start=200000, act_fn=act)
     keys = ("mean_score", "mean_score_ci95", "success_rate", "still_fraction")
     print(json.dumps({"ensemble": ensemble, "steps": steps, "method": method, **{k: res[k] for k in keys}}))
