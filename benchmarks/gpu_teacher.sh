@@ -28,7 +28,8 @@ case "${1:-}" in
   start)
     shift
     running && { echo "already running: pid $(cat "$R/pid")"; exit 0; }
-    overrides=$(printf ' %q' "$@")
+    overrides=""
+    [ $# -gt 0 ] && overrides=$(printf ' %q' "$@")  # none: no empty '' argument
     cat > "$R/job.sh" <<EOF
 set -e
 python3 -m experiments collect_demos --config experiments/configs/pusht.py:default \

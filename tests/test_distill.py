@@ -329,6 +329,17 @@ def test_sweep_of_a_field_the_student_lacks_names_it():
     assert pusht_sweep.get_config("width,cpu_mlp").sweep.field == "model.width"
 
 
+def test_every_sweep_names_a_field_of_the_main_job():
+    for name, (field, values) in pusht_sweep.SWEEPS.items():
+        c = pusht_sweep.get_config(f"{name},{'cpu_mlp' if name == 'width' else 'cpu'}")
+        assert c.sweep.field == field and len(c.sweep.grid) > 0
+    # the grids hold the main job's own values, so a sweep's students sit beside the run's
+    c = pusht_sweep.get_config("seed,cpu")
+    assert c.student.train.seed in c.sweep.grid
+    c = pusht_sweep.get_config("collect_steps,cpu")
+    assert (c.collect.method, c.collect.num_steps) == ("ddim", 10) and 10 in c.sweep.grid
+
+
 def test_horizon_sweep_of_a_unet_student_keeps_horizons_it_can_take():
     assert tuple(pusht_sweep.get_config("horizon,cpu_mlp").sweep.grid) == (1, 2, 4, 8)
     for variant in ("cpu", "gpu"):

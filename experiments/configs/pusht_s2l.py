@@ -33,9 +33,10 @@ Variants:
   gpu    the paper's settings (Tables 1–2): DP U-Net teacher, 500 teacher episodes, c=8, h=1, σ=0.2, d=0.5,
          batch 256, lr 1e-4; the student is DP's U-Net too (FiLM context, predicts 4 actions, executes 1,
          100 DDPM steps; also evaluated with k-step DDIM); the teacher learns from 500 expert demos. One
-         H200: 19:59 in all, teacher 0.944 and student 0.864 static (results/gpu_h200_s30); with 200
-         demos on one H100, 18:11, 0.890 and 0.828 (results/gpu_h100_s29). Both runs had the U-Nets'
-         stride-2 convs as cuDNN convs, where the config now has matmuls (pusht_teacher.py).
+         H100: about 21 minutes of stages, teacher 0.949 and student 0.873 static (results/gpu_h100_s33).
+         With the U-Nets' stride-2 convs as cuDNN convs, where the config now has matmuls
+         (pusht_teacher.py): one H200, 19:59, 0.944 and 0.864 (results/gpu_h200_s30); with 200 demos on
+         one H100, 18:11, 0.890 and 0.828 (results/gpu_h100_s29).
   smoke  seconds-long run of every stage, for tests.
 """
 
@@ -196,7 +197,8 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.demos.workers = 8
         # 500 expert demos (DP's Push-T set has 206 human ones). With 200 the 30k-step teacher scored
         # 0.890 on an H100 and 0.906 on an H200 (results/gpu_h100_s29, gpu_h200), its test failures being
-        # seeds the scripted expert solves; with 500, 0.944 ± 0.030 on an H200 (results/gpu_h200_s30)
+        # seeds the scripted expert solves; with 500, 0.949 ± 0.028 on an H100 (results/gpu_h100_s33) and
+        # 0.944 ± 0.030 on an H200 (results/gpu_h200_s30)
         c.demos.num_episodes = 500
     if arg in CPU_VARIANTS:
         # two validations (20 episodes each), 10k steps for a student trained from scratch (the main

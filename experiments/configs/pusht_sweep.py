@@ -25,6 +25,10 @@ Variants:
   mode_coef      the mode-seeking coefficient d ∈ {-0.5, 0, 0.5, 1} of the teacher's collection (Fig. 3b):
                  each d other than the run's own collects its own rollouts (same seeds), then trains the
                  run's student on them
+  seed           the student's training seed ∈ {0, 1, 2} (batch order, diffusion noise, context noise):
+                 the run-to-run spread that any other sweep's differences are read against
+  collect_steps  the teacher's collection sampler steps ∈ {10, 25, 100} (DDIM on the cpu variants, whose
+                 own collection uses 10; each other value collects its own rollouts, same seeds)
   rollouts       the teacher collects {150, 300, 500} episodes (the paper's data axis: 500 at its
                  settings); a count above the run's own starts from a copy of the run's rollouts (the
                  CPU variants' 150), the others are collected afresh
@@ -47,6 +51,8 @@ SWEEPS = {
     "episodes": ("data.max_episodes", (50, 100, 200)),
     "mode_coef": ("collect.mode_coef", (-0.5, 0.0, 0.5, 1.0)),
     "rollouts": ("collect.num_episodes", (150, 300, 500)),
+    "collect_steps": ("collect.num_steps", (10, 25, 100)),
+    "seed": ("train.seed", (0, 1, 2)),
 }
 
 # the U-Net halves its sequence once per level below the top: 2 stride-2 levels need h divisible by 4

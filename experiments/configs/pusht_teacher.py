@@ -17,8 +17,9 @@ Variants:
          (results/cpu_2core/teacher_search_ab.json).
   gpu    DP's 65.8M-parameter U-Net in bf16 compute, its stride-2 convs as matmuls (below), 30k steps. On
          500 expert demos (the `:gpu` pipeline's, `collect_demos --config experiments/configs/pusht.py:default
-         --config.demos.num_episodes=500`): test score on 100 seeds 0.944 ± 0.030 (79% success) after
-         316 s of training on one H200, with cuDNN's convs (results/gpu_h200_s30). On 200 demos: 0.890 ±
+         --config.demos.num_episodes=500`): test score on 100 seeds 0.949 ± 0.028 (82% success) after
+         329 s of training on one H100 (results/gpu_h100_s33); 0.944 ± 0.030 after 316 s on one H200,
+         with cuDNN's convs (results/gpu_h200_s30). On 200 demos: 0.890 ±
          0.050 (74%) after 324 s on one H100 (results/gpu_h100_s29), 0.906 ± 0.046 on one H200; 12k
          steps on an H100 gave 0.885 ± 0.049.
   paper  DP's exact hyperparameters (U-Net fp32, batch 256, lr 1e-4, 3000 epochs' worth of steps).
