@@ -332,7 +332,8 @@ def test_sweep_of_a_field_the_student_lacks_names_it():
 def test_every_sweep_names_a_field_of_the_main_job():
     for name, (field, values) in pusht_sweep.SWEEPS.items():
         c = pusht_sweep.get_config(f"{name},{'cpu_mlp' if name == 'width' else 'cpu'}")
-        assert c.sweep.field == field and len(c.sweep.grid) > 0
+        assert c.sweep.field == field  # the U-Net students' horizons: the test below
+        assert name == "horizon" or tuple(c.sweep.grid) == values
     # the grids hold the main job's own values, so a sweep's students sit beside the run's
     c = pusht_sweep.get_config("seed,cpu")
     assert c.student.train.seed in c.sweep.grid
