@@ -27,8 +27,9 @@ Variants:
                  run's student on them
   seed           the student's training seed ∈ {0, 1, 2} (batch order, diffusion noise, context noise):
                  the run-to-run spread that any other sweep's differences are read against
-  collect_steps  the teacher's collection sampler steps ∈ {10, 25, 100} (DDIM on the cpu variants, whose
-                 own collection uses 10; each other value collects its own rollouts, same seeds)
+  collect_steps  the teacher's collection sampler steps ∈ {10, 25, 100}: DDIM on the cpu variants, whose own
+                 collection takes 10, and the teacher's own sampler (DDPM, 100) on gpu; each other value
+                 collects its own rollouts, same seeds
   rollouts       the teacher collects {150, 300, 500} episodes (the paper's data axis: 500 at its
                  settings); a count above the run's own starts from a copy of the run's rollouts (the
                  CPU variants' 150), the others are collected afresh
