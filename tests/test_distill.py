@@ -197,14 +197,17 @@ def test_smoke_pipeline_end_to_end(tmp_path):
         r["mean_score"] for r in report["eval"]["teacher"]
     ]
     # a student sweep reuses run/'s rollouts: one trained and evaluated student per value
+    # and decides as the pipeline's student does (eval.student_candidates, eval.student_mode_coef)
     sw = pusht_sweep.get_config("context_noise,smoke")
     sw.run_dir, sw.sweep.grid, sw.sweep.num_steps = str(tmp_path / "run"), (0.0, 0.3), 20
+    sw.eval.student_candidates, sw.eval.student_mode_coef = 3, -0.5
     out = run_student_sweep(sw, log=lambda *_: None)
     assert list(out["runs"]) == ["0.0", "0.3"]
     saved = json.loads((tmp_path / "run" / "sweep_policy.context_noise" / "sweep.json").read_text())
     for r in saved["runs"].values():
         assert r["train"]["steps"] == 20
         assert [e["noise"]["level"] for e in r["eval"] if e["context_source"] == "commanded"] == [0.0, 1.0]
+        assert [e["selection"] for e in r["eval"]] == [{"num_candidates": 3, "mode_coef": -0.5}] * 3
     ckpt = tmp_path / "run" / "sweep_policy.context_noise" / "0.3" / "student" / "ckpt"
     assert load_policy(ckpt)[0].spec.context_noise == 0.3
     assert (tmp_path / "run" / "sweep_policy.context_noise" / "sweep.png").exists()

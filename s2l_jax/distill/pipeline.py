@@ -132,6 +132,12 @@ def _stale_eval(
     return f"with other {', '.join(changed[:4])}" if changed else ""
 
 
+def student_decision_rule(ev: ml_collections.ConfigDict) -> dict[str, Any]:
+    """The student's decision rule of an eval config (``student_candidates``, ``student_mode_coef``) as
+    `_eval_stage`'s keywords; {} = one draw per decision. The pipeline and the sweeps evaluate with it."""
+    return selection_info(ev.get("student_candidates", 0), ev.get("student_mode_coef", 0.5)) or {}
+
+
 def _eval_stage(
     name: str,
     ckpt: Path,
@@ -432,8 +438,7 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
         "demos": demos,
         "rollouts": rollouts,
     }
-    # the student's decision rule as _eval_stage's keywords ({} = one draw per decision)
-    student_pick = selection_info(ev.get("student_candidates", 0), ev.get("student_mode_coef", 0.5)) or {}
+    student_pick = student_decision_rule(ev)
     with clock("eval"):
         student_eval = _eval_stage(
             "student",

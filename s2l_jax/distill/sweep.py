@@ -33,6 +33,7 @@ from s2l_jax.distill.pipeline import (
     env_backend,
     link_student_inputs,
     same_collection_source,
+    student_decision_rule,
 )
 from s2l_jax.distill.sweep_fields import collection_field, field_parent
 from s2l_jax.eval.results_table import sweep_table
@@ -222,6 +223,7 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
             log,
             backend=backend,
             physics=physics,
+            **student_decision_rule(config.eval),  # as the pipeline evaluates the run's own student
         )
         results["runs"][str(value)] = {"train": summary, "eval": evals}
         if inner is not None:
