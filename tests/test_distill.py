@@ -157,6 +157,13 @@ def test_smoke_pipeline_end_to_end(tmp_path):
     assert format_timing(saved).startswith("stages: demos ")
     assert format_timing(saved) in (tmp_path / "run" / "report.md").read_text()
     assert (tmp_path / "run" / "report.png").exists()
+    # student - teacher, paired on the same seeds: with every seed shared, the difference of the means
+    paired = {(g["policy"], g["noise"]["level"], g["context_source"]): g for g in saved["paired"]}
+    for r in report["eval"]["student"]:
+        t = next(x for x in report["eval"]["teacher"] if x["noise"] == r["noise"])
+        g = paired[("student", r["noise"]["level"], r["context_source"])]
+        assert g["n"] == r["n_episodes"] and g["gap"] == pytest.approx(r["mean_score"] - t["mean_score"])
+    assert "| policy − teacher |" in (tmp_path / "run" / "report.md").read_text()
     # a re-run finds every stage cached and gives the same numbers
     again = run_pipeline(c, log=lambda *_: None)
     assert again["table"] == report["table"]

@@ -18,6 +18,7 @@ from s2l_jax.distill.collect import collect_teacher_rollouts
 from s2l_jax.distill.lineage import check_inputs, config_changes, read_inputs, without
 from s2l_jax.envs import NoiseConfig, task_spec
 from s2l_jax.eval.machine import StageClock, machine_info
+from s2l_jax.eval.metrics import paired_gap
 from s2l_jax.eval.run import (
     check_env_backend,
     evaluate_policy,
@@ -237,6 +238,46 @@ def format_table(report: dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
+def paired_gaps(report: dict[str, Any]) -> list[dict[str, Any]]:
+    """Every student evaluation minus the teacher's at the same env noise, paired over their shared seeds
+    (`metrics.paired_gap`): what "student within x of the teacher" is read from."""
+    teacher = {(r["noise"]["kind"], r["noise"]["level"]): r for r in report["eval"].get("teacher", [])}
+    gaps = []
+    for name, results in report["eval"].items():
+        for r in results if name != "teacher" else ():
+            t = teacher.get((r["noise"]["kind"], r["noise"]["level"]))
+            gap = paired_gap(r, t) if t is not None and "seeds" in r and "seeds" in t else None
+            if gap is not None:
+                n = len(set(r["seeds"]) & set(t["seeds"]))
+                gaps.append(
+                    {
+                        "policy": name,
+                        "noise": r["noise"],
+                        "context_source": r.get("context_source", "-"),
+                        "gap": gap[0],
+                        "gap_ci95": gap[1],
+                        "n": n,
+                    }
+                )
+    return gaps
+
+
+def format_gaps(gaps: list[dict[str, Any]]) -> str:
+    """Markdown table of `paired_gaps`; empty without any."""
+    if not gaps:
+        return ""
+    rows = [
+        "| policy − teacher | noise | context | paired gap (95% CI) | n |",
+        "|---|---|---|---|---|",
+    ]
+    for g in gaps:
+        rows.append(
+            f"| {g['policy']} | {g['noise']['kind']} {g['noise']['level']:g} | {g['context_source']} | "
+            f"{g['gap']:+.3f} ± {g['gap_ci95']:.3f} | {g['n']} |"
+        )
+    return "\n".join(rows)
+
+
 def format_timing(report: dict[str, Any]) -> str:
     """One line of this invocation's stage times, their sum, the CPU seconds and the machine (stages
     found cached take ~0 s; empty for a report written before the times were recorded), and where the run
@@ -304,7 +345,8 @@ def _write_report(
         for stage, t in r["seconds"].items():
             totals[stage] = totals.get(stage, 0.0) + t
     report["stage_seconds"] = totals
-    report["table"] = format_table(report)
+    report["paired"] = paired_gaps(report)
+    report["table"] = "\n\n".join(t for t in (format_table(report), format_gaps(report["paired"])) if t)
     write_json_atomic(run / "report.json", report)
     (run / "report.md").write_text(report["table"] + "\n\n" + format_timing(report) + "\n")
     curves = {

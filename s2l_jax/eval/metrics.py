@@ -18,6 +18,14 @@ def mean_ci(x: np.ndarray) -> tuple[float, float]:
     return float(x.mean()), float(half)
 
 
+def paired_gap(a: dict[str, Any], b: dict[str, Any]) -> tuple[float, float] | None:
+    """Mean of a's score minus b's over the episodes they share by seed, and its 95% CI half-width: the
+    gap between two policies with the seed's difficulty taken out. None if they share no seed."""
+    b_by_seed = dict(zip(b["seeds"], b["scores"], strict=True))
+    diff = [s - b_by_seed[seed] for seed, s in zip(a["seeds"], a["scores"], strict=True) if seed in b_by_seed]
+    return mean_ci(np.asarray(diff)) if diff else None
+
+
 def wilson_ci(successes: int, n: int) -> tuple[float, float]:
     """Wilson score 95% interval (low, high) for a success rate."""
     if n == 0:
