@@ -78,6 +78,22 @@ def test_ddim_full_eta0_equals_independent_loop():
     np.testing.assert_allclose(out, x, atol=2e-5)
 
 
+@pytest.mark.parametrize("num_steps", [100, 10])
+def test_ddim_eta1_is_ddpm_without_clipping(num_steps):
+    # With eta = 1 DDIM's step noise is DDPM's posterior std, and sqrt(ab_prev)·x0 + dir·eps is DDPM's
+    # posterior mean once eps is written through x0 (both unclipped): the two samplers are one, on any
+    # common sub-sequence, given the same key (both draw all their noise as normal(key, (k+1, *shape)).
+    key = _key(5)
+    kw = dict(shape=SHAPE, schedule=SCHEDULE, num_steps=num_steps, clip=False)
+    ddim = np.asarray(_ddim(_eps_fn, _cond(), key, eta=1.0, **kw))
+    ddpm = np.asarray(_ddpm(_eps_fn, _cond(), key, **kw))
+    assert np.abs(ddpm).max() > 0.5  # not two samples collapsed to zero
+    # unclipped, this stand-in denoiser lets x grow to ~1e3, so float32 agreement is relative
+    np.testing.assert_allclose(ddim, ddpm, rtol=1e-5, atol=1e-5)
+    # with eta = 0 the noise is gone and they differ (the test can tell them apart)
+    assert np.abs(np.asarray(_ddim(_eps_fn, _cond(), key, eta=0.0, **kw)) - ddpm).max() > 1e-2
+
+
 def test_ddpm_equals_independent_ancestral_loop():
     key = _key(11)
     out = np.asarray(_ddpm(_eps_fn, _cond(), key, SHAPE, SCHEDULE))
