@@ -2,8 +2,8 @@
 
 import math
 
-from s2l_jax.distill.pipeline import format_gaps, paired_gaps
-from s2l_jax.eval.metrics import paired_gap
+from s2l_jax.distill.pipeline import format_gaps
+from s2l_jax.eval.metrics import paired_gap, paired_gaps
 
 
 def _result(seeds, scores, kind="none", level=0.0, **extra):

@@ -30,9 +30,22 @@ def test_update_readme_replaces_only_the_marked_block(tmp_path):
     text = readme.read_text()
     assert text.startswith("intro\n") and text.endswith("outro\n") and "stale" not in text
     assert (
-        "| run_a (CPU) | teacher (mlp, 10 steps) | none 0 | - | 0.500 ± 0.100 | 0.25 [0.10, 0.40] | 4 |"
+        "| run_a (CPU) | teacher (mlp, 10 steps) | none 0 | - | 0.500 ± 0.100 | 0.25 [0.10, 0.40] | - | 4 |"
         in body
     )
+
+
+def test_student_rows_give_their_paired_gap_to_the_teacher():
+    report = _report()
+    seeds = [10, 11, 12, 13]
+    report["eval"]["teacher"] = [dict(report["eval"]["teacher"][0], seeds=seeds, scores=[1.0, 0.5, 0.5, 0.0])]
+    # per seed: -0.5, 0, 0, +0.5 → mean 0, sd sqrt(1/6), half-width 1.96 · sqrt(1/6) / 2 = 0.400
+    report["eval"]["student"] = [dict(report["eval"]["student"][0], seeds=seeds, scores=[0.5, 0.5, 0.5, 0.5])]
+    teacher_row, student_row = pipeline_rows("run_c", report)
+    assert teacher_row.endswith("| 0.25 [0.10, 0.40] | - | 4 |")
+    assert student_row.endswith("| 0.25 [0.10, 0.40] | +0.000 ± 0.400 | 4 |")
+    # a report without per-episode scores (older runs) has no paired column to give
+    assert pipeline_rows("run_c", _report())[1].endswith("| - | 4 |")
 
 
 def test_pipeline_rows_name_the_recorded_sampler():

@@ -18,7 +18,7 @@ from s2l_jax.distill.collect import collect_teacher_rollouts
 from s2l_jax.distill.lineage import check_inputs, config_changes, read_inputs, without
 from s2l_jax.envs import NoiseConfig, task_spec
 from s2l_jax.eval.machine import StageClock, machine_info
-from s2l_jax.eval.metrics import paired_gap
+from s2l_jax.eval.metrics import paired_gaps
 from s2l_jax.eval.run import (
     check_env_backend,
     evaluate_policy,
@@ -236,30 +236,6 @@ def format_table(report: dict[str, Any]) -> str:
                 f"{r['mean_score_ci95']:.3f} | {r['success_rate']:.2f} {_interval(r)} | {r['n_episodes']} |"
             )
     return "\n".join(rows)
-
-
-def paired_gaps(report: dict[str, Any]) -> list[dict[str, Any]]:
-    """Every student evaluation minus the teacher's at the same env noise, paired over their shared seeds
-    (`metrics.paired_gap`): what "student within x of the teacher" is read from."""
-    teacher = {(r["noise"]["kind"], r["noise"]["level"]): r for r in report["eval"].get("teacher", [])}
-    gaps = []
-    for name, results in report["eval"].items():
-        for r in results if name != "teacher" else ():
-            t = teacher.get((r["noise"]["kind"], r["noise"]["level"]))
-            gap = paired_gap(r, t) if t is not None and "seeds" in r and "seeds" in t else None
-            if gap is not None:
-                n = len(set(r["seeds"]) & set(t["seeds"]))
-                gaps.append(
-                    {
-                        "policy": name,
-                        "noise": r["noise"],
-                        "context_source": r.get("context_source", "-"),
-                        "gap": gap[0],
-                        "gap_ci95": gap[1],
-                        "n": n,
-                    }
-                )
-    return gaps
 
 
 def format_gaps(gaps: list[dict[str, Any]]) -> str:

@@ -26,6 +26,30 @@ def paired_gap(a: dict[str, Any], b: dict[str, Any]) -> tuple[float, float] | No
     return mean_ci(np.asarray(diff)) if diff else None
 
 
+def paired_gaps(report: dict[str, Any]) -> list[dict[str, Any]]:
+    """Every student evaluation minus the teacher's at the same env noise, paired over their shared seeds
+    (`paired_gap`): what "student within x of the teacher" is read from."""
+    teacher = {(r["noise"]["kind"], r["noise"]["level"]): r for r in report["eval"].get("teacher", [])}
+    gaps = []
+    for name, results in report["eval"].items():
+        for r in results if name != "teacher" else ():
+            t = teacher.get((r["noise"]["kind"], r["noise"]["level"]))
+            gap = paired_gap(r, t) if t is not None and "seeds" in r and "seeds" in t else None
+            if gap is not None:
+                n = len(set(r["seeds"]) & set(t["seeds"]))
+                gaps.append(
+                    {
+                        "policy": name,
+                        "noise": r["noise"],
+                        "context_source": r.get("context_source", "-"),
+                        "gap": gap[0],
+                        "gap_ci95": gap[1],
+                        "n": n,
+                    }
+                )
+    return gaps
+
+
 def wilson_ci(successes: int, n: int) -> tuple[float, float]:
     """Wilson score 95% interval (low, high) for a success rate."""
     if n == 0:

@@ -7,6 +7,8 @@ import re
 from pathlib import Path
 from typing import Any
 
+from s2l_jax.eval.metrics import paired_gaps
+
 START, END = "<!-- results:start -->", "<!-- results:end -->"
 # DP's PyTorch U-Net on one H100 (as reported for DP), the baseline our benchmark rows are compared with.
 DP_TORCH_MS = {"train": 23.0, "1": 470.0, "16": 481.0, "1600": 1124.0}
@@ -36,8 +38,13 @@ def note_block(note: Path) -> list[str]:
 
 
 def pipeline_rows(name: str, report: dict[str, Any]) -> list[str]:
-    """One row per (policy, noise, context source) of a pipeline report."""
+    """One row per (policy, noise, context source) of a pipeline report; a student's row also gives its
+    gap to the teacher at the same noise, paired over their seeds, where both recorded per-episode scores."""
     cfg = report["config"]
+    gaps = {
+        (g["policy"], g["noise"]["kind"], g["noise"]["level"], g["context_source"]): g
+        for g in paired_gaps(report)
+    }
     rows = []
     for policy, results in report["eval"].items():
         base = policy.split("_")[0]  # "student_ddim3" is the student evaluated with 3-step DDIM
@@ -57,10 +64,12 @@ def pipeline_rows(name: str, report: dict[str, Any]) -> list[str]:
             # the checkpoint evaluated, where the report records it and it is not the last step's
             saved = (r.get("checkpoint") or {}).get("step", steps)
             trained_for = f"{steps} steps" if saved == steps else f"step {saved} of {steps}"
+            g = gaps.get((policy, r["noise"]["kind"], r["noise"]["level"], r.get("context_source", "-")))
+            gap = f"{g['gap']:+.3f} ± {g['gap_ci95']:.3f}" if g else "-"
             rows.append(
                 f"| {name} | {policy} ({model}, {trained_for}{how}) | {r['noise']['kind']} {r['noise']['level']:g} | {ctx} | "
                 f"{r['mean_score']:.3f} ± {r['mean_score_ci95']:.3f} | {r['success_rate']:.2f} [{lo:.2f}, {hi:.2f}] | "
-                f"{r['n_episodes']} |"
+                f"{gap} | {r['n_episodes']} |"
             )
     return rows
 
@@ -185,8 +194,8 @@ def render(results_dir: str | Path) -> str:
     reports = sorted(results_dir.glob("*/report.json"))
     if reports:
         out += [
-            "| run | policy | env noise | student context | mean score (95% CI) | success [95% CI] | episodes |",
-            "|---|---|---|---|---|---|---|",
+            "| run | policy | env noise | student context | mean score (95% CI) | success [95% CI] | − teacher, paired (95% CI) | episodes |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for path in reports:
             report = _load(path)
