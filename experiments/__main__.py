@@ -66,6 +66,17 @@ def main(argv: list[str]) -> None:
         if os.environ.get("S2L_TRACEBACK"):
             raise
         raise SystemExit(f"error: {e}") from None  # S2L_TRACEBACK=1: the traceback instead
+    except (FileExistsError, NotADirectoryError, IsADirectoryError, PermissionError) as e:
+        if os.environ.get("S2L_TRACEBACK"):
+            raise
+        raise SystemExit(f"error: cannot write {e.filename}: {e.strerror}") from None
+    except KeyboardInterrupt:
+        # stores and checkpoints are written atomically, so what was finished is kept
+        print(
+            "\ninterrupted: finished stages, episodes and checkpoints are kept; the same command resumes",
+            file=sys.stderr,
+        )
+        raise SystemExit(130) from None
 
 
 def _quiet_abandoned_io(hook):

@@ -16,9 +16,25 @@ def _need(config: ml_collections.ConfigDict | None, command: str, example: str) 
     return config
 
 
+def _out_folder(out: str | None) -> str | None:
+    """`out` as given, once it is sure to be (or to become) a folder: a file there, or a file where one of
+    its parent folders should be, is an error now rather than after the command's work."""
+    if out is None:
+        return None
+    path = Path(out)
+    for p in (path, *path.parents):
+        if p.exists():
+            if not p.is_dir():
+                where = "is a file" if p == path else f"lies under {p}, which is a file"
+                raise SystemExit(f"error: --out {out} {where}; pass a folder")
+            break
+    return out
+
+
 def collect_demos(config, checkpoint, out, cli) -> None:
     from s2l_jax.experts.collect import collect_expert_demos
 
+    out = _out_folder(out)
     config = _need(config, "collect_demos", "experiments/configs/pusht.py:default")
     # the task's scripted expert (Push-T, or RoboMimic's lift/can/square); an unknown task is an error
     summary = collect_expert_demos(config.demos, out or config.run_dir, task=config.task)
@@ -28,6 +44,7 @@ def collect_demos(config, checkpoint, out, cli) -> None:
 def train(config, checkpoint, out, cli) -> None:
     from s2l_jax.train.loop import train_and_evaluate
 
+    out = _out_folder(out)
     config = _need(config, "train", "experiments/configs/pusht_teacher.py:cpu")
     summary = train_and_evaluate(config, out or config.run_dir)
     print(json.dumps(summary, indent=2))
@@ -58,6 +75,7 @@ def eval_overrides(config: ml_collections.ConfigDict | None, cli: dict[str, Any]
 def evaluate(config, checkpoint, out, cli) -> None:
     from s2l_jax.eval.run import evaluate_checkpoint
 
+    out = _out_folder(out)
     if checkpoint is None:
         raise SystemExit("error: `eval` needs --checkpoint DIR (a run's ckpt/ folder)")
     overrides = eval_overrides(config, cli)
@@ -75,6 +93,7 @@ def render(config, checkpoint, out, cli) -> None:
 def pipeline(config, checkpoint, out, cli) -> None:
     from s2l_jax.distill.pipeline import format_timing, run_pipeline
 
+    out = _out_folder(out)
     config = _need(config, "pipeline", "experiments/configs/pusht_s2l.py:cpu")
     if out:
         with config.unlocked():
@@ -88,6 +107,7 @@ def pipeline(config, checkpoint, out, cli) -> None:
 def sweep(config, checkpoint, out, cli) -> None:
     from s2l_jax.distill.sweep import run_student_sweep
 
+    out = _out_folder(out)
     config = _need(config, "sweep", "experiments/configs/pusht_sweep.py:context_noise")
     if out:
         with config.unlocked():
@@ -98,6 +118,7 @@ def sweep(config, checkpoint, out, cli) -> None:
 def import_dp_checkpoint(config, checkpoint, out, cli) -> None:
     from s2l_jax.train.dp_import import import_dp
 
+    out = _out_folder(out)
     if checkpoint is None or out is None:
         raise SystemExit(
             "error: `import_dp` needs --checkpoint path/to/epoch=XXXX.ckpt (a DP checkpoint) and --out DIR"

@@ -129,6 +129,21 @@ def test_pipeline_config_is_checked_before_any_stage():
     lift.task, lift.env.backend = "lift", "mjx"
     with pytest.raises(ValueError, match="has only Push-T, not task 'lift'"):
         check_pipeline_config(lift)
+    for field, value, match in (
+        ("eval.noise_kind", "nope", r"eval\.noise_kind / noise_level\(s\): unknown noise kind 'nope'"),
+        ("eval.noise_levels", (0.0, -1.0), r"eval\.noise_kind / noise_level\(s\): noise level must be >= 0"),
+        ("collect.noise_kind", "nope", r"collect\.noise_kind / noise_level\(s\): unknown noise kind 'nope'"),
+        (
+            "collect.method",
+            "nope",
+            r"unknown collect\.method 'nope'; valid: '' \(the teacher's own\), ddpm, ddim",
+        ),
+    ):
+        bad = pusht_s2l.get_config("smoke")
+        parent, _, leaf = field.rpartition(".")
+        setattr(bad[parent], leaf, value)
+        with pytest.raises(ValueError, match=match):
+            check_pipeline_config(bad)
     sharded = pusht_s2l.get_config("smoke")
     sharded.env.backend, sharded.collect.mesh.enabled = "mjx", True
     with pytest.raises(ValueError, match=r"the MJX collection \(env\.backend='mjx'\) runs on one device"):
@@ -213,3 +228,21 @@ def test_help_lists_the_flags():
     text = out.stdout + out.stderr
     assert "pipeline       the S2L main job" in text  # (absl exits 1 after --help)
     assert all(f"--{name}:" in text for name in ("config", "checkpoint", "out"))
+
+
+@pytest.mark.parametrize("command", ["pipeline", "eval", "collect_demos"])
+def test_out_on_a_file_is_refused_before_any_work(command, tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("kept")
+    config = {"pipeline": "pusht_s2l.py:smoke", "eval": "eval.py", "collect_demos": "pusht.py:default"}[
+        command
+    ]
+    args = [command, f"--config=experiments/configs/{config}", "--checkpoint", str(tmp_path / "ckpt")]
+    for out, line in (
+        (afile, f"error: --out {afile} is a file; pass a folder"),
+        (afile / "sub", f"error: --out {afile / 'sub'} lies under {afile}, which is a file; pass a folder"),
+    ):
+        done = _cli(*args, "--out", str(out))
+        assert done.returncode == 1 and "Traceback" not in done.stderr
+        assert done.stderr.strip().splitlines()[-1] == line
+    assert afile.read_text() == "kept"

@@ -6,7 +6,14 @@ import ml_collections
 import pytest
 
 from experiments.configs import pusht
-from s2l_jax.distill.lineage import INPUTS_FILE, check_inputs, config_changes, read_inputs, without
+from s2l_jax.distill.lineage import (
+    INPUTS_FILE,
+    check_inputs,
+    config_changes,
+    holds_no_work,
+    read_inputs,
+    without,
+)
 from s2l_jax.experts.collect import collect_expert_demos
 
 
@@ -22,6 +29,9 @@ def test_check_inputs_records_accepts_growth_and_refuses_other_settings(tmp_path
     assert read_inputs(stage) == {}
     check_inputs(stage, inputs, "teacher rollouts", grow=("collect.num_episodes",))
     assert read_inputs(stage) == inputs
+    chunk = stage / "rollouts.zarr" / "data" / "action" / "0.0"  # a stored episode's chunk: work to keep
+    chunk.parent.mkdir(parents=True)
+    chunk.write_bytes(b"\0" * 8)
     grown = json.loads(json.dumps(inputs))
     grown["collect"]["num_episodes"] = 20
     check_inputs(stage, grown, "teacher rollouts", grow=("collect.num_episodes",))
@@ -38,6 +48,26 @@ def test_check_inputs_records_accepts_growth_and_refuses_other_settings(tmp_path
     (stage / INPUTS_FILE).write_text("{not json")
     with pytest.raises(ValueError, match=r"corrupt .*inputs\.json"):
         check_inputs(stage, inputs, "teacher rollouts")
+
+
+def test_a_stage_that_failed_before_any_work_gives_way_to_other_settings(tmp_path):
+    stage = tmp_path / "rollouts"
+    typo = {"collect": {"method": "nope"}, "task": "pusht"}
+    check_inputs(stage, typo, "teacher rollouts")
+    # what a failed first attempt leaves: its record and the metadata of an empty store
+    for meta in ("rollouts.zarr/.zgroup", "rollouts.zarr/meta/episode_ends/.zarray"):
+        (stage / meta).parent.mkdir(parents=True, exist_ok=True)
+        (stage / meta).write_text("{}")
+    assert holds_no_work(stage)
+    fixed = {"collect": {"method": "ddim"}, "task": "pusht"}
+    check_inputs(stage, fixed, "teacher rollouts")  # no refusal: there was nothing to keep
+    assert read_inputs(stage) == fixed and not (stage / "rollouts.zarr").exists()
+    # once the stage holds anything (here the training's metrics), other settings are refused again
+    (stage / "metrics.jsonl").write_text('{"step": 1}\n')
+    assert not holds_no_work(stage)
+    with pytest.raises(ValueError, match=r"collect\.method differ"):
+        check_inputs(stage, typo, "teacher rollouts")
+    assert (stage / "metrics.jsonl").exists() and read_inputs(stage) == fixed
 
 
 def test_demo_store_refuses_a_collection_with_other_settings_before_any_episode(tmp_path):
@@ -71,6 +101,8 @@ def test_train_stage_refuses_a_policy_whose_extra_store_came_from_other_inputs(t
         cfg.data.extra_paths = (str(tmp_path / "demos" / "demos.zarr"),)
     record(tmp_path / "rollouts", {"collect": {"seed": 0}})
     record(tmp_path / "student", {"data": {"collect": {"seed": 0}}, "extra_data": [{"demos": {"style": 0}}]})
+    (tmp_path / "student" / "ckpt").mkdir()
+    (tmp_path / "student" / "ckpt" / "policy.json").write_text("{}")  # the student it trained
     record(tmp_path / "demos", {"demos": {"style": 1}})  # the demos were made again, otherwise
     with pytest.raises(
         ValueError,

@@ -1,6 +1,7 @@
 """Training loop: EMA formula, bit-identical resume, NaN guard, checkpoint restore and evaluation."""
 
 import json
+import re
 
 import jax
 import jax.numpy as jnp
@@ -147,8 +148,17 @@ def test_checkpoint_restore_and_eval(circle_demos, tmp_path, monkeypatch):
 
 
 def test_missing_checkpoint_is_a_clear_error(tmp_path):
-    with pytest.raises(FileNotFoundError, match=r"policy\.json is missing"):
+    with pytest.raises(FileNotFoundError, match=r"policy\.json is missing \(the folder does not exist\)"):
         load_policy(tmp_path / "nothing")
+    # a stage folder given where its ckpt/ was meant is pointed there
+    (tmp_path / "student" / "ckpt").mkdir(parents=True)
+    (tmp_path / "student" / "ckpt" / "policy.json").write_text("{}")
+    hint = f"policy.json is missing; did you mean {tmp_path / 'student' / 'ckpt'}?"
+    with pytest.raises(FileNotFoundError, match=re.escape(hint)):
+        load_policy(tmp_path / "student")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match=r"policy\.json is missing$"):
+        load_policy(tmp_path / "empty")
 
 
 def test_relative_actions_train_and_predict_around_the_agent(circle_demos, tmp_path):
@@ -213,6 +223,6 @@ def test_cli_missing_checkpoint_is_one_line(tmp_path):
     assert r.returncode == 1
     assert (
         r.stderr.strip().splitlines()[-1]
-        == f"error: no checkpoint at {tmp_path / 'none'}: policy.json is missing"
+        == f"error: no checkpoint at {tmp_path / 'none'}: policy.json is missing (the folder does not exist)"
     )
     assert "Traceback" not in r.stderr

@@ -11,6 +11,7 @@ upstream ones, so a change anywhere up the chain is caught at every stage below 
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -77,6 +78,16 @@ def read_inputs(folder: str | Path) -> dict[str, Any]:
     return out
 
 
+# files a store or a stage folder has before it holds anything: the inputs record, zarr's metadata
+_SKELETON_FILES = frozenset({INPUTS_FILE, ".zarray", ".zgroup", ".zattrs", ".zmetadata", "zarr.json"})
+
+
+def holds_no_work(folder: str | Path) -> bool:
+    """True if `folder` holds no episode, checkpoint, metrics or summary: only an inputs record and the
+    metadata of empty stores (what a stage writes before its first piece of work)."""
+    return all(p.name in _SKELETON_FILES for p in Path(folder).rglob("*") if p.is_file())
+
+
 def check_inputs(folder: str | Path, inputs: dict[str, Any], what: str, grow: tuple[str, ...] = ()) -> None:
     """Raises a ValueError if `folder` records inputs other than `inputs` (the dotted fields in `grow`
     aside: a store may grow by more episodes); otherwise records `inputs` there, each `grow` field at the
@@ -84,6 +95,11 @@ def check_inputs(folder: str | Path, inputs: dict[str, Any], what: str, grow: tu
     folder = Path(folder)
     recorded = read_inputs(folder)
     changed = config_changes(recorded, inputs, grow)
+    if changed and holds_no_work(folder):
+        # an attempt that failed before its first episode or checkpoint (a typo, an empty data filter)
+        # left only its record and empty store skeletons: nothing to keep, so the corrected settings start
+        shutil.rmtree(folder)
+        recorded, changed = {}, []
     if changed:
         names = ", ".join(changed[:6]) + (", ..." if len(changed) > 6 else "")
         raise ValueError(

@@ -14,6 +14,7 @@ from typing import Any
 
 import ml_collections
 
+from s2l_jax.diffusion.sampling import METHODS
 from s2l_jax.distill.collect import collect_teacher_rollouts
 from s2l_jax.distill.lineage import check_inputs, config_changes, read_inputs, without
 from s2l_jax.envs import NoiseConfig, task_spec
@@ -345,10 +346,25 @@ def env_backend(config: ml_collections.ConfigDict) -> tuple[str, str]:
 
 
 def check_pipeline_config(config: ml_collections.ConfigDict) -> None:
-    """Raises a ValueError naming a task, env backend or physics setting that no stage could run."""
+    """Raises a ValueError naming a task, env backend, physics, env noise or sampler setting that a stage
+    could not run, before any stage runs (so a typo does not surface after the teacher's training)."""
     task_spec(config.task)
     backend, physics = env_backend(config)
     check_env_backend(config.task, backend, physics)
+    for where, kind, levels in (
+        ("eval", config.eval.noise_kind, config.eval.noise_levels),
+        ("collect", config.collect.get("noise_kind", "none"), (config.collect.get("noise_level", 0.0),)),
+    ):
+        try:
+            for level in levels:
+                NoiseConfig(kind=kind, level=float(level))
+        except ValueError as e:
+            raise ValueError(f"{where}.noise_kind / noise_level(s): {e}") from None
+    method = config.collect.get("method", "")
+    if method and method not in METHODS:
+        raise ValueError(
+            f"unknown collect.method {method!r}; valid: '' (the teacher's own), {', '.join(METHODS)}"
+        )
     if backend == "mjx" and config.collect.get("mesh", {}).get("enabled", False):
         raise ValueError(
             "collect.mesh.enabled splits the pymunk collection's sampling over devices; the MJX collection "

@@ -115,7 +115,12 @@ def restore_policy(ckpt_dir: str | os.PathLike, which: str = "best") -> Restored
     ckpt_dir = Path(ckpt_dir).absolute()
     recipe_path = ckpt_dir / POLICY_FILE
     if not recipe_path.exists():
-        raise FileNotFoundError(f"no checkpoint at {ckpt_dir}: {POLICY_FILE} is missing")
+        hint = ""
+        if (ckpt_dir / "ckpt" / POLICY_FILE).exists():  # a stage folder (run/student) given for its ckpt/
+            hint = f"; did you mean {ckpt_dir / 'ckpt'}?"
+        elif not ckpt_dir.exists():
+            hint = " (the folder does not exist)"
+        raise FileNotFoundError(f"no checkpoint at {ckpt_dir}: {POLICY_FILE} is missing{hint}")
     try:
         recipe = json.loads(recipe_path.read_text())
     except json.JSONDecodeError as e:
