@@ -218,6 +218,12 @@ def test_smoke_pipeline_end_to_end(tmp_path):
     ckpt = tmp_path / "run" / "sweep_policy.context_noise" / "0.3" / "student" / "ckpt"
     assert load_policy(ckpt)[0].spec.context_noise == 0.3
     assert (tmp_path / "run" / "sweep_policy.context_noise" / "sweep.png").exists()
+    # a student sweep whose base config would have collected the rollouts otherwise is refused at once
+    sw = pusht_sweep.get_config("seed,smoke")
+    sw.run_dir, sw.collect.num_steps = str(tmp_path / "run"), 7
+    with pytest.raises(ValueError, match=r"collected with other settings .*\(collect\.num_steps differ\)"):
+        run_student_sweep(sw, log=lambda *_: None)
+    assert not (tmp_path / "run" / "sweep_train.seed").exists()
     # a collection sweep (Fig. 3b's d): the run's own d reuses its rollouts, another d collects its own
     sw = pusht_sweep.get_config("mode_coef,smoke")
     sw.run_dir, sw.sweep.grid, sw.sweep.num_steps = str(tmp_path / "run"), (0.5, 1.0), 20

@@ -289,6 +289,12 @@ def test_malformed_stores_raise_clear_errors(tmp_path):
     with pytest.raises(StoreError, match="meta/episode_ends is missing"):
         load_replay(missing_ends)
 
+    # a DP store (no record of ours) whose episode-ends chunk file was deleted: zarr would read zeros
+    lost_ends = _write_dp_store(tmp_path / "lost_ends.zarr", [3, 7], arrays)
+    (lost_ends / "meta" / "episode_ends" / "0").unlink()
+    with pytest.raises(StoreError, match=r"meta/episode_ends: chunk file 0 \(rows 0\.\.1\) is missing"):
+        load_replay(lost_ends)
+
     truncated = _write_dp_store(tmp_path / "b.zarr", [3, 7], {**arrays, "state": arrays["state"][:5]})
     with pytest.raises(StoreError, match="data/state has 5 rows but the episode ends say 7"):
         load_replay(truncated)

@@ -190,10 +190,13 @@ def load_replay(
             raise StoreError(f"{where}: group {group}/ is missing (need data/<key> and meta/episode_ends)")
     record = _read_record(root)
     committed = None if record is None else len(record["episodes"])
-    if record is not None and record.get("all_chunks") and "episode_ends" in root["meta"]:
+    if "episode_ends" in root["meta"]:
+        # episode ends are positive, so no chunk of them is ever left unwritten as all fill value: a
+        # missing one is damage in any store (ours or DP's), which zarr would read as zeros
         arr = root["meta"]["episode_ends"]
+        rows = committed if committed is not None else (arr.shape[0] if arr.ndim else 0)
         _check_chunks_on_disk(
-            arr, os.path.join(where, "meta", "episode_ends"), committed, f"{where}: meta/episode_ends"
+            arr, os.path.join(where, "meta", "episode_ends"), rows, f"{where}: meta/episode_ends"
         )
     ends = _read_ends(root["meta"], "episode_ends", committed, strict=True, where=where)
     if record is None:

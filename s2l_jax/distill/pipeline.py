@@ -206,7 +206,7 @@ def _eval_stage(
                 write_json_atomic(path, res)
             res["noise"]["level"] = float(level)  # "none" at level 0 is reported on the noise axis as 0
             log(
-                f"{name} {ev.noise_kind}={level:g} ({source}): score {res['mean_score']:.3f} ± "
+                f"{name} {res['noise']['kind']} {level:g} ({source}): score {res['mean_score']:.3f} ± "
                 f"{res['mean_score_ci95']:.3f}, success {res['success_rate']:.2f}"
                 + (
                     f", hovering {100 * res['still_fraction']:.1f}% of steps"

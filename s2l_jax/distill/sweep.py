@@ -25,11 +25,14 @@ import ml_collections
 
 from s2l_jax.data.replay_store import load_replay
 from s2l_jax.distill.collect import rollout_summary
+from s2l_jax.distill.lineage import config_changes, read_inputs
 from s2l_jax.distill.pipeline import (
+    COLLECTION_GROWS,
     _eval_stage,
     _train_stage,
     check_pipeline_config,
     collect_stage,
+    collection_inputs,
     env_backend,
     link_student_inputs,
     same_collection_source,
@@ -146,6 +149,15 @@ def _rollouts_for(
             raise FileNotFoundError(
                 f"no teacher rollouts at {own}: run the pipeline with the same --out first "
                 f"(python -m experiments pipeline --config ... --out {run})"
+            )
+        changed = config_changes(
+            read_inputs(own.parent), collection_inputs(config, config.collect), COLLECTION_GROWS
+        )
+        if changed:
+            raise ValueError(
+                f"{own} was collected with other settings than this sweep's base config "
+                f"({', '.join(changed[:4])} differ): pass the variant and overrides the run was made with "
+                "(e.g. pusht_sweep.py:seed,smoke for a :smoke run)"
             )
         return own, _summary_of(own)
     collect = ml_collections.ConfigDict(config.collect.to_dict())
