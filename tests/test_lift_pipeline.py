@@ -11,7 +11,7 @@ from experiments.configs import can_s2l, lift_s2l, pusht_teacher, square_s2l
 from s2l_jax.data.normalizer import min_max
 from s2l_jax.data.replay_store import load_replay
 from s2l_jax.distill.collect import collect_batch, make_propose_and_select
-from s2l_jax.distill.pipeline import format_table, run_pipeline
+from s2l_jax.distill.pipeline import format_gaps, format_table, run_pipeline
 from s2l_jax.envs import TaskSpec, register
 from s2l_jax.policies.diffusion_policy import make_policy
 
@@ -110,5 +110,12 @@ def test_lift_smoke_pipeline_end_to_end(tmp_path):
     assert sources == ["commanded", "executed"]
     saved = json.loads((tmp_path / "run" / "report.json").read_text())
     assert set(saved["seconds"]) == {"demos", "teacher", "collect", "student", "eval"}
-    assert saved["table"].count("\n") == 6  # header, rule, 2 teacher rows, 3 student rows
+    assert format_table(saved).count("\n") == 6  # header, rule, 2 teacher rows, 3 student rows
+    # and each student row's gap to the teacher at its noise, paired over the same 2 seeds
+    assert [(g["noise"]["level"], g["context_source"], g["n"]) for g in saved["paired"]] == [
+        (0.0, "commanded", 2),
+        (0.2, "commanded", 2),
+        (0.2, "executed", 2),
+    ]
+    assert saved["table"] == format_table(saved) + "\n\n" + format_gaps(saved["paired"])
     assert (tmp_path / "run" / "report.png").exists() and (tmp_path / "run" / "report.md").exists()
