@@ -390,12 +390,19 @@ def collection_inputs(
     }
 
 
+def collection_changes(
+    folder: Path, config: ml_collections.ConfigDict, collect: ml_collections.ConfigDict
+) -> list[str]:
+    """The fields in which the rollouts in `folder` record inputs other than `collection_inputs(config,
+    collect)` (episode counts aside); none for a folder without a record."""
+    return config_changes(read_inputs(folder), collection_inputs(config, collect), COLLECTION_GROWS)
+
+
 def same_collection_source(
     folder: Path, config: ml_collections.ConfigDict, collect: ml_collections.ConfigDict
 ) -> bool:
-    """Whether the rollouts in `folder` record no inputs other than `collection_inputs(config, collect)`
-    (episode counts aside); a folder without a record passes."""
-    return not config_changes(read_inputs(folder), collection_inputs(config, collect), COLLECTION_GROWS)
+    """Whether the rollouts in `folder` record no inputs other than this collection's (`collection_changes`)."""
+    return not collection_changes(folder, config, collect)
 
 
 def collect_stage(

@@ -25,14 +25,12 @@ import ml_collections
 
 from s2l_jax.data.replay_store import load_replay
 from s2l_jax.distill.collect import rollout_summary
-from s2l_jax.distill.lineage import config_changes, read_inputs
 from s2l_jax.distill.pipeline import (
-    COLLECTION_GROWS,
     _eval_stage,
     _train_stage,
     check_pipeline_config,
     collect_stage,
-    collection_inputs,
+    collection_changes,
     env_backend,
     link_student_inputs,
     same_collection_source,
@@ -150,9 +148,7 @@ def _rollouts_for(
                 f"no teacher rollouts at {own}: run the pipeline with the same --out first "
                 f"(python -m experiments pipeline --config ... --out {run})"
             )
-        changed = config_changes(
-            read_inputs(own.parent), collection_inputs(config, config.collect), COLLECTION_GROWS
-        )
+        changed = collection_changes(own.parent, config, config.collect)
         if changed:
             raise ValueError(
                 f"{own} was collected with other settings than this sweep's base config "
