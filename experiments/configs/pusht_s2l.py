@@ -20,7 +20,11 @@ Variants:
          31:28, 0.647 and 0.571 with 4 on that machine (results/cpu_2core_main_s28), and 21:25, 0.641 and
          0.563 there with the U-Net's stride-2 convs as matmuls, the configs' layout since 2026-12-21
          (results/cpu_2core_main_s29), and 28:45 with the same numbers, bit for bit, on a slow hour
-         (results/cpu_2core_main_s30); with --config.demos.num_episodes=400, 23:21, 0.744 and 0.648
+         (results/cpu_2core_main_s30); on 2026-12-22 20:09 and 22:25 (two hours), 0.643 and 0.576, paired
+         gap -0.068 (results/cpu_2core_main_s32, _s34), student seeds 1 and 2 0.593 and 0.532
+         (results/cpu_2core_student_spread_s33), and with --config.collect.num_steps=25, 23:48, student
+         0.607 but 0.567 and 0.561 for seeds 1, 2 (results/cpu_2core_main_s34_c25);
+         with --config.demos.num_episodes=400, 23:21, 0.744 and 0.648
          (results/cpu_2core_main_demos400); on the rollouts alone
          28:35, teacher 0.653, student 0.535 (results/cpu_2core_main_1000); with 2000 fine-tuning
          steps 28:47, 0.648 and 0.575 on a faster machine (results/cpu_2core_main_pick); one draw: 23:42 and
@@ -171,7 +175,8 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.teacher.train.num_steps, c.teacher.train.eval_every = 4000, 4000
     if arg in ("cpu", "cpu_unet"):
         # the U-Net teacher collects with 10 DDIM steps (the 8k-step teacher: 0.731 on the test seeds
-        # against 0.817 with its 100 DDPM steps, 5x cheaper: results/cpu_2core_unet_teacher)
+        # against 0.817 with its 100 DDPM steps, 5x cheaper: results/cpu_2core_unet_teacher); 25 steps
+        # give better rollouts but not a better student over seeds (results/cpu_2core_main_s34_c25)
         c.collect.method, c.collect.num_steps = "ddim", 10
     if arg in CPU_VARIANTS:
         c.collect.num_episodes = 150
