@@ -15,7 +15,8 @@ from s2l_jax.data.replay_store import load_replay
 from s2l_jax.data.training_set import build_training_set
 from s2l_jax.distill.collect import collect_batch, make_propose_and_select
 from s2l_jax.distill.pipeline import collect_stage, format_timing, run_pipeline, stage_history
-from s2l_jax.distill.sweep import apply_sweep_value, run_student_sweep
+from s2l_jax.distill.sweep import apply_sweep_value, run_student_sweep, training_seeds
+from s2l_jax.eval import metrics
 from s2l_jax.eval.machine import StageClock
 from s2l_jax.policies.diffusion_policy import make_policy
 from s2l_jax.train.checkpoint import load_policy, saved_step
@@ -208,13 +209,27 @@ def test_smoke_pipeline_end_to_end(tmp_path):
     sw = pusht_sweep.get_config("context_noise,smoke")
     sw.run_dir, sw.sweep.grid, sw.sweep.num_steps = str(tmp_path / "run"), (0.0, 0.3), 20
     sw.eval.student_candidates, sw.eval.student_mode_coef = 3, -0.5
+    sw.sweep.seeds = (0, 2)  # each value trains with both seeds, the student's own (0) in its folder
     out = run_student_sweep(sw, log=lambda *_: None)
     assert list(out["runs"]) == ["0.0", "0.3"]
     saved = json.loads((tmp_path / "run" / "sweep_policy.context_noise" / "sweep.json").read_text())
+    teacher_static = report["eval"]["teacher"][0]
     for r in saved["runs"].values():
         assert r["train"]["steps"] == 20
         assert [e["noise"]["level"] for e in r["eval"] if e["context_source"] == "commanded"] == [0.0, 1.0]
         assert [e["selection"] for e in r["eval"]] == [{"num_candidates": 3, "mode_coef": -0.5}] * 3
+        assert list(r["seeds"]) == ["0", "2"] and r["eval"] == r["seeds"]["0"]["eval"]
+        # each seed's student is paired with the run's teacher; the seed mean averages both seeds
+        s0, s2 = (r["seeds"][k] for k in ("0", "2"))
+        gap0 = metrics.paired_gap(s0["eval"][0], teacher_static)[0]
+        assert s0["paired"][0]["noise"]["level"] == 0.0 and s0["paired"][0]["gap"] == pytest.approx(gap0)
+        mean = r["seed_mean"][0]
+        assert mean["seed_scores"] == [s0["eval"][0]["mean_score"], s2["eval"][0]["mean_score"]]
+        assert mean["mean_score"] == pytest.approx(np.mean(mean["seed_scores"]))
+        assert mean["gap"] == pytest.approx((s0["paired"][0]["gap"] + s2["paired"][0]["gap"]) / 2)
+    seed2 = tmp_path / "run" / "sweep_policy.context_noise" / "0.3" / "seed2" / "student" / "ckpt"
+    assert load_policy(seed2)[2].train.seed == 2
+    assert "| 0.3 | mean of 2 | none 0 | commanded |" in (seed2.parents[3] / "sweep.md").read_text()
     ckpt = tmp_path / "run" / "sweep_policy.context_noise" / "0.3" / "student" / "ckpt"
     assert load_policy(ckpt)[0].spec.context_noise == 0.3
     assert (tmp_path / "run" / "sweep_policy.context_noise" / "sweep.png").exists()
@@ -343,6 +358,20 @@ def test_sweep_of_a_field_the_student_lacks_names_it():
     ):
         pusht_sweep.get_config("width,cpu")
     assert pusht_sweep.get_config("width,cpu_mlp").sweep.field == "model.width"
+
+
+def test_sweep_seeds_are_read_and_refused_for_the_seed_sweep_or_a_repeat():
+    c = pusht_sweep.get_config("context,cpu")
+    assert training_seeds(c) == ()
+    c.sweep.seeds = (2, 0)
+    assert training_seeds(c) == (2, 0)
+    c.sweep.seeds = (1, 1)
+    with pytest.raises(ValueError, match=r"sweep\.seeds repeats a seed: \(1, 1\)"):
+        training_seeds(c)
+    c = pusht_sweep.get_config("seed,cpu")
+    c.sweep.seeds = (0, 1)
+    with pytest.raises(ValueError, match=r"sweep\.seeds with the seed sweep"):
+        training_seeds(c)
 
 
 def test_every_sweep_names_a_field_of_the_main_job():

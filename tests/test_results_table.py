@@ -4,7 +4,8 @@ import json
 
 import pytest
 
-from s2l_jax.eval.results_table import END, START, nest_headings, pipeline_rows, update_readme
+from s2l_jax.distill.sweep import seed_means
+from s2l_jax.eval.results_table import END, START, nest_headings, pipeline_rows, sweep_table, update_readme
 
 
 def _report():
@@ -46,6 +47,31 @@ def test_student_rows_give_their_paired_gap_to_the_teacher():
     assert student_row.endswith("| 0.25 [0.10, 0.40] | +0.000 ± 0.400 | 4 |")
     # a report without per-episode scores (older runs) has no paired column to give
     assert pipeline_rows("run_c", _report())[1].endswith("| - | 4 |")
+
+
+def test_sweep_rows_give_each_seed_its_gap_and_their_mean():
+    static = _report()["eval"]["student"][0]
+
+    def seed_run(seed, score, gap):
+        ev = dict(static, mean_score=score)
+        pair = {"noise": static["noise"], "context_source": "commanded", "gap": gap, "gap_ci95": 0.08}
+        return {"seed": seed, "train": {}, "eval": [ev], "paired": [pair]}
+
+    runs = [seed_run(0, 0.6, -0.04), seed_run(1, 0.5, -0.14)]
+    mean = seed_means(runs)
+    assert len(mean) == 1 and mean[0]["seed_scores"] == [0.6, 0.5]
+    assert mean[0]["mean_score"] == pytest.approx(0.55) and mean[0]["gap"] == pytest.approx(-0.09)
+    sweep = {
+        "field": "policy.context_noise",
+        "runs": {"0.4": {**runs[0], "seeds": {"0": runs[0], "1": runs[1]}, "seed_mean": mean}},
+    }
+    rows = sweep_table(sweep)
+    assert rows[2] == "| 0.4 | 0 | none 0 | commanded | 0.600 ± 0.100 | 0.25 | -0.040 ± 0.080 |"
+    assert rows[3] == "| 0.4 | 1 | none 0 | commanded | 0.500 ± 0.100 | 0.25 | -0.140 ± 0.080 |"
+    assert rows[4] == "| 0.4 | mean of 2 | none 0 | commanded | 0.550 (seeds 0.500–0.600) | - | -0.090 |"
+    # a sweep recorded before seeds and pairing (no "seed", no "paired") keeps its rows, with "-" for both
+    old = {"field": "policy.context", "runs": {"8": {"train": {}, "eval": [static]}}}
+    assert sweep_table(old)[2] == "| 8 | - | none 0 | commanded | 0.500 ± 0.100 | 0.25 | - |"
 
 
 def test_pipeline_rows_name_the_recorded_sampler():

@@ -5,7 +5,10 @@
         --out runs/pusht_s2l_gpu
 
 The argument is `SWEEP[,VARIANT]`: the swept student field, and the pipeline variant (default cpu) whose
-run folder (`--out`) holds `rollouts/rollouts.zarr`. `--config.sweep.num_steps=N` shortens training.
+run folder (`--out`) holds `rollouts/rollouts.zarr`. `--config.sweep.num_steps=N` shortens training;
+`--config.sweep.seeds='(0,1,2)'` trains every value with each of those student seeds and reports their
+mean, the number a value's difference should be read from (one seed moved the CPU main job's student by
+0.06: results/cpu_2core_student_spread_s33). Each student is paired by test seed with the run's teacher.
 On the cpu base the students also train on the run's expert demos (student.data.add_run_demos), which the
 data sweeps (episodes, min_score, rollouts) leave whole; --config.student.data.add_run_demos=False sweeps
 the rollouts alone, as the paper's ablations do.
@@ -80,5 +83,7 @@ def get_config(arg: str = "context_noise") -> ml_collections.ConfigDict:
                 f"sweep {name!r} sets {owner}.{path}, which the {what} config of "
                 f"variant {base or 'cpu'!r} does not have{hint}"
             ) from None
-    c.sweep = ml_collections.ConfigDict({"field": field, "grid": values, "num_steps": 0})
+    # seeds: the student training seeds every value trains with, reported with their mean (() = the
+    # student's own train.seed); e.g. --config.sweep.seeds='(0,1,2)'
+    c.sweep = ml_collections.ConfigDict({"field": field, "grid": values, "num_steps": 0, "seeds": ()})
     return c

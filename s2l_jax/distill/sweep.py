@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import ml_collections
+import numpy as np
 
 from s2l_jax.data.replay_store import load_replay
 from s2l_jax.distill.collect import rollout_summary
@@ -37,6 +38,7 @@ from s2l_jax.distill.pipeline import (
     student_decision_rule,
 )
 from s2l_jax.distill.sweep_fields import collection_field, field_parent
+from s2l_jax.eval.metrics import paired_gaps
 from s2l_jax.eval.results_table import sweep_table
 from s2l_jax.eval.run import plot_noise_curve, plot_score_curves
 from s2l_jax.train.checkpoint import write_json_atomic
@@ -183,6 +185,57 @@ def derived_student(
     return full.student
 
 
+def training_seeds(config: ml_collections.ConfigDict) -> tuple[int, ...]:
+    """``sweep.seeds``: the student training seeds each value trains with (() = the student's own
+    ``train.seed`` only), refused for the seed sweep itself and where a seed repeats."""
+    seeds = tuple(int(s) for s in config.sweep.get("seeds", ()))
+    if seeds and "train.seed" in config.sweep.field.split("+"):
+        raise ValueError("sweep.seeds with the seed sweep (sweep.field train.seed): set sweep.grid instead")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"sweep.seeds repeats a seed: {seeds}")
+    return seeds
+
+
+def _teacher_evals(run: Path, noise_kind: str) -> list[dict[str, Any]]:
+    """The run's teacher evaluations in the sweep's noise kind (``run/eval/teacher_*.json``, as the
+    pipeline writes them, named by the eval config's kind at every level), which each student is paired
+    with by seed; [] where the run has none."""
+    found = []
+    for path in sorted((run / "eval").glob(f"teacher_{noise_kind}*_commanded.json")):
+        r = json.loads(path.read_text())  # (its record names kind "none" at level 0)
+        if "seeds" in r:
+            found.append(r)
+    return found
+
+
+def seed_means(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per env-noise level and context source, the mean over training seeds of the students' mean score
+    (and of their paired gaps to the teacher, where each has one), with each seed's number: `runs` holds
+    one {"eval", "paired"} record per seed, all evaluated at the same levels."""
+    key = lambda r: (r["noise"]["kind"], r["noise"]["level"], r.get("context_source", "-"))
+    scores: dict[tuple, list[float]] = {}
+    gaps: dict[tuple, list[float]] = {}
+    noise = {}
+    for r in runs:
+        for e in r["eval"]:
+            scores.setdefault(key(e), []).append(e["mean_score"])
+            noise[key(e)] = e["noise"]
+        for g in r.get("paired", []):
+            gaps.setdefault(key(g), []).append(g["gap"])
+    out = []
+    for k, s in scores.items():
+        m = {
+            "noise": noise[k],
+            "context_source": k[2],
+            "mean_score": float(np.mean(s)),
+            "seed_scores": s,
+        }
+        if len(gaps.get(k, ())) == len(s):
+            m["gap"], m["seed_gaps"] = float(np.mean(gaps[k])), gaps[k]
+        out.append(m)
+    return out
+
+
 def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
     """Trains and evaluates one student per value of ``config.sweep.field``.
 
@@ -193,7 +246,10 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     ``sweep.num_steps`` (student training steps; 0 keeps the student's own). Students are evaluated on
     the env backend of ``config.env``, as the pipeline's are. Student fields the config derives from the
     collection (``data.stall_tail_steps`` from ``collect.stall_patience``) follow a collection value
-    (`derived_student`).
+    (`derived_student`). ``sweep.seeds`` (optional) trains each value with every seed listed (the
+    student's own in the value's folder, another in ``value/seed<S>``) and reports the mean over them;
+    each student is paired by test seed with the run's teacher evaluation at the same env noise, where
+    the run folder holds one (``run/eval``).
     """
     check_pipeline_config(config)
     run = Path(config.run_dir)
@@ -206,6 +262,8 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     out = run / f"sweep_{_slug(field)}"
     results: dict[str, Any] = {"field": field, "values": list(values), "runs": {}}
     curves = {}
+    seeds = training_seeds(config)
+    teacher = _teacher_evals(run, config.eval.noise_kind)
     for value in values:
         workdir = out / _slug(value)
         store, rollouts = _rollouts_for(config, field, value, workdir, run_is_base, log)
@@ -219,25 +277,39 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
             t.num_steps, t.steps_per_call = n, math.gcd(n, t.steps_per_call)
             t.eval_every = t.eval_every if n % t.eval_every == 0 else n
             t.ckpt_every = t.ckpt_every if n % t.ckpt_every == 0 else n
-        log(f"sweep {field}={value}: training in {workdir}")
-        summary = _train_stage(cfg, store, workdir / "student", log)
-        backend, physics = env_backend(config)
-        evals = _eval_stage(
-            "student",
-            workdir / "student" / "ckpt",
-            config.eval,
-            config.task,
-            workdir / "eval",
-            log,
-            backend=backend,
-            physics=physics,
-            **student_decision_rule(config.eval),  # as the pipeline evaluates the run's own student
-        )
-        results["runs"][str(value)] = {"train": summary, "eval": evals}
+        own_seed = int(cfg.train.seed)
+        by_seed = {}
+        for seed in seeds or (own_seed,):
+            # the student's own seed trains in the value's folder (where a sweep without seeds put it)
+            wd = workdir if seed == own_seed else workdir / f"seed{seed}"
+            cfg_s = copy.deepcopy(cfg)
+            cfg_s.train.seed = seed
+            log(f"sweep {field}={value}" + (f", seed {seed}" if seeds else "") + f": training in {wd}")
+            summary = _train_stage(cfg_s, store, wd / "student", log)
+            backend, physics = env_backend(config)
+            evals = _eval_stage(
+                "student",
+                wd / "student" / "ckpt",
+                config.eval,
+                config.task,
+                wd / "eval",
+                log,
+                backend=backend,
+                physics=physics,
+                **student_decision_rule(config.eval),  # as the pipeline evaluates the run's own student
+            )
+            paired = paired_gaps({"eval": {"teacher": teacher, "student": evals}}) if teacher else []
+            by_seed[seed] = {"seed": seed, "train": summary, "eval": evals, "paired": paired}
+        entry = dict(next(iter(by_seed.values())))
+        if seeds:
+            entry["seeds"] = {str(s): r for s, r in by_seed.items()}
+            entry["seed_mean"] = seed_means(list(by_seed.values()))
         if inner is not None:
-            results["runs"][str(value)]["rollouts"] = rollouts
+            entry["rollouts"] = rollouts
+        results["runs"][str(value)] = entry
+        curve = entry["seed_mean"] if seeds else entry["eval"]
         curves[f"{field.split('+')[0].split('.')[-1]}={value}"] = [
-            r for r in evals if r.get("context_source", "commanded") == "commanded"
+            r for r in curve if r.get("context_source", "commanded") == "commanded"
         ]
     write_json_atomic(out / "sweep.json", results)
     plot_noise_curve(curves, out / "sweep.png", title=f"{config.task} student sweep over {field}")
@@ -256,7 +328,7 @@ def plot_value_curve(results: dict[str, Any], path: Path, title: str = "") -> Pa
     points = [(float(v), results["runs"][str(v)]) for v in results["values"]]
     curves: dict[str, list[dict[str, Any]]] = {}
     for x, r in points:
-        for e in r["eval"]:
+        for e in r.get("seed_mean", r["eval"]):  # the mean over training seeds where there are several
             if e.get("context_source", "commanded") == "commanded":
                 curves.setdefault(f"student, env noise {e['noise']['level']:g}", []).append({**e, "x": x})
     if all("rollouts" in r for _, r in points):

@@ -136,19 +136,37 @@ def mjx_bench_lines(path: Path, bench: dict[str, Any]) -> list[str]:
 
 def sweep_table(sweep: dict[str, Any]) -> list[str]:
     """Markdown rows of a student sweep (`distill.sweep`): per value, the teacher rollouts it trained on
-    (collection sweeps) and its score at each env-noise level and context source."""
+    (collection sweeps), its score at each env-noise level and context source with its paired gap to the
+    run's teacher (where the sweep recorded one), and, where it trained several seeds, each seed's row and
+    their mean."""
     field = sweep["field"]
-    rows = [f"| {field} | noise | context | mean score (95% CI) | success |", "|---|---|---|---|---|"]
+    rows = [
+        f"| {field} | seed | noise | context | mean score (95% CI) | success | − teacher, paired (95% CI) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    where = lambda e: f"{e['noise']['kind']} {e['noise']['level']:g} | {e.get('context_source', '-')}"
     for value, r in sweep["runs"].items():
         if "rollouts" in r:
             ro = r["rollouts"]
             rows.append(
-                f"| {value} | teacher rollouts | - | {ro['mean_score']:.3f} | {ro['success_rate']:.2f} |"
+                f"| {value} | - | teacher rollouts | - | {ro['mean_score']:.3f} | {ro['success_rate']:.2f} | - |"
             )
-        for e in r["eval"]:
+        per_seed = r.get("seeds") or {str(r.get("seed", "-")): r}
+        for seed, s in per_seed.items():
+            gaps = {where(g): g for g in s.get("paired", [])}
+            for e in s["eval"]:
+                g = gaps.get(where(e))
+                gap = f"{g['gap']:+.3f} ± {g['gap_ci95']:.3f}" if g else "-"
+                rows.append(
+                    f"| {value} | {seed} | {where(e)} | {e['mean_score']:.3f} ± {e['mean_score_ci95']:.3f} | "
+                    f"{e['success_rate']:.2f} | {gap} |"
+                )
+        for m in r.get("seed_mean", []):
+            spread = f"{min(m['seed_scores']):.3f}–{max(m['seed_scores']):.3f}"
+            gap = f"{m['gap']:+.3f}" if "gap" in m else "-"
             rows.append(
-                f"| {value} | {e['noise']['kind']} {e['noise']['level']:g} | {e.get('context_source', '-')} | "
-                f"{e['mean_score']:.3f} ± {e['mean_score_ci95']:.3f} | {e['success_rate']:.2f} |"
+                f"| {value} | mean of {len(m['seed_scores'])} | {where(m)} | {m['mean_score']:.3f} "
+                f"(seeds {spread}) | - | {gap} |"
             )
     return rows
 
