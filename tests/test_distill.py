@@ -14,7 +14,7 @@ from s2l_jax.data.normalizer import min_max
 from s2l_jax.data.replay_store import load_replay
 from s2l_jax.data.training_set import build_training_set
 from s2l_jax.distill.collect import collect_batch, make_propose_and_select
-from s2l_jax.distill.pipeline import collect_stage, format_timing, run_pipeline, stage_history
+from s2l_jax.distill.pipeline import _eval_stage, collect_stage, format_timing, run_pipeline, stage_history
 from s2l_jax.distill.sweep import apply_sweep_value, run_student_sweep, training_seeds
 from s2l_jax.eval import metrics
 from s2l_jax.eval.machine import StageClock
@@ -227,6 +227,18 @@ def test_smoke_pipeline_end_to_end(tmp_path):
         assert mean["seed_scores"] == [s0["eval"][0]["mean_score"], s2["eval"][0]["mean_score"]]
         assert mean["mean_score"] == pytest.approx(np.mean(mean["seed_scores"]))
         assert mean["gap"] == pytest.approx((s0["paired"][0]["gap"] + s2["paired"][0]["gap"]) / 2)
+    # an evaluation from other seeds (eval.seed_start, e.g. the validation seeds) is its own file
+    ev = ml_collections.ConfigDict(sw.eval.to_dict())
+    ev.seed_start, ev.noise_levels = 200_000, (0.0,)
+    val = _eval_stage(
+        "teacher", tmp_path / "run" / "teacher" / "ckpt", ev, "pusht", tmp_path / "run" / "eval", print
+    )
+    assert val[0]["seeds"] == [200_000, 200_001, 200_002] and teacher_static["seeds"][0] != 200_000
+    assert (tmp_path / "run" / "eval" / "teacher_bid0_commanded_from200000.json").exists()
+    assert (
+        json.loads((tmp_path / "run" / "eval" / "teacher_bid0_commanded.json").read_text())["seeds"]
+        == (teacher_static["seeds"])
+    )
     seed2 = tmp_path / "run" / "sweep_policy.context_noise" / "0.3" / "seed2" / "student" / "ckpt"
     assert load_policy(seed2)[2].train.seed == 2
     assert "| 0.3 | mean of 2 | none 0 | commanded |" in (seed2.parents[3] / "sweep.md").read_text()

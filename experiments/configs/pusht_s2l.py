@@ -147,6 +147,9 @@ def eval_config(noise_kind: str, noise_levels: tuple[float, ...]) -> ml_collecti
             "student_candidates": 0,
             "student_mode_coef": 0.5,
             "max_envs": 0,  # host envs at once (0 = all episodes); a robosuite env holds ~120 MB
+            # the first episode seed (0 = the task's test seeds; e.g. 200000, the validation seeds, to
+            # choose a sweep's value on without touching the test seeds)
+            "seed_start": 0,
         }
     )
 

@@ -170,13 +170,21 @@ def _eval_stage(
         "num_episodes": int(ev.num_episodes),
         "env": {"backend": backend, "physics": physics},
     }
+    # ev.seed_start > 0: the episodes' seeds from there (e.g. the validation seeds, to choose settings on)
+    # instead of the task's test seeds, recorded and named in the file so neither stands for the other
+    seed_start = int(ev.get("seed_start", 0) or 0)
+    if seed_start:
+        inputs["seed_start"] = seed_start
     results = []
     for level in ev.noise_levels if levels is None else levels:
         sources = ["commanded"]
         if policy.spec.context and level > 0:
             sources.append("executed")
         for source in sources:
-            path = out / f"{name}_{ev.noise_kind}{level:g}_{source}.json"
+            path = (
+                out
+                / f"{name}_{ev.noise_kind}{level:g}_{source}{f'_from{seed_start}' if seed_start else ''}.json"
+            )
             res = json.loads(path.read_text()) if path.exists() else None
             stale = _stale_eval(res, sampler, selection, inputs) if res is not None else None
             if stale:
@@ -199,6 +207,7 @@ def _eval_stage(
                     physics=physics,
                     num_candidates=num_candidates,
                     mode_coef=mode_coef,
+                    seed_start=seed_start,
                 )
                 res["sampler"], res["inputs"] = sampler, inputs
                 res["checkpoint"] = restored

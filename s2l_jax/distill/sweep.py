@@ -196,12 +196,14 @@ def training_seeds(config: ml_collections.ConfigDict) -> tuple[int, ...]:
     return seeds
 
 
-def _teacher_evals(run: Path, noise_kind: str) -> list[dict[str, Any]]:
-    """The run's teacher evaluations in the sweep's noise kind (``run/eval/teacher_*.json``, as the
-    pipeline writes them, named by the eval config's kind at every level), which each student is paired
-    with by seed; [] where the run has none."""
+def _teacher_evals(run: Path, ev: ml_collections.ConfigDict) -> list[dict[str, Any]]:
+    """The run's teacher evaluations in the sweep's noise kind and on its seeds (``run/eval/teacher_*.json``,
+    as the pipeline writes them, named by the eval config's kind at every level and by a seed_start other
+    than the test seeds'), which each student is paired with by seed; [] where the run has none."""
+    seed_start = int(ev.get("seed_start", 0) or 0)
+    suffix = f"_from{seed_start}" if seed_start else ""
     found = []
-    for path in sorted((run / "eval").glob(f"teacher_{noise_kind}*_commanded.json")):
+    for path in sorted((run / "eval").glob(f"teacher_{ev.noise_kind}*_commanded{suffix}.json")):
         r = json.loads(path.read_text())  # (its record names kind "none" at level 0)
         if "seeds" in r:
             found.append(r)
@@ -263,7 +265,7 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     results: dict[str, Any] = {"field": field, "values": list(values), "runs": {}}
     curves = {}
     seeds = training_seeds(config)
-    teacher = _teacher_evals(run, config.eval.noise_kind)
+    teacher = _teacher_evals(run, config.eval)
     for value in values:
         workdir = out / _slug(value)
         store, rollouts = _rollouts_for(config, field, value, workdir, run_is_base, log)
