@@ -189,7 +189,9 @@ def collect_into_store(
     seeds = cfg.seed_start + np.arange(cfg.num_episodes)
     with ReplayWriter(out_dir / "rollouts.zarr") as writer:
         todo = np.array([s for s in seeds if int(s) not in writer.completed_seeds()], np.int64)
-        bar = tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc=desc, unit="ep")
+        bar = tqdm(
+            total=len(seeds), initial=len(seeds) - len(todo), desc=desc, unit="ep", disable=not len(todo)
+        )
         for start in range(0, len(todo), cfg.num_envs):
             batch = todo[start : start + cfg.num_envs]
             key = jax.random.fold_in(jax.random.key(cfg.seed), int(batch[0]))

@@ -78,7 +78,13 @@ def collect_expert_demos(
     with ReplayWriter(run_dir / "demos.zarr") as writer:
         todo = [int(s) for s in seeds if int(s) not in writer.completed_seeds()]
         jobs = [(s, style, bool(d.legacy), float(d.get("action_noise", 0.0))) for s in todo]
-        bar = tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc="expert demos", unit="ep")
+        bar = tqdm(
+            total=len(seeds),
+            initial=len(seeds) - len(todo),
+            desc="expert demos",
+            unit="ep",
+            disable=not len(todo),
+        )
         ctx = mp.get_context("spawn")
         with ctx.Pool(max(1, d.workers)) if d.workers > 1 else _Serial() as pool:
             for ep in pool.imap(_run, jobs):

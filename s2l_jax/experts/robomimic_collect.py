@@ -78,7 +78,13 @@ def collect_robomimic_demos(task: str, d: ml_collections.ConfigDict, run_dir: st
     start, new_steps, new_eps = time.perf_counter(), 0, 0
     with ReplayWriter(run_dir / "demos.zarr") as writer:
         todo = [int(s) for s in seeds if int(s) not in writer.completed_seeds()]
-        bar = tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc=f"{task} expert demos", unit="ep")
+        bar = tqdm(
+            total=len(seeds),
+            initial=len(seeds) - len(todo),
+            desc=f"{task} expert demos",
+            unit="ep",
+            disable=not len(todo),
+        )
         for ep in expert_episodes(task, todo, d.workers):
             new_steps, new_eps = new_steps + ep["length"], new_eps + 1
             if ep["success"] or d.get("keep_failures", True):
