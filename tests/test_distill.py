@@ -242,6 +242,15 @@ def test_smoke_pipeline_end_to_end(tmp_path):
     seed2 = tmp_path / "run" / "sweep_policy.context_noise" / "0.3" / "seed2" / "student" / "ckpt"
     assert load_policy(seed2)[2].train.seed == 2
     assert "| 0.3 | mean of 2 | none 0 | commanded |" in (seed2.parents[3] / "sweep.md").read_text()
+    # the same sweep on the validation seeds: the trained students are reused, evaluated on those seeds
+    # into files of their own, and paired with the teacher's evaluation there
+    sw.eval.seed_start, sw.eval.noise_levels, sw.sweep.seeds = 200_000, (0.0,), ()
+    val = run_student_sweep(sw, log=lambda *_: None)["runs"]["0.3"]
+    assert val["eval"][0]["seeds"] == [200_000, 200_001, 200_002] and val["paired"][0]["n"] == 3
+    assert val["train"]["steps"] == 20 and "seeds" not in val
+    swept = seed2.parents[3]
+    assert json.loads((swept / "sweep_from200000.json").read_text())["seed_start"] == 200_000
+    assert json.loads((swept / "sweep.json").read_text())["runs"]["0.3"]["seeds"]  # the test seeds' sweep
     ckpt = tmp_path / "run" / "sweep_policy.context_noise" / "0.3" / "student" / "ckpt"
     assert load_policy(ckpt)[0].spec.context_noise == 0.3
     assert (tmp_path / "run" / "sweep_policy.context_noise" / "sweep.png").exists()

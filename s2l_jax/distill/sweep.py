@@ -250,8 +250,9 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     collection (``data.stall_tail_steps`` from ``collect.stall_patience``) follow a collection value
     (`derived_student`). ``sweep.seeds`` (optional) trains each value with every seed listed (the
     student's own in the value's folder, another in ``value/seed<S>``) and reports the mean over them;
-    each student is paired by test seed with the run's teacher evaluation at the same env noise, where
-    the run folder holds one (``run/eval``).
+    each student is paired by episode seed with the run's teacher evaluation at the same env noise, where
+    the run folder holds one on the same seeds (``run/eval``); ``eval.seed_start`` > 0 evaluates on those
+    seeds (e.g. the validation seeds) and writes ``sweep_from<seed_start>.*`` beside the test seeds' files.
     """
     check_pipeline_config(config)
     run = Path(config.run_dir)
@@ -313,14 +314,19 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
         curves[f"{field.split('+')[0].split('.')[-1]}={value}"] = [
             r for r in curve if r.get("context_source", "commanded") == "commanded"
         ]
-    write_json_atomic(out / "sweep.json", results)
-    plot_noise_curve(curves, out / "sweep.png", title=f"{config.task} student sweep over {field}")
+    # a sweep evaluated on other seeds than the test seeds (eval.seed_start) writes files of its own
+    start = int(config.eval.get("seed_start", 0) or 0)
+    name = f"sweep_from{start}" if start else "sweep"
+    results["seed_start"] = start
+    write_json_atomic(out / f"{name}.json", results)
+    title = f"{config.task} student sweep over {field}" + (f", seeds from {start}" if start else "")
+    plot_noise_curve(curves, out / f"{name}.png", title=title)
     if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
-        plot_value_curve(results, out / "sweep_values.png", title=f"{config.task} student sweep over {field}")
+        plot_value_curve(results, out / f"{name}_values.png", title=title)
     rows = sweep_table(results)
     results["table"] = "\n".join(rows)
-    (out / "sweep.md").write_text(results["table"] + "\n")
-    log(f"wrote {out / 'sweep.json'} and {out / 'sweep.png'}")
+    (out / f"{name}.md").write_text(results["table"] + "\n")
+    log(f"wrote {out / f'{name}.json'} and {out / f'{name}.png'}")
     return results
 
 
