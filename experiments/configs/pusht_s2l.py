@@ -237,6 +237,12 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # teacher and rollouts (results/cpu_2core_main_s24): 0.648 on the 100 validation seeds against
         # 0.591 without the demos (teacher 0.719; results/cpu_2core_main_demos)
         c.student.data.add_run_demos = True
+        # ... of which it keeps the episodes scoring >= 0.9 (65 of the 150 rollouts, and the demos).
+        # Chosen on the 100 validation seeds over training seeds 0 / 1 / 2 (results/cpu_2core_student_val_s35):
+        # all rollouts 0.630 (seeds 0.587-0.663), >= 0.5 0.641, >= 0.9 0.666 (0.645-0.686), against a
+        # teacher at 0.720 there; σ = 0.4 (0.605) and 0.8 (0.603) did not beat the paper's 0.2. On the test
+        # seeds >= 0.9 scored 0.591 / 0.595 / 0.578 (all rollouts: 0.576 / 0.593 / 0.532)
+        c.student.data.min_score = 0.9
         # the main job's student decides with 3 DDIM steps (validation and evaluation). Chosen on the 100
         # validation seeds (200000..., `eval --config.eval.seed_start=200000`) with the DDIM-10 main job's
         # student: DDIM-1 / 2 / 3 / 5 / 10 scored 0.096 / 0.580 / 0.534 / 0.459 / 0.420 static, and
