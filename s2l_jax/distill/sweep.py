@@ -338,7 +338,10 @@ def plot_value_curve(results: dict[str, Any], path: Path, title: str = "") -> Pa
     for x, r in points:
         for e in r.get("seed_mean", r["eval"]):  # the mean over training seeds where there are several
             if e.get("context_source", "commanded") == "commanded":
-                curves.setdefault(f"student, env noise {e['noise']['level']:g}", []).append({**e, "x": x})
+                seeds = f", mean of {len(e['seed_scores'])} seeds" if "seed_scores" in e else ""
+                curves.setdefault(f"student, env noise {e['noise']['level']:g}{seeds}", []).append(
+                    {**e, "x": x}
+                )
     if all("rollouts" in r for _, r in points):
         curves["teacher rollouts"] = [{"mean_score": r["rollouts"]["mean_score"], "x": x} for x, r in points]
     return plot_score_curves(curves, path, title, results["field"], lambda p: p["x"])
