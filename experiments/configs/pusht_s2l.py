@@ -5,8 +5,8 @@
 Stages (cached in `run_dir`): scripted-expert demos → chunk teacher (c=0, 16-step chunks, 8 executed)
 → mode-seeking teacher collection (N=16 candidates, 3 modes, d=0.5) → context student (c=8 previous
 commanded actions, h=1, context noise σ=0.2, 100 DDPM steps; trained on the rollouts minus the last
-stall_patience × 8 steps of stalled episodes) → evaluation of both at env noise 0 and in
-the `bid` stochastic env → report.json, report.md, report.png.
+stall_patience × 8 steps of stalled episodes; the cpu student keeps the episodes scoring ≥ 0.9)
+→ evaluation of both at env noise 0 and in the `bid` stochastic env → report.json, report.md, report.png.
 
 Variants:
   cpu    the main job, on a 2-core CPU in under 30 minutes: the CPU U-Net teacher (pusht_teacher.py:cpu,
@@ -24,6 +24,9 @@ Variants:
          gap -0.068 (results/cpu_2core_main_s32, _s34), student seeds 1 and 2 0.593 and 0.532
          (results/cpu_2core_student_spread_s33), and with --config.collect.num_steps=25, 23:48, student
          0.607 but 0.567 and 0.561 for seeds 1, 2 (results/cpu_2core_main_s34_c25);
+         since the student's score filter (data.min_score 0.9, results/cpu_2core_student_val_s35),
+         21:06, teacher 0.643, student 0.591, paired gap -0.053, seeds 1 and 2 0.595 and 0.578
+         (results/cpu_2core_main_s36);
          with --config.demos.num_episodes=400, 23:21, 0.744 and 0.648
          (results/cpu_2core_main_demos400); on the rollouts alone
          28:35, teacher 0.653, student 0.535 (results/cpu_2core_main_1000); with 2000 fine-tuning
