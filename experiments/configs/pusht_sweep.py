@@ -8,7 +8,7 @@ The argument is `SWEEP[,VARIANT]`: the swept student field, and the pipeline var
 run folder (`--out`) holds `rollouts/rollouts.zarr`. `--config.sweep.num_steps=N` shortens training;
 `--config.sweep.seeds='(0,1,2)'` trains every value with each of those student seeds and reports their
 mean, the number a value's difference should be read from (one seed moved the CPU main job's student by
-0.06: results/cpu_2core_student_spread_s33). Each student is paired by test seed with the run's teacher.
+0.06: results/cpu_2core_student_spread_s33). Each student is paired by episode seed with the run's teacher.
 On the cpu base the students also train on the run's expert demos (student.data.add_run_demos), which the
 data sweeps (episodes, min_score, rollouts) leave whole; --config.student.data.add_run_demos=False sweeps
 the rollouts alone, as the paper's ablations do.
