@@ -140,6 +140,14 @@ def student_decision_rule(ev: ml_collections.ConfigDict) -> dict[str, Any]:
     return selection_info(ev.get("student_candidates", 0), ev.get("student_mode_coef", 0.5)) or {}
 
 
+def eval_seed_start(ev: ml_collections.ConfigDict) -> tuple[int, str]:
+    """An eval config's first episode seed (``seed_start``; 0 = the task's test seeds) and the suffix
+    (``_from<seed_start>``, "" for the test seeds) that names what was evaluated from there, so that
+    neither stands for the other."""
+    start = int(ev.get("seed_start", 0) or 0)
+    return start, f"_from{start}" if start else ""
+
+
 def _eval_stage(
     name: str,
     ckpt: Path,
@@ -171,8 +179,8 @@ def _eval_stage(
         "env": {"backend": backend, "physics": physics},
     }
     # ev.seed_start > 0: the episodes' seeds from there (e.g. the validation seeds, to choose settings on)
-    # instead of the task's test seeds, recorded and named in the file so neither stands for the other
-    seed_start = int(ev.get("seed_start", 0) or 0)
+    # instead of the task's test seeds, recorded and named in the file
+    seed_start, suffix = eval_seed_start(ev)
     if seed_start:
         inputs["seed_start"] = seed_start
     results = []
@@ -181,10 +189,7 @@ def _eval_stage(
         if policy.spec.context and level > 0:
             sources.append("executed")
         for source in sources:
-            path = (
-                out
-                / f"{name}_{ev.noise_kind}{level:g}_{source}{f'_from{seed_start}' if seed_start else ''}.json"
-            )
+            path = out / f"{name}_{ev.noise_kind}{level:g}_{source}{suffix}.json"
             res = json.loads(path.read_text()) if path.exists() else None
             stale = _stale_eval(res, sampler, selection, inputs) if res is not None else None
             if stale:

@@ -33,6 +33,7 @@ from s2l_jax.distill.pipeline import (
     collect_stage,
     collection_changes,
     env_backend,
+    eval_seed_start,
     link_student_inputs,
     same_collection_source,
     student_decision_rule,
@@ -200,8 +201,7 @@ def _teacher_evals(run: Path, ev: ml_collections.ConfigDict) -> list[dict[str, A
     """The run's teacher evaluations in the sweep's noise kind and on its seeds (``run/eval/teacher_*.json``,
     as the pipeline writes them, named by the eval config's kind at every level and by a seed_start other
     than the test seeds'), which each student is paired with by seed; [] where the run has none."""
-    seed_start = int(ev.get("seed_start", 0) or 0)
-    suffix = f"_from{seed_start}" if seed_start else ""
+    suffix = eval_seed_start(ev)[1]
     found = []
     for path in sorted((run / "eval").glob(f"teacher_{ev.noise_kind}*_commanded{suffix}.json")):
         r = json.loads(path.read_text())  # (its record names kind "none" at level 0)
@@ -267,6 +267,7 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     curves = {}
     seeds = training_seeds(config)
     teacher = _teacher_evals(run, config.eval)
+    backend, physics = env_backend(config)
     for value in values:
         workdir = out / _slug(value)
         store, rollouts = _rollouts_for(config, field, value, workdir, run_is_base, log)
@@ -289,7 +290,6 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
             cfg_s.train.seed = seed
             log(f"sweep {field}={value}" + (f", seed {seed}" if seeds else "") + f": training in {wd}")
             summary = _train_stage(cfg_s, store, wd / "student", log)
-            backend, physics = env_backend(config)
             evals = _eval_stage(
                 "student",
                 wd / "student" / "ckpt",
@@ -315,8 +315,8 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
             r for r in curve if r.get("context_source", "commanded") == "commanded"
         ]
     # a sweep evaluated on other seeds than the test seeds (eval.seed_start) writes files of its own
-    start = int(config.eval.get("seed_start", 0) or 0)
-    name = f"sweep_from{start}" if start else "sweep"
+    start, suffix = eval_seed_start(config.eval)
+    name = f"sweep{suffix}"
     results["seed_start"] = start
     write_json_atomic(out / f"{name}.json", results)
     title = f"{config.task} student sweep over {field}" + (f", seeds from {start}" if start else "")
