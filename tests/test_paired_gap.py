@@ -14,8 +14,9 @@ def test_paired_gap_matches_by_seed_not_by_position():
     # b lists its seeds in the other order; per seed the differences are 0.1, 0.2, 0.3
     a = _result([1, 2, 3], [0.5, 0.7, 0.9])
     b = _result([3, 2, 1], [0.6, 0.5, 0.4])
-    gap, half = paired_gap(a, b)
+    gap, half, n = paired_gap(a, b)
     assert math.isclose(gap, 0.2)
+    assert n == 3
     # sd of (0.1, 0.2, 0.3) with ddof 1 is 0.1; 1.96 * 0.1 / sqrt(3)
     assert math.isclose(half, 1.959963984540054 * 0.1 / math.sqrt(3))
 
@@ -23,8 +24,9 @@ def test_paired_gap_matches_by_seed_not_by_position():
 def test_paired_gap_uses_only_shared_seeds_and_none_without_any():
     a = _result([1, 2, 9], [0.5, 0.7, 0.0])
     b = _result([1, 2, 3], [0.4, 0.4, 1.0])
-    gap, _ = paired_gap(a, b)
+    gap, _, n = paired_gap(a, b)
     assert math.isclose(gap, (0.1 + 0.3) / 2)
+    assert n == 2
     assert paired_gap(_result([7], [1.0]), b) is None
 
 

@@ -18,12 +18,13 @@ def mean_ci(x: np.ndarray) -> tuple[float, float]:
     return float(x.mean()), float(half)
 
 
-def paired_gap(a: dict[str, Any], b: dict[str, Any]) -> tuple[float, float] | None:
-    """Mean of a's score minus b's over the episodes they share by seed, and its 95% CI half-width: the
-    gap between two policies with the seed's difficulty taken out. None if they share no seed."""
+def paired_gap(a: dict[str, Any], b: dict[str, Any]) -> tuple[float, float, int] | None:
+    """Mean of a's score minus b's over the episodes they share by seed, its 95% CI half-width and the
+    number of shared seeds: the gap between two policies with the seed's difficulty taken out. None if
+    they share no seed."""
     b_by_seed = dict(zip(b["seeds"], b["scores"], strict=True))
     diff = [s - b_by_seed[seed] for seed, s in zip(a["seeds"], a["scores"], strict=True) if seed in b_by_seed]
-    return mean_ci(np.asarray(diff)) if diff else None
+    return (*mean_ci(np.asarray(diff)), len(diff)) if diff else None
 
 
 def paired_gaps(report: dict[str, Any]) -> list[dict[str, Any]]:
@@ -36,7 +37,6 @@ def paired_gaps(report: dict[str, Any]) -> list[dict[str, Any]]:
             t = teacher.get((r["noise"]["kind"], r["noise"]["level"]))
             gap = paired_gap(r, t) if t is not None and "seeds" in r and "seeds" in t else None
             if gap is not None:
-                n = len(set(r["seeds"]) & set(t["seeds"]))
                 gaps.append(
                     {
                         "policy": name,
@@ -44,7 +44,7 @@ def paired_gaps(report: dict[str, Any]) -> list[dict[str, Any]]:
                         "context_source": r.get("context_source", "-"),
                         "gap": gap[0],
                         "gap_ci95": gap[1],
-                        "n": n,
+                        "n": gap[2],
                     }
                 )
     return gaps
