@@ -331,14 +331,14 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
 
 
 def plot_value_curve(results: dict[str, Any], path: Path, title: str = "") -> Path:
-    """The students' mean score (± 95% CI, commanded context) against the swept value, one line per
-    env-noise level, plus the teacher rollouts' mean score where each value collected its own."""
+    """The students' mean score (± 95% CI, or the seed range of a mean over seeds; commanded context)
+    against the swept value, one line per env-noise level, plus the teacher rollouts' mean score where each value collected its own."""
     points = [(float(v), results["runs"][str(v)]) for v in results["values"]]
     curves: dict[str, list[dict[str, Any]]] = {}
     for x, r in points:
         for e in r.get("seed_mean", r["eval"]):  # the mean over training seeds where there are several
             if e.get("context_source", "commanded") == "commanded":
-                seeds = f", mean of {len(e['seed_scores'])} seeds" if "seed_scores" in e else ""
+                seeds = f", mean of {len(e['seed_scores'])} seeds (bars: range)" if "seed_scores" in e else ""
                 curves.setdefault(f"student, env noise {e['noise']['level']:g}{seeds}", []).append(
                     {**e, "x": x}
                 )

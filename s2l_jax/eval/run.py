@@ -245,6 +245,16 @@ def plot_noise_curve(curves: dict[str, list[dict[str, Any]]], path: Path, title:
     return plot_score_curves(curves, path, title, "env noise level", lambda r: r["noise"]["level"])
 
 
+def _error_bar(point: dict[str, Any]) -> tuple[float, float]:
+    """(below, above) the point's mean score: the seed range of a seed mean, else its 95% CI."""
+    if "seed_scores" in point:
+        return point["mean_score"] - min(point["seed_scores"]), max(point["seed_scores"]) - point[
+            "mean_score"
+        ]
+    half = point.get("mean_score_ci95", 0.0)
+    return half, half
+
+
 def plot_score_curves(
     curves: dict[str, list[dict[str, Any]]],
     path: Path,
@@ -252,8 +262,9 @@ def plot_score_curves(
     xlabel: str,
     x_of: Callable[[dict[str, Any]], float],
 ) -> Path:
-    """Mean score (± its `mean_score_ci95`, where a point has one) against `x_of(point)`, one line per
-    entry of `curves`."""
+    """Mean score against `x_of(point)`, one line per entry of `curves`, with bars for its
+    `mean_score_ci95` where a point has one, or the range of its `seed_scores` (a mean over training
+    seeds, whose few values make a normal CI misleading)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -264,7 +275,7 @@ def plot_score_curves(
         ax.errorbar(
             [x_of(r) for r in results],
             [r["mean_score"] for r in results],
-            yerr=[r.get("mean_score_ci95", 0.0) for r in results],
+            yerr=np.array([_error_bar(r) for r in results]).T,
             marker="o",
             capsize=3,
             label=name,
