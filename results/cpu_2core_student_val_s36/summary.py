@@ -1,0 +1,111 @@
+"""Gathers this folder's validation-seed measurements of the main job's student into summary.json and
+summary.png: per variant, the score of each training seed, their mean and range, and the mean paired gap
+to the teacher on the same 100 validation seeds.
+
+    python results/cpu_2core_student_val_s36/summary.py
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from s2l_jax.eval.metrics import paired_gap
+
+HERE = Path(__file__).parent
+S35 = HERE.parent / "cpu_2core_student_val_s35"
+SEEDS = ("0", "1", "2")
+
+
+def _sweep(name: str, value: str, folder: Path = HERE) -> list[dict]:
+    """The static, commanded-context evaluations of one swept value, by training seed."""
+    run = json.loads((folder / f"{name}_sweep_val.json").read_text())["runs"][value]
+    return [run["seeds"][s]["eval"][0] for s in SEEDS]
+
+
+def _evals(kind: str) -> list[dict]:
+    """The `eval` command's results for the main job's students (seeds 0..2) decided another way."""
+    return [
+        json.loads((HERE / "decide" / kind / f"seed{s}" / "eval.json").read_text())["results"][0]
+        for s in SEEDS
+    ]
+
+
+def main() -> None:
+    teacher = json.loads((S35 / "teacher_val.json").read_text())
+    variants = {
+        "main job's student (min_score 0.9, c=8, 150 rollouts, 1000 steps, DDIM-3, 4 draws, h=1)": _sweep(
+            "min_score", "0.9", S35
+        ),
+        "300 rollouts": _sweep("rollouts", "300"),
+        "context c=4": _sweep("context", "4"),
+        "context c=16": _sweep("context", "16"),
+        "250 training steps": _sweep("train_steps", "250"),
+        "500 training steps": _sweep("train_steps", "500"),
+        "executes 2 actions per decision": _evals("n_action_steps/n2"),
+        "executes 4 actions per decision": _evals("n_action_steps/n4"),
+        "DDIM-2": _evals("ddim2"),
+        "DDIM-4": _evals("ddim4"),
+        "8 draws": _evals("cand8"),
+    }
+    optional = {
+        "min_score 0.8": lambda: _sweep("min_score", "0.8"),
+        "min_score 0.95": lambda: _sweep("min_score", "0.95"),
+        "initial noise scale 0.5": lambda: _evals("init_noise0.5"),
+        "initial noise scale 0.8": lambda: _evals("init_noise0.8"),
+    }
+    for name, load in optional.items():
+        try:
+            variants[name] = load()
+        except (FileNotFoundError, KeyError):
+            pass
+    rows = []
+    for name, evals in variants.items():
+        assert all(e["seeds"] == teacher["seeds"] for e in evals), name  # the same 100 validation seeds
+        scores = [e["mean_score"] for e in evals]
+        gaps = [paired_gap(e, teacher)[0] for e in evals]
+        rows.append(
+            {
+                "variant": name,
+                "seed_scores": scores,
+                "mean_score": float(np.mean(scores)),
+                "seed_gaps": gaps,
+                "mean_gap": float(np.mean(gaps)),
+            }
+        )
+    out = {
+        "seeds": f"{teacher['seeds'][0]}..{teacher['seeds'][-1]}",
+        "teacher": {"mean_score": teacher["mean_score"], "mean_score_ci95": teacher["mean_score_ci95"]},
+        "variants": rows,
+    }
+    (HERE / "summary.json").write_text(json.dumps(out, indent=1) + "\n")
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 0.35 * len(rows) + 1.2))
+    y = np.arange(len(rows))[::-1]
+    means = np.array([r["mean_score"] for r in rows])
+    lo = means - np.array([min(r["seed_scores"]) for r in rows])
+    hi = np.array([max(r["seed_scores"]) for r in rows]) - means
+    ax.errorbar(means, y, xerr=[lo, hi], fmt="o", capsize=3, label="student, mean of 3 seeds (bars: range)")
+    ax.axvline(teacher["mean_score"], color="k", ls="--", lw=1, label=f"teacher {teacher['mean_score']:.3f}")
+    ax.axvline(teacher["mean_score"] - 0.05, color="grey", ls=":", lw=1, label="teacher − 0.05")
+    ax.set_yticks(y, [r["variant"] for r in rows], fontsize=7)
+    ax.set_xlabel("mean score, validation seeds 200000..200099, static")
+    ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(HERE / "summary.png", dpi=120)
+    plt.close(fig)
+    for r in rows:
+        print(
+            f"{r['mean_score']:.3f} ({min(r['seed_scores']):.3f}-{max(r['seed_scores']):.3f}) {r['mean_gap']:+.3f}  {r['variant']}"
+        )
+
+
+if __name__ == "__main__":
+    main()
