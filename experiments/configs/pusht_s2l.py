@@ -5,7 +5,7 @@
 Stages (cached in `run_dir`): scripted-expert demos → chunk teacher (c=0, 16-step chunks, 8 executed)
 → mode-seeking teacher collection (N=16 candidates, 3 modes, d=0.5) → context student (c=8 previous
 commanded actions, h=1, context noise σ=0.2, 100 DDPM steps; trained on the rollouts minus the last
-stall_patience × 8 steps of stalled episodes; the cpu student keeps the episodes scoring ≥ 0.9)
+stall_patience × 8 steps of stalled episodes; the cpu student keeps the episodes scoring ≥ 0.95)
 → evaluation of both at env noise 0 and in the `bid` stochastic env → report.json, report.md, report.png.
 
 Variants:
@@ -240,12 +240,15 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # teacher and rollouts (results/cpu_2core_main_s24): 0.648 on the 100 validation seeds against
         # 0.591 without the demos (teacher 0.719; results/cpu_2core_main_demos)
         c.student.data.add_run_demos = True
-        # ... of which it keeps the episodes scoring >= 0.9 (65 of the 150 rollouts, and the demos).
-        # Chosen on the 100 validation seeds over training seeds 0 / 1 / 2 (results/cpu_2core_student_val_s35):
-        # all rollouts 0.630 (seeds 0.587-0.663), >= 0.5 0.641, >= 0.9 0.666 (0.645-0.686), against a
-        # teacher at 0.720 there; σ = 0.4 (0.605) and 0.8 (0.603) did not beat the paper's 0.2. On the test
-        # seeds >= 0.9 scored 0.591 / 0.595 / 0.578 (all rollouts: 0.576 / 0.593 / 0.532)
-        c.student.data.min_score = 0.9
+        # ... of which it keeps the episodes scoring >= 0.95 (52 of the 150 rollouts, and the demos).
+        # Chosen on the 100 validation seeds over training seeds 0 / 1 / 2 (results/cpu_2core_student_val_s35,
+        # _s36): all rollouts 0.630 (seeds 0.587-0.663), >= 0.5 0.641, >= 0.8 0.652, >= 0.9 0.666
+        # (0.645-0.686), >= 0.95 0.675 (0.664-0.683), against a teacher at 0.720 there; the last two
+        # steps are inside the seed spread. σ = 0.4 (0.605) and 0.8 (0.603) did not beat the paper's 0.2,
+        # nor did c = 4 / 16, 300 rollouts, 250 / 500 steps, 2 or 4 executed actions, DDIM-2 / 4 or 8
+        # draws (_s36). On the test seeds >= 0.9 scored 0.591 / 0.595 / 0.578 (all rollouts: 0.576 /
+        # 0.593 / 0.532)
+        c.student.data.min_score = 0.95
         # the main job's student decides with 3 DDIM steps (validation and evaluation). Chosen on the 100
         # validation seeds (200000..., `eval --config.eval.seed_start=200000`) with the DDIM-10 main job's
         # student: DDIM-1 / 2 / 3 / 5 / 10 scored 0.096 / 0.580 / 0.534 / 0.459 / 0.420 static, and

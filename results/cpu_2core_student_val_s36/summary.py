@@ -55,6 +55,8 @@ def main() -> None:
         "min_score 0.95": lambda: _sweep("min_score", "0.95"),
         "initial noise scale 0.5": lambda: _evals("init_noise0.5"),
         "initial noise scale 0.8": lambda: _evals("init_noise0.8"),
+        "4 draws picked with d = -1": lambda: _evals("d-1.0"),
+        "4 draws picked with d = 0": lambda: _evals("d0.0"),
     }
     for name, load in optional.items():
         try:
