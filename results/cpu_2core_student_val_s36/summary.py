@@ -36,9 +36,7 @@ def _evals(kind: str) -> list[dict]:
 def main() -> None:
     teacher = json.loads((S35 / "teacher_val.json").read_text())
     variants = {
-        "main job's student (min_score 0.9, c=8, 150 rollouts, 1000 steps, DDIM-3, 4 draws, h=1)": _sweep(
-            "min_score", "0.9", S35
-        ),
+        "s35 config (min_score 0.9)": _sweep("min_score", "0.9", S35),
         "300 rollouts": _sweep("rollouts", "300"),
         "context c=4": _sweep("context", "4"),
         "context c=16": _sweep("context", "16"),
@@ -49,20 +47,9 @@ def main() -> None:
         "DDIM-2": _evals("ddim2"),
         "DDIM-4": _evals("ddim4"),
         "8 draws": _evals("cand8"),
+        "min_score 0.8": _sweep("min_score", "0.8"),
+        "min_score 0.95 (the config since s36)": _sweep("min_score", "0.95"),
     }
-    optional = {
-        "min_score 0.8": lambda: _sweep("min_score", "0.8"),
-        "min_score 0.95": lambda: _sweep("min_score", "0.95"),
-        "initial noise scale 0.5": lambda: _evals("init_noise0.5"),
-        "initial noise scale 0.8": lambda: _evals("init_noise0.8"),
-        "4 draws picked with d = -1": lambda: _evals("d-1.0"),
-        "4 draws picked with d = 0": lambda: _evals("d0.0"),
-    }
-    for name, load in optional.items():
-        try:
-            variants[name] = load()
-        except (FileNotFoundError, KeyError):
-            pass
     rows = []
     for name, evals in variants.items():
         assert all(e["seeds"] == teacher["seeds"] for e in evals), name  # the same 100 validation seeds
@@ -89,7 +76,7 @@ def main() -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 0.35 * len(rows) + 1.2))
+    fig, ax = plt.subplots(figsize=(7, 0.3 * len(rows) + 2.0))
     y = np.arange(len(rows))[::-1]
     means = np.array([r["mean_score"] for r in rows])
     lo = means - np.array([min(r["seed_scores"]) for r in rows])
@@ -99,7 +86,7 @@ def main() -> None:
     ax.axvline(teacher["mean_score"] - 0.05, color="grey", ls=":", lw=1, label="teacher − 0.05")
     ax.set_yticks(y, [r["variant"] for r in rows], fontsize=7)
     ax.set_xlabel("mean score, validation seeds 200000..200099, static")
-    ax.legend(fontsize=7, loc="lower left")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=2)
     fig.tight_layout()
     fig.savefig(HERE / "summary.png", dpi=120)
     plt.close(fig)
