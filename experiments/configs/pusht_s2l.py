@@ -26,7 +26,9 @@ Variants:
          0.607 but 0.567 and 0.561 for seeds 1, 2 (results/cpu_2core_main_s34_c25);
          since the student's score filter (data.min_score 0.9, results/cpu_2core_student_val_s35),
          21:06, teacher 0.643, student 0.591, paired gap -0.053, seeds 1 and 2 0.595 and 0.578
-         (results/cpu_2core_main_s36);
+         (results/cpu_2core_main_s36); at data.min_score 0.95 (results/cpu_2core_student_val_s36),
+         25:03 on a slow hour, teacher 0.643, student 0.588, paired gap -0.056, seeds 1 and 2 0.629 and
+         0.605, mean gap over the three 0.036 (results/cpu_2core_main_s37);
          with --config.demos.num_episodes=400, 23:21, 0.744 and 0.648
          (results/cpu_2core_main_demos400); on the rollouts alone
          28:35, teacher 0.653, student 0.535 (results/cpu_2core_main_1000); with 2000 fine-tuning
@@ -246,8 +248,8 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # (0.645-0.686), >= 0.95 0.675 (0.664-0.683), against a teacher at 0.720 there; the last two
         # steps are inside the seed spread. σ = 0.4 (0.605) and 0.8 (0.603) did not beat the paper's 0.2,
         # nor did c = 4 / 16, 300 rollouts, 250 / 500 steps, 2 or 4 executed actions, DDIM-2 / 4 or 8
-        # draws (_s36). On the test seeds >= 0.9 scored 0.591 / 0.595 / 0.578 (all rollouts: 0.576 /
-        # 0.593 / 0.532)
+        # draws (_s36). On the test seeds >= 0.95 scored 0.588 / 0.629 / 0.605, >= 0.9 0.591 / 0.595 /
+        # 0.578, all rollouts 0.576 / 0.593 / 0.532 (teacher 0.643)
         c.student.data.min_score = 0.95
         # the main job's student decides with 3 DDIM steps (validation and evaluation). Chosen on the 100
         # validation seeds (200000..., `eval --config.eval.seed_start=200000`) with the DDIM-10 main job's
