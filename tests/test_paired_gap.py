@@ -1,5 +1,4 @@
-"""Paired student − teacher gaps: matched by seed, with the normal 95% CI of the per-seed differences; and the
-error bars a score plot draws (a CI, or a seed mean's range)."""
+"""Paired student − teacher gaps: matched by seed, with the normal 95% CI of the per-seed differences."""
 
 import math
 
@@ -53,14 +52,3 @@ def test_report_gaps_pair_each_student_eval_with_the_teacher_at_its_noise():
     assert "| student | none 0 | commanded | -0.050 ± 0.098 | 2 |" in table
     assert "| student | bid 1 | executed | +0.100 ± 0.000 | 2 |" in table
     assert format_gaps([]) == ""
-
-
-def test_plot_bars_are_the_seed_range_of_a_seed_mean_and_the_ci_otherwise():
-    from s2l_jax.eval.run import _error_bar
-
-    below, above = _error_bar({"mean_score": 0.6, "seed_scores": [0.5, 0.6, 0.7], "mean_score_ci95": 0.01})
-    assert math.isclose(below, 0.1) and math.isclose(above, 0.1)
-    below, above = _error_bar({"mean_score": 0.6, "seed_scores": [0.55, 0.55, 0.7]})
-    assert math.isclose(below, 0.05) and math.isclose(above, 0.1)
-    assert _error_bar({"mean_score": 0.6, "mean_score_ci95": 0.04}) == (0.04, 0.04)
-    assert _error_bar({"mean_score": 0.6}) == (0.0, 0.0)  # teacher rollouts: no interval

@@ -332,7 +332,8 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
 
 def plot_value_curve(results: dict[str, Any], path: Path, title: str = "") -> Path:
     """The students' mean score (± 95% CI, or the seed range of a mean over seeds; commanded context)
-    against the swept value, one line per env-noise level, plus the teacher rollouts' mean score where each value collected its own."""
+    against the swept value, one line per env-noise level, plus the teacher rollouts' mean score where
+    each value collected its own."""
     points = [(float(v), results["runs"][str(v)]) for v in results["values"]]
     curves: dict[str, list[dict[str, Any]]] = {}
     for x, r in points:

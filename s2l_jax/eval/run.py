@@ -247,10 +247,9 @@ def plot_noise_curve(curves: dict[str, list[dict[str, Any]]], path: Path, title:
 
 def _error_bar(point: dict[str, Any]) -> tuple[float, float]:
     """(below, above) the point's mean score: the seed range of a seed mean, else its 95% CI."""
-    if "seed_scores" in point:
-        return point["mean_score"] - min(point["seed_scores"]), max(point["seed_scores"]) - point[
-            "mean_score"
-        ]
+    mean, seeds = point["mean_score"], point.get("seed_scores")
+    if seeds:
+        return mean - min(seeds), max(seeds) - mean
     half = point.get("mean_score_ci95", 0.0)
     return half, half
 
