@@ -12,7 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from s2l_jax.eval.metrics import paired_gap
+from s2l_jax.distill.sweep import seed_means
+from s2l_jax.eval.metrics import paired_gaps
+from s2l_jax.eval.run import error_bar
 
 HERE = Path(__file__).parent
 S35 = HERE.parent / "cpu_2core_student_val_s35"
@@ -53,15 +55,19 @@ def main() -> None:
     rows = []
     for name, evals in variants.items():
         assert all(e["seeds"] == teacher["seeds"] for e in evals), name  # the same 100 validation seeds
-        scores = [e["mean_score"] for e in evals]
-        gaps = [paired_gap(e, teacher)[0] for e in evals]
+        # one {"eval", "paired"} record per seed, averaged as a sweep averages its seeds
+        per_seed = [
+            {"eval": [e], "paired": paired_gaps({"eval": {"teacher": [teacher], "student": [e]}})}
+            for e in evals
+        ]
+        (mean,) = seed_means(per_seed)
         rows.append(
             {
                 "variant": name,
-                "seed_scores": scores,
-                "mean_score": float(np.mean(scores)),
-                "seed_gaps": gaps,
-                "mean_gap": float(np.mean(gaps)),
+                "seed_scores": mean["seed_scores"],
+                "mean_score": mean["mean_score"],
+                "seed_gaps": mean["seed_gaps"],
+                "mean_gap": mean["gap"],
             }
         )
     out = {
@@ -78,10 +84,15 @@ def main() -> None:
 
     fig, ax = plt.subplots(figsize=(7, 0.3 * len(rows) + 2.0))
     y = np.arange(len(rows))[::-1]
-    means = np.array([r["mean_score"] for r in rows])
-    lo = means - np.array([min(r["seed_scores"]) for r in rows])
-    hi = np.array([max(r["seed_scores"]) for r in rows]) - means
-    ax.errorbar(means, y, xerr=[lo, hi], fmt="o", capsize=3, label="student, mean of 3 seeds (bars: range)")
+    means = [r["mean_score"] for r in rows]
+    ax.errorbar(
+        means,
+        y,
+        xerr=np.array([error_bar(r) for r in rows]).T,
+        fmt="o",
+        capsize=3,
+        label="student, mean of 3 seeds (bars: range)",
+    )
     ax.axvline(teacher["mean_score"], color="k", ls="--", lw=1, label=f"teacher {teacher['mean_score']:.3f}")
     ax.axvline(teacher["mean_score"] - 0.05, color="grey", ls=":", lw=1, label="teacher − 0.05")
     ax.set_yticks(y, [r["variant"] for r in rows], fontsize=7)

@@ -245,7 +245,7 @@ def plot_noise_curve(curves: dict[str, list[dict[str, Any]]], path: Path, title:
     return plot_score_curves(curves, path, title, "env noise level", lambda r: r["noise"]["level"])
 
 
-def _error_bar(point: dict[str, Any]) -> tuple[float, float]:
+def error_bar(point: dict[str, Any]) -> tuple[float, float]:
     """(below, above) the point's mean score: the seed range of a seed mean, else its 95% CI."""
     mean, seeds = point["mean_score"], point.get("seed_scores")
     if seeds:
@@ -274,7 +274,7 @@ def plot_score_curves(
         ax.errorbar(
             [x_of(r) for r in results],
             [r["mean_score"] for r in results],
-            yerr=np.array([_error_bar(r) for r in results]).T,
+            yerr=np.array([error_bar(r) for r in results]).T,
             marker="o",
             capsize=3,
             label=name,
