@@ -10,11 +10,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
-
-from s2l_jax.distill.sweep import seed_means
-from s2l_jax.eval.metrics import paired_gaps
-from s2l_jax.eval.run import error_bar
+from s2l_jax.distill.variant_compare import format_rows, plot_variant_rows, variant_rows
 
 HERE = Path(__file__).parent
 S35 = HERE.parent / "cpu_2core_student_val_s35"
@@ -52,24 +48,7 @@ def main() -> None:
         "min_score 0.8": _sweep("min_score", "0.8"),
         "min_score 0.95 (the config since s36)": _sweep("min_score", "0.95"),
     }
-    rows = []
-    for name, evals in variants.items():
-        assert all(e["seeds"] == teacher["seeds"] for e in evals), name  # the same 100 validation seeds
-        # one {"eval", "paired"} record per seed, averaged as a sweep averages its seeds
-        per_seed = [
-            {"eval": [e], "paired": paired_gaps({"eval": {"teacher": [teacher], "student": [e]}})}
-            for e in evals
-        ]
-        (mean,) = seed_means(per_seed)
-        rows.append(
-            {
-                "variant": name,
-                "seed_scores": mean["seed_scores"],
-                "mean_score": mean["mean_score"],
-                "seed_gaps": mean["seed_gaps"],
-                "mean_gap": mean["gap"],
-            }
-        )
+    rows = variant_rows(teacher, variants)
     out = {
         "seeds": f"{teacher['seeds'][0]}..{teacher['seeds'][-1]}",
         "teacher": {"mean_score": teacher["mean_score"], "mean_score_ci95": teacher["mean_score_ci95"]},
@@ -77,34 +56,10 @@ def main() -> None:
     }
     (HERE / "summary.json").write_text(json.dumps(out, indent=1) + "\n")
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 0.3 * len(rows) + 2.0))
-    y = np.arange(len(rows))[::-1]
-    means = [r["mean_score"] for r in rows]
-    ax.errorbar(
-        means,
-        y,
-        xerr=np.array([error_bar(r) for r in rows]).T,
-        fmt="o",
-        capsize=3,
-        label="student, mean of 3 seeds (bars: range)",
+    plot_variant_rows(
+        rows, teacher, HERE / "summary.png", "mean score, validation seeds 200000..200099, static"
     )
-    ax.axvline(teacher["mean_score"], color="k", ls="--", lw=1, label=f"teacher {teacher['mean_score']:.3f}")
-    ax.axvline(teacher["mean_score"] - 0.05, color="grey", ls=":", lw=1, label="teacher − 0.05")
-    ax.set_yticks(y, [r["variant"] for r in rows], fontsize=7)
-    ax.set_xlabel("mean score, validation seeds 200000..200099, static")
-    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=2)
-    fig.tight_layout()
-    fig.savefig(HERE / "summary.png", dpi=120)
-    plt.close(fig)
-    for r in rows:
-        print(
-            f"{r['mean_score']:.3f} ({min(r['seed_scores']):.3f}-{max(r['seed_scores']):.3f}) {r['mean_gap']:+.3f}  {r['variant']}"
-        )
+    print(format_rows(rows))
 
 
 if __name__ == "__main__":
