@@ -10,7 +10,12 @@ NOISE = {"kind": "none", "level": 0.0}
 
 
 def _eval(scores, seeds=(7, 8, 9)):
-    return {"noise": NOISE, "seeds": list(seeds), "scores": list(scores), "mean_score": sum(scores) / len(scores)}
+    return {
+        "noise": NOISE,
+        "seeds": list(seeds),
+        "scores": list(scores),
+        "mean_score": sum(scores) / len(scores),
+    }
 
 
 def test_rows_average_scores_and_paired_gaps_over_seeds(tmp_path):
