@@ -1,10 +1,17 @@
 """Variant rows of the validation summaries: seed means and paired gaps against hand-computed values."""
 
+import json
 import math
 
 import pytest
 
-from s2l_jax.distill.variant_compare import format_rows, plot_variant_rows, variant_rows
+from s2l_jax.distill.variant_compare import (
+    eval_command_results,
+    format_rows,
+    plot_variant_rows,
+    sweep_evals,
+    variant_rows,
+)
 
 NOISE = {"kind": "none", "level": 0.0}
 
@@ -39,3 +46,15 @@ def test_rows_refuse_other_episode_seeds_than_the_teacher():
         variant_rows(teacher, {"b": [_eval([0.5, 0.6, 0.7], seeds=(1, 2, 3))]})
     with pytest.raises(ValueError, match="no evaluations"):
         variant_rows(teacher, {"c": []})
+
+
+def test_evaluations_are_read_from_sweep_and_eval_outputs(tmp_path):
+    a, b = _eval([0.1, 0.2, 0.3]), _eval([0.4, 0.5, 0.6])
+    sweep = {"runs": {"0.95": {"seeds": {"0": {"eval": [a, b]}, "1": {"eval": [b]}}}}}
+    (tmp_path / "sweep.json").write_text(json.dumps(sweep))
+    assert sweep_evals(tmp_path / "sweep.json", "0.95", ("0", "1")) == [a, b]
+    with pytest.raises(KeyError, match=r"seed\(s\) \['2'\]"):
+        sweep_evals(tmp_path / "sweep.json", "0.95", ("0", "2"))
+    (tmp_path / "e").mkdir()
+    (tmp_path / "e" / "eval.json").write_text(json.dumps({"results": [b, a]}))
+    assert eval_command_results([tmp_path / "e"]) == [b]

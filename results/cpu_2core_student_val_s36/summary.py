@@ -10,7 +10,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from s2l_jax.distill.variant_compare import format_rows, plot_variant_rows, variant_rows
+from s2l_jax.distill.variant_compare import (
+    eval_command_results,
+    format_rows,
+    plot_variant_rows,
+    sweep_evals,
+    variant_rows,
+)
 
 HERE = Path(__file__).parent
 S35 = HERE.parent / "cpu_2core_student_val_s35"
@@ -19,16 +25,12 @@ SEEDS = ("0", "1", "2")
 
 def _sweep(name: str, value: str, folder: Path = HERE) -> list[dict]:
     """The static, commanded-context evaluations of one swept value, by training seed."""
-    run = json.loads((folder / f"{name}_sweep_val.json").read_text())["runs"][value]
-    return [run["seeds"][s]["eval"][0] for s in SEEDS]
+    return sweep_evals(folder / f"{name}_sweep_val.json", value, SEEDS)
 
 
 def _evals(kind: str) -> list[dict]:
     """The `eval` command's results for the main job's students (seeds 0..2) decided another way."""
-    return [
-        json.loads((HERE / "decide" / kind / f"seed{s}" / "eval.json").read_text())["results"][0]
-        for s in SEEDS
-    ]
+    return eval_command_results([HERE / "decide" / kind / f"seed{s}" for s in SEEDS])
 
 
 def main() -> None:

@@ -3,6 +3,7 @@ of the results folders' validation summaries (e.g. results/cpu_2core_student_val
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -11,6 +12,23 @@ import numpy as np
 from s2l_jax.distill.sweep import seed_means
 from s2l_jax.eval.metrics import paired_gaps
 from s2l_jax.eval.run import error_bar
+
+
+def sweep_evals(
+    sweep_json: Path, value: str, seeds: tuple[str, ...] = ("0", "1", "2")
+) -> list[dict[str, Any]]:
+    """The first evaluation (the static env's, commanded context) of each training seed's student of one
+    swept value, from a sweep's JSON (`run_student_sweep` with ``sweep.seeds``)."""
+    run = json.loads(Path(sweep_json).read_text())["runs"][value]
+    missing = [s for s in seeds if s not in run["seeds"]]
+    if missing:
+        raise KeyError(f"{sweep_json}: value {value} has no student of seed(s) {missing}")
+    return [run["seeds"][s]["eval"][0] for s in seeds]
+
+
+def eval_command_results(folders: list[Path]) -> list[dict[str, Any]]:
+    """The first result of each folder's ``eval.json`` (written by ``python -m experiments eval --out``)."""
+    return [json.loads((Path(f) / "eval.json").read_text())["results"][0] for f in folders]
 
 
 def variant_rows(teacher: dict[str, Any], variants: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
