@@ -403,6 +403,8 @@ def test_every_sweep_names_a_field_of_the_main_job():
     # the grids hold the main job's own values, so a sweep's students sit beside the run's
     c = pusht_sweep.get_config("seed,cpu")
     assert c.student.train.seed in c.sweep.grid
+    c = pusht_sweep.get_config("lr,cpu")
+    assert c.student.train.lr in c.sweep.grid
     c = pusht_sweep.get_config("collect_steps,cpu")
     assert (c.collect.method, c.collect.num_steps) == ("ddim", 10) and 10 in c.sweep.grid
 

@@ -24,6 +24,7 @@ Variants:
   width          MLP student width ∈ {128, 256, 512} (MLP variants only, e.g. width,cpu_mlp)
   min_score      the student trains only on teacher rollouts scoring ≥ {0, 0.3, 0.5} (score filtering)
   train_steps    student training steps ∈ {5k, 10k, 20k, 40k} (validated every student.train.eval_every)
+  lr             the student's peak learning rate ∈ {3e-5, 1e-4, 3e-4} (the cpu student fine-tunes at 1e-4)
   episodes       the student trains on the first {50, 100, 200} teacher rollouts (0 = all; data scaling)
   mode_coef      the mode-seeking coefficient d ∈ {-0.5, 0, 0.5, 1} of the teacher's collection (Fig. 3b):
                  each d other than the run's own collects its own rollouts (same seeds), then trains the
@@ -52,6 +53,7 @@ SWEEPS = {
     "width": ("model.width", (128, 256, 512)),
     "min_score": ("data.min_score", (0.0, 0.3, 0.5)),
     "train_steps": ("train.num_steps", (5000, 10_000, 20_000, 40_000)),
+    "lr": ("train.lr", (3e-5, 1e-4, 3e-4)),
     "episodes": ("data.max_episodes", (50, 100, 200)),
     "mode_coef": ("collect.mode_coef", (-0.5, 0.0, 0.5, 1.0)),
     "rollouts": ("collect.num_episodes", (150, 300, 500)),
