@@ -1,0 +1,61 @@
+"""Gathers this folder's validation-seed measurements of the main job's student into summary.json and
+summary.png: per variant, the score of each training seed, their mean and range, and the mean paired gap
+to the teacher on the same 100 validation seeds (200000..200099, static env).
+
+    PYTHONPATH=. python results/cpu_2core_student_val_s37/summary.py
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from s2l_jax.distill.variant_compare import (
+    eval_command_results,
+    format_rows,
+    plot_variant_rows,
+    sweep_evals,
+    variant_rows,
+)
+
+HERE = Path(__file__).parent
+S36 = HERE.parent / "cpu_2core_student_val_s36"
+SEEDS = ("0", "1", "2")
+
+
+def _decided(kind: str) -> list[dict]:
+    """The `eval` command's results for the config's students (seeds 0..2) decided another way."""
+    return eval_command_results([HERE / "decide" / kind / f"seed{s}" for s in SEEDS])
+
+
+def main() -> None:
+    teacher = json.loads((HERE / "teacher_val.json").read_text())
+    variants = {
+        "the config: rollouts scoring ≥ 0.95 (s36's students)": sweep_evals(
+            S36 / "min_score_sweep_val.json", "0.95", SEEDS
+        ),
+        "rollouts scoring 1.0 (the successes, 34 of 150)": sweep_evals(
+            HERE / "min_score_sweep_val.json", "1.0", SEEDS
+        ),
+        "lr 3e-4": sweep_evals(HERE / "lr_sweep_val.json", "0.0003", SEEDS),
+        "initial noise × 0.8": _decided("init0.8"),
+        "initial noise × 0.5": _decided("init0.5"),
+        "4 draws, d = 0": _decided("cand4_d0.0"),
+        "4 draws, d = −1": _decided("cand4_d-1.0"),
+        "expert demos + 1 rollout (no S2L data)": sweep_evals(HERE / "episodes_sweep_val.json", "1", SEEDS),
+    }
+    rows = variant_rows(teacher, variants)
+    out = {
+        "seeds": f"{teacher['seeds'][0]}..{teacher['seeds'][-1]}",
+        "teacher": {"mean_score": teacher["mean_score"], "mean_score_ci95": teacher["mean_score_ci95"]},
+        "variants": rows,
+    }
+    (HERE / "summary.json").write_text(json.dumps(out, indent=1) + "\n")
+    plot_variant_rows(
+        rows, teacher, HERE / "summary.png", "mean score, validation seeds 200000..200099, static"
+    )
+    print(format_rows(rows))
+
+
+if __name__ == "__main__":
+    main()
