@@ -19,7 +19,7 @@ from s2l_jax.distill.collect import collect_teacher_rollouts
 from s2l_jax.distill.lineage import check_inputs, config_changes, read_inputs, without
 from s2l_jax.envs import NoiseConfig, task_spec
 from s2l_jax.eval.machine import StageClock, machine_info
-from s2l_jax.eval.metrics import paired_gaps
+from s2l_jax.eval.metrics import format_mean_ci, paired_gaps
 from s2l_jax.eval.run import (
     check_env_backend,
     evaluate_policy,
@@ -220,8 +220,8 @@ def _eval_stage(
                 write_json_atomic(path, res)
             res["noise"]["level"] = float(level)  # "none" at level 0 is reported on the noise axis as 0
             log(
-                f"{name} {res['noise']['kind']} {level:g} ({source}): score {res['mean_score']:.3f} ± "
-                f"{res['mean_score_ci95']:.3f}, success {res['success_rate']:.2f}"
+                f"{name} {res['noise']['kind']} {level:g} ({source}): score "
+                f"{format_mean_ci(res['mean_score'], res['mean_score_ci95'])}, success {res['success_rate']:.2f}"
                 + (
                     f", hovering {100 * res['still_fraction']:.1f}% of steps"
                     if "still_fraction" in res
@@ -247,8 +247,9 @@ def format_table(report: dict[str, Any]) -> str:
         for r in results:
             ctx = r.get("context_source", "-") if name.startswith("student") else "-"
             rows.append(
-                f"| {name} | {r['noise']['kind']} {r['noise']['level']:g} | {ctx} | {r['mean_score']:.3f} ± "
-                f"{r['mean_score_ci95']:.3f} | {r['success_rate']:.2f} {_interval(r)} | {r['n_episodes']} |"
+                f"| {name} | {r['noise']['kind']} {r['noise']['level']:g} | {ctx} | "
+                f"{format_mean_ci(r['mean_score'], r['mean_score_ci95'])} | "
+                f"{r['success_rate']:.2f} {_interval(r)} | {r['n_episodes']} |"
             )
     return "\n".join(rows)
 
@@ -264,7 +265,7 @@ def format_gaps(gaps: list[dict[str, Any]]) -> str:
     for g in gaps:
         rows.append(
             f"| {g['policy']} | {g['noise']['kind']} {g['noise']['level']:g} | {g['context_source']} | "
-            f"{g['gap']:+.3f} ± {g['gap_ci95']:.3f} | {g['n']} |"
+            f"{format_mean_ci(g['gap'], g['gap_ci95'], signed=True)} | {g['n']} |"
         )
     return "\n".join(rows)
 

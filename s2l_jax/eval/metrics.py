@@ -18,6 +18,13 @@ def mean_ci(x: np.ndarray) -> tuple[float, float]:
     return float(x.mean()), float(half)
 
 
+def format_mean_ci(mean: float, half: float, signed: bool = False) -> str:
+    """ "0.643 ± 0.073" (a gap: "+0.012 ± 0.080" with `signed`); a mean of one episode has no interval
+    (`mean_ci` gives NaN), and says so instead of printing "± nan"."""
+    m = f"{mean:+.3f}" if signed else f"{mean:.3f}"
+    return f"{m} (one episode: no CI)" if np.isnan(half) else f"{m} ± {half:.3f}"
+
+
 def paired_gap(a: dict[str, Any], b: dict[str, Any]) -> tuple[float, float, int] | None:
     """Mean of a's score minus b's over the episodes they share by seed, its 95% CI half-width and the
     number of shared seeds: the gap between two policies with the seed's difficulty taken out. None if

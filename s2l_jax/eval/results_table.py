@@ -7,7 +7,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-from s2l_jax.eval.metrics import paired_gaps
+from s2l_jax.eval.metrics import format_mean_ci, paired_gaps
 
 START, END = "<!-- results:start -->", "<!-- results:end -->"
 # DP's PyTorch U-Net on one H100 (as reported for DP), the baseline our benchmark rows are compared with.
@@ -65,10 +65,10 @@ def pipeline_rows(name: str, report: dict[str, Any]) -> list[str]:
             saved = (r.get("checkpoint") or {}).get("step", steps)
             trained_for = f"{steps} steps" if saved == steps else f"step {saved} of {steps}"
             g = gaps.get((policy, r["noise"]["kind"], r["noise"]["level"], r.get("context_source", "-")))
-            gap = f"{g['gap']:+.3f} ± {g['gap_ci95']:.3f}" if g else "-"
+            gap = format_mean_ci(g["gap"], g["gap_ci95"], signed=True) if g else "-"
             rows.append(
                 f"| {name} | {policy} ({model}, {trained_for}{how}) | {r['noise']['kind']} {r['noise']['level']:g} | {ctx} | "
-                f"{r['mean_score']:.3f} ± {r['mean_score_ci95']:.3f} | {r['success_rate']:.2f} [{lo:.2f}, {hi:.2f}] | "
+                f"{format_mean_ci(r['mean_score'], r['mean_score_ci95'])} | {r['success_rate']:.2f} [{lo:.2f}, {hi:.2f}] | "
                 f"{gap} | {r['n_episodes']} |"
             )
     return rows
@@ -156,9 +156,9 @@ def sweep_table(sweep: dict[str, Any]) -> list[str]:
             gaps = {where(g): g for g in s.get("paired", [])}
             for e in s["eval"]:
                 g = gaps.get(where(e))
-                gap = f"{g['gap']:+.3f} ± {g['gap_ci95']:.3f}" if g else "-"
+                gap = format_mean_ci(g["gap"], g["gap_ci95"], signed=True) if g else "-"
                 rows.append(
-                    f"| {value} | {seed} | {where(e)} | {e['mean_score']:.3f} ± {e['mean_score_ci95']:.3f} | "
+                    f"| {value} | {seed} | {where(e)} | {format_mean_ci(e['mean_score'], e['mean_score_ci95'])} | "
                     f"{e['success_rate']:.2f} | {gap} |"
                 )
         for m in r.get("seed_mean", []):
@@ -184,8 +184,8 @@ def fidelity_lines(path: Path, fid: dict[str, Any]) -> list[str]:
         pm, mj = c["pymunk"], c["mjx"]
         out[0] += (
             f" Closed loop, `{c['checkpoint']}` on the same {pm['n_episodes']} test seeds: pymunk "
-            f"{pm['mean_score']:.3f} ± {pm['mean_score_ci95']:.3f} (success {pm['success_rate']:.2f}), MJX "
-            f"{mj['mean_score']:.3f} ± {mj['mean_score_ci95']:.3f} (success {mj['success_rate']:.2f}); score gap "
+            f"{format_mean_ci(pm['mean_score'], pm['mean_score_ci95'])} (success {pm['success_rate']:.2f}), MJX "
+            f"{format_mean_ci(mj['mean_score'], mj['mean_score_ci95'])} (success {mj['success_rate']:.2f}); score gap "
             f"{c['score_gap']:+.3f}, per-seed correlation {c['per_seed_score_correlation']:.3f}."
         )
     return [*out, ""]

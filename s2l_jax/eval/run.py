@@ -13,7 +13,7 @@ import numpy as np
 from s2l_jax.envs import NoiseConfig, eval_seeds, make_batched_env, task_spec
 from s2l_jax.envs.pusht import PushTEnv, block_pose
 from s2l_jax.envs.render import render_pusht, save_gif
-from s2l_jax.eval.metrics import still_summary, summarize
+from s2l_jax.eval.metrics import format_mean_ci, still_summary, summarize
 from s2l_jax.eval.rollout import ActFn, make_act_fn, rollout, selection_info
 from s2l_jax.policies.diffusion_policy import make_policy
 from s2l_jax.train.checkpoint import load_policy, restore_policy, write_json_atomic
@@ -218,7 +218,7 @@ def evaluate_checkpoint(
     for r in results:
         rows.append(
             f"{r['noise']['kind'] + ' ' + format(r['noise']['level'], 'g'):>14} | "
-            f"{format(r['mean_score'], '.3f') + ' ± ' + format(r['mean_score_ci95'], '.3f'):>16} | "
+            f"{format_mean_ci(r['mean_score'], r['mean_score_ci95']):>16} | "
             f"{r['success_rate']:8.2f} | {r['n_episodes']}"
         )
     report = {
