@@ -19,8 +19,8 @@ def mean_ci(x: np.ndarray) -> tuple[float, float]:
 
 
 def format_mean_ci(mean: float, half: float, signed: bool = False) -> str:
-    """ "0.643 ± 0.073" (a gap: "+0.012 ± 0.080" with `signed`); a mean of one episode has no interval
-    (`mean_ci` gives NaN), and says so instead of printing "± nan"."""
+    """A mean with its 95% CI half-width, "0.643 ± 0.073" (a gap, with `signed`: "+0.012 ± 0.080"). A mean
+    of one episode has no interval (`mean_ci` gives NaN) and says so instead of printing "± nan"."""
     m = f"{mean:+.3f}" if signed else f"{mean:.3f}"
     return f"{m} (one episode: no CI)" if np.isnan(half) else f"{m} ± {half:.3f}"
 
