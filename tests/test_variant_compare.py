@@ -11,6 +11,7 @@ from s2l_jax.distill.variant_compare import (
     plot_variant_rows,
     sweep_evals,
     variant_rows,
+    write_summary,
 )
 
 NOISE = {"kind": "none", "level": 0.0}
@@ -38,6 +39,12 @@ def test_rows_average_scores_and_paired_gaps_over_seeds(tmp_path):
     assert format_rows(rows) == "0.550 (0.500-0.600) -0.050  a"
     png = plot_variant_rows(rows, teacher, tmp_path / "s.png", "score")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    teacher["mean_score_ci95"] = 0.1  # a real evaluation carries its CI
+    text = write_summary(tmp_path, teacher, {"a": [_eval([0.4, 0.6, 0.8]), _eval([0.5, 0.5, 0.5])]})
+    assert text == format_rows(rows)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["seeds"] == "7..9" and summary["variants"] == rows
+    assert (tmp_path / "summary.png").exists()
 
 
 def test_rows_refuse_other_episode_seeds_than_the_teacher():

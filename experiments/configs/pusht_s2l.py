@@ -249,7 +249,9 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # steps are inside the seed spread. σ = 0.4 (0.605) and 0.8 (0.603) did not beat the paper's 0.2,
         # nor did c = 4 / 16, 300 rollouts, 250 / 500 steps, 2 or 4 executed actions, DDIM-2 / 4 or 8
         # draws (_s36). On the test seeds >= 0.95 scored 0.588 / 0.629 / 0.605, >= 0.9 0.591 / 0.595 /
-        # 0.578, all rollouts 0.576 / 0.593 / 0.532 (teacher 0.643)
+        # 0.578, all rollouts 0.576 / 0.593 / 0.532 (teacher 0.643). On the validation seeds the successes
+        # alone (1.0) scored 0.658, lr 3e-4 0.649, and the demos without the rollouts 0.656
+        # (results/cpu_2core_student_val_s37)
         c.student.data.min_score = 0.95
         # the main job's student decides with 3 DDIM steps (validation and evaluation). Chosen on the 100
         # validation seeds (200000..., `eval --config.eval.seed_start=200000`) with the DDIM-10 main job's
@@ -265,7 +267,9 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # draw 0.534, 16 candidates 0.529, 8 candidates 0.508. It draws 4: with the current main job's
         # student (results/cpu_2core_main_s27's; results/cpu_2core_student_candidates) 1 / 2 / 4 / 8
         # draws scored 0.547 / 0.512 / 0.622 / 0.619 static and 4 / 8 draws 0.521 / 0.525 at `bid` 1 on
-        # the validation seeds, 4 in 55% of 8's evaluation time
+        # the validation seeds, 4 in 55% of 8's evaluation time; with the >= 0.95 students, d = 0 / -1 among
+        # the 4 scored 0.604 / 0.652 and a sampler started from 0.8x / 0.5x its noise 0.451 / 0.416, against
+        # 0.675 (results/cpu_2core_student_val_s37)
         c.eval.student_candidates, c.eval.student_mode_coef = 4, -0.5
         # the teacher does not validate (its one checkpoint leaves nothing to choose; 20 DDPM-100
         # episodes took ~35 s); set after student_from, whose student keeps its 20 validation episodes

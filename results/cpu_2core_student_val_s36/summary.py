@@ -10,13 +10,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from s2l_jax.distill.variant_compare import (
-    eval_command_results,
-    format_rows,
-    plot_variant_rows,
-    sweep_evals,
-    variant_rows,
-)
+from s2l_jax.distill.variant_compare import eval_command_results, sweep_evals, write_summary
 
 HERE = Path(__file__).parent
 S35 = HERE.parent / "cpu_2core_student_val_s35"
@@ -50,18 +44,7 @@ def main() -> None:
         "min_score 0.8": _sweep("min_score", "0.8"),
         "min_score 0.95 (the config since s36)": _sweep("min_score", "0.95"),
     }
-    rows = variant_rows(teacher, variants)
-    out = {
-        "seeds": f"{teacher['seeds'][0]}..{teacher['seeds'][-1]}",
-        "teacher": {"mean_score": teacher["mean_score"], "mean_score_ci95": teacher["mean_score_ci95"]},
-        "variants": rows,
-    }
-    (HERE / "summary.json").write_text(json.dumps(out, indent=1) + "\n")
-
-    plot_variant_rows(
-        rows, teacher, HERE / "summary.png", "mean score, validation seeds 200000..200099, static"
-    )
-    print(format_rows(rows))
+    print(write_summary(HERE, teacher, variants))
 
 
 if __name__ == "__main__":

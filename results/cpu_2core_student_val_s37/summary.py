@@ -10,13 +10,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from s2l_jax.distill.variant_compare import (
-    eval_command_results,
-    format_rows,
-    plot_variant_rows,
-    sweep_evals,
-    variant_rows,
-)
+from s2l_jax.distill.variant_compare import eval_command_results, sweep_evals, write_summary
 
 HERE = Path(__file__).parent
 S36 = HERE.parent / "cpu_2core_student_val_s36"
@@ -44,17 +38,7 @@ def main() -> None:
         "4 draws, d = −1": _decided("cand4_d-1.0"),
         "expert demos + 1 rollout (no S2L data)": sweep_evals(HERE / "episodes_sweep_val.json", "1", SEEDS),
     }
-    rows = variant_rows(teacher, variants)
-    out = {
-        "seeds": f"{teacher['seeds'][0]}..{teacher['seeds'][-1]}",
-        "teacher": {"mean_score": teacher["mean_score"], "mean_score_ci95": teacher["mean_score_ci95"]},
-        "variants": rows,
-    }
-    (HERE / "summary.json").write_text(json.dumps(out, indent=1) + "\n")
-    plot_variant_rows(
-        rows, teacher, HERE / "summary.png", "mean score, validation seeds 200000..200099, static"
-    )
-    print(format_rows(rows))
+    print(write_summary(HERE, teacher, variants))
 
 
 if __name__ == "__main__":

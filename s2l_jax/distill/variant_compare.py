@@ -60,9 +60,7 @@ def variant_rows(teacher: dict[str, Any], variants: dict[str, list[dict[str, Any
     return rows
 
 
-def plot_variant_rows(
-    rows: list[dict[str, Any]], teacher: dict[str, Any], path: Path, xlabel: str, seeds_label: str = "3 seeds"
-) -> Path:
+def plot_variant_rows(rows: list[dict[str, Any]], teacher: dict[str, Any], path: Path, xlabel: str) -> Path:
     """A dot per variant at its seeds' mean score, bars over the seed range, with the teacher's score and
     the teacher − 0.05 line; written to `path` (PNG)."""
     import matplotlib
@@ -78,7 +76,7 @@ def plot_variant_rows(
         xerr=np.array([error_bar(r) for r in rows]).T,
         fmt="o",
         capsize=3,
-        label=f"student, mean of {seeds_label} (bars: range)",
+        label=f"student, mean of {len(rows[0]['seed_scores'])} seeds (bars: range)",
     )
     ax.axvline(teacher["mean_score"], color="k", ls="--", lw=1, label=f"teacher {teacher['mean_score']:.3f}")
     ax.axvline(teacher["mean_score"] - 0.05, color="grey", ls=":", lw=1, label="teacher − 0.05")
@@ -98,3 +96,20 @@ def format_rows(rows: list[dict[str, Any]]) -> str:
         f"{r['mean_gap']:+.3f}  {r['variant']}"
         for r in rows
     )
+
+
+def write_summary(folder: Path, teacher: dict[str, Any], variants: dict[str, list[dict[str, Any]]]) -> str:
+    """`variant_rows` of `variants` with the teacher's score, written to ``folder/summary.json``, and their
+    plot to ``folder/summary.png``; returns `format_rows` of them."""
+    rows = variant_rows(teacher, variants)
+    seeds = f"{teacher['seeds'][0]}..{teacher['seeds'][-1]}"
+    out = {
+        "seeds": seeds,
+        "teacher": {"mean_score": teacher["mean_score"], "mean_score_ci95": teacher["mean_score_ci95"]},
+        "variants": rows,
+    }
+    (Path(folder) / "summary.json").write_text(json.dumps(out, indent=1) + "\n")
+    plot_variant_rows(
+        rows, teacher, Path(folder) / "summary.png", f"mean score, validation seeds {seeds}, static"
+    )
+    return format_rows(rows)
