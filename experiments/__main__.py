@@ -8,7 +8,7 @@ Commands:
   render         a GIF of an expert or policy episode
   sweep          student ablations on a finished pipeline run's rollouts (or on re-collected ones)
   import_dp      a Diffusion Policy (PyTorch) checkpoint as one of ours
-  results        rebuilds the README's results table from results/*/
+  results        rebuilds docs/results.md, the results page, from results/*/
 Each one parses its config and calls into `s2l_jax`; a missing or malformed input (checkpoint, dataset,
 config value) ends with a one-line error instead of a traceback (S2L_TRACEBACK=1 shows the traceback).
 """

@@ -130,9 +130,9 @@ def import_dp_checkpoint(config, checkpoint, out, cli) -> None:
 
 
 def results(config, checkpoint, out, cli) -> None:
-    from s2l_jax.eval.results_table import update_readme
+    from s2l_jax.eval.results_table import RESULTS_DOC, update_results_doc
 
-    print(update_readme(out or "README.md", "results"))
+    print(update_results_doc(out or RESULTS_DOC, "results"))
 
 
 COMMANDS: dict[str, Callable] = {

@@ -23,11 +23,11 @@ def _docs() -> list[pathlib.Path]:
 
 
 def test_the_docs_name_paths_at_all():
-    # the pattern must find the README's own references, or the check below passes vacuously
+    # the pattern must find the docs' references, or the check below passes vacuously
     refs = _references((ROOT / "README.md").read_text())
-    assert "results/gpu_h100_s33" in refs
-    assert "docs/status_history.md" in refs
-    assert len(refs) > 50
+    assert {"results/gpu_h100_s33", "docs/status_history.md", "docs/results.md"} <= refs
+    assert len(refs) > 25
+    assert len(_references((ROOT / "docs" / "results.md").read_text())) > 50
 
 
 def test_every_named_path_exists():

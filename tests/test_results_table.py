@@ -1,11 +1,18 @@
-"""The README results section is rebuilt from result JSON files, and only between its markers."""
+"""docs/results.md is rebuilt from result JSON files, and only between its markers."""
 
 import json
 
 import pytest
 
 from s2l_jax.distill.sweep import seed_means
-from s2l_jax.eval.results_table import END, START, nest_headings, pipeline_rows, sweep_table, update_readme
+from s2l_jax.eval.results_table import (
+    END,
+    START,
+    nest_headings,
+    pipeline_rows,
+    sweep_table,
+    update_results_doc,
+)
 
 
 def _report():
@@ -22,13 +29,13 @@ def _report():
     return {"config": {"teacher": cfg, "student": cfg}, "eval": {"teacher": [result], "student": [result]}}
 
 
-def test_update_readme_replaces_only_the_marked_block(tmp_path):
+def test_update_results_doc_replaces_only_the_marked_block(tmp_path):
     (tmp_path / "results" / "run_a").mkdir(parents=True)
     (tmp_path / "results" / "run_a" / "report.json").write_text(json.dumps(_report()))
-    readme = tmp_path / "README.md"
-    readme.write_text(f"intro\n{START}\nstale\n{END}\noutro\n")
-    body = update_readme(readme, tmp_path / "results")
-    text = readme.read_text()
+    doc = tmp_path / "results.md"
+    doc.write_text(f"intro\n{START}\nstale\n{END}\noutro\n")
+    body = update_results_doc(doc, tmp_path / "results")
+    text = doc.read_text()
     assert text.startswith("intro\n") and text.endswith("outro\n") and "stale" not in text
     assert (
         "| run_a (CPU) | teacher (mlp, 10 steps) | none 0 | - | 0.500 ± 0.100 | 0.25 [0.10, 0.40] | - | 4 |"
@@ -100,10 +107,10 @@ def test_pipeline_rows_name_the_recorded_sampler():
     assert rows[1].startswith("| run_b | student (mlp, step 5 of 10, score ≥ 0.9, + demos, DDIM-10,")
 
 
-def test_update_readme_needs_markers(tmp_path):
-    (tmp_path / "README.md").write_text("no markers")
-    with pytest.raises(ValueError, match="markers"):
-        update_readme(tmp_path / "README.md", tmp_path)
+def test_update_results_doc_needs_markers(tmp_path):
+    (tmp_path / "results.md").write_text("no markers")
+    with pytest.raises(ValueError, match=r"results\.md lacks the <!-- results:start -->"):
+        update_results_doc(tmp_path / "results.md", tmp_path)
 
 
 def test_mjx_benchmark_and_fidelity_lines(tmp_path):
@@ -129,9 +136,9 @@ def test_mjx_benchmark_and_fidelity_lines(tmp_path):
     }  # fmt: skip
     (run / "bench_mjx_env.json").write_text(json.dumps(bench))
     (run / "mjx_fidelity.json").write_text(json.dumps(fid))
-    readme = tmp_path / "README.md"
-    readme.write_text(f"{START}\n{END}\n")
-    body = update_readme(readme, tmp_path / "results")
+    doc = tmp_path / "results.md"
+    doc.write_text(f"{START}\n{END}\n")
+    body = update_results_doc(doc, tmp_path / "results")
     assert "| MJX twin, jitted scan | 4096 | 335,000 | 8.0 |" in body
     assert "pymunk 12.0 s" in body and "4.0× faster" in body
     # a named physics variant gets its own rows (its "default" repeats the twin's) and eval line
@@ -140,26 +147,29 @@ def test_mjx_benchmark_and_fidelity_lines(tmp_path):
     assert "pymunk 0.800 ± 0.050 (success 0.60), MJX 0.810 ± 0.050" in body and "score gap +0.010" in body
 
 
-def test_readme_results_section_is_current(monkeypatch):
-    """The committed README shows exactly what `python -m experiments results` renders from results/."""
+def test_results_doc_is_current(monkeypatch):
+    """The committed docs/results.md shows exactly what `python -m experiments results` renders from
+    results/, and the README links to it."""
     from pathlib import Path
 
-    from s2l_jax.eval.results_table import render
+    from s2l_jax.eval.results_table import RESULTS_DOC, render
 
     root = Path(__file__).resolve().parents[1]
     monkeypatch.chdir(root)  # the table names its files relative to the repo root
-    text = (root / "README.md").read_text()
+    text = (root / RESULTS_DOC).read_text()
     block = text[text.index(START) + len(START) : text.index(END)]
-    assert block.strip() == render("results").strip(), "README is stale: run `python -m experiments results`"
+    stale = f"{RESULTS_DOC} is stale: run `python -m experiments results`"
+    assert block.strip() == render("results").strip(), stale
+    assert f"]({RESULTS_DOC})" in (root / "README.md").read_text()
 
 
 def test_notes_render_collapsed_with_their_headings_nested(tmp_path):
     run = tmp_path / "results" / "run_c"
     run.mkdir(parents=True)
     (run / "NOTE.md").write_text("**What ran.**\n\n## A section\n\ntext\n")
-    readme = tmp_path / "README.md"
-    readme.write_text(f"{START}\n{END}\n")
-    body = update_readme(readme, tmp_path / "results")
+    doc = tmp_path / "results.md"
+    doc.write_text(f"{START}\n{END}\n")
+    body = update_results_doc(doc, tmp_path / "results")
     lines = body.splitlines()
     start = lines.index(f"<details><summary><b>run_c</b> ({run.as_posix()}/NOTE.md)</summary>")
     assert lines[start + 2 : start + 7] == ["**What ran.**", "", "#### A section", "", "text"]

@@ -1,4 +1,4 @@
-"""Builds the README's results section from the JSON artifacts under `results/` (never typed by hand)."""
+"""Builds docs/results.md, the results page, from the JSON artifacts under `results/` (never typed by hand)."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ def nest_headings(text: str, levels: int = 2) -> str:
 
 def note_block(note: Path) -> list[str]:
     """A run folder's NOTE.md as a collapsed block named after the folder, its headings nested two levels
-    below the README's own."""
+    below the results page's own."""
     summary = f"<details><summary><b>{note.parent.name}</b> ({note.parent.as_posix()}/NOTE.md)</summary>"
     return [summary, "", nest_headings(note.read_text().strip()), "", "</details>", ""]
 
@@ -268,15 +268,19 @@ def render(results_dir: str | Path) -> str:
     return "\n".join(out).rstrip() + "\n"
 
 
-def update_readme(readme: str | Path, results_dir: str | Path) -> str:
-    """Replaces the text between the results markers of `readme` with `render(results_dir)`."""
-    readme = Path(readme)
-    text = readme.read_text()
+RESULTS_DOC = "docs/results.md"
+
+
+def update_results_doc(doc: str | Path, results_dir: str | Path) -> str:
+    """Replaces the text between the results markers of the markdown file `doc` (the repo's
+    docs/results.md) with `render(results_dir)`, and returns that text."""
+    doc = Path(doc)
+    text = doc.read_text()
     if START not in text or END not in text:
-        raise ValueError(f"{readme} lacks the {START} ... {END} markers")
+        raise ValueError(f"{doc} lacks the {START} ... {END} markers")
     body = render(results_dir)
     new = re.sub(
         re.escape(START) + ".*?" + re.escape(END), lambda _: f"{START}\n{body}{END}", text, flags=re.S
     )
-    readme.write_text(new)
+    doc.write_text(new)
     return body
