@@ -8,6 +8,7 @@ import pytest
 from s2l_jax.distill.variant_compare import (
     eval_command_results,
     format_rows,
+    pipeline_seed_evals,
     plot_variant_rows,
     sweep_evals,
     variant_rows,
@@ -65,3 +66,39 @@ def test_evaluations_are_read_from_sweep_and_eval_outputs(tmp_path):
     (tmp_path / "e").mkdir()
     (tmp_path / "e" / "eval.json").write_text(json.dumps({"results": [b, a]}))
     assert eval_command_results([tmp_path / "e"]) == [b]
+
+
+def test_a_pipeline_run_and_its_seed_sweep_give_the_teacher_and_the_seeds_in_order(tmp_path):
+    teacher, s0, s1, s2 = (_eval([x, x, x]) for x in (0.7, 0.1, 0.2, 0.3))
+    (tmp_path / "report.json").write_text(json.dumps({"eval": {"teacher": [teacher], "student": [s0]}}))
+    sweep = {"field": "train.seed", "runs": {"1": {"eval": [s1]}, "2": {"eval": [s2]}}}
+    (tmp_path / "seeds.json").write_text(json.dumps(sweep))
+    got_teacher, students = pipeline_seed_evals(tmp_path / "report.json", tmp_path / "seeds.json")
+    assert got_teacher == teacher and students == [s0, s1, s2]
+    (tmp_path / "lr.json").write_text(json.dumps({"field": "train.lr", "runs": {}}))
+    with pytest.raises(ValueError, match=r"not the student's train\.seed"):
+        pipeline_seed_evals(tmp_path / "report.json", tmp_path / "lr.json")
+    sweep["runs"]["0"] = {"eval": [s0]}
+    (tmp_path / "seeds.json").write_text(json.dumps(sweep))
+    with pytest.raises(ValueError, match="seed-0 student"):
+        pipeline_seed_evals(tmp_path / "report.json", tmp_path / "seeds.json")
+
+
+def test_rows_with_their_own_teachers_are_ordered_by_value_and_paired_with_their_teacher(tmp_path):
+    from s2l_jax.distill.variant_compare import paired_rows, write_paired_summary
+
+    weak, strong = _eval([0.5, 0.5, 0.5]), dict(_eval([0.9, 0.9, 0.9]), mean_score_ci95=0.05)
+    runs = {
+        8000: (strong, [_eval([0.7, 0.8, 0.9]), _eval([0.8, 0.8, 0.8])]),
+        4000: (weak, [_eval([0.5, 0.4, 0.6])]),
+    }
+    first, second = paired_rows(runs)
+    assert first["value"] == 4000 and first["teacher_score"] == 0.5 and first["teacher_ci95"] == 0.0
+    assert math.isclose(first["mean_gap"], 0.0, abs_tol=1e-12)
+    # against its own teacher at 0.9: (-0.2, -0.1, 0) → -0.1, and -0.1
+    assert second["seed_gaps"] == pytest.approx([-0.1, -0.1]) and math.isclose(second["mean_gap"], -0.1)
+    assert second["teacher_ci95"] == 0.05
+    text = write_paired_summary(tmp_path, runs, "teacher steps", "t")
+    assert text.splitlines()[1] == "8000: teacher 0.900, student 0.800 (0.800-0.800), mean gap -0.100"
+    assert json.loads((tmp_path / "summary.json").read_text())["rows"][1]["value"] == 8000
+    assert (tmp_path / "summary.png").read_bytes()[:4] == b"\x89PNG"

@@ -31,6 +31,22 @@ def eval_command_results(folders: list[Path]) -> list[dict[str, Any]]:
     return [json.loads((Path(f) / "eval.json").read_text())["results"][0] for f in folders]
 
 
+def pipeline_seed_evals(
+    report_json: Path, seed_sweep_json: Path
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """The teacher's and the students' first evaluations (static env, commanded context) of one pipeline
+    run: its report's teacher, its report's student (training seed 0), then the students of its seed
+    sweep (``pusht_sweep.py:seed``) in the order of the sweep's values."""
+    report = json.loads(Path(report_json).read_text())
+    sweep = json.loads(Path(seed_sweep_json).read_text())
+    if sweep.get("field") != "train.seed":
+        raise ValueError(f"{seed_sweep_json} sweeps {sweep.get('field')!r}, not the student's train.seed")
+    if "0" in sweep["runs"]:
+        raise ValueError(f"{seed_sweep_json} has a seed-0 student, which is the pipeline's own")
+    students = [report["eval"]["student"][0]] + [sweep["runs"][v]["eval"][0] for v in sweep["runs"]]
+    return report["eval"]["teacher"][0], students
+
+
 def variant_rows(teacher: dict[str, Any], variants: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
     """One row per variant: each training seed's mean score, their mean, each seed's paired gap to the
     teacher and the mean gap. `variants` maps a name to one evaluation result per seed (static env,
@@ -113,3 +129,69 @@ def write_summary(folder: Path, teacher: dict[str, Any], variants: dict[str, lis
         rows, teacher, Path(folder) / "summary.png", f"mean score, validation seeds {seeds}, static"
     )
     return format_rows(rows)
+
+
+def paired_rows(runs: dict[float, tuple[dict[str, Any], list[dict[str, Any]]]]) -> list[dict[str, Any]]:
+    """`variant_rows` for variants that each have their own teacher (e.g. teachers trained for other step
+    counts): `runs` maps a numeric value to (teacher evaluation, one student evaluation per training
+    seed); each row also holds the value and its teacher's score and CI, in the order of the values."""
+    rows = []
+    for value in sorted(runs):
+        teacher, students = runs[value]
+        (row,) = variant_rows(teacher, {f"{value:g}": students})
+        row.update(
+            value=value, teacher_score=teacher["mean_score"], teacher_ci95=teacher.get("mean_score_ci95", 0.0)
+        )
+        rows.append(row)
+    return rows
+
+
+def plot_paired_rows(rows: list[dict[str, Any]], path: Path, xlabel: str, title: str) -> Path:
+    """Teacher score (95% CI) and the students' seed-mean score (bars: seed range) against each row's
+    value, with the teacher − 0.05 line; written to `path` (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = np.array([r["value"] for r in rows])
+    teacher = np.array([r["teacher_score"] for r in rows])
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    ax.errorbar(x, teacher, yerr=[r["teacher_ci95"] for r in rows], fmt="s-", capsize=3, label="teacher")
+    ax.plot(x, teacher - 0.05, ":", color="grey", lw=1, label="teacher − 0.05")
+    ax.errorbar(
+        x,
+        [r["mean_score"] for r in rows],
+        yerr=np.array([error_bar(r) for r in rows]).T,
+        fmt="o-",
+        capsize=3,
+        label=f"student, mean of {len(rows[0]['seed_scores'])} seeds (bars: range)",
+    )
+    for r in rows:
+        ax.annotate(f"{r['mean_gap']:+.3f}", (r["value"], r["mean_score"]), textcoords="offset points",
+                    xytext=(6, -12), fontsize=7)  # fmt: skip
+    ax.set_xticks(x)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("mean score")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def write_paired_summary(
+    folder: Path, runs: dict[float, tuple[dict[str, Any], list[dict[str, Any]]]], xlabel: str, title: str
+) -> str:
+    """`paired_rows` of `runs` written to ``folder/summary.json`` and plotted to ``folder/summary.png``;
+    returns one line per row: the value, the teacher's score, the students' mean (seed range) and mean
+    paired gap."""
+    rows = paired_rows(runs)
+    (Path(folder) / "summary.json").write_text(json.dumps({"xlabel": xlabel, "rows": rows}, indent=1) + "\n")
+    plot_paired_rows(rows, Path(folder) / "summary.png", xlabel, title)
+    return "\n".join(
+        f"{r['value']:g}: teacher {r['teacher_score']:.3f}, student {r['mean_score']:.3f} "
+        f"({min(r['seed_scores']):.3f}-{max(r['seed_scores']):.3f}), mean gap {r['mean_gap']:+.3f}"
+        for r in rows
+    )
