@@ -179,7 +179,9 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.teacher.train.num_steps, c.teacher.train.eval_every = 7500, 2500
     if arg == "cpu":
         # half the U-Net teacher's steps: 0.648 ± 0.073 on the test seeds after 4000 steps (590 s of
-        # training; results/cpu_2core_unet_teacher), where 8000 steps (0.817) take 19 minutes
+        # training; results/cpu_2core_unet_teacher), where 8000 steps (0.817) take 19 minutes. A longer
+        # teacher widens the student's gap: 5000 steps, teacher 0.765 and students 0.703 against 0.720 and
+        # 0.675 on the validation seeds over three student seeds (results/cpu_2core_teacher_steps_s38)
         c.teacher.train.num_steps, c.teacher.train.eval_every = 4000, 4000
     if arg in ("cpu", "cpu_unet"):
         # the U-Net teacher collects with 10 DDIM steps (the 8k-step teacher: 0.731 on the test seeds
