@@ -10,6 +10,8 @@ from typing import Any
 from s2l_jax.eval.metrics import format_mean_ci, paired_gaps
 
 START, END = "<!-- results:start -->", "<!-- results:end -->"
+# the page `python -m experiments results` rewrites between those markers (relative to the repo root)
+RESULTS_DOC = "docs/results.md"
 # DP's PyTorch U-Net on one H100 (as reported for DP), the baseline our benchmark rows are compared with.
 DP_TORCH_MS = {"train": 23.0, "1": 470.0, "16": 481.0, "1600": 1124.0}
 
@@ -266,9 +268,6 @@ def render(results_dir: str | Path) -> str:
             "",
         ]
     return "\n".join(out).rstrip() + "\n"
-
-
-RESULTS_DOC = "docs/results.md"
 
 
 def update_results_doc(doc: str | Path, results_dir: str | Path) -> str:
