@@ -32,9 +32,9 @@ def main() -> None:
         "lr 3e-4 (s37)": sweep_evals(S37 / "lr_sweep_val.json", "0.0003", SEEDS),
         "initial noise × 1.2": _decided(HERE, "init1.2"),
         "initial noise × 1.5": _decided(HERE, "init1.5"),
-        "initial noise × 0.8 (s37)": eval_command_results(
-            [S37 / "decide" / "init0.8" / f"seed{s}" for s in SEEDS]
-        ),
+        "initial noise × 0.8 (s37)": _decided(S37, "init0.8"),
+        "DDPM-3 (ancestral) instead of DDIM-3": _decided(HERE, "ddpm3"),
+        "DDPM-5 (ancestral)": _decided(HERE, "ddpm5"),
     }
     print(write_summary(HERE, teacher, variants))
 
