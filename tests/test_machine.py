@@ -9,8 +9,10 @@ from s2l_jax.eval.machine import StageClock, cpu_seconds, machine_info, usable_c
 
 
 def _busy(seconds: float) -> None:
-    end = time.process_time() + seconds
-    while time.process_time() < end:
+    """Spins until both `seconds` of wall time and `seconds` of this process's CPU time have passed (on
+    CPU time alone, other threads of the process, e.g. XLA's, could end the loop sooner in wall time)."""
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    while time.perf_counter() - wall0 < seconds or time.process_time() - cpu0 < seconds:
         pass
 
 
