@@ -6,6 +6,7 @@ import math
 import pytest
 
 from s2l_jax.distill.variant_compare import (
+    decided_evals,
     eval_command_results,
     format_rows,
     pipeline_seed_evals,
@@ -66,6 +67,10 @@ def test_evaluations_are_read_from_sweep_and_eval_outputs(tmp_path):
     (tmp_path / "e").mkdir()
     (tmp_path / "e" / "eval.json").write_text(json.dumps({"results": [b, a]}))
     assert eval_command_results([tmp_path / "e"]) == [b]
+    for s, e in (("0", a), ("1", b)):
+        (tmp_path / "decide" / "k" / f"seed{s}").mkdir(parents=True)
+        (tmp_path / "decide" / "k" / f"seed{s}" / "eval.json").write_text(json.dumps({"results": [e]}))
+    assert decided_evals(tmp_path, "k", ("1", "0")) == [b, a]
 
 
 def test_a_pipeline_run_and_its_seed_sweep_give_the_teacher_and_the_seeds_in_order(tmp_path):

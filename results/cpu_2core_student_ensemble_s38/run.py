@@ -10,7 +10,6 @@ ensembling). K = 1 is the config's own rule and must reproduce its scores. Write
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import jax
@@ -19,7 +18,7 @@ import numpy as np
 from s2l_jax.envs import NoiseConfig
 from s2l_jax.eval.rollout import mode_seeking_decision_fn
 from s2l_jax.eval.run import evaluate_policy
-from s2l_jax.train.checkpoint import restore_policy
+from s2l_jax.train.checkpoint import restore_policy, write_json_atomic
 
 HERE = Path(__file__).parent
 CKPTS = {
@@ -65,7 +64,7 @@ def main() -> None:
                 act_fn=ensembled_act_fn(policy, params, k), num_candidates=4, mode_coef=-0.5,
             )  # fmt: skip
             res.update(ensemble_k=k, checkpoint=CKPTS[s], restored=restored)
-            out.write_text(json.dumps(res, indent=1) + "\n")
+            write_json_atomic(out, res)
             print(f"K={k} seed {s}: {res['mean_score']:.3f} ± {res['mean_score_ci95']:.3f}", flush=True)
 
 

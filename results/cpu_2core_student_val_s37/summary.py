@@ -10,16 +10,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from s2l_jax.distill.variant_compare import eval_command_results, sweep_evals, write_summary
+from s2l_jax.distill.variant_compare import decided_evals, sweep_evals, write_summary
 
 HERE = Path(__file__).parent
 S36 = HERE.parent / "cpu_2core_student_val_s36"
 SEEDS = ("0", "1", "2")
-
-
-def _decided(kind: str) -> list[dict]:
-    """The `eval` command's results for the config's students (seeds 0..2) decided another way."""
-    return eval_command_results([HERE / "decide" / kind / f"seed{s}" for s in SEEDS])
 
 
 def main() -> None:
@@ -32,10 +27,10 @@ def main() -> None:
             HERE / "min_score_sweep_val.json", "1.0", SEEDS
         ),
         "lr 3e-4": sweep_evals(HERE / "lr_sweep_val.json", "0.0003", SEEDS),
-        "initial noise × 0.8": _decided("init0.8"),
-        "initial noise × 0.5": _decided("init0.5"),
-        "4 draws, d = 0": _decided("cand4_d0.0"),
-        "4 draws, d = −1": _decided("cand4_d-1.0"),
+        "initial noise × 0.8": decided_evals(HERE, "init0.8"),
+        "initial noise × 0.5": decided_evals(HERE, "init0.5"),
+        "4 draws, d = 0": decided_evals(HERE, "cand4_d0.0"),
+        "4 draws, d = −1": decided_evals(HERE, "cand4_d-1.0"),
         "expert demos + 1 rollout (no S2L data)": sweep_evals(HERE / "episodes_sweep_val.json", "1", SEEDS),
     }
     print(write_summary(HERE, teacher, variants))

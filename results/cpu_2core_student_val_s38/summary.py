@@ -10,16 +10,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from s2l_jax.distill.variant_compare import eval_command_results, sweep_evals, write_summary
+from s2l_jax.distill.variant_compare import decided_evals, sweep_evals, write_summary
 
 HERE = Path(__file__).parent
 S36, S37 = HERE.parent / "cpu_2core_student_val_s36", HERE.parent / "cpu_2core_student_val_s37"
 SEEDS = ("0", "1", "2")
-
-
-def _decided(folder: Path, kind: str) -> list[dict]:
-    """The `eval` command's results for the config's students (seeds 0..2) decided another way."""
-    return eval_command_results([folder / "decide" / kind / f"seed{s}" for s in SEEDS])
 
 
 def main() -> None:
@@ -30,11 +25,11 @@ def main() -> None:
         ),
         "lr 3e-5": sweep_evals(HERE / "lr_sweep_val.json", "3e-05", SEEDS),
         "lr 3e-4 (s37)": sweep_evals(S37 / "lr_sweep_val.json", "0.0003", SEEDS),
-        "initial noise × 1.2": _decided(HERE, "init1.2"),
-        "initial noise × 1.5": _decided(HERE, "init1.5"),
-        "initial noise × 0.8 (s37)": _decided(S37, "init0.8"),
-        "DDPM-3 (ancestral) instead of DDIM-3": _decided(HERE, "ddpm3"),
-        "DDPM-5 (ancestral)": _decided(HERE, "ddpm5"),
+        "initial noise × 1.2": decided_evals(HERE, "init1.2"),
+        "initial noise × 1.5": decided_evals(HERE, "init1.5"),
+        "initial noise × 0.8 (s37)": decided_evals(S37, "init0.8"),
+        "DDPM-3 (ancestral) instead of DDIM-3": decided_evals(HERE, "ddpm3"),
+        "DDPM-5 (ancestral)": decided_evals(HERE, "ddpm5"),
     }
     print(write_summary(HERE, teacher, variants))
 

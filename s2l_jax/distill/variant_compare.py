@@ -31,6 +31,12 @@ def eval_command_results(folders: list[Path]) -> list[dict[str, Any]]:
     return [json.loads((Path(f) / "eval.json").read_text())["results"][0] for f in folders]
 
 
+def decided_evals(folder: Path, kind: str, seeds: tuple[str, ...] = ("0", "1", "2")) -> list[dict[str, Any]]:
+    """`eval_command_results` of ``folder/decide/<kind>/seed<s>`` for each seed: the students of one
+    variant's decision rule, evaluated by ``python -m experiments eval --out`` into that layout."""
+    return eval_command_results([Path(folder) / "decide" / kind / f"seed{s}" for s in seeds])
+
+
 def pipeline_seed_evals(
     report_json: Path, seed_sweep_json: Path
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
@@ -76,6 +82,16 @@ def variant_rows(teacher: dict[str, Any], variants: dict[str, list[dict[str, Any
     return rows
 
 
+def _student_bars(rows: list[dict[str, Any]]) -> tuple[list[float], np.ndarray, str]:
+    """The rows' seed-mean scores, their seed-range bars (2, n) and the legend label, for an errorbar."""
+    bars = np.array([error_bar(r) for r in rows]).T
+    return (
+        [r["mean_score"] for r in rows],
+        bars,
+        f"student, mean of {len(rows[0]['seed_scores'])} seeds (bars: range)",
+    )
+
+
 def plot_variant_rows(rows: list[dict[str, Any]], teacher: dict[str, Any], path: Path, xlabel: str) -> Path:
     """A dot per variant at its seeds' mean score, bars over the seed range, with the teacher's score and
     the teacher − 0.05 line; written to `path` (PNG)."""
@@ -86,14 +102,8 @@ def plot_variant_rows(rows: list[dict[str, Any]], teacher: dict[str, Any], path:
 
     fig, ax = plt.subplots(figsize=(7, 0.3 * len(rows) + 2.0))
     y = np.arange(len(rows))[::-1]
-    ax.errorbar(
-        [r["mean_score"] for r in rows],
-        y,
-        xerr=np.array([error_bar(r) for r in rows]).T,
-        fmt="o",
-        capsize=3,
-        label=f"student, mean of {len(rows[0]['seed_scores'])} seeds (bars: range)",
-    )
+    means, bars, label = _student_bars(rows)
+    ax.errorbar(means, y, xerr=bars, fmt="o", capsize=3, label=label)
     ax.axvline(teacher["mean_score"], color="k", ls="--", lw=1, label=f"teacher {teacher['mean_score']:.3f}")
     ax.axvline(teacher["mean_score"] - 0.05, color="grey", ls=":", lw=1, label="teacher − 0.05")
     ax.set_yticks(y, [r["variant"] for r in rows], fontsize=7)
@@ -159,14 +169,8 @@ def plot_paired_rows(rows: list[dict[str, Any]], path: Path, xlabel: str, title:
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     ax.errorbar(x, teacher, yerr=[r["teacher_ci95"] for r in rows], fmt="s-", capsize=3, label="teacher")
     ax.plot(x, teacher - 0.05, ":", color="grey", lw=1, label="teacher − 0.05")
-    ax.errorbar(
-        x,
-        [r["mean_score"] for r in rows],
-        yerr=np.array([error_bar(r) for r in rows]).T,
-        fmt="o-",
-        capsize=3,
-        label=f"student, mean of {len(rows[0]['seed_scores'])} seeds (bars: range)",
-    )
+    means, bars, label = _student_bars(rows)
+    ax.errorbar(x, means, yerr=bars, fmt="o-", capsize=3, label=label)
     for r in rows:
         ax.annotate(f"{r['mean_gap']:+.3f}", (r["value"], r["mean_score"]), textcoords="offset points",
                     xytext=(6, -12), fontsize=7)  # fmt: skip
