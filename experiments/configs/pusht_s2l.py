@@ -253,12 +253,14 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # draws (_s36). On the test seeds >= 0.95 scored 0.588 / 0.629 / 0.605, >= 0.9 0.591 / 0.595 /
         # 0.578, all rollouts 0.576 / 0.593 / 0.532 (teacher 0.643). On the validation seeds the successes
         # alone (1.0) scored 0.658, lr 3e-4 0.649, and the demos without the rollouts 0.656
-        # (results/cpu_2core_student_val_s37)
+        # (results/cpu_2core_student_val_s37); lr 3e-5 0.653 (results/cpu_2core_student_val_s38)
         c.student.data.min_score = 0.95
         # the main job's student decides with 3 DDIM steps (validation and evaluation). Chosen on the 100
         # validation seeds (200000..., `eval --config.eval.seed_start=200000`) with the DDIM-10 main job's
         # student: DDIM-1 / 2 / 3 / 5 / 10 scored 0.096 / 0.580 / 0.534 / 0.459 / 0.420 static, and
-        # DDIM-2 / 3 / 10 0.478 / 0.534 / 0.523 at `bid` 1 (results/cpu_2core_student_ddim_k)
+        # DDIM-2 / 3 / 10 0.478 / 0.534 / 0.523 at `bid` 1 (results/cpu_2core_student_ddim_k); with the
+        # >= 0.95 students the ancestral DDPM-3 / 5 scored 0.469 / 0.453 against DDIM-3's 0.675
+        # (results/cpu_2core_student_val_s38)
         c.student.diffusion.sampler, c.student.diffusion.num_inference_steps = "ddim", 3
         # ... and picks each decision among DDIM-3 candidates (4, below) by kNN density with d = -0.5, favouring
         # the sparser ones (a choice the paper does not make: its student draws one sample). The single
@@ -271,7 +273,9 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # draws scored 0.547 / 0.512 / 0.622 / 0.619 static and 4 / 8 draws 0.521 / 0.525 at `bid` 1 on
         # the validation seeds, 4 in 55% of 8's evaluation time; with the >= 0.95 students, d = 0 / -1 among
         # the 4 scored 0.604 / 0.652 and a sampler started from 0.8x / 0.5x its noise 0.451 / 0.416, against
-        # 0.675 (results/cpu_2core_student_val_s37)
+        # 0.675 (results/cpu_2core_student_val_s37), from 1.2x / 1.5x 0.533 / 0.239 (_s38), and executing
+        # the mean of the last 2 / 4 predictions of each action 0.570 / 0.461
+        # (results/cpu_2core_student_ensemble_s38)
         c.eval.student_candidates, c.eval.student_mode_coef = 4, -0.5
         # the teacher does not validate (its one checkpoint leaves nothing to choose; 20 DDPM-100
         # episodes took ~35 s); set after student_from, whose student keeps its 20 validation episodes
