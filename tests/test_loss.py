@@ -57,6 +57,35 @@ def test_timesteps_uniform_and_from_key_t():
     assert t.min() >= 0 and t.max() < 100 and len(np.unique(t)) > 20
 
 
+def test_timestep_subset_draws_only_those_levels():
+    x0, cond = _data()
+    subset = jnp.asarray([99, 66, 32], jnp.int32)
+
+    def oracle_on_subset(p, x_t, t, c):
+        # the exact noise at every t, plus 1 wherever t is outside the subset
+        eps = (
+            x_t - SCHEDULE.sqrt_alphas_cumprod[t][:, None, None] * x0
+        ) / SCHEDULE.sqrt_one_minus_alphas_cumprod[t][:, None, None]
+        outside = ~jnp.isin(t, subset)
+        return eps + outside[:, None, None].astype(jnp.float32)
+
+    as_t = lambda p, x, t, c: jnp.broadcast_to(t[:, None, None].astype(jnp.float32), x.shape)
+    for seed in range(3):
+        key = _key(10 + seed)
+        loss, _ = _loss(oracle_on_subset, None, x0, cond, key, SCHEDULE, timesteps=subset)
+        assert float(loss) < 1e-6
+        # the documented draw: an index into the subset from key_t, uniform over its K levels
+        key_t, key_noise = jax.random.split(key)
+        t = np.asarray(subset)[np.asarray(jax.random.randint(key_t, (SHAPE[0],), 0, 3))]
+        noise = np.asarray(jax.random.normal(key_noise, SHAPE), np.float64)
+        loss_t, _ = _loss(as_t, None, x0, cond, key, SCHEDULE, timesteps=subset)
+        assert float(loss_t) == pytest.approx(np.mean((t[:, None, None] - noise) ** 2), rel=1e-5)
+        assert set(t.tolist()) == {99, 66, 32}
+    full, _ = _loss(oracle_on_subset, None, x0, cond, _key(10), SCHEDULE)
+    # without the subset nearly every row's t lies outside it, each adding 1 to the squared error
+    assert float(full) > 0.9
+
+
 def test_oracle_predictor_has_zero_loss():
     x0, cond = _data()
 

@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from experiments.configs import pusht_teacher
+from s2l_jax.data.normalizer import min_max
 from s2l_jax.eval.run import evaluate_checkpoint
+from s2l_jax.policies.diffusion_policy import make_policy
 from s2l_jax.train.checkpoint import load_policy
 from s2l_jax.train.loop import _check_finite, train_and_evaluate
 from s2l_jax.train.state import ema_decay
@@ -208,6 +210,24 @@ def test_relative_actions_reject_a_student():
         PolicySpec(obs_dim=20, action_dim=2, context=8, action_origin=(18, 19))
     with pytest.raises(ValueError, match="one obs dim per action dim"):
         PolicySpec(obs_dim=20, action_dim=2, action_origin=(18,))
+
+
+def test_train_timesteps_sampler_trains_on_the_sampler_levels():
+    from s2l_jax.policies.diffusion_policy import PolicySpec
+
+    base = {"obs_dim": 20, "action_dim": 2, "sampler": "ddim", "num_inference_steps": 3}
+    assert PolicySpec(**base).train_timesteps == "all"
+    with pytest.raises(ValueError, match="unknown train_timesteps 'some'"):
+        PolicySpec(**base, train_timesteps="some")
+    c = pusht_teacher.get_config("cpu")
+    c.model.down_dims, c.model.diffusion_step_embed_dim = (8, 16), 8
+    c.diffusion.sampler, c.diffusion.num_inference_steps = "ddim", 3
+    norm = min_max(np.stack([np.zeros(20), np.full(20, 512.0)]))
+    act_norm = min_max(np.stack([np.zeros(2), np.full(2, 512.0)]))
+    assert make_policy(c, norm, act_norm).loss_timesteps() is None
+    c.diffusion.train_timesteps = "sampler"
+    policy = make_policy(c, norm, act_norm)
+    np.testing.assert_array_equal(np.asarray(policy.loss_timesteps()), [99, 66, 32])
 
 
 def test_cli_missing_checkpoint_is_one_line(tmp_path):

@@ -21,6 +21,8 @@ Variants:
                  whose horizon must be divisible by 4; on CPU, 16 lifted the student trained on the demos
                  from 0.501 to 0.678: results/cpu_2core_student_horizon)
   diffusion_steps  a student trained and sampled (DDPM) with T ∈ {10, 20, 100} diffusion steps
+  train_timesteps  the noise levels the student's loss draws: all T (DP's) or only those its sampler visits
+                 (99, 66, 32 for the cpu student's DDIM-3)
   width          MLP student width ∈ {128, 256, 512} (MLP variants only, e.g. width,cpu_mlp)
   min_score      the student trains only on teacher rollouts scoring ≥ {0, 0.3, 0.5} (score filtering)
   train_steps    student training steps ∈ {5k, 10k, 20k, 40k} (validated every student.train.eval_every)
@@ -50,6 +52,7 @@ SWEEPS = {
     "context_mode": ("policy.context_mode", ("film", "prefix")),
     "horizon": ("policy.horizon", (1, 2, 4, 8)),
     "diffusion_steps": ("diffusion.num_train_steps+diffusion.num_inference_steps", (10, 20, 100)),
+    "train_timesteps": ("diffusion.train_timesteps", ("all", "sampler")),
     "width": ("model.width", (128, 256, 512)),
     "min_score": ("data.min_score", (0.0, 0.3, 0.5)),
     "train_steps": ("train.num_steps", (5000, 10_000, 20_000, 40_000)),

@@ -75,6 +75,9 @@ def base_config() -> ml_collections.ConfigDict:
             "clip_sample": True,
             # the sampler starts from this × N(0, I) (1 = as published; PolicySpec.init_noise_scale)
             "init_noise_scale": 1.0,
+            # the loss's noise levels: "all" (DP's) or "sampler", the timesteps its own sampler visits
+            # (PolicySpec.train_timesteps)
+            "train_timesteps": "all",
         }
     )
     c.model = ml_collections.ConfigDict(

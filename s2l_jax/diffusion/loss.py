@@ -26,8 +26,10 @@ def diffusion_loss(
     key: jax.Array,
     schedule: DiffusionSchedule,
     mask_BxHxA: jax.Array | None = None,
+    timesteps: jax.Array | None = None,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """MSE between the true and predicted noise at t ~ U{0, …, T−1}.
+    """MSE between the true and predicted noise at t ~ U{0, …, T−1}, or, with `timesteps` (K,), at t drawn
+    uniformly among those K (the levels a few-step sampler visits).
 
     ``apply_fn`` is called as ``apply_fn(params, x_t, t_B, cond)``, so ``model.apply`` with
     ``params={'params': p}`` works directly. ``mask_BxHxA`` (broadcastable to x0; 1 = counts) gives a
@@ -39,7 +41,11 @@ def diffusion_loss(
     """
     key_t, key_noise = jax.random.split(key)
     batch = x0_BxHxA.shape[0]
-    t_B = jax.random.randint(key_t, (batch,), 0, schedule.num_train_steps, dtype=jnp.int32)
+    if timesteps is None:
+        t_B = jax.random.randint(key_t, (batch,), 0, schedule.num_train_steps, dtype=jnp.int32)
+    else:
+        timesteps = jnp.asarray(timesteps, jnp.int32)
+        t_B = timesteps[jax.random.randint(key_t, (batch,), 0, timesteps.shape[0])]
     noise = jax.random.normal(key_noise, x0_BxHxA.shape, dtype=jnp.float32)
     x_t = q_sample(schedule, x0_BxHxA.astype(jnp.float32), t_B, noise)
     eps_pred = apply_fn(params, x_t, t_B, cond_BxC).astype(jnp.float32)

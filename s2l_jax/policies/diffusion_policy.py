@@ -17,11 +17,12 @@ import ml_collections
 from flax import struct
 
 from s2l_jax.data.normalizer import Normalizer
-from s2l_jax.diffusion import DiffusionSchedule, diffusion_loss, make_schedule, sample
+from s2l_jax.diffusion import DiffusionSchedule, diffusion_loss, inference_timesteps, make_schedule, sample
 from s2l_jax.models import ConditionalUnet1D, make_denoiser
 from s2l_jax.models.unet import film_at, film_tables
 
 CONTEXT_MODES = ("film", "prefix")
+TRAIN_TIMESTEPS = ("all", "sampler")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,6 +50,10 @@ class PolicySpec:
     # between the draws of consecutive decisions). Set by config.diffusion.init_noise_scale;
     # eval.init_noise_scale tries another on a checkpoint.
     init_noise_scale: float = 1.0
+    # the noise levels the loss trains on: "all" draws t ~ U{0, …, T−1} (DP's objective); "sampler" draws t
+    # uniformly among the timesteps the policy's own sampler visits (e.g. 99, 66, 32 for DDIM-3, trailing),
+    # so a few-step student spends its training on the levels it is sampled at
+    train_timesteps: str = "all"
     sample_unroll: int = 1  # denoising steps per compiled-loop iteration (speed only, same numbers)
     # U-Net only: compute every block's FiLM once per sample instead of at every denoising step
     # (models.unet.film_tables; same numbers up to float rounding, fewer kernels per step).
@@ -65,6 +70,8 @@ class PolicySpec:
             )
         if not self.init_noise_scale > 0:
             raise ValueError(f"init_noise_scale must be > 0, got {self.init_noise_scale}")
+        if self.train_timesteps not in TRAIN_TIMESTEPS:
+            raise ValueError(f"unknown train_timesteps {self.train_timesteps!r}; valid: {TRAIN_TIMESTEPS}")
         if self.context_mode not in CONTEXT_MODES:
             raise ValueError(f"unknown context_mode {self.context_mode!r}; valid: {CONTEXT_MODES}")
         if self.action_offset + self.n_action_steps > self.horizon:
@@ -160,7 +167,16 @@ class DiffusionPolicy:
             apply = lambda p, x, t, c: self.model.apply({"params": p}, x.at[:, : s.context].set(known), t, c)
         else:
             apply = lambda p, x, t, c: self.model.apply({"params": p}, x, t, c)
-        return diffusion_loss(apply, params, x0, cond, key_diff, self.schedule, mask_BxHxA=mask)
+        return diffusion_loss(
+            apply, params, x0, cond, key_diff, self.schedule, mask_BxHxA=mask, timesteps=self.loss_timesteps()
+        )
+
+    def loss_timesteps(self) -> jax.Array | None:
+        """The timesteps the loss draws from (`spec.train_timesteps`); None = all T of the schedule."""
+        s = self.spec
+        if s.train_timesteps == "all":
+            return None
+        return jnp.asarray(inference_timesteps(s.num_train_steps, s.num_inference_steps, s.timestep_spacing))
 
     # ---- inference ----------------------------------------------------------------------------------
     def sample_normalized(
