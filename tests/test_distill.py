@@ -350,12 +350,15 @@ def test_pusht_pipeline_variants_pick_their_teacher():
     assert (main.student.diffusion.sampler, main.student.diffusion.num_inference_steps) == ("ddim", 3)
     assert (long.student.diffusion.sampler, long.student.diffusion.num_inference_steps) == ("ddpm", 100)
     # the main job's student picks among 4 draws, favouring the sparser; the others draw once (the paper)
-    assert (main.eval.student_candidates, main.eval.student_mode_coef) == (4, -0.5)
+    assert (main.eval.student_candidates, main.eval.student_mode_coef) == (4, 0.0)
+    assert main.eval.student_pick == "farthest" and long.eval.student_pick == "density"
     assert long.eval.student_candidates == 0 and pusht_s2l.get_config("gpu").eval.student_candidates == 0
     # ... and validates (picks its best checkpoint) deciding the same way, also after an override
-    assert (main.student.eval.val_candidates, main.student.eval.val_mode_coef) == (4, -0.5)
+    assert (main.student.eval.val_candidates, main.student.eval.val_mode_coef) == (4, 0.0)
+    assert main.student.eval.val_pick == "farthest"
     # ... and its checkpoint records the rule, so `eval` of it decides as the pipeline did
-    assert (main.student.eval.num_candidates, main.student.eval.mode_coef) == (4, -0.5)
+    assert (main.student.eval.num_candidates, main.student.eval.mode_coef) == (4, 0.0)
+    assert main.student.eval.pick == "farthest"
     main.eval.student_candidates = 0
     assert main.student.eval.val_candidates == 0 and long.student.eval.val_candidates == 0
     assert main.student.eval.num_candidates == 0

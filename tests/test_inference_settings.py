@@ -9,7 +9,7 @@ import pytest
 
 from experiments.configs import pusht_s2l, pusht_teacher
 from s2l_jax.data.normalizer import min_max
-from s2l_jax.eval.rollout import make_act_fn, mode_seeking_decision_fn
+from s2l_jax.eval.rollout import make_act_fn, mode_seeking_decision_fn, selection_info
 from s2l_jax.policies.diffusion_policy import make_policy
 
 _spec = importlib.util.spec_from_file_location(
@@ -75,3 +75,39 @@ def test_masked_context_needs_a_student():
     policy, params = _tiny(student=False)
     with pytest.raises(ValueError, match="needs a policy with an action context"):
         ti.masked_context_act_fn(policy, params)
+
+
+def test_farthest_pick_executes_the_candidate_farthest_from_the_agent():
+    policy, params = _tiny(student=True)
+    rng = np.random.default_rng(3)
+    obs = rng.uniform(0, 512, (5, 2, 20)).astype(np.float32)
+    ctx = rng.uniform(0, 512, (5, 8, 2)).astype(np.float32)
+    mask = np.ones((5, 8), bool)
+    key = jax.random.key(4)
+    decide = jax.jit(
+        mode_seeking_decision_fn(policy, params, 6, 0.0, pick="farthest", agent_dims=(18, 19), with_aux=True)
+    )
+    action, aux = decide(obs, ctx, mask, key)
+    # the candidates the decision drew: propose_and_pick samples them with the first half of split(key)
+    cands = np.asarray(policy.predict(params, obs, jax.random.split(key)[0], ctx, mask, num_candidates=6))
+    first = cands[:, :, policy.spec.action_offset]  # (B, N, A)
+    moves = np.linalg.norm(first - obs[:, -1, None, 18:20], axis=-1)
+    best = np.argmax(moves, axis=1)
+    # (jitted and eager sampling round differently, by < 0.01 of the 512-unit range)
+    np.testing.assert_allclose(np.asarray(action)[:, 0], first[np.arange(5), best], atol=1e-2)
+    np.testing.assert_allclose(np.asarray(aux["chunk"]), cands[np.arange(5), best], atol=1e-2)
+    # the draws differ, so the pick is not simply the first candidate's
+    assert np.ptp(moves, axis=1).min() > 1e-3
+
+
+def test_pick_settings_are_checked_and_recorded():
+    policy, params = _tiny(student=True)
+    with pytest.raises(ValueError, match="one agent obs dim per action dim"):
+        mode_seeking_decision_fn(policy, params, 4, 0.0, pick="farthest")
+    with pytest.raises(ValueError, match="unknown pick 'nearest'"):
+        selection_info(4, 0.0, "nearest")
+    with pytest.raises(ValueError, match="needs num_candidates > 1"):
+        selection_info(0, 0.0, "farthest")
+    # the default pick is left out of the record, so evaluations cached before the option stay valid
+    assert selection_info(4, -0.5) == {"num_candidates": 4, "mode_coef": -0.5}
+    assert selection_info(4, 0.0, "farthest") == {"num_candidates": 4, "mode_coef": 0.0, "pick": "farthest"}

@@ -5,7 +5,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from s2l_jax.distill.mode_seeking import knn_density, num_kept, select, select_batch, selection_probs
+from s2l_jax.distill.mode_seeking import (
+    farthest_kept,
+    knn_density,
+    num_kept,
+    select,
+    select_batch,
+    selection_probs,
+)
 
 H, A = 4, 2
 
@@ -110,3 +117,15 @@ def test_batched_selection_equals_per_env():
 def test_too_few_candidates():
     with pytest.raises(ValueError, match="needs at least"):
         knn_density(jnp.zeros((2, H, A)), n_modes=1)
+
+
+def test_farthest_kept_takes_the_largest_move_among_the_kept():
+    # 4 candidates: densities z (the densest is index 2) and moves (the largest is index 2 too)
+    z = jnp.asarray([[0.2, 0.1, 0.4, 0.3], [0.25, 0.25, 0.25, 0.25]], jnp.float32)
+    moves = jnp.asarray([[5.0, 1.0, 9.0, 7.0], [0.0, 3.0, 2.0, 1.0]], jnp.float32)
+    # d = 0 keeps all: the largest move wins
+    np.testing.assert_array_equal(np.asarray(farthest_kept(moves, z, 0.0)), [2, 1])
+    # d = -0.5 keeps the m = 4 - floor(1.5) = 3 sparsest: index 2 (the densest) is out, so 3 (move 7)
+    np.testing.assert_array_equal(np.asarray(farthest_kept(moves[:1], z[:1], -0.5)), [3])
+    # d = 1 keeps only the densest, whatever it moves
+    np.testing.assert_array_equal(np.asarray(farthest_kept(moves[:1], z[:1], 1.0)), [2])

@@ -1,7 +1,9 @@
 """Training loop: EMA formula, bit-identical resume, NaN guard, checkpoint restore and evaluation."""
 
 import json
+import os
 import re
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -54,6 +56,34 @@ def test_resume_is_bit_identical(circle_demos, tmp_path):
     assert len(losses) == 4 and all(np.isfinite(losses))
 
 
+def test_checkpoint_restores_on_a_machine_without_its_device(circle_demos, tmp_path):
+    """A checkpoint saved from a device this process lacks (as a CPU-written one read on a GPU machine)
+    restores onto this process's own device."""
+    import subprocess
+    import sys
+
+    script = (
+        "import jax, sys\n"
+        "jax.config.update('jax_default_device', jax.devices()[1])\n"
+        "from tests.test_train import _smoke_config\n"
+        "from s2l_jax.train.loop import train_and_evaluate\n"
+        "c = _smoke_config(sys.argv[1]); c.train.num_steps = 10; c.train.eval_every = 10\n"
+        "train_and_evaluate(c, sys.argv[2])\n"
+        "print(sorted(d.id for d in jax.numpy.zeros(1).devices()))\n"
+    )
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    proc = subprocess.run(
+        [sys.executable, "-c", script, str(circle_demos), str(tmp_path / "run")],
+        capture_output=True, text=True, env=env, cwd=Path(__file__).parents[1], timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    # the saving process trained (and saved) on its second device, cpu:1, which this process lacks
+    assert proc.stdout.strip().splitlines()[-1] == "[1]" and jax.device_count() == 1
+    _, params, _ = load_policy(tmp_path / "run" / "ckpt", which="latest")
+    assert {d.id for d in jax.tree.leaves(params)[0].devices()} == {jax.local_devices()[0].id}
+    assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(params))
+
+
 def test_nan_guard_names_the_step():
     with pytest.raises(FloatingPointError, match="step 7"):
         _check_finite({"loss": float("nan"), "grad_norm": 1.0}, 7)
@@ -86,7 +116,7 @@ def test_checkpoint_restore_and_eval(circle_demos, tmp_path, monkeypatch):
         {"eval": {"num_episodes": 2, "noise_levels": (0.0,), "method": "ddim", "num_steps": 2}},
     )
     assert ddim["sampler"] == {"method": "ddim", "num_steps": 2}
-    assert seen == [{"num_steps": 2, "method": "ddim"}]
+    assert seen == [{"num_steps": 2, "method": "ddim", "agent_dims": (18, 19)}]
     assert report["n_action_steps"] == ddim["n_action_steps"] == c.policy.n_action_steps
 
     # executing another number of actions per chunk rebuilds the policy with it

@@ -31,6 +31,7 @@ def eval_options() -> ml_collections.ConfigDict:
             "seed_start": 0,  # the first seed (0 = the task's test seeds)
             "num_candidates": 0,  # mode seeking: N candidates per decision (0 = one draw) ...
             "mode_coef": 0.5,  # ... picked by kNN density with this d
+            "pick": "density",  # ... or "farthest": the one acting farthest from the agent, of those d keeps
             "max_envs": 0,  # host envs at once (0 = all episodes); a robosuite env holds ~120 MB
             "gif_episodes": 0,  # GIFs of the first episodes (Push-T, pymunk backend)
         }

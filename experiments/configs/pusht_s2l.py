@@ -13,7 +13,8 @@ Variants:
          DP's U-Net at 1/8 width) trained for 4000 steps, 150 mode-seeking rollouts sampled with DDIM-10,
          and a U-Net student of the same size sampled with DDIM-3, warm-started from the teacher and
          fine-tuned 1000 steps on the rollouts plus the run's expert demos (student.data.add_run_demos);
-         it picks each decision among 4 draws (kNN density, d = -0.5; with
+         it executes, of 4 draws per decision, the one acting farthest from the agent
+         (eval.student_pick "farthest", since 2026-12-23; before, the kNN density pick at d = -0.5; with
          --config.eval.student_candidates=0 it draws once, as the paper's student does). Measured: 22:13
          wall, teacher 0.652, student 0.611 static with 8 draws (results/cpu_2core_main_s25); 33-39 min,
          0.647 and 0.581 with 8 draws on a machine 1.5-1.7x slower (results/cpu_2core_main_s26, _s27), and
@@ -100,14 +101,16 @@ def link_student(c: ml_collections.ConfigDict) -> None:
     """Derives student fields from the run's as FieldReferences, so they follow any later change (a
     command-line override, a sweep value): the stall tail it does not train on (``collect.stall_patience``
     × the teacher's executed actions) and its decision rule (``eval.student_candidates``,
-    ``eval.student_mode_coef``): its validation picks the best checkpoint deciding as it is evaluated, and
+    ``eval.student_mode_coef``, ``eval.student_pick``): its validation picks the best checkpoint deciding as it is evaluated, and
     the checkpoint records the rule, so ``python -m experiments eval`` of it decides as the pipeline did."""
     c.student.data.stall_tail_steps = c.collect.get_ref("stall_patience") * c.teacher.policy.n_action_steps
     for student_field, run_field in (
         ("val_candidates", "student_candidates"),
         ("val_mode_coef", "student_mode_coef"),
+        ("val_pick", "student_pick"),
         ("num_candidates", "student_candidates"),
         ("mode_coef", "student_mode_coef"),
+        ("pick", "student_pick"),
     ):
         c.student.eval[student_field] = c.eval.get_ref(run_field)
 
@@ -151,6 +154,9 @@ def eval_config(noise_kind: str, noise_levels: tuple[float, ...]) -> ml_collecti
             # student) and one picked by kNN density with coefficient d (negative: the sparser ones)
             "student_candidates": 0,
             "student_mode_coef": 0.5,
+            # ... or, with "farthest", the candidate whose first executed action lies farthest from the agent,
+            # among those d keeps (all at d = 0; eval.rollout.mode_seeking_decision_fn)
+            "student_pick": "density",
             "max_envs": 0,  # host envs at once (0 = all episodes); a robosuite env holds ~120 MB
             # the first episode seed (0 = the task's test seeds; e.g. 200000, the validation seeds, to
             # choose a sweep's value on without touching the test seeds)
@@ -275,8 +281,16 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # the 4 scored 0.604 / 0.652 and a sampler started from 0.8x / 0.5x its noise 0.451 / 0.416, against
         # 0.675 (results/cpu_2core_student_val_s37), from 1.2x / 1.5x 0.533 / 0.239 (_s38), and executing
         # the mean of the last 2 / 4 predictions of each action 0.570 / 0.461
-        # (results/cpu_2core_student_ensemble_s38)
-        c.eval.student_candidates, c.eval.student_mode_coef = 4, -0.5
+        # (results/cpu_2core_student_ensemble_s38).
+        # Since 2026-12-23 it executes, of its 4 DDIM-3 draws, the one whose action lies farthest from the
+        # agent (eval.student_pick "farthest"; d = 0 keeps all 4 in the running; also not in the paper).
+        # On the validation seeds the three >= 0.95 students scored 0.823 / 0.812 / 0.793 (mean 0.809)
+        # against 0.683 / 0.679 / 0.664 (0.675) with the density pick at d = -0.5, and hovered on 1% of
+        # steps against 3-4%; the farthest of the 3 sparsest (d = -0.5) 0.804 / 0.775 / 0.770, of 8 draws
+        # (d = -0.5) 0.834 with seed 0 only; the draw farthest from the previous commanded action 0.705,
+        # the draw nearest the previous decision's plan 0.443-0.497 (results/cpu_2core_student_decide_s39)
+        c.eval.student_candidates, c.eval.student_mode_coef = 4, 0.0
+        c.eval.student_pick = "farthest"
         # the teacher does not validate (its one checkpoint leaves nothing to choose; 20 DDPM-100
         # episodes took ~35 s); set after student_from, whose student keeps its 20 validation episodes
         c.teacher.eval.val_episodes = 0

@@ -121,6 +121,7 @@ def base_config() -> ml_collections.ConfigDict:
             # validation decides by mode seeking too: N candidates per decision (0 = one sample) and d
             "val_candidates": 0,
             "val_mode_coef": 0.5,
+            "val_pick": "density",  # or "farthest" (eval.rollout.PICKS)
             # what `eval` reads (episodes, noise, and its eval-only options: another sampler, seeds,
             # which checkpoint, mode seeking, ...), as in the eval command's own config
             **eval_options().to_dict(),

@@ -11,7 +11,10 @@ remembers each env's previous chosen window and, among the candidates that the d
 executes the one whose next LOOKAHEAD predicted actions (a_t ..) lie closest, in normalized action units
 (mean per-step L2), to what the previous window predicted for the same steps. The first decision of an
 episode has no previous window and picks by density as the checkpoint does. RULE=density is the
-checkpoint's own rule, through the same code (a check against the library's evaluation).
+checkpoint's own rule, through the same code (a check against the library's evaluation). RULE=far picks,
+among the draws the density rule keeps, the one whose executed action lies farthest from the agent (a
+direct rule against hovering; it needs no previous window); RULE=farctx the one farthest from the previous
+commanded action. MODE_COEF=d (env) replaces the checkpoint's d, which sets the kept draws.
 
 SIGMA > 0 adds Gaussian noise of that standard deviation (normalized action units, as the training's
 context noise) to the context of every candidate, a fresh draw per candidate and decision, so the student
@@ -19,6 +22,7 @@ sees at evaluation the corrupted context it was trained on.
 """
 
 import json
+import os
 import sys
 
 import jax
@@ -29,6 +33,8 @@ from s2l_jax.distill.mode_seeking import knn_density, selection_probs
 from s2l_jax.envs.noise import NoiseConfig
 from s2l_jax.eval.run import evaluate_policy
 from s2l_jax.train.checkpoint import restore_policy, write_json_atomic
+
+AGENT_DIMS = (18, 19)  # Push-T's agent position in the obs (TaskSpec.agent_obs_dims)
 
 
 def candidates_fn(policy, params, num_candidates: int, sigma: float):
@@ -59,8 +65,8 @@ def coherent_act_fn(
     policy, params, rule: str, num_candidates: int, mode_coef: float, lookahead: int, sigma: float = 0.0
 ):
     """A host act_fn (obs, ctx, mask, key) -> (B, 1, A) that carries each env's previous chosen window."""
-    if rule not in ("density", "kept", "all"):
-        raise ValueError(f"RULE must be density, kept or all, got {rule!r}")
+    if rule not in ("density", "kept", "all", "far", "farctx"):
+        raise ValueError(f"RULE must be density, kept, all, far or farctx, got {rule!r}")
     off = policy.spec.action_offset
     horizon = policy.spec.horizon
     if not 1 <= lookahead <= horizon - off - 1:
@@ -85,7 +91,19 @@ def coherent_act_fn(
         if rule == "kept":
             dist = jnp.where(probs > 0, dist, jnp.inf)
         by_coherence = jnp.argmin(dist, axis=-1)
-        idx = by_density if rule == "density" else jnp.where(has_prev, by_coherence, by_density)
+        # far: of the draws the density rule keeps, the one whose executed action lies farthest from the
+        # agent (env units), whatever the previous plan
+        # (farctx: from the previous commanded action instead, the context's newest; at an episode's
+        # first decision, which has none, from the agent)
+        agent = obs[:, -1, jnp.asarray(AGENT_DIMS)]  # (B, A)
+        if rule == "farctx":
+            agent = jnp.where(has_prev[:, None], ctx[:, -1], agent)
+        move = jnp.linalg.norm(cands[:, :, off] - agent[:, None], axis=-1)  # (B, N)
+        by_motion = jnp.argmax(jnp.where(probs > 0, move, -jnp.inf), axis=-1)
+        if rule in ("far", "farctx"):
+            idx = by_motion
+        else:
+            idx = by_density if rule == "density" else jnp.where(has_prev, by_coherence, by_density)
         chosen = jnp.take_along_axis(cands, idx[:, None, None, None], axis=1)[:, 0]
         return chosen
 
@@ -110,7 +128,7 @@ def main(argv: list[str]) -> None:
     lookahead = int(argv[5]) if len(argv) > 5 else 8
     sigma = float(argv[6]) if len(argv) > 6 else 0.0
     policy, params, config, _ = restore_policy(ckpt, "best")
-    d = float(config.eval.mode_coef)
+    d = float(os.environ.get("MODE_COEF", config.eval.mode_coef))
     act = coherent_act_fn(policy, params, rule, candidates, d, lookahead, sigma)
     res = evaluate_policy(policy, params, "pusht", 100, NoiseConfig(), seed=0, seed_start=200000, act_fn=act)
     keys = ("mean_score", "mean_score_ci95", "success_rate", "still_fraction", "scores", "seeds", "noise")

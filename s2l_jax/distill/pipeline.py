@@ -135,9 +135,11 @@ def _stale_eval(
 
 
 def student_decision_rule(ev: ml_collections.ConfigDict) -> dict[str, Any]:
-    """The student's decision rule of an eval config (``student_candidates``, ``student_mode_coef``) as
-    `_eval_stage`'s keywords; {} = one draw per decision. The pipeline and the sweeps evaluate with it."""
-    return selection_info(ev.get("student_candidates", 0), ev.get("student_mode_coef", 0.5)) or {}
+    """The student's decision rule of an eval config (``student_candidates``, ``student_mode_coef``,
+    ``student_pick``) as `_eval_stage`'s keywords; {} = one draw per decision. The pipeline and the sweeps
+    evaluate with it."""
+    pick = ev.get("student_pick", "density") or "density"
+    return selection_info(ev.get("student_candidates", 0), ev.get("student_mode_coef", 0.5), pick) or {}
 
 
 def eval_seed_start(ev: ml_collections.ConfigDict) -> tuple[int, str]:
@@ -162,17 +164,19 @@ def _eval_stage(
     physics: str = "",
     num_candidates: int = 0,
     mode_coef: float = 0.5,
+    pick: str = "density",
 ) -> list[dict]:
     """Evaluates one policy at each noise level (and both context sources for a student in noise).
 
     ``method``/``num_steps`` override the checkpoint's sampler (e.g. DDIM with k steps for a student
     trained with 100); ``levels`` overrides ``ev.noise_levels``; ``num_candidates`` (> 1) and
-    ``mode_coef`` decide by mode seeking. A cached result is reused only if it was sampled and picked
+    ``mode_coef`` decide by mode seeking, picked as ``pick`` says. A cached result is reused only if it was sampled and picked
     the same way, of a policy with the same lineage (`checkpoint_lineage`), on as many episodes of the
     same env backend.
     """
     policy, params, _, restored = restore_policy(ckpt)  # restored: the train state evaluated, its step
-    sampler, selection = sampler_info(policy, method, num_steps), selection_info(num_candidates, mode_coef)
+    sampler = sampler_info(policy, method, num_steps)
+    selection = selection_info(num_candidates, mode_coef, pick)
     inputs = {
         "policy": checkpoint_lineage(ckpt),
         "num_episodes": int(ev.num_episodes),
@@ -212,6 +216,7 @@ def _eval_stage(
                     physics=physics,
                     num_candidates=num_candidates,
                     mode_coef=mode_coef,
+                    pick=pick,
                     seed_start=seed_start,
                 )
                 res["sampler"], res["inputs"] = sampler, inputs

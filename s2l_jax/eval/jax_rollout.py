@@ -149,6 +149,8 @@ def _dp_state(state: mp.State) -> jax.Array:
         "with_aux",
         "stall_patience",
         "stall_min_improvement",
+        "pick",
+        "agent_dims",
     ),
 )
 def policy_rollout(
@@ -169,14 +171,18 @@ def policy_rollout(
     with_aux: bool = False,
     stall_patience: int = 0,
     stall_min_improvement: float = 1e-6,
+    pick: str = "density",
+    agent_dims: tuple[int, ...] = (),
 ) -> tuple[mp.State, dict[str, jax.Array]]:
     """`rollout_scan` of a student (or, with `num_candidates`, a mode-seeking teacher), jitted once per
     policy structure and settings, so repeated evaluations reuse the compiled program. `with_aux` traces
-    the teacher's chosen chunks and densities; `stall_patience` applies the collection stall rule."""
+    the teacher's chosen chunks and densities; `stall_patience` applies the collection stall rule; `pick`
+    and `agent_dims` choose among the candidates as `mode_seeking_decision_fn` does."""
     if num_candidates:
         decide = mode_seeking_decision_fn(
-            policy, params, num_candidates, mode_coef, n_modes, num_steps, method, with_aux=with_aux
-        )
+            policy, params, num_candidates, mode_coef, n_modes, num_steps, method, with_aux=with_aux,
+            pick=pick, agent_dims=agent_dims,
+        )  # fmt: skip
     else:
         decide = decision_fn(policy, params, num_steps, method)
     s = policy.spec

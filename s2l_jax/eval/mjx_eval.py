@@ -78,9 +78,11 @@ def evaluate_policy_mjx(
     mode_coef: float = 0.5,
     env: mp.MJXPushT | None = None,
     seed_start: int = 0,
+    pick: str = "density",
 ) -> dict[str, Any]:
     """`eval.run.evaluate_policy` on the twin: the same seeds, noise streams, keys and summary."""
     seeds = eval_seeds(task, num_episodes, seed_start)
+    spec = task_spec(task)
     final, traces = rollout_on_seeds(
         policy,
         params,
@@ -94,8 +96,9 @@ def evaluate_policy_mjx(
         mode_coef=mode_coef,
         num_steps=num_steps,
         method=method,
+        pick=pick,
+        agent_dims=spec.agent_obs_dims if pick != "density" else (),
     )
-    spec = task_spec(task)
     # the agent's position before each action, as the host rollouts record it for their hovering count
     final, agent = jax.device_get((final, traces["obs"][..., list(spec.agent_obs_dims)]))
     out = summarize(final.score, final.success, final.steps, seeds)

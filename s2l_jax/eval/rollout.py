@@ -11,9 +11,14 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from s2l_jax.data.sequences import still_steps
-from s2l_jax.distill.mode_seeking import propose_and_pick
+from s2l_jax.distill.mode_seeking import farthest_kept, propose_and_pick
 from s2l_jax.eval.metrics import still_summary, summarize
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy
+
+# how a mode-seeking decision picks among its candidates: "density" draws by kNN density with d (as the
+# teacher collects); "farthest" executes, of the candidates that d keeps, the one whose first executed action
+# lies farthest from the agent (needs the task's agent obs dims)
+PICKS = ("density", "farthest")
 
 # (obs_hist (B, To, O), context (B, c, A), context_mask (B, c), key) -> actions to execute (B, n, A)
 ActFn = Callable[[np.ndarray, np.ndarray, np.ndarray, jax.Array], np.ndarray]
@@ -67,21 +72,34 @@ def mode_seeking_decision_fn(
     num_steps: int | None = None,
     method: str | None = None,
     with_aux: bool = False,
+    pick: str = "density",
+    agent_dims: tuple[int, ...] = (),
 ) -> Callable:
     """A decision with mode seeking (pure, unjitted): N candidate chunks, kNN densities in normalized
     units, one pick by the mode coefficient d, and its executed part (B, n, A).
+
+    `pick="farthest"` executes instead, of the candidates that d keeps (all at d = 0), the one whose first
+    executed action lies farthest (env units) from the agent: the obs dims `agent_dims` of the newest
+    frame (`TaskSpec.agent_obs_dims`), one per action dim, for actions that are agent positions (Push-T).
 
     The same pick as teacher collection (`distill.mode_seeking.propose_and_pick`). A policy with an
     action context (a student) conditions every candidate on it. `with_aux` also returns the chosen chunk
     (B, H, A), the densities z (B, N) and the chosen one's (B,), as teacher collection stores.
     """
     use_ctx = policy.spec.context > 0
+    check_pick(pick, agent_dims, policy.spec.action_dim)
+    dims = jnp.asarray(agent_dims, jnp.int32)
+    first = policy.spec.action_offset
 
     def decide(obs, ctx, mask, key):
-        chosen, idx, z, _ = propose_and_pick(
+        chosen, idx, z, cands = propose_and_pick(
             policy, params, obs, key, num_candidates, mode_coef, n_modes, num_steps, method,
             ctx if use_ctx else None, mask if use_ctx else None,
         )  # fmt: skip
+        if pick == "farthest":
+            moves = jnp.linalg.norm(cands[:, :, first] - obs[:, -1, dims][:, None], axis=-1)  # (B, N)
+            idx = farthest_kept(moves, z, mode_coef)
+            chosen = jnp.take_along_axis(cands, idx[:, None, None, None], axis=1)[:, 0]
         if not with_aux:
             return policy.executed(chosen)
         chosen_z = jnp.take_along_axis(z, idx[:, None], axis=1)[:, 0]
@@ -90,11 +108,33 @@ def mode_seeking_decision_fn(
     return decide
 
 
-def selection_info(num_candidates: int | None, mode_coef: float) -> dict[str, Any] | None:
-    """How decisions are picked, as `make_act_fn`'s keywords: None for one sample, else N candidates and d."""
+def check_pick(pick: str, agent_dims: tuple[int, ...], action_dim: int) -> None:
+    """Raises ValueError for an unknown pick, or a "farthest" pick without one agent obs dim per action dim."""
+    if pick not in PICKS:
+        raise ValueError(f"unknown pick {pick!r}; valid: {PICKS}")
+    if pick == "farthest" and len(agent_dims) != action_dim:
+        raise ValueError(
+            f"pick 'farthest' measures each candidate's action from the agent: it needs one agent obs dim "
+            f"per action dim ({action_dim}), got {tuple(agent_dims)} (a task without TaskSpec.agent_obs_dims "
+            "cannot use it)"
+        )
+
+
+def selection_info(
+    num_candidates: int | None, mode_coef: float, pick: str = "density"
+) -> dict[str, Any] | None:
+    """How decisions are picked, as `make_act_fn`'s keywords: None for one sample, else N candidates, d
+    and, unless it is the default "density", the pick."""
+    if pick not in PICKS:
+        raise ValueError(f"unknown pick {pick!r}; valid: {PICKS}")
     if not num_candidates or num_candidates <= 1:
+        if pick != "density":
+            raise ValueError(f"pick {pick!r} chooses among candidates: it needs num_candidates > 1")
         return None
-    return {"num_candidates": int(num_candidates), "mode_coef": float(mode_coef)}
+    info = {"num_candidates": int(num_candidates), "mode_coef": float(mode_coef)}
+    if pick != "density":
+        info["pick"] = pick
+    return info
 
 
 def make_act_fn(
@@ -104,12 +144,17 @@ def make_act_fn(
     method: str | None = None,
     num_candidates: int | None = None,
     mode_coef: float = 0.5,
+    pick: str = "density",
+    agent_dims: tuple[int, ...] = (),
 ) -> ActFn:
     """The jitted decision function of `policy` for host rollouts (NumPy in and out); `num_candidates`
-    (> 1) decides by mode seeking over that many candidates with coefficient `mode_coef`."""
-    pick = selection_info(num_candidates, mode_coef)
-    if pick is not None:
-        decide = mode_seeking_decision_fn(policy, params, **pick, num_steps=num_steps, method=method)
+    (> 1) decides by mode seeking over that many candidates with coefficient `mode_coef`, picked as `pick`
+    says (`mode_seeking_decision_fn`; "farthest" needs the task's `agent_dims`)."""
+    rule = selection_info(num_candidates, mode_coef, pick)
+    if rule is not None:
+        decide = mode_seeking_decision_fn(
+            policy, params, **rule, num_steps=num_steps, method=method, agent_dims=agent_dims
+        )
     else:
         decide = decision_fn(policy, params, num_steps, method)
     act = jax.jit(decide)

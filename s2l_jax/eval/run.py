@@ -57,12 +57,14 @@ def evaluate_policy(
     seed_start: int = 0,
     num_candidates: int | None = None,
     mode_coef: float = 0.5,
+    pick: str = "density",
 ) -> dict[str, Any]:
     """Mean score / success (with CIs) of `policy` over the task's first `num_episodes` test seeds
     (`seed_start` > 0: the seeds from there instead, e.g. the validation seeds, to choose settings on).
     `num_candidates` (> 1) decides by mode seeking: that many candidate chunks per decision, one picked by
     their kNN density with coefficient `mode_coef` (as the teacher collects; a student conditions every
-    candidate on its context).
+    candidate on its context); `pick="farthest"` executes the candidate whose action lies farthest from
+    the agent instead (`eval.rollout.mode_seeking_decision_fn`).
 
     `backend="mjx"` runs the episodes on the MJX twin as one jitted scan (no GIFs). `max_envs` > 0 caps
     how many host envs exist at once: the seeds run in consecutive batches of at most that many (each
@@ -72,7 +74,8 @@ def evaluate_policy(
     compilation across evaluations, or to decide differently (benchmarks/teacher_inference.py).
     """
     check_env_backend(task, backend, physics)
-    pick = selection_info(num_candidates, mode_coef)  # None = one draw per decision
+    rule = selection_info(num_candidates, mode_coef, pick)  # None = one draw per decision
+    agent_dims = task_spec(task).agent_obs_dims
     if backend == "mjx":
         from s2l_jax.eval.mjx_eval import evaluate_policy_mjx, twin
 
@@ -91,12 +94,13 @@ def evaluate_policy(
             context_source,
             num_steps,
             method,
-            num_candidates=pick and pick["num_candidates"],
+            num_candidates=rule and rule["num_candidates"],
             mode_coef=mode_coef,
             env=twin(physics),
             seed_start=seed_start,
+            pick=pick,
         )
-        return {**out, "selection": pick} if pick else out
+        return {**out, "selection": rule} if rule else out
     if gif_episodes and task != "pusht":
         raise ValueError(f"GIFs (gif_episodes) are drawn for Push-T only, not task {task!r}")
     if max_envs < 0:
@@ -105,7 +109,9 @@ def evaluate_policy(
     batch = num_episodes if max_envs == 0 else min(max_envs, num_episodes)
     s, spec = policy.spec, task_spec(task)
     if act_fn is None:
-        act_fn = make_act_fn(policy, params, num_steps=num_steps, method=method, **(pick or {}))
+        act_fn = make_act_fn(
+            policy, params, num_steps=num_steps, method=method, agent_dims=agent_dims, **(rule or {})
+        )
     parts, frames = [], []
     for i, start in enumerate(range(0, num_episodes, batch)):
         part_seeds = seeds[start : start + batch]
@@ -138,8 +144,8 @@ def evaluate_policy(
         ]
     out["noise"] = {"kind": noise.kind, "level": noise.level}
     out["context_source"] = context_source
-    if pick:
-        out["selection"] = pick
+    if rule:
+        out["selection"] = rule
     return out
 
 
@@ -176,7 +182,7 @@ def evaluate_checkpoint(
     `n_action_steps` (> 0) executes that many actions of each predicted chunk instead of the policy's own;
     `init_noise_scale` (> 0) starts the sampler from that multiple of its noise; `seed_start` (> 0)
     evaluates the seeds from there instead of the task's test seeds; `which` ("best", the default, or
-    "latest") picks the checkpoint; `num_candidates` (> 1) and `mode_coef` decide by mode seeking.
+    "latest") picks the checkpoint; `num_candidates` (> 1), `mode_coef` and `pick` decide by mode seeking.
     """
     which = overrides.get("eval", {}).get("which") or "best"
     policy, params, config, restored = restore_policy(checkpoint, which=which)
@@ -190,6 +196,7 @@ def evaluate_checkpoint(
     )
     method, num_steps = ev.get("method", "") or None, int(ev.get("num_steps", 0) or 0) or None
     num_candidates, mode_coef = int(ev.get("num_candidates", 0) or 0), float(ev.get("mode_coef", 0.5))
+    pick = ev.get("pick", "density") or "density"
     backend = overrides.get("env", {}).get("backend") or config.get("env", {}).get("backend", "pymunk")
     physics = overrides.get("env", {}).get("physics") or config.get("env", {}).get("physics", "")
     out_dir = Path(out_dir)
@@ -212,6 +219,7 @@ def evaluate_checkpoint(
             seed_start=int(ev.get("seed_start", 0) or 0),
             num_candidates=num_candidates,
             mode_coef=mode_coef,
+            pick=pick,
         )
         results.append(res)
     rows = [f"{'noise':>14} | {'mean score':>16} | {'success':>8} | n"]
@@ -231,7 +239,7 @@ def evaluate_checkpoint(
         "sampler": sampler_info(policy, method, num_steps),
         "n_action_steps": policy.spec.n_action_steps,
         "init_noise_scale": policy.spec.init_noise_scale,
-        "selection": selection_info(num_candidates, mode_coef),
+        "selection": selection_info(num_candidates, mode_coef, pick),
         "results": results,
         "table": "\n".join(rows),
     }

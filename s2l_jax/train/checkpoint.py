@@ -183,6 +183,10 @@ def _root_cause(e: BaseException) -> str:
 
 
 def abstract_train_state(policy: DiffusionPolicy, config: ml_collections.ConfigDict) -> TrainState:
-    """Shapes and dtypes of the train state that `config` trains, without allocating it."""
+    """Shapes and dtypes of the train state that `config` trains, without allocating it, placed on this
+    process's first device: orbax would otherwise restore onto the devices recorded at save time, so a
+    checkpoint written on a CPU machine could not be read on a GPU one (and the reverse)."""
     tx = make_optimizer(config.train, config.train.num_steps)
-    return jax.eval_shape(lambda k: init_train_state(policy.init_params(k), tx), jax.random.key(0))
+    shapes = jax.eval_shape(lambda k: init_train_state(policy.init_params(k), tx), jax.random.key(0))
+    here = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=here), shapes)

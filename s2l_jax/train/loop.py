@@ -127,11 +127,15 @@ def validate(
     noise=None,
 ) -> dict[str, Any]:
     """Closed-loop evaluation of `params` over `seeds` (one batched env per call), deciding as
-    ``config.eval.val_candidates`` and ``val_mode_coef`` say (one sample when 0)."""
+    ``config.eval.val_candidates``, ``val_mode_coef`` and ``val_pick`` say (one sample when 0)."""
     env = make_batched_env(config.task, len(seeds), noise or NoiseConfig())
     ev = config.eval
-    pick = selection_info(int(ev.get("val_candidates", 0) or 0), float(ev.get("val_mode_coef", 0.5)))
-    act = make_act_fn(policy, params, **(pick or {}))
+    rule = selection_info(
+        int(ev.get("val_candidates", 0) or 0),
+        float(ev.get("val_mode_coef", 0.5)),
+        ev.get("val_pick", "density") or "density",
+    )
+    act = make_act_fn(policy, params, agent_dims=task_spec(config.task).agent_obs_dims, **(rule or {}))
     s = policy.spec
     return rollout(env, act, seeds, key, s.n_obs_steps, s.action_dim, context=s.context, progress=False)
 
