@@ -85,11 +85,9 @@ def variant_rows(teacher: dict[str, Any], variants: dict[str, list[dict[str, Any
 def _student_bars(rows: list[dict[str, Any]]) -> tuple[list[float], np.ndarray, str]:
     """The rows' seed-mean scores, their seed-range bars (2, n) and the legend label, for an errorbar."""
     bars = np.array([error_bar(r) for r in rows]).T
-    return (
-        [r["mean_score"] for r in rows],
-        bars,
-        f"student, mean of {len(rows[0]['seed_scores'])} seeds (bars: range)",
-    )
+    counts = sorted({len(r["seed_scores"]) for r in rows})
+    seeds = f"{counts[0]} seeds" if len(counts) == 1 else f"its {counts[0]}-{counts[-1]} seeds"
+    return ([r["mean_score"] for r in rows], bars, f"student, mean of {seeds} (bars: range)")
 
 
 def plot_variant_rows(rows: list[dict[str, Any]], teacher: dict[str, Any], path: Path, xlabel: str) -> Path:
@@ -110,7 +108,7 @@ def plot_variant_rows(rows: list[dict[str, Any]], teacher: dict[str, Any], path:
     ax.set_xlabel(xlabel)
     ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=2)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, bbox_inches="tight")  # long variant names would push the legend out
     plt.close(fig)
     return path
 
