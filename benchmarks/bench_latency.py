@@ -23,6 +23,8 @@ from bench_denoisers import _timed  # same timing loop as the denoiser benchmark
 from experiments.configs import pusht_s2l
 from s2l_jax.data.normalizer import min_max
 from s2l_jax.distill.collect import make_propose_and_select
+from s2l_jax.envs import task_spec
+from s2l_jax.eval.rollout import decision_fn, mode_seeking_decision_fn, selection_info
 from s2l_jax.policies.diffusion_policy import make_policy
 
 
@@ -70,6 +72,20 @@ def main() -> None:
         fn = jax.jit(lambda o, c, m, kk, k=k: student.predict(sp, o, kk, c, m, num_steps=k, method="ddim"))
         out["student"]["ms"][str(k)] = _median_ms(lambda fn=fn: fn(obs, ctx, mask, key), args.iters)
 
+    # the variant's own decision rule: its sampler, and its pick among draws (the cpu student: the farthest
+    # of 4 DDIM-3 draws), end to end from obs to the executed action
+    rule = selection_info(cfg.eval.student_candidates, cfg.eval.student_mode_coef, cfg.eval.student_pick)
+    if rule:
+        decide = mode_seeking_decision_fn(student, sp, **rule, agent_dims=task_spec(cfg.task).agent_obs_dims)
+    else:
+        decide = decision_fn(student, sp)
+    decide = jax.jit(decide)
+    out["student_rule"] = {
+        "selection": rule,
+        "sampler": {"method": student.spec.sampler, "num_steps": student.spec.num_inference_steps},
+        "ms": _median_ms(lambda: decide(obs, ctx, mask, key), args.iters),
+    }
+
     teacher = make_policy(cfg.teacher, obs_norm, act_norm)
     tp = teacher.init_params(jax.random.key(2))
     propose = make_propose_and_select(teacher, tp, 16, 3, None, None)
@@ -81,6 +97,8 @@ def main() -> None:
     print(f"device: {out['device_kind']}")
     for k, v in out["student"]["ms"].items():
         print(f"student (c=8, h=1) k={k:>3}: {v:8.2f} ms per decision (= per env step)")
+    r = out["student_rule"]
+    print(f"student, the variant's rule {r['selection']} {r['sampler']}: {r['ms']:8.2f} ms per decision")
     t = out["teacher"]
     print(
         f"teacher N=16 x 100 DDPM:  {t['ms_per_chunk']:8.2f} ms per chunk ({t['ms_per_env_step']:.2f} ms per env step)"

@@ -198,6 +198,26 @@ def test_student_scan_equals_host_loop(env):
 
 
 @pytest.mark.slow
+def test_farthest_pick_scan_equals_host_loop(env):
+    """The scan and the host loop decide alike with the 'farthest' pick among 3 draws (static env)."""
+    policy, params = _tiny_policy(context=8)
+    noise = NoiseConfig()
+    init = mp.initial_states(SEEDS)
+    draws = nj.host_draws(noise, SEEDS, env.max_steps + 16, 2)
+    rule = {"num_candidates": 3, "mode_coef": 0.0, "num_steps": 2, "method": "ddim", "pick": "farthest"}
+    final, _ = policy_rollout(
+        env, policy, params, jnp.asarray(init, jnp.float32), draws, jax.random.key(4), noise, "commanded",
+        agent_dims=(18, 19), **rule,
+    )  # fmt: skip
+    host = NoisyEnv(MJXHostEnv(env, 3), noise, np.zeros(2), RANGE)
+    act = make_act_fn(policy, params, agent_dims=(18, 19), **rule)
+    out = rollout(host, act, SEEDS, jax.random.key(4), 2, 2, context=8)
+    np.testing.assert_allclose(np.asarray(final.score), out["scores"], atol=1e-4)
+    # the same trajectories, up to float rounding (the test above measures how much the two may drift)
+    assert np.abs(np.asarray(final.obs) - host.env.obs).max() <= 5e-2
+
+
+@pytest.mark.slow
 def test_teacher_scan_with_mode_seeking_runs(env):
     policy, params = _tiny_policy()
     noise = NoiseConfig()
