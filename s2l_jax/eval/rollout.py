@@ -108,10 +108,14 @@ def mode_seeking_decision_fn(
     return decide
 
 
-def check_pick(pick: str, agent_dims: tuple[int, ...], action_dim: int) -> None:
-    """Raises ValueError for an unknown pick, or a "farthest" pick without one agent obs dim per action dim."""
+def _check_known_pick(pick: str) -> None:
     if pick not in PICKS:
         raise ValueError(f"unknown pick {pick!r}; valid: {PICKS}")
+
+
+def check_pick(pick: str, agent_dims: tuple[int, ...], action_dim: int) -> None:
+    """Raises ValueError for an unknown pick, or a "farthest" pick without one agent obs dim per action dim."""
+    _check_known_pick(pick)
     if pick == "farthest" and len(agent_dims) != action_dim:
         raise ValueError(
             f"pick 'farthest' measures each candidate's action from the agent: it needs one agent obs dim "
@@ -125,8 +129,7 @@ def selection_info(
 ) -> dict[str, Any] | None:
     """How decisions are picked, as `make_act_fn`'s keywords: None for one sample, else N candidates, d
     and, unless it is the default "density", the pick."""
-    if pick not in PICKS:
-        raise ValueError(f"unknown pick {pick!r}; valid: {PICKS}")
+    _check_known_pick(pick)
     if not num_candidates or num_candidates <= 1:
         if pick != "density":
             raise ValueError(f"pick {pick!r} chooses among candidates: it needs num_candidates > 1")
