@@ -431,3 +431,21 @@ def test_config_changes_names_changed_fields_only():
     assert config_changes(recorded, recorded, RERUN_FREE) == []
     assert config_changes({"policy": {"context": 8}}, {}, RERUN_FREE) == ["policy"]
     assert config_changes(recorded, current)[:3] == ["data.min_score", "data.path", "eval.num_episodes"]
+
+
+def test_student_decision_rule_carries_the_pick():
+    import ml_collections
+
+    from s2l_jax.distill.pipeline import student_decision_rule
+
+    ev = ml_collections.ConfigDict(
+        {"student_candidates": 4, "student_mode_coef": 0.0, "student_pick": "farthest"}
+    )
+    assert student_decision_rule(ev) == {"num_candidates": 4, "mode_coef": 0.0, "pick": "farthest"}
+    ev.student_pick = "density"
+    assert student_decision_rule(ev) == {"num_candidates": 4, "mode_coef": 0.0}
+    ev.student_candidates = 0
+    assert student_decision_rule(ev) == {}
+    ev.student_pick = "farthest"  # a pick among candidates without candidates is refused
+    with pytest.raises(ValueError, match="needs num_candidates > 1"):
+        student_decision_rule(ev)

@@ -169,10 +169,10 @@ def _eval_stage(
     """Evaluates one policy at each noise level (and both context sources for a student in noise).
 
     ``method``/``num_steps`` override the checkpoint's sampler (e.g. DDIM with k steps for a student
-    trained with 100); ``levels`` overrides ``ev.noise_levels``; ``num_candidates`` (> 1) and
-    ``mode_coef`` decide by mode seeking, picked as ``pick`` says. A cached result is reused only if it was sampled and picked
-    the same way, of a policy with the same lineage (`checkpoint_lineage`), on as many episodes of the
-    same env backend.
+    trained with 100); ``levels`` overrides ``ev.noise_levels``; ``num_candidates`` (> 1),
+    ``mode_coef`` and ``pick`` decide by mode seeking. A cached result is reused only if it was sampled
+    and picked the same way, of a policy with the same lineage (`checkpoint_lineage`), on as many episodes
+    of the same env backend.
     """
     policy, params, _, restored = restore_policy(ckpt)  # restored: the train state evaluated, its step
     sampler = sampler_info(policy, method, num_steps)

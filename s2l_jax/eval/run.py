@@ -75,7 +75,6 @@ def evaluate_policy(
     """
     check_env_backend(task, backend, physics)
     rule = selection_info(num_candidates, mode_coef, pick)  # None = one draw per decision
-    agent_dims = task_spec(task).agent_obs_dims
     if backend == "mjx":
         from s2l_jax.eval.mjx_eval import evaluate_policy_mjx, twin
 
@@ -110,7 +109,7 @@ def evaluate_policy(
     s, spec = policy.spec, task_spec(task)
     if act_fn is None:
         act_fn = make_act_fn(
-            policy, params, num_steps=num_steps, method=method, agent_dims=agent_dims, **(rule or {})
+            policy, params, num_steps=num_steps, method=method, agent_dims=spec.agent_obs_dims, **(rule or {})
         )
     parts, frames = [], []
     for i, start in enumerate(range(0, num_episodes, batch)):
