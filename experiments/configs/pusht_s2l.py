@@ -15,7 +15,9 @@ Variants:
          fine-tuned 1000 steps on the rollouts plus the run's expert demos (student.data.add_run_demos);
          it executes, of 4 draws per decision, the one acting farthest from the agent
          (eval.student_pick "farthest", since 2026-12-23; before, the kNN density pick at d = -0.5; with
-         --config.eval.student_candidates=0 it draws once, as the paper's student does). Measured: 22:13
+         --config.eval.student_candidates=0 it draws once, as the paper's student does). Measured with it:
+         24:56 wall on a slow hour, teacher 0.643, student 0.777 static, paired gap +0.133; student seeds
+         1 and 2 0.772 and 0.787 (results/cpu_2core_main_s39). Measured before it: 22:13
          wall, teacher 0.652, student 0.611 static with 8 draws (results/cpu_2core_main_s25); 33-39 min,
          0.647 and 0.581 with 8 draws on a machine 1.5-1.7x slower (results/cpu_2core_main_s26, _s27), and
          31:28, 0.647 and 0.571 with 4 on that machine (results/cpu_2core_main_s28), and 21:25, 0.641 and
