@@ -246,3 +246,13 @@ def test_out_on_a_file_is_refused_before_any_work(command, tmp_path):
         assert done.returncode == 1 and "Traceback" not in done.stderr
         assert done.stderr.strip().splitlines()[-1] == line
     assert afile.read_text() == "kept"
+
+
+def test_restore_errors_drop_tensorstore_specs_of_either_form():
+    from s2l_jax.train.checkpoint import _root_cause
+
+    for spec in (' [tensorstore_spec=\'{"driver": "zarr"}\']', " [tensorstore_spec[1]='{\"base\": {}}']"):
+        inner = ValueError(f"OUT_OF_RANGE: Error reading: size 50{spec}")
+        outer = RuntimeError("restore failed")
+        outer.__cause__ = inner
+        assert _root_cause(outer) == "ValueError: OUT_OF_RANGE: Error reading: size 50"

@@ -116,7 +116,7 @@ def test_checkpoint_restore_and_eval(circle_demos, tmp_path, monkeypatch):
         {"eval": {"num_episodes": 2, "noise_levels": (0.0,), "method": "ddim", "num_steps": 2}},
     )
     assert ddim["sampler"] == {"method": "ddim", "num_steps": 2}
-    assert seen == [{"num_steps": 2, "method": "ddim", "agent_dims": (18, 19)}]
+    assert seen == [{"num_steps": 2, "method": "ddim"}]
     assert report["n_action_steps"] == ddim["n_action_steps"] == c.policy.n_action_steps
 
     # executing another number of actions per chunk rebuilds the policy with it

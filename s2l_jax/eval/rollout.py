@@ -140,6 +140,16 @@ def selection_info(
     return info
 
 
+def rule_keywords(rule: dict[str, Any] | None, agent_dims: tuple[int, ...]) -> dict[str, Any]:
+    """`make_act_fn`'s keywords for a `selection_info` rule: the rule, plus the task's agent obs dims when
+    its pick needs them ({} for one draw per decision)."""
+    if not rule:
+        return {}
+    return (
+        {**rule, "agent_dims": tuple(agent_dims)} if rule.get("pick", "density") != "density" else dict(rule)
+    )
+
+
 def make_act_fn(
     policy: DiffusionPolicy,
     params: Any,

@@ -14,7 +14,7 @@ from s2l_jax.envs import NoiseConfig, eval_seeds, make_batched_env, task_spec
 from s2l_jax.envs.pusht import PushTEnv, block_pose
 from s2l_jax.envs.render import render_pusht, save_gif
 from s2l_jax.eval.metrics import format_mean_ci, still_summary, summarize
-from s2l_jax.eval.rollout import ActFn, make_act_fn, rollout, selection_info
+from s2l_jax.eval.rollout import ActFn, make_act_fn, rollout, rule_keywords, selection_info
 from s2l_jax.policies.diffusion_policy import make_policy
 from s2l_jax.train.checkpoint import load_policy, restore_policy, write_json_atomic
 
@@ -109,7 +109,7 @@ def evaluate_policy(
     s, spec = policy.spec, task_spec(task)
     if act_fn is None:
         act_fn = make_act_fn(
-            policy, params, num_steps=num_steps, method=method, agent_dims=spec.agent_obs_dims, **(rule or {})
+            policy, params, num_steps=num_steps, method=method, **rule_keywords(rule, spec.agent_obs_dims)
         )
     parts, frames = [], []
     for i, start in enumerate(range(0, num_episodes, batch)):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -178,7 +179,8 @@ def _root_cause(e: BaseException) -> str:
     """The first line of the innermost exception in `e`'s chain (orbax wraps TensorStore's errors)."""
     while (e.__cause__ or e.__context__) is not None:
         e = e.__cause__ or e.__context__
-    first = (str(e).splitlines() or [""])[0].split(" [tensorstore_spec=")[0]  # the spec is a page of JSON
+    # TensorStore appends its spec, a page of JSON, as " [tensorstore_spec=...]" or "[tensorstore_spec[1]=..."
+    first = re.split(r"\s*\[tensorstore_spec", (str(e).splitlines() or [""])[0])[0]
     return f"{type(e).__name__}: {first[:600]}"
 
 

@@ -24,7 +24,7 @@ from s2l_jax.data.training_set import (
     relative_to_origin,
 )
 from s2l_jax.envs import NoiseConfig, make_batched_env, task_spec
-from s2l_jax.eval.rollout import make_act_fn, rollout, selection_info
+from s2l_jax.eval.rollout import make_act_fn, rollout, rule_keywords, selection_info
 from s2l_jax.parallel import data_sharding, mesh_from_config, place_for_training, replicate
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy, make_policy
 from s2l_jax.train.checkpoint import CheckpointStore, load_policy, save_policy_recipe, write_json_atomic
@@ -135,7 +135,7 @@ def validate(
         float(ev.get("val_mode_coef", 0.5)),
         ev.get("val_pick", "density") or "density",
     )
-    act = make_act_fn(policy, params, agent_dims=task_spec(config.task).agent_obs_dims, **(rule or {}))
+    act = make_act_fn(policy, params, **rule_keywords(rule, task_spec(config.task).agent_obs_dims))
     s = policy.spec
     return rollout(env, act, seeds, key, s.n_obs_steps, s.action_dim, context=s.context, progress=False)
 
