@@ -97,7 +97,7 @@ def evaluate_policy_mjx(
         num_steps=num_steps,
         method=method,
         pick=pick,
-        agent_dims=spec.agent_obs_dims if pick != "density" else (),
+        agent_dims=spec.agent_obs_dims,
     )
     # the agent's position before each action, as the host rollouts record it for their hovering count
     final, agent = jax.device_get((final, traces["obs"][..., list(spec.agent_obs_dims)]))

@@ -82,7 +82,7 @@ def mode_seeking_decision_fn(
     executed action lies farthest (env units) from the agent: the obs dims `agent_dims` of the newest
     frame (`TaskSpec.agent_obs_dims`), one per action dim, for actions that are agent positions (Push-T).
 
-    The same pick as teacher collection (`distill.mode_seeking.propose_and_pick`). A policy with an
+    With the default pick, the same pick as teacher collection (`distill.mode_seeking.propose_and_pick`). A policy with an
     action context (a student) conditions every candidate on it. `with_aux` also returns the chosen chunk
     (B, H, A), the densities z (B, N) and the chosen one's (B,), as teacher collection stores.
     """
