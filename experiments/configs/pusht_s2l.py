@@ -270,9 +270,9 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         # >= 0.95 students the ancestral DDPM-3 / 5 scored 0.469 / 0.453 against DDIM-3's 0.675
         # (results/cpu_2core_student_val_s38)
         c.student.diffusion.sampler, c.student.diffusion.num_inference_steps = "ddim", 3
-        # ... and picks each decision among DDIM-3 candidates (4, below) by kNN density with d = -0.5, favouring
-        # the sparser ones (a choice the paper does not make: its student draws one sample). The single
-        # draw of this student hovers near the block; the densest of several draws hovers more. Chosen on
+        # ... and until 2026-12-23 picked each decision among DDIM-3 candidates (4, below) by kNN density
+        # with d = -0.5, favouring the sparser ones (a choice the paper does not make: its student draws
+        # one sample). The single draw of this student hovers near the block; the densest of several draws hovers more. Chosen on
         # the 100 validation seeds with the DDIM-3 main job's student (results/cpu_2core_student_pick):
         # static, one draw 0.534; 16 candidates d = 1 / 0.5 / 0 / -0.5 / -1: 0.386 / 0.418 / 0.573 / 0.624
         # / 0.571 (MJX twin); pymunk, d = -0.5: 16 candidates 0.615, 8 candidates 0.626; `bid` 1: one
