@@ -21,7 +21,7 @@ import numpy as np
 from s2l_jax.envs import make_batched_env
 from s2l_jax.envs import robomimic_tasks as rt
 from s2l_jax.experts.robomimic_collect import expert_episodes
-from s2l_jax.train.checkpoint import write_json_atomic
+from s2l_jax.io import write_json_atomic
 
 
 def wiggle(t: int) -> np.ndarray:

@@ -29,7 +29,8 @@ from experiments.configs import pusht_s2l
 from s2l_jax.data.replay_store import load_replay
 from s2l_jax.distill.collect import collect_teacher_rollouts
 from s2l_jax.envs import task_spec
-from s2l_jax.train.checkpoint import load_policy, write_json_atomic
+from s2l_jax.io import write_json_atomic
+from s2l_jax.train.checkpoint import load_policy
 
 MOTION_BANDS = ((0.0, 10.0), (10.0, 20.0), (20.0, 40.0), (40.0, 80.0), (80.0, float("inf")))
 

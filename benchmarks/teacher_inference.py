@@ -32,7 +32,8 @@ import numpy as np
 import s2l_jax.eval.run as run
 from s2l_jax.envs.noise import NoiseConfig
 from s2l_jax.eval.rollout import make_act_fn
-from s2l_jax.train.checkpoint import load_policy, write_json_atomic
+from s2l_jax.io import write_json_atomic
+from s2l_jax.train.checkpoint import load_policy
 
 KEYS = {
     "nact": int,

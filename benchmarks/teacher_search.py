@@ -27,8 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments.configs import pusht_teacher
-from s2l_jax.distill.sweep import apply_sweep_value
-from s2l_jax.train.checkpoint import write_json_atomic
+from s2l_jax.io import write_json_atomic
+from s2l_jax.pipeline.sweep import apply_sweep_value
 
 # name -> (config overrides, demo set); demo sets: "default" (200 per-seed-style demos), "style0" (200
 # demos of one expert style), "large" (1000 demos), "noise10" (200 demos, `demos.action_noise` = 10)

@@ -32,7 +32,7 @@ def _out_folder(out: str | None) -> str | None:
 
 
 def collect_demos(config, checkpoint, out, cli) -> None:
-    from s2l_jax.experts.collect import collect_expert_demos
+    from s2l_jax.pipeline.demos import collect_expert_demos
 
     out = _out_folder(out)
     config = _need(config, "collect_demos", "experiments/configs/pusht.py:default")
@@ -42,11 +42,12 @@ def collect_demos(config, checkpoint, out, cli) -> None:
 
 
 def train(config, checkpoint, out, cli) -> None:
+    from s2l_jax.pipeline.stages import make_validator
     from s2l_jax.train.loop import train_and_evaluate
 
     out = _out_folder(out)
     config = _need(config, "train", "experiments/configs/pusht_teacher.py:cpu")
-    summary = train_and_evaluate(config, out or config.run_dir)
+    summary = train_and_evaluate(config, out or config.run_dir, validate=make_validator(config))
     print(json.dumps(summary, indent=2))
 
 
@@ -73,7 +74,7 @@ def eval_overrides(config: ml_collections.ConfigDict | None, cli: dict[str, Any]
 
 
 def evaluate(config, checkpoint, out, cli) -> None:
-    from s2l_jax.eval.run import evaluate_checkpoint
+    from s2l_jax.pipeline.checkpoint_eval import evaluate_checkpoint
 
     out = _out_folder(out)
     if checkpoint is None:
@@ -84,14 +85,15 @@ def evaluate(config, checkpoint, out, cli) -> None:
 
 
 def render(config, checkpoint, out, cli) -> None:
-    from s2l_jax.eval.run import render_episode
+    from s2l_jax.pipeline.checkpoint_eval import render_episode
 
     path = render_episode(config, checkpoint, out)
     print(f"wrote {path}")
 
 
 def pipeline(config, checkpoint, out, cli) -> None:
-    from s2l_jax.distill.pipeline import format_timing, run_pipeline
+    from s2l_jax.pipeline.main_job import run_pipeline
+    from s2l_jax.pipeline.report import format_timing
 
     out = _out_folder(out)
     config = _need(config, "pipeline", "experiments/configs/pusht_s2l.py:cpu")
@@ -105,7 +107,7 @@ def pipeline(config, checkpoint, out, cli) -> None:
 
 
 def sweep(config, checkpoint, out, cli) -> None:
-    from s2l_jax.distill.sweep import run_student_sweep
+    from s2l_jax.pipeline.sweep import run_student_sweep
 
     out = _out_folder(out)
     config = _need(config, "sweep", "experiments/configs/pusht_sweep.py:context_noise")
@@ -125,12 +127,16 @@ def import_dp_checkpoint(config, checkpoint, out, cli) -> None:
         )
     # --config, if given, supplies the train/eval fields (default: experiments/configs/pusht_teacher.py:gpu);
     # everything about the policy itself comes from the DP checkpoint's cfg.
+    if config is None:
+        from experiments.configs.pusht_teacher import get_config
+
+        config = get_config("gpu")
     ckpt_dir = import_dp(checkpoint, out, base_config=config)
     print(f"wrote {ckpt_dir}; evaluate with: python -m experiments eval --checkpoint {ckpt_dir}")
 
 
 def results(config, checkpoint, out, cli) -> None:
-    from s2l_jax.eval.results_table import RESULTS_DOC, update_results_doc
+    from s2l_jax.pipeline.results_table import RESULTS_DOC, update_results_doc
 
     print(update_results_doc(out or RESULTS_DOC, "results"))
 

@@ -1,4 +1,4 @@
-"""Stochastic env wrappers: identity at level 0, determinism per seed, hand-checked bid noise."""
+"""Stochastic env wrappers: identity at level 0, determinism per seed, hand-checked bid_step noise."""
 
 import numpy as np
 import pytest
@@ -8,24 +8,31 @@ from s2l_jax.envs import NoiseConfig, make_batched_env
 SEEDS = [100000, 100001, 7]
 
 
-def _rollout(noise: NoiseConfig | None, steps: int = 40):
+def _target(t: int) -> np.ndarray:
+    return np.array([[256.0 + 80 * np.cos(t / 6 + i), 256.0 + 80 * np.sin(t / 6 + i)] for i in range(3)])
+
+
+def _rollout(noise: NoiseConfig | None, steps: int = 40, every: int = 4):
+    """Decides every `every` steps, telling the env a predicted window of `every` + 1 slots (slot 0: the
+    previous step's target); every env, plain or noisy, takes `begin_decision`."""
     env = make_batched_env("pusht", len(SEEDS), noise)
     obs = [env.reset(SEEDS)]
     for t in range(steps):
-        target = np.array(
-            [[256.0 + 80 * np.cos(t / 6 + i), 256.0 + 80 * np.sin(t / 6 + i)] for i in range(3)]
-        )
-        o, _, _, _ = env.step(target)
+        if t % every == 0:
+            env.begin_decision(np.stack([_target(t + j - 1) for j in range(every + 1)], axis=1))
+        o, _, _, _ = env.step(_target(t))
         obs.append(o)
     return np.stack(obs)
 
 
-@pytest.mark.parametrize("kind", ["bid", "gaussian", "push"])
+@pytest.mark.parametrize("kind", ["bid", "bid_step", "gaussian", "push"])
 def test_level_zero_is_bit_identical(kind):
     np.testing.assert_array_equal(_rollout(None), _rollout(NoiseConfig(kind=kind, level=0.0)))
 
 
-@pytest.mark.parametrize(("kind", "level"), [("bid", 1.0), ("gaussian", 0.02), ("push", 0.2)])
+@pytest.mark.parametrize(
+    ("kind", "level"), [("bid", 1.0), ("bid_step", 1.0), ("gaussian", 0.02), ("push", 0.2)]
+)
 def test_same_seed_same_trajectory_and_noise_changes_it(kind, level):
     a = _rollout(NoiseConfig(kind=kind, level=level, seed=3))
     b = _rollout(NoiseConfig(kind=kind, level=level, seed=3))
@@ -35,8 +42,8 @@ def test_same_seed_same_trajectory_and_noise_changes_it(kind, level):
     assert np.abs(a - c).max() > 1e-3
 
 
-def test_bid_noise_matches_hand_recursion():
-    cfg = NoiseConfig(kind="bid", level=2.0, seed=5, window=4)
+def test_bid_step_noise_matches_hand_recursion():
+    cfg = NoiseConfig(kind="bid_step", level=2.0, seed=5, window=4)
     env = make_batched_env("pusht", 1, cfg)
     env.reset([11])
     rng = np.random.default_rng([5, 11])

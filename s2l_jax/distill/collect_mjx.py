@@ -15,11 +15,13 @@ import jax
 import ml_collections
 import numpy as np
 
-from s2l_jax.distill.collect import collect_into_store
+from s2l_jax.distill.collect import collect_into_store, collection_rule
 from s2l_jax.envs import NoiseConfig
 from s2l_jax.envs import mjx_pusht as mp
-from s2l_jax.eval.mjx_eval import rollout_on_seeds
+from s2l_jax.envs.mjx_loop import twin_episodes
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy
+from s2l_jax.policies.unroll import StallRule
+from s2l_jax.policies.unroll_scan import policy_unroll
 
 
 def collect_batch_mjx(
@@ -33,27 +35,17 @@ def collect_batch_mjx(
 ) -> list[dict[str, Any]]:
     """Rolls the teacher out on `seeds` in one scan and returns one episode dict per seed (as
     `distill.collect.collect_batch` does on the host). `env` defaults to the tuned 300-step twin."""
-    if cfg.get("store_candidates", False):
+    if cfg.store_candidates:
         raise ValueError("store_candidates is not supported on the MJX backend; collect on pymunk")
-    noise = NoiseConfig(kind=cfg.get("noise_kind", "none"), level=cfg.get("noise_level", 0.0))
-    final, traces = rollout_on_seeds(
-        policy,
-        params,
-        task,
-        seeds,
-        noise,
-        key,
-        env,
-        num_candidates=int(cfg.num_candidates),
-        mode_coef=float(cfg.mode_coef),
-        n_modes=int(cfg.n_modes),
-        num_steps=cfg.get("num_steps") or None,
-        method=cfg.get("method") or None,
-        with_aux=True,
-        stall_patience=int(cfg.stall_patience),
-        stall_min_improvement=float(cfg.get("stall_min_improvement", 1e-6)),
-    )
-    final, traces = jax.device_get((final, traces))
+    noise = NoiseConfig(kind=cfg.noise_kind, level=cfg.noise_level)
+    rule, sampler = collection_rule(cfg)
+    stall = StallRule(int(cfg.stall_patience), float(cfg.stall_min_improvement))
+    loop, init, draws = twin_episodes(seeds, noise, env)
+    final, traces = policy_unroll(
+        loop, policy, params, init, draws, key,
+        rule=rule, sampler=sampler, stall=stall, keep=("window", "z", "chosen_z"),
+    )  # fmt: skip
+    final, traces = jax.device_get((final.env, traces))
     dec = traces["decisions"]
     episodes = []
     for i, seed in enumerate(seeds):
@@ -67,7 +59,7 @@ def collect_batch_mjx(
                     "state": np.asarray(traces["state"][i][steps_on], np.float32),
                 },
                 "extras": {
-                    "chunk": np.asarray(dec["chunk"][i][dec_on], np.float32),
+                    "chunk": np.asarray(dec["window"][i][dec_on], np.float32),
                     "density": np.asarray(dec["z"][i][dec_on], np.float32),
                 },
                 "meta": {

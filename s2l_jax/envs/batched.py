@@ -66,6 +66,9 @@ class BatchedEnv:
         """Steps envs `indices` with `actions` (len(indices), A); one (obs, reward, done, info) each."""
         return [self.envs[i].step(a) for i, a in zip(indices, actions)]
 
+    def begin_decision(self, window_BxTxA: np.ndarray) -> None:
+        """Told the policy's predicted window (B, T, A) once per decision; a no-op (noise wrappers use it)."""
+
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """Steps every env that is not done; returns obs (B, O), reward (B,), done (B,), info arrays."""
         actions = np.asarray(actions)

@@ -38,6 +38,9 @@ class MJXHostEnv:
         self.state = self._reset(self.env, jnp.asarray(init_Bx5, jnp.float32))
         return self.obs
 
+    def begin_decision(self, window_BxTxA: np.ndarray) -> None:
+        """Told the policy's predicted window (B, T, A) once per decision; a no-op, as in `BatchedEnv`."""
+
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         assert self.state is not None, "call reset() before step()"
         actions = np.asarray(actions, np.float32)

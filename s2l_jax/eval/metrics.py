@@ -34,26 +34,33 @@ def paired_gap(a: dict[str, Any], b: dict[str, Any]) -> tuple[float, float, int]
     return (*mean_ci(np.asarray(diff)), len(diff)) if diff else None
 
 
+# the teacher evaluations a student is compared with: open loop (its own h executed actions per decision)
+# and closed loop (one action per decision, the same sampler)
+BASELINES = ("teacher", "teacher_closed")
+
+
 def paired_gaps(report: dict[str, Any]) -> list[dict[str, Any]]:
-    """Every student evaluation minus the teacher's at the same env noise, paired over their shared seeds
-    (`paired_gap`): what "student within x of the teacher" is read from."""
-    teacher = {(r["noise"]["kind"], r["noise"]["level"]): r for r in report["eval"].get("teacher", [])}
+    """Every other evaluation minus each teacher baseline's (`BASELINES`) at the same env noise, paired
+    over their shared seeds (`paired_gap`): what "student within x of the teacher" is read from."""
     gaps = []
-    for name, results in report["eval"].items():
-        for r in results if name != "teacher" else ():
-            t = teacher.get((r["noise"]["kind"], r["noise"]["level"]))
-            gap = paired_gap(r, t) if t is not None and "seeds" in r and "seeds" in t else None
-            if gap is not None:
-                gaps.append(
-                    {
-                        "policy": name,
-                        "noise": r["noise"],
-                        "context_source": r.get("context_source", "-"),
-                        "gap": gap[0],
-                        "gap_ci95": gap[1],
-                        "n": gap[2],
-                    }
-                )
+    for base in BASELINES:
+        teacher = {(r["noise"]["kind"], r["noise"]["level"]): r for r in report["eval"].get(base, [])}
+        for name, results in report["eval"].items():
+            for r in results if name not in BASELINES else ():
+                t = teacher.get((r["noise"]["kind"], r["noise"]["level"]))
+                gap = paired_gap(r, t) if t is not None and "seeds" in r and "seeds" in t else None
+                if gap is not None:
+                    gaps.append(
+                        {
+                            "policy": name,
+                            "baseline": base,
+                            "noise": r["noise"],
+                            "context_source": r.get("context_source", "-"),
+                            "gap": gap[0],
+                            "gap_ci95": gap[1],
+                            "n": gap[2],
+                        }
+                    )
     return gaps
 
 

@@ -14,7 +14,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from s2l_jax.data.replay_store import ReplayWriter, load_replay
-from s2l_jax.train.checkpoint import write_json_atomic
+from s2l_jax.io import write_json_atomic
 
 STEP_KEYS = ("obs", "action", "abs_action")
 META_KEYS = ("seed", "task", "style", "success", "score", "length", "last_phase", "seconds")

@@ -19,8 +19,8 @@ from s2l_jax.parallel.mesh import (
 from s2l_jax.parallel.placement import (
     place_for_training,
     place_training_set,
-    shard_propose,
-    shard_propose_padded,
+    shard_decide,
+    shard_decide_padded,
 )
 
 __all__ = [
@@ -37,7 +37,7 @@ __all__ = [
     "process_rows",
     "replicate",
     "replicated_sharding",
-    "shard_propose",
-    "shard_propose_padded",
+    "shard_decide",
+    "shard_decide_padded",
     "shard_rows",
 ]

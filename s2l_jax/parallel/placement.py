@@ -47,34 +47,38 @@ def place_for_training(
     return replicate(state, mesh), place_training_set(data_np, mesh, dataset)
 
 
-def shard_propose(propose: Callable[..., Any], mesh: Mesh, batch_size: int) -> Callable[..., Any]:
-    """`propose(obs (B, ...), key, d)` (e.g. `make_propose_and_select`) with its B envs split over `data`.
+def shard_decide(decide: Callable[..., Any], mesh: Mesh, batch_size: int) -> Callable[..., Any]:
+    """`decide(obs (B, ...), ctx (B, ...), mask (B, ...), key)` (`policies.decision.make_decide`) with its
+    B envs split over `data`.
 
-    The key and d are replicated and every output keeps B leading, so outputs are split the same way. The
+    The key is replicated and every output keeps B leading, so outputs are split the same way. The
     function closes over its parameters, so build it with parameters already `replicate`d onto `mesh`.
     """
     check_divisible(batch_size, mesh.shape[DATA_AXIS], "number of envs")
     batch, rep = data_sharding(mesh), replicated_sharding(mesh)
-    return jax.jit(propose, in_shardings=(batch, rep, rep), out_shardings=batch)
+    return jax.jit(decide, in_shardings=(batch, batch, batch, rep), out_shardings=batch)
 
 
-def shard_propose_padded(propose: Callable[..., Any], mesh: Mesh) -> Callable[..., Any]:
-    """`shard_propose` for any number of envs B: the obs rows are padded (repeating the last one) up to a
-    multiple of the `data` devices and every output is cut back to its first B rows, on the host.
+def shard_decide_padded(decide: Callable[..., Any], mesh: Mesh) -> Callable[..., Any]:
+    """`shard_decide` for any number of envs B, on NumPy arrays: the rows are padded (repeating the last
+    one) up to a multiple of the `data` devices and every output is cut back to its first B rows, on the
+    host.
 
-    A batch that divides evenly gives `shard_propose`'s result; a padded one draws its random numbers for
+    A batch that divides evenly gives `shard_decide`'s result; a padded one draws its random numbers for
     B + pad envs, so its envs see other draws than one device would give them. Single-process only.
     """
     if jax.process_count() > 1:
         raise ValueError("sharded candidate sampling is single-process only (docs/multi_gpu.md, Limits)")
     n = mesh.shape[DATA_AXIS]
-    sharded = shard_propose(propose, mesh, batch_size=n)  # every padded batch is a multiple of n
+    sharded = shard_decide(decide, mesh, batch_size=n)  # every padded batch is a multiple of n
 
-    def fn(obs: Any, key: jax.Array, d: Any) -> Any:
-        obs = np.asarray(obs)
-        b = obs.shape[0]
-        if b % n:
-            obs = np.concatenate([obs, np.repeat(obs[-1:], n - b % n, axis=0)])
-        return jax.tree.map(lambda x: np.asarray(x)[:b], jax.device_get(sharded(obs, key, d)))
+    def pad(x: Any) -> np.ndarray:
+        x = np.asarray(x)
+        return x if x.shape[0] % n == 0 else np.concatenate([x, np.repeat(x[-1:], n - x.shape[0] % n, axis=0)])
+
+    def fn(obs: Any, ctx: Any, mask: Any, key: jax.Array) -> Any:
+        b = np.asarray(obs).shape[0]
+        out = jax.device_get(sharded(pad(obs), pad(ctx), pad(mask), key))
+        return jax.tree.map(lambda x: np.asarray(x)[:b], out)
 
     return fn

@@ -15,19 +15,11 @@ import ml_collections
 import orbax.checkpoint as ocp
 
 from s2l_jax.data.normalizer import Normalizer
+from s2l_jax.io import write_json_atomic
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy, make_policy
 from s2l_jax.train.state import TrainState, init_train_state, make_optimizer
 
 POLICY_FILE = "policy.json"
-
-
-def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
-    """Writes JSON via a temp file and rename, so readers never see a half-written file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=float))
-    os.replace(tmp, path)
 
 
 def save_policy_recipe(

@@ -6,6 +6,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -23,13 +24,16 @@ from s2l_jax.data.training_set import (
     fit_normalizers,
     relative_to_origin,
 )
-from s2l_jax.envs import NoiseConfig, make_batched_env, task_spec
-from s2l_jax.eval.rollout import make_act_fn, rollout, rule_keywords, selection_info
+from s2l_jax.io import write_json_atomic
 from s2l_jax.parallel import data_sharding, mesh_from_config, place_for_training, replicate
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy, make_policy
-from s2l_jax.train.checkpoint import CheckpointStore, load_policy, save_policy_recipe, write_json_atomic
+from s2l_jax.train.checkpoint import CheckpointStore, load_policy, save_policy_recipe
 from s2l_jax.train.state import init_train_state, make_optimizer, make_train_steps
 from s2l_jax.train.warm_start import graft_params, new_rows_mask
+
+# (policy, EMA params, key) -> {"mean_score", "success_rate", ...}: the closed-loop validation that picks the
+# best checkpoint, supplied by the caller (the integration layer owns the envs)
+Validator = Callable[[DiffusionPolicy, Any, jax.Array], dict[str, Any]]
 
 # train.trainable: every parameter, or only what a warm start added (its grown rows; the rest stays frozen)
 TRAINABLE = ("all", "new")
@@ -47,7 +51,7 @@ def load_demos(config: ml_collections.ConfigDict) -> tuple[np.ndarray, np.ndarra
     teacher's rollouts plus the expert demos, say).
     """
     obs, actions, ends = _load_selected(config)
-    extra = tuple(config.data.get("extra_paths", ()) or ())
+    extra = tuple(config.data.extra_paths)
     if not extra:
         return obs, actions, ends
     obs_parts, action_parts, lengths = [obs], [actions], [np.diff(ends, prepend=0)]
@@ -63,17 +67,17 @@ def _load_selected(config: ml_collections.ConfigDict) -> tuple[np.ndarray, np.nd
     replay = load_training_replay(config.data)
     obs, actions = replay.data["obs"], replay.data["action"]
     keep = np.arange(replay.num_episodes)
-    min_score = config.data.get("min_score", None)
+    min_score = config.data.min_score
     if min_score is not None:
         keep = np.array([i for i in keep if replay.episodes[i].get("score", 1.0) >= min_score], np.int64)
-    n = config.data.get("max_episodes", 0) or len(keep)
+    n = config.data.max_episodes or len(keep)
     keep = keep[:n]
     if len(keep) == 0:
         raise ValueError(f"no episodes of {config.data.path} pass the data filters (min_score={min_score})")
     slices = [replay.episode_slice(int(i)) for i in keep]
-    tail = int(config.data.get("stall_tail_steps", 0) or 0)
+    tail = int(config.data.stall_tail_steps)
     if tail:
-        min_len = int(config.data.get("min_episode_steps", 1) or 1)
+        min_len = int(config.data.min_episode_steps)
         stalled = [bool(replay.episodes[int(i)].get("stalled", False)) for i in keep]
         slices = [slice(sl.start, sl.stop - tail) if st else sl for sl, st in zip(slices, stalled)]
         slices = [sl for sl in slices if sl.stop - sl.start >= min_len]
@@ -90,19 +94,18 @@ def drop_still_windows(
     obs: np.ndarray,
     ends: np.ndarray,
     data_config: ml_collections.ConfigDict,
-    agent_dims: tuple[int, ...] = (),
 ) -> tuple[dict[str, np.ndarray], int]:
     """Drops per-step training windows where the agent hovers; returns the kept windows and the count dropped.
 
     `data.drop_still_px` > 0 turns it on: the windows of steps t after which the point at obs dims
-    `data.still_dims` (default `agent_dims`, the task's `TaskSpec.agent_obs_dims`; Push-T: 18 and 19)
+    `data.still_dims` (Push-T's agent: 18 and 19)
     moves less than that many units over the next `data.still_steps` steps (see `sequences.still_steps`).
     Only per-step (student) windows are filtered.
     """
-    min_motion = float(data_config.get("drop_still_px", 0.0) or 0.0)
+    min_motion = float(data_config.drop_still_px)
     if min_motion <= 0:
         return data, 0
-    dims = list(data_config.get("still_dims", ()) or agent_dims)
+    dims = list(data_config.still_dims)
     if not dims or max(dims) >= obs.shape[1]:
         raise ValueError(
             f"data.drop_still_px needs data.still_dims within the obs's {obs.shape[1]} dims, got {dims}"
@@ -112,32 +115,27 @@ def drop_still_windows(
         raise ValueError(
             f"data.drop_still_px filters per-step (student) windows, one per step; got {n} windows for {len(obs)} steps"
         )
-    keep = ~still_steps(obs[:, dims], ends, int(data_config.get("still_steps", 8)), min_motion)
+    keep = ~still_steps(obs[:, dims], ends, int(data_config.still_steps), min_motion)
     if not keep.any():
         raise ValueError(f"data.drop_still_px={min_motion} drops every training window")
     return {k: v[keep] for k, v in data.items()}, int(n - keep.sum())
 
 
-def validate(
-    policy: DiffusionPolicy,
-    params: Any,
-    config: ml_collections.ConfigDict,
-    seeds: np.ndarray,
-    key: jax.Array,
-    noise=None,
-) -> dict[str, Any]:
-    """Closed-loop evaluation of `params` over `seeds` (one batched env per call), deciding as
-    ``config.eval.val_candidates``, ``val_mode_coef`` and ``val_pick`` say (one sample when 0)."""
-    env = make_batched_env(config.task, len(seeds), noise or NoiseConfig())
-    ev = config.eval
-    rule = selection_info(
-        int(ev.get("val_candidates", 0) or 0),
-        float(ev.get("val_mode_coef", 0.5)),
-        ev.get("val_pick", "density") or "density",
-    )
-    act = make_act_fn(policy, params, **rule_keywords(rule, task_spec(config.task).agent_obs_dims))
-    s = policy.spec
-    return rollout(env, act, seeds, key, s.n_obs_steps, s.action_dim, context=s.context, progress=False)
+def train_schedule(tcfg: ml_collections.ConfigDict, num_windows: int) -> tuple[int, int, int]:
+    """(num_steps, eval_every, ckpt_every) of a train config over `num_windows` training windows:
+    `num_epochs` > 0 sets the steps to epochs × windows / batch; `eval_every` and `ckpt_every` 0 mean
+    every ~10% of the steps; all rounded up to multiples of `steps_per_call`."""
+    k = int(tcfg.steps_per_call)
+    if k <= 0:
+        raise ValueError(f"train.steps_per_call must be positive, got {k}")
+    up = lambda n: -(-int(n) // k) * k
+    steps = int(tcfg.num_steps)
+    if tcfg.num_epochs > 0:
+        steps = math.ceil(tcfg.num_epochs * num_windows / tcfg.batch_size)
+    if steps <= 0:
+        raise ValueError(f"train.num_steps (or num_epochs) must be positive, got {steps}")
+    steps, tenth = up(steps), up(max(steps // 10, 1))
+    return steps, up(tcfg.eval_every) if tcfg.eval_every else tenth, up(tcfg.ckpt_every) if tcfg.ckpt_every else tenth
 
 
 def _check_finite(metrics: dict[str, float], step: int) -> None:
@@ -153,7 +151,7 @@ def _warm_start_source(
     config: ml_collections.ConfigDict, origin: tuple[int, ...]
 ) -> tuple[DiffusionPolicy, Any] | None:
     """The checkpoint named by ``config.init_from`` ("" = none): its policy (normalizers) and EMA params."""
-    path = config.get("init_from", "")
+    path = config.init_from
     if not path:
         return None
     policy, params, _ = load_policy(path)
@@ -171,24 +169,29 @@ def _warm_start_source(
 
 
 def train_and_evaluate(
-    config: ml_collections.ConfigDict, workdir: str | Path, stop_at: int | None = None
+    config: ml_collections.ConfigDict,
+    workdir: str | Path,
+    stop_at: int | None = None,
+    validate: Validator | None = None,
 ) -> dict[str, Any]:
     """Trains the policy of `config` in `workdir`, resuming from `workdir/ckpt` if a run was interrupted.
 
     `stop_at` ends this call after that many total steps (as an interruption would), keeping checkpoints.
+    `validate` scores the EMA params every `train.eval_every` steps; the best score's state is kept as
+    the `best` checkpoint (without it, `best` is not written and evaluation reads `latest`).
     Returns a summary dict (also written to `workdir/train_summary.json`).
     """
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     tcfg = config.train
-    trainable = tcfg.get("trainable", "all")
+    trainable = tcfg.trainable
     if trainable not in TRAINABLE:
         raise ValueError(f"train.trainable={trainable!r}; valid: {TRAINABLE}")
-    if trainable == "new" and not config.get("init_from", ""):
+    if trainable == "new" and not config.init_from:
         raise ValueError("train.trainable='new' trains only what a warm start adds; set init_from as well")
     obs, actions, ends = load_demos(config)
-    abs_action = bool(config.data.get("abs_action", False))
-    origin = tuple(config.policy.get("action_origin", ()))
+    abs_action = bool(config.data.abs_action)
+    origin = tuple(config.policy.action_origin)
     warm = _warm_start_source(config, origin)
     if warm is not None:  # the warm-started net keeps the units its weights were trained in
         warm_policy, warm_params = warm
@@ -202,11 +205,12 @@ def train_and_evaluate(
             _, action_norm = fit_normalizers(obs, rel, normalizer_family(config), abs_action)
     policy = make_policy(config, obs_norm, action_norm)
     data_np = build_training_set(obs, actions, ends, policy.spec, obs_norm, action_norm)
-    agent_dims = task_spec(config.task).agent_obs_dims if config.data.get("drop_still_px") else ()
-    data_np, num_still = drop_still_windows(data_np, obs, ends, config.data, agent_dims)
+    data_np, num_still = drop_still_windows(data_np, obs, ends, config.data)
     data = jax.tree.map(jnp.asarray, data_np)
 
-    tx = make_optimizer(tcfg, tcfg.num_steps)
+    num_windows = int(next(iter(data_np.values())).shape[0])
+    num_steps, eval_every, ckpt_every = train_schedule(tcfg, num_windows)
+    tx = make_optimizer(tcfg, num_steps)
     key = jax.random.key(tcfg.seed)
     key_init, key_train, key_val = jax.random.split(key, 3)
     store = CheckpointStore(workdir / "ckpt")
@@ -230,12 +234,6 @@ def train_and_evaluate(
         state, data = place_for_training(state, data_np, mesh, tcfg.batch_size, config.mesh.dataset)
         update_mask = None if update_mask is None else replicate(update_mask, mesh)
     k = tcfg.steps_per_call
-    if tcfg.num_steps <= 0 or k <= 0:
-        raise ValueError(
-            f"train.num_steps and train.steps_per_call must be positive, got {tcfg.num_steps}, {k}"
-        )
-    if tcfg.num_steps % k or tcfg.eval_every % k or tcfg.ckpt_every % k:
-        raise ValueError(f"num_steps, eval_every and ckpt_every must be multiples of steps_per_call={k}")
     train_steps = make_train_steps(
         policy.loss,
         tx,
@@ -247,13 +245,12 @@ def train_and_evaluate(
         batch_sharding=None if mesh is None else data_sharding(mesh),
         update_mask=update_mask,
     )
-    val_seeds = config.eval.val_seed_start + np.arange(config.eval.val_episodes)
     log_path = workdir / "metrics.jsonl"
-    end = tcfg.num_steps if stop_at is None else min(stop_at, tcfg.num_steps)
+    end = num_steps if stop_at is None else min(stop_at, num_steps)
     start_step = int(state.step)
     t0 = time.time()
     quiet = {} if primary else {"disable": True}  # (an explicit disable=False would override TQDM_DISABLE)
-    bar = tqdm(total=tcfg.num_steps, initial=start_step, desc="train", unit="step", **quiet)
+    bar = tqdm(total=num_steps, initial=start_step, desc="train", unit="step", **quiet)
     with open(log_path if primary else os.devnull, "a") as log:
         while int(state.step) < end:
             state, metrics = train_steps(state, key_train)
@@ -261,12 +258,12 @@ def train_and_evaluate(
             m = {k_: float(v) for k_, v in jax.device_get(metrics).items()}
             _check_finite(m, step)
             record: dict[str, Any] = {"step": step, "time": time.time() - t0, **m}
-            if config.eval.val_episodes and (step % tcfg.eval_every == 0 or step == tcfg.num_steps):
-                val = validate(policy, state.ema_params, config, val_seeds, jax.random.fold_in(key_val, step))
+            if validate is not None and (step % eval_every == 0 or step == num_steps):
+                val = validate(policy, state.ema_params, jax.random.fold_in(key_val, step))
                 record["val_score"] = val["mean_score"]
                 record["val_success"] = val["success_rate"]
                 store.save_best(state, val["mean_score"])
-            if step % tcfg.ckpt_every == 0 or step == end:
+            if step % ckpt_every == 0 or step == end:
                 store.save_latest(state)
             log.write(json.dumps(record) + "\n")
             log.flush()
@@ -278,10 +275,12 @@ def train_and_evaluate(
     bar.close()
     summary = {
         "steps": int(state.step),
-        "finished": int(state.step) >= tcfg.num_steps,
+        "finished": int(state.step) >= num_steps,
+        "num_steps": num_steps,
+        "epochs": num_steps * tcfg.batch_size / num_windows,
         "train_seconds_this_call": time.time() - t0,
         "resumed_from": start_step,
-        "num_train_windows": int(next(iter(data_np.values())).shape[0]),
+        "num_train_windows": num_windows,
         "num_episodes": len(ends),
         **({"dropped_still_windows": num_still} if num_still else {}),
         "device": jax.devices()[0].device_kind,

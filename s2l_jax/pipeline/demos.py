@@ -12,9 +12,9 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from s2l_jax.data.replay_store import ReplayWriter, load_replay
-from s2l_jax.distill.lineage import check_inputs, without
 from s2l_jax.envs import robomimic_tasks
-from s2l_jax.train.checkpoint import write_json_atomic
+from s2l_jax.io import write_json_atomic
+from s2l_jax.pipeline.lineage import check_inputs, without
 
 STEP_KEYS = ("action", "state", "keypoint", "n_contacts")
 

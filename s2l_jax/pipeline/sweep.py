@@ -26,23 +26,23 @@ import numpy as np
 
 from s2l_jax.data.replay_store import load_replay
 from s2l_jax.distill.collect import rollout_summary
-from s2l_jax.distill.pipeline import (
+from s2l_jax.eval.metrics import paired_gaps
+from s2l_jax.eval.plots import plot_noise_curve, plot_score_curves
+from s2l_jax.io import write_json_atomic
+from s2l_jax.pipeline.checkpoint_eval import eval_setup
+from s2l_jax.pipeline.main_job import check_pipeline_config
+from s2l_jax.pipeline.results_table import sweep_table
+from s2l_jax.pipeline.stages import (
     _eval_stage,
     _train_stage,
-    check_pipeline_config,
     collect_stage,
     collection_changes,
-    env_backend,
     eval_seed_start,
     link_student_inputs,
     same_collection_source,
-    student_decision_rule,
 )
-from s2l_jax.distill.sweep_fields import collection_field, field_parent
-from s2l_jax.eval.metrics import paired_gaps
-from s2l_jax.eval.results_table import sweep_table
-from s2l_jax.eval.run import plot_noise_curve, plot_score_curves
-from s2l_jax.train.checkpoint import write_json_atomic
+from s2l_jax.pipeline.sweep_fields import collection_field, field_parent
+from s2l_jax.policies.decision import DecisionRule, Sampler
 
 
 def _set_field(cfg: ml_collections.ConfigDict, dotted: str, value: Any) -> None:
@@ -197,13 +197,14 @@ def training_seeds(config: ml_collections.ConfigDict) -> tuple[int, ...]:
     return seeds
 
 
-def _teacher_evals(run: Path, ev: ml_collections.ConfigDict) -> list[dict[str, Any]]:
-    """The run's teacher evaluations in the sweep's noise kind and on its seeds (``run/eval/teacher_*.json``,
-    as the pipeline writes them, named by the eval config's kind at every level and by a seed_start other
-    than the test seeds'), which each student is paired with by seed; [] where the run has none."""
+def _teacher_evals(run: Path, ev: ml_collections.ConfigDict, name: str = "teacher") -> list[dict[str, Any]]:
+    """The run's teacher evaluations `name` ("teacher" open loop, "teacher_closed") in the sweep's noise
+    kind and on its seeds (``run/eval/<name>_*.json``, as the pipeline writes them, named by the eval
+    config's kind at every level and by a seed_start other than the test seeds'), which each student is
+    paired with by seed; [] where the run has none."""
     suffix = eval_seed_start(ev)[1]
     found = []
-    for path in sorted((run / "eval").glob(f"teacher_{ev.noise_kind}*_commanded{suffix}.json")):
+    for path in sorted((run / "eval").glob(f"{name}_{ev.noise_kind}*_commanded{suffix}.json")):
         r = json.loads(path.read_text())  # (its record names kind "none" at level 0)
         if "seeds" in r:
             found.append(r)
@@ -217,13 +218,15 @@ def seed_means(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     key = lambda r: (r["noise"]["kind"], r["noise"]["level"], r.get("context_source", "-"))
     scores: dict[tuple, list[float]] = {}
     gaps: dict[tuple, list[float]] = {}
+    closed: dict[tuple, list[float]] = {}
     noise = {}
     for r in runs:
         for e in r["eval"]:
             scores.setdefault(key(e), []).append(e["mean_score"])
             noise[key(e)] = e["noise"]
         for g in r.get("paired", []):
-            gaps.setdefault(key(g), []).append(g["gap"])
+            into = closed if g.get("baseline") == "teacher_closed" else gaps
+            into.setdefault(key(g), []).append(g["gap"])
     out = []
     for k, s in scores.items():
         m = {
@@ -234,6 +237,8 @@ def seed_means(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
         }
         if len(gaps.get(k, ())) == len(s):
             m["gap"], m["seed_gaps"] = float(np.mean(gaps[k])), gaps[k]
+        if len(closed.get(k, ())) == len(s):
+            m["gap_closed"], m["seed_gaps_closed"] = float(np.mean(closed[k])), closed[k]
         out.append(m)
     return out
 
@@ -266,8 +271,8 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     results: dict[str, Any] = {"field": field, "values": list(values), "runs": {}}
     curves = {}
     seeds = training_seeds(config)
-    teacher = _teacher_evals(run, config.eval)
-    backend, physics = env_backend(config)
+    teachers = {name: _teacher_evals(run, config.eval, name) for name in ("teacher", "teacher_closed")}
+    setup = eval_setup(config, config.eval)
     for value in values:
         workdir = out / _slug(value)
         store, rollouts = _rollouts_for(config, field, value, workdir, run_is_base, log)
@@ -290,18 +295,9 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
             cfg_s.train.seed = seed
             log(f"sweep {field}={value}" + (f", seed {seed}" if seeds else "") + f": training in {wd}")
             summary = _train_stage(cfg_s, store, wd / "student", log)
-            evals = _eval_stage(
-                "student",
-                wd / "student" / "ckpt",
-                config.eval,
-                config.task,
-                wd / "eval",
-                log,
-                backend=backend,
-                physics=physics,
-                **student_decision_rule(config.eval),  # as the pipeline evaluates the run's own student
-            )
-            paired = paired_gaps({"eval": {"teacher": teacher, "student": evals}}) if teacher else []
+            rule, sampler = DecisionRule.from_config(cfg_s.eval.rule), Sampler.from_config(cfg_s.eval.sampler)
+            evals = _eval_stage("student", wd / "student" / "ckpt", config.eval, setup, wd / "eval", log, rule, sampler)
+            paired = paired_gaps({"eval": {**teachers, "student": evals}})
             by_seed[seed] = {"seed": seed, "train": summary, "eval": evals, "paired": paired}
         entry = dict(next(iter(by_seed.values())))
         if seeds:

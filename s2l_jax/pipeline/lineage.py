@@ -15,7 +15,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from s2l_jax.train.checkpoint import write_json_atomic
+from s2l_jax.io import write_json_atomic
 
 INPUTS_FILE = "inputs.json"
 

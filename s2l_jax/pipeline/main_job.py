@@ -1,0 +1,162 @@
+"""The S2L main job: expert demos → teacher (and its evaluation, open and closed loop) → mode-seeking
+collection → student → its evaluation → report with the paired gaps and the config's deviations.
+
+Every stage caches its artifacts in the run folder; a re-run skips finished stages and resumes an
+interrupted one (the demo and rollout stores skip committed seeds, training resumes from its checkpoint).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import ml_collections
+
+from s2l_jax.envs import NoiseConfig, task_spec
+from s2l_jax.eval.run import EvalSetup, check_env_backend
+from s2l_jax.io.machine import StageClock
+from s2l_jax.pipeline.checkpoint_eval import eval_setup
+from s2l_jax.pipeline.demos import collect_expert_demos
+from s2l_jax.pipeline.lineage import read_inputs
+from s2l_jax.pipeline.report import previous_report, write_report
+from s2l_jax.pipeline.stages import (
+    _eval_stage,
+    _train_stage,
+    collect_stage,
+    env_backend,
+    link_student_inputs,
+    teacher_checkpoint,
+)
+from s2l_jax.policies.decision import DecisionRule, Sampler
+from s2l_jax.train.checkpoint import POLICY_FILE
+
+DEVIATION_KINDS = ("scale", "method")
+
+
+def check_pipeline_config(config: ml_collections.ConfigDict) -> None:
+    """Raises a ValueError naming a task, env backend, physics, env noise or sampler setting that a stage
+    could not run, before any stage runs (so a typo does not surface after the teacher's training)."""
+    task_spec(config.task)
+    backend, physics = env_backend(config)
+    check_env_backend(config.task, backend, physics)
+    for where, kind, levels in (
+        ("eval", config.eval.noise_kind, config.eval.noise_levels),
+        ("collect", config.collect.get("noise_kind", "none"), (config.collect.get("noise_level", 0.0),)),
+    ):
+        try:
+            for level in levels:
+                NoiseConfig(kind=kind, level=float(level))
+        except ValueError as e:
+            raise ValueError(f"{where}.noise_kind / noise_level(s): {e}") from None
+    for where, node in (("collect", config.collect), ("student.eval", config.student.eval)):
+        try:
+            DecisionRule.from_config(node.rule)
+            Sampler.from_config(node.sampler)
+        except ValueError as e:
+            raise ValueError(f"{where}.rule / sampler: {e}") from None
+    check_deviations(config.get("deviations", ()))
+    if backend == "mjx" and config.collect.get("mesh", {}).get("enabled", False):
+        raise ValueError(
+            "collect.mesh.enabled splits the pymunk collection's sampling over devices; the MJX collection "
+            "(env.backend='mjx') runs on one device, so drop one of the two"
+        )
+
+
+def check_orphaned_stages(config: ml_collections.ConfigDict, run: Path) -> None:
+    """Raises a ValueError, before any work, where a teacher would be trained afresh (its checkpoint is
+    gone) beside the rollouts of an earlier one: a new training run gets a new id, so those rollouts would
+    be refused only after the teacher's training."""
+    rollouts = run / "rollouts"
+    if config.teacher.get("checkpoint", "") or (run / "teacher" / "ckpt" / POLICY_FILE).exists():
+        return
+    if read_inputs(rollouts).get("teacher"):
+        raise ValueError(
+            f"{rollouts} holds the rollouts of a teacher that {run / 'teacher'} no longer holds, and a teacher "
+            f"trained now would not match them; delete {rollouts} (and the stages made from it), or pass "
+            "another --out"
+        )
+
+
+def check_deviations(deviations: Any) -> list[dict[str, Any]]:
+    """A config's departures from the paper (SPEC §1), as the report records them: one
+    {field, paper, here, kind, reason} each, kind "scale" (forced by the machine) or "method"."""
+    out = []
+    for d in deviations or ():
+        d = dict(d)
+        missing = {"field", "paper", "here", "kind", "reason"} - set(d)
+        if missing:
+            raise ValueError(f"deviation {d} lacks {sorted(missing)}")
+        if d["kind"] not in DEVIATION_KINDS:
+            raise ValueError(f"deviation {d['field']}: kind {d['kind']!r} is not one of {DEVIATION_KINDS}")
+        out.append(d)
+    return out
+
+
+def _evaluations(config: ml_collections.ConfigDict, setup: EvalSetup, run: Path, clock, log) -> dict:
+    """The teacher's evaluations: open loop (its own executed actions) and, with
+    `eval.teacher_closed_loop`, closed loop (one action per decision, the same sampler)."""
+    ev, ckpt = config.eval, teacher_checkpoint(config)
+    out = {}
+    with clock("eval"):
+        out["teacher"] = _eval_stage("teacher", ckpt, ev, setup, run / "eval", log)
+        if ev.teacher_closed_loop:
+            out["teacher_closed"] = _eval_stage(
+                "teacher_closed", ckpt, ev, setup, run / "eval", log, n_action_steps=1
+            )
+    return out
+
+
+def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
+    """Runs every stage of `config` in `config.run_dir` and writes report.json, report.md and report.png."""
+    check_pipeline_config(config)  # before any stage, so a typo does not surface after 25 minutes
+    run = Path(config.run_dir)
+    check_orphaned_stages(config, run)
+    run.mkdir(parents=True, exist_ok=True)
+    clock = StageClock()  # the evaluation stage's time counts the teacher's evaluation and the student's
+    previous = previous_report(run)  # earlier invocations' stage times, read before this one writes
+
+    with clock("demos"):
+        demos = collect_expert_demos(config.demos, run / "demos", task=config.task)
+    log(f"demos: {demos['num_episodes']} episodes, success {demos['success_rate']:.2f}")
+
+    with clock("teacher"):
+        if config.teacher.get("checkpoint", ""):
+            log(f"teacher: using the checkpoint {teacher_checkpoint(config)} (e.g. one made by `import_dp`)")
+        else:
+            _train_stage(config.teacher, run / "demos" / "demos.zarr", run / "teacher", log)
+
+    # the teacher is evaluated as soon as it is trained: a run cut off later (or stopped on purpose after a
+    # weak teacher) still has its test scores in run/eval
+    setup = eval_setup(config, config.eval)
+    evals = _evaluations(config, setup, run, clock, log)
+
+    with clock("collect"):
+        rollouts = collect_stage(config, config.collect, run / "rollouts")
+    log(f"teacher rollouts: {rollouts['num_episodes']} episodes, score {rollouts['mean_score']:.3f}")
+
+    with clock("student"):
+        link_student_inputs(config.student, config)
+        _train_stage(config.student, run / "rollouts" / "rollouts.zarr", run / "student", log)
+
+    report: dict[str, Any] = {
+        "config": json.loads(config.to_json_best_effort()),
+        "deviations": check_deviations(config.get("deviations", ())),
+        "demos": demos,
+        "rollouts": rollouts,
+    }
+    student_ckpt, sev = run / "student" / "ckpt", config.student.eval
+    rule, sampler = DecisionRule.from_config(sev.rule), Sampler.from_config(sev.sampler)
+    with clock("eval"):
+        evals["student"] = _eval_stage("student", student_ckpt, config.eval, setup, run / "eval", log, rule, sampler)
+    report["eval"] = evals
+    write_report(report, clock, run, config, previous)  # written now so a job cut short still leaves it
+    # Few-step inference of the same student (the paper's k axis): DDIM with k steps, static env.
+    for k in config.eval.student_ddim_steps:
+        with clock("eval"):
+            report["eval"][f"student_ddim{k}"] = _eval_stage(
+                f"student_ddim{k}", student_ckpt, config.eval, setup, run / "eval", log,
+                rule, Sampler("ddim", int(k)), levels=(0.0,),
+            )  # fmt: skip
+        write_report(report, clock, run, config, previous)
+    return report

@@ -1,0 +1,278 @@
+"""The main job's cached stages: training, evaluation and collection, each checked against its inputs."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import ml_collections
+import numpy as np
+
+from s2l_jax.distill.collect import collect_teacher_rollouts
+from s2l_jax.envs import NoiseConfig, make_batched_env, task_spec
+from s2l_jax.eval.metrics import format_mean_ci
+from s2l_jax.eval.run import EvalSetup, evaluate_policy
+from s2l_jax.io import write_json_atomic
+from s2l_jax.pipeline.checkpoint_eval import with_policy_fields
+from s2l_jax.pipeline.lineage import check_inputs, config_changes, read_inputs, without
+from s2l_jax.policies.decision import DecisionRule, Sampler, make_act_fn
+from s2l_jax.policies.unroll import unroll
+from s2l_jax.train.checkpoint import POLICY_FILE, load_policy, restore_policy
+from s2l_jax.train.loop import Validator, train_and_evaluate
+
+
+def _stage_done(path: Path) -> dict[str, Any] | None:
+    if path.exists():
+        out = json.loads(path.read_text())
+        if out.get("finished", True):
+            return out
+    return None
+
+
+# Config fields that may differ between a cached training stage and a re-run without making it another
+# run: paths (a moved run folder; what the data stores hold is traced by their records, lineage.py),
+# evaluation settings, device placement and the steps fused per call.
+RERUN_FREE = ("eval", "run_dir", "data.path", "data.extra_paths", "init_from", "mesh", "train.steps_per_call")
+
+
+def _check_cached_config(cfg: ml_collections.ConfigDict, workdir: Path) -> None:
+    """Refuses to reuse or resume a training stage whose checkpoint was made with other settings."""
+    recipe = workdir / "ckpt" / POLICY_FILE
+    if not recipe.exists():
+        return
+    recorded = json.loads(recipe.read_text()).get("config", {})
+    changed = config_changes(recorded, json.loads(cfg.to_json_best_effort()), RERUN_FREE)
+    if changed:
+        raise ValueError(
+            f"{workdir} holds a run trained with other settings ({', '.join(changed[:6])}"
+            f"{', ...' if len(changed) > 6 else ''} differ); pass another --out, or delete {workdir} "
+            "to train it again"
+        )
+
+
+def checkpoint_lineage(ckpt: Path) -> dict[str, Any]:
+    """What the policy in checkpoint folder `ckpt` is: the id of the run that trained (or imported) it,
+    its training config (RERUN_FREE fields aside) and the inputs recorded for the data it trained on
+    (`lineage.read_inputs` of its stage). A checkpoint written before ids were kept has none."""
+    recipe_path = ckpt / POLICY_FILE
+    if not recipe_path.exists():
+        raise FileNotFoundError(f"no checkpoint at {ckpt}: {POLICY_FILE} is missing")
+    recipe = json.loads(recipe_path.read_text())
+    out = {"config": without(recipe.get("config", {}), RERUN_FREE), "inputs": read_inputs(ckpt.parent)}
+    if recipe.get("id"):
+        out["id"] = recipe["id"]
+    return out
+
+
+def make_validator(config: ml_collections.ConfigDict) -> Validator | None:
+    """The closed-loop validation of a training config: `eval.val_episodes` episodes from
+    `eval.val_seed_start` in the static env, deciding as the policy is evaluated (`eval.rule`,
+    `eval.sampler`); None without validation episodes."""
+    ev = config.eval
+    if not ev.val_episodes:
+        return None
+    seeds = ev.val_seed_start + np.arange(ev.val_episodes)
+    rule, sampler = DecisionRule.from_config(ev.rule), Sampler.from_config(ev.sampler)
+    agent_dims = task_spec(config.task).agent_obs_dims
+
+    def validate(policy, params, key):
+        act = make_act_fn(policy, params, rule, sampler, agent_dims)
+        with make_batched_env(config.task, len(seeds), NoiseConfig()) as env:
+            raw = unroll(env, act, policy.spec, seeds, key)
+        return {"mean_score": float(np.mean(raw["scores"])), "success_rate": float(np.mean(raw["successes"]))}
+
+    return validate
+
+
+def _train_stage(cfg: ml_collections.ConfigDict, data_path: Path, workdir: Path, log) -> dict[str, Any]:
+    """Trains `cfg` on the store at `data_path` in `workdir`, unless a finished run is cached there
+    with the same settings (`_check_cached_config`) and data (the inputs recorded beside the store and
+    beside each of `data.extra_paths`)."""
+    with cfg.unlocked():
+        cfg.data.path = str(data_path)
+    _check_cached_config(cfg, workdir)
+    extra = [read_inputs(Path(p).parent) for p in cfg.data.get("extra_paths", ()) or ()]
+    data = {"data": read_inputs(Path(data_path).parent), "extra_data": extra}
+    check_inputs(workdir, data, "a policy trained on data")
+    done = _stage_done(workdir / "train_summary.json")
+    if done is not None and done.get("finished"):
+        log(f"{workdir.name}: cached ({done['steps']} steps)")
+        return done
+    return train_and_evaluate(cfg, workdir, validate=make_validator(cfg))
+
+
+def teacher_checkpoint(config: ml_collections.ConfigDict) -> Path:
+    """The pipeline's teacher: ``teacher.checkpoint`` if given, else the one it trains in the run folder."""
+    return Path(config.teacher.get("checkpoint", "") or Path(config.run_dir) / "teacher" / "ckpt")
+
+
+def add_run_demos(student: ml_collections.ConfigDict, run: Path) -> None:
+    """Appends the run's expert demos (``run/demos/demos.zarr``) to ``student.data.extra_paths`` when
+    ``student.data.add_run_demos`` is set, so the option follows ``--out``."""
+    demos = str(run / "demos" / "demos.zarr")
+    extra = tuple(student.data.get("extra_paths", ()) or ())
+    if student.data.get("add_run_demos", False) and demos not in extra:
+        with student.unlocked():
+            student.data.extra_paths = (*extra, demos)
+
+
+def link_student_inputs(student: ml_collections.ConfigDict, config: ml_collections.ConfigDict) -> None:
+    """Points `student` (the pipeline `config`'s, or a sweep's copy) at what it starts from and trains on
+    beyond the rollouts: the run's teacher (warm start) and the run's expert demos, where set."""
+    warm_start_from_teacher(student, teacher_checkpoint(config))
+    add_run_demos(student, Path(config.run_dir))
+
+
+def warm_start_from_teacher(student: ml_collections.ConfigDict, teacher_ckpt: Path) -> None:
+    """Points ``student.init_from`` at the teacher when ``student.init_from_teacher`` is set."""
+    if student.get("init_from_teacher", False):
+        with student.unlocked():
+            student.init_from = str(teacher_ckpt)
+
+
+def _stale_eval(
+    res: dict[str, Any], sampler: dict[str, Any], selection: dict[str, Any] | None, inputs: dict[str, Any]
+) -> str:
+    """Why the cached evaluation `res` does not stand for one sampled with `sampler`, picked by
+    `selection` and made from `inputs` ("" when it does)."""
+    if (res.get("sampler"), res.get("selection")) != (sampler, selection):
+        return "with another sampler or pick"
+    if "inputs" not in res:
+        return "without a record of its policy and env"
+    changed = config_changes(res["inputs"], inputs)
+    return f"with other {', '.join(changed[:4])}" if changed else ""
+
+
+def eval_seed_start(ev: ml_collections.ConfigDict) -> tuple[int, str]:
+    """An eval config's first episode seed (``seed_start``; 0 = the task's test seeds) and the suffix
+    (``_from<seed_start>``, "" for the test seeds) that names what was evaluated from there, so that
+    neither stands for the other."""
+    start = int(ev.get("seed_start", 0) or 0)
+    return start, f"_from{start}" if start else ""
+
+
+def _eval_stage(
+    name: str,
+    ckpt: Path,
+    ev: ml_collections.ConfigDict,
+    setup: EvalSetup,
+    out: Path,
+    log,
+    rule: DecisionRule = DecisionRule(),
+    sampler: Sampler = Sampler(),
+    levels: tuple[float, ...] | None = None,
+    n_action_steps: int = 0,
+) -> list[dict]:
+    """Evaluates one policy at each noise level (and both context sources for a student in noise).
+
+    `rule` and `sampler` say how it decides; `levels` overrides ``ev.noise_levels``; `n_action_steps`
+    (> 0) executes that many actions of each chunk (1: the closed-loop teacher). A cached result is
+    reused only if it was sampled and picked the same way, of a policy with the same lineage
+    (`checkpoint_lineage`), on as many episodes of the same env backend.
+    """
+    policy, params, config, restored = restore_policy(ckpt)  # restored: the train state evaluated, its step
+    policy = with_policy_fields(policy, config, n_action_steps=n_action_steps)
+    sampler_rec, selection = sampler.info(policy), rule.info()
+    inputs = {
+        "policy": checkpoint_lineage(ckpt),
+        "num_episodes": setup.num_episodes,
+        "env": {"backend": setup.backend, "physics": setup.physics},
+    }
+    if n_action_steps:
+        inputs["n_action_steps"] = n_action_steps
+    # seed_start > 0: the episodes' seeds from there (e.g. the validation seeds, to choose settings on)
+    # instead of the task's test seeds, recorded and named in the file
+    suffix = eval_seed_start(ev)[1]
+    if setup.seed_start:
+        inputs["seed_start"] = setup.seed_start
+    results = []
+    for level in ev.noise_levels if levels is None else levels:
+        sources = ["commanded"]
+        if policy.spec.context and level > 0:
+            sources.append("executed")
+        for source in sources:
+            path = out / f"{name}_{ev.noise_kind}{level:g}_{source}{suffix}.json"
+            res = json.loads(path.read_text()) if path.exists() else None
+            stale = _stale_eval(res, sampler_rec, selection, inputs) if res is not None else None
+            if stale:
+                log(f"{path.name}: cached {stale}, evaluating again")
+                res = None
+            if res is None:
+                noise = NoiseConfig(kind=ev.noise_kind if level else "none", level=float(level))
+                t0 = time.time()
+                res = evaluate_policy(policy, params, setup, noise, rule, sampler, context_source=source)
+                res["sampler"], res["inputs"] = sampler_rec, inputs
+                res["checkpoint"] = restored
+                res["seconds"] = time.time() - t0
+                write_json_atomic(path, res)
+            res["noise"]["level"] = float(level)  # "none" at level 0 is reported on the noise axis as 0
+            log(
+                f"{name} {res['noise']['kind']} {level:g} ({source}): score "
+                f"{format_mean_ci(res['mean_score'], res['mean_score_ci95'])}, success {res['success_rate']:.2f}"
+                + (
+                    f", hovering {100 * res['still_fraction']:.1f}% of steps"
+                    if "still_fraction" in res
+                    else ""
+                )
+            )
+            results.append({k: v for k, v in res.items() if k != "inputs"})  # the file keeps them
+    return results
+
+
+def env_backend(config: ml_collections.ConfigDict) -> tuple[str, str]:
+    """(backend, physics) of a pipeline config's `env`: "pymunk" or "mjx", and the MJX twin's
+    PhysicsParams overrides ("" = its defaults)."""
+    env = config.get("env", {})
+    return env.get("backend", "pymunk"), env.get("physics", "")
+
+
+COLLECTION_GROWS = ("collect.num_episodes",)  # a store of teacher rollouts may grow by more episodes
+
+
+def collection_inputs(
+    config: ml_collections.ConfigDict, collect: ml_collections.ConfigDict
+) -> dict[str, Any]:
+    """What teacher rollouts collected with `collect` by the pipeline `config` are made from (recorded by
+    `collect_stage` in the store's folder): task, env backend, the collection's settings but where they
+    ran (`num_envs`, `mesh`), and the teacher's `checkpoint_lineage`."""
+    backend, physics = env_backend(config)
+    return {
+        "task": config.task,
+        "env": {"backend": backend, "physics": physics},
+        "collect": without(collect.to_dict(), ("num_envs", "mesh")),
+        "teacher": checkpoint_lineage(teacher_checkpoint(config)),
+    }
+
+
+def collection_changes(
+    folder: Path, config: ml_collections.ConfigDict, collect: ml_collections.ConfigDict
+) -> list[str]:
+    """The fields in which the rollouts in `folder` record inputs other than `collection_inputs(config,
+    collect)` (episode counts aside); none for a folder without a record."""
+    return config_changes(read_inputs(folder), collection_inputs(config, collect), COLLECTION_GROWS)
+
+
+def same_collection_source(
+    folder: Path, config: ml_collections.ConfigDict, collect: ml_collections.ConfigDict
+) -> bool:
+    """Whether the rollouts in `folder` record no inputs other than this collection's (`collection_changes`)."""
+    return not collection_changes(folder, config, collect)
+
+
+def collect_stage(
+    config: ml_collections.ConfigDict, collect: ml_collections.ConfigDict, out: Path
+) -> dict[str, Any]:
+    """Mode-seeking teacher rollouts of the pipeline's teacher with the `collect` settings into `out`
+    (resumable), on the env backend of `config.env`; returns the collection summary."""
+    ckpt = teacher_checkpoint(config)
+    backend, physics = env_backend(config)
+    check_inputs(out, collection_inputs(config, collect), "teacher rollouts", grow=COLLECTION_GROWS)
+    policy, params, _ = load_policy(ckpt)
+    if backend == "mjx":  # the whole collection as jitted scans on the MJX twin
+        from s2l_jax.distill.collect_mjx import collect_teacher_rollouts_mjx
+        from s2l_jax.envs.mjx_loop import twin
+
+        return collect_teacher_rollouts_mjx(policy, params, collect, config.task, out, env=twin(physics))
+    return collect_teacher_rollouts(policy, params, collect, config.task, out)
