@@ -1,59 +1,126 @@
-"""docs/results.md is rebuilt from result JSON files, and only between its markers."""
+"""The README's headline table and docs/results.md are rebuilt from results/*/, and only between markers."""
 
 import json
+from pathlib import Path
 
 import pytest
 
-from s2l_jax.distill.sweep import seed_means
-from s2l_jax.eval.results_table import (
+from s2l_jax.pipeline.results_table import (
+    CLAIMS,
     END,
+    HEADLINE_END,
+    HEADLINE_START,
+    README,
+    RESULTS_DOC,
     START,
+    Claim,
+    folder_summary,
+    latency_summary,
+    mjx_speed_summary,
     nest_headings,
+    note_fields,
     pipeline_rows,
+    render,
+    render_headline,
+    report_summary,
     sweep_table,
+    unet_summary,
+    update_headline,
     update_results_doc,
 )
+from s2l_jax.pipeline.sweep import seed_means
+
+ROOT = Path(__file__).resolve().parents[1]
+NOTE = """# A run
+
+What it shows, in one sentence.
+
+- command: `python -m experiments pipeline --config experiments/configs/pusht_s2l.py:smoke`
+- commit: `abc1234`
+- machine: 2-core CPU
+- date: 2026-12-24
+- verdict: student level with teacher
+"""
 
 
-def _report():
-    result = {
-        "noise": {"kind": "none", "level": 0.0},
-        "context_source": "commanded",
-        "mean_score": 0.5,
+def _result(score, seeds=None, scores=None, kind="none", level=0.0, ctx="commanded"):
+    r = {
+        "noise": {"kind": kind, "level": level},
+        "context_source": ctx,
+        "mean_score": score,
         "mean_score_ci95": 0.1,
         "success_rate": 0.25,
         "success_rate_ci95": [0.1, 0.4],
         "n_episodes": 4,
     }
+    if seeds is not None:
+        r.update(seeds=seeds, scores=scores)
+    return r
+
+
+def _report():
     cfg = {"model": {"kind": "mlp"}, "train": {"num_steps": 10}, "policy": {"context": 0}}
-    return {"config": {"teacher": cfg, "student": cfg}, "eval": {"teacher": [result], "student": [result]}}
+    return {
+        "config": {"teacher": cfg, "student": cfg},
+        "eval": {"teacher": [_result(0.5)], "student": [_result(0.5)]},
+    }
+
+
+def _paired_report():
+    """Teacher, closed-loop teacher and student on the same 4 seeds, static and at `bid` 1."""
+    seeds = [10, 11, 12, 13]
+    report = _report()
+    report["eval"] = {
+        "teacher": [_result(0.5, seeds, [1.0, 0.5, 0.5, 0.0]), _result(0.4, seeds, [0.4] * 4, "bid", 1.0)],
+        "teacher_closed": [_result(0.25, seeds, [0.25] * 4)],
+        # per seed against the teacher: -0.5, 0, 0, +0.5 → mean 0, half-width 1.96 · sqrt(1/6) / 2 = 0.400
+        "student": [_result(0.5, seeds, [0.5] * 4), _result(0.6, seeds, [0.7, 0.5, 0.6, 0.6], "bid", 1.0)],
+    }
+    return report
+
+
+def _claim_folder(results, name, report=None, note=NOTE):
+    folder = results / name
+    folder.mkdir(parents=True)
+    (folder / "NOTE.md").write_text(note)
+    if report is not None:
+        (folder / "report.json").write_text(json.dumps(report))
+    return folder
 
 
 def test_update_results_doc_replaces_only_the_marked_block(tmp_path):
-    (tmp_path / "results" / "run_a").mkdir(parents=True)
-    (tmp_path / "results" / "run_a" / "report.json").write_text(json.dumps(_report()))
+    _claim_folder(tmp_path / "results", "run_a", _report())
     doc = tmp_path / "results.md"
     doc.write_text(f"intro\n{START}\nstale\n{END}\noutro\n")
-    body = update_results_doc(doc, tmp_path / "results")
+    body = update_results_doc(doc, tmp_path / "results", (Claim("run_a", "a claim", "`x.py:smoke`", "CPU"),))
     text = doc.read_text()
     assert text.startswith("intro\n") and text.endswith("outro\n") and "stale" not in text
-    assert (
-        "| run_a (CPU) | teacher (mlp, 10 steps) | none 0 | - | 0.500 ± 0.100 | 0.25 [0.10, 0.40] | - | 4 |"
-        in body
+    assert "| teacher (mlp, 10 steps) | none 0 | - | 0.500 ± 0.100 | 0.25 [0.10, 0.40] | - | - | 4 |" in body
+    # the folder's NOTE.md opens its section, one heading level below the page's title
+    assert "## A run\n\nWhat it shows, in one sentence." in body
+
+
+def test_student_rows_give_their_paired_gaps_to_both_teachers():
+    rows = pipeline_rows(_paired_report())
+    assert rows[0].endswith("| 0.25 [0.10, 0.40] | - | - | 4 |")  # the teacher has no gap to itself
+    student_static = next(r for r in rows if r.startswith("| student") and "| none 0 |" in r)
+    # closed-loop teacher 0.25 on every seed → the student is +0.25 with no spread
+    assert student_static.endswith("| 0.25 [0.10, 0.40] | +0.000 ± 0.400 | +0.250 ± 0.000 | 4 |")
+    # no closed-loop evaluation at `bid` 1: that gap is "-"; per seed +0.3, +0.1, +0.2, +0.2 against 0.4
+    student_bid = next(r for r in rows if r.startswith("| student") and "| bid 1 |" in r)
+    assert "| +0.200 ± 0.080 | - | 4 |" in student_bid
+    # a report without per-episode scores has no paired column to give
+    assert pipeline_rows(_report())[1].endswith("| - | - | 4 |")
+
+
+def test_bid_means_relabels_the_noise_of_folders_measured_before_the_split():
+    rows = pipeline_rows(_paired_report(), bid_means="bid_step")
+    assert any("| bid_step 1 |" in r for r in rows) and not any("| bid 1 |" in r for r in rows)
+    summary = report_summary(_paired_report(), bid_means="bid_step")
+    assert summary == (
+        "static: teacher 0.500, closed-loop teacher 0.250, student 0.500 (paired gap +0.000 ± 0.400); "
+        "`bid_step` 1: teacher 0.400, student 0.600 (paired gap +0.200 ± 0.080)"
     )
-
-
-def test_student_rows_give_their_paired_gap_to_the_teacher():
-    report = _report()
-    seeds = [10, 11, 12, 13]
-    report["eval"]["teacher"] = [dict(report["eval"]["teacher"][0], seeds=seeds, scores=[1.0, 0.5, 0.5, 0.0])]
-    # per seed: -0.5, 0, 0, +0.5 → mean 0, sd sqrt(1/6), half-width 1.96 · sqrt(1/6) / 2 = 0.400
-    report["eval"]["student"] = [dict(report["eval"]["student"][0], seeds=seeds, scores=[0.5, 0.5, 0.5, 0.5])]
-    teacher_row, student_row = pipeline_rows("run_c", report)
-    assert teacher_row.endswith("| 0.25 [0.10, 0.40] | - | 4 |")
-    assert student_row.endswith("| 0.25 [0.10, 0.40] | +0.000 ± 0.400 | 4 |")
-    # a report without per-episode scores (older runs) has no paired column to give
-    assert pipeline_rows("run_c", _report())[1].endswith("| - | 4 |")
 
 
 def test_sweep_rows_give_each_seed_its_gap_and_their_mean():
@@ -81,116 +148,174 @@ def test_sweep_rows_give_each_seed_its_gap_and_their_mean():
     assert sweep_table(old)[2] == "| 8 | - | none 0 | commanded | 0.500 ± 0.100 | 0.25 | - |"
 
 
-def test_pipeline_rows_name_the_recorded_sampler():
+def test_pipeline_rows_name_the_recorded_sampler_rule_data_and_checkpoint():
     report = _report()
-    report["eval"]["student"] = [
-        dict(report["eval"]["student"][0], sampler={"method": "ddim", "num_steps": 10})
-    ]
-    rows = pipeline_rows("run_b", report)
-    assert rows[0].startswith("| run_b | teacher (mlp, 10 steps) |")  # no sampler recorded: none named
-    assert rows[1].startswith("| run_b | student (mlp, 10 steps, DDIM-10) |")
+    report["eval"]["student"] = [dict(_result(0.5), sampler={"method": "ddim", "num_steps": 10})]
+    rows = pipeline_rows(report)
+    assert rows[0].startswith("| teacher (mlp, 10 steps) |")  # no sampler recorded: none named
+    assert rows[1].startswith("| student (mlp, 10 steps, DDIM-10) |")
     report["eval"]["student"][0]["selection"] = {"num_candidates": 8, "mode_coef": -0.5}
-    assert pipeline_rows("run_b", report)[1].startswith(
-        "| run_b | student (mlp, 10 steps, DDIM-10, 8 draws, d=-0.5) |"
+    assert pipeline_rows(report)[1].startswith(
+        "| student (mlp, 10 steps, DDIM-10, 8 draws by density, d=-0.5) |"
     )
+    report["eval"]["student"][0]["selection"] = {"num_candidates": 4, "mode_coef": 0.0, "pick": "farthest"}
+    assert pipeline_rows(report)[1].startswith("| student (mlp, 10 steps, DDIM-10, farthest of 4 draws) |")
     # what it trained on beyond the rollouts: a score filter and the further stores, by folder
     data = {"min_score": 0.9, "extra_paths": ["runs/r/demos/demos.zarr"]}
     report["config"]["student"] = dict(report["config"]["student"], data=data)
-    assert pipeline_rows("run_b", report)[1].startswith(
-        "| run_b | student (mlp, 10 steps, score ≥ 0.9, + demos, DDIM-10, 8 draws, d=-0.5) |"
+    assert pipeline_rows(report)[1].startswith(
+        "| student (mlp, 10 steps, score ≥ 0.9, + demos, DDIM-10, farthest of 4 draws) |"
     )
     # a recorded checkpoint step other than the last names the state evaluated
     report["eval"]["student"][0]["checkpoint"] = {"which": "best", "step": 5}
     report["eval"]["teacher"][0]["checkpoint"] = {"which": "latest", "step": 10}
-    rows = pipeline_rows("run_b", report)
-    assert rows[0].startswith("| run_b | teacher (mlp, 10 steps) |")
-    assert rows[1].startswith("| run_b | student (mlp, step 5 of 10, score ≥ 0.9, + demos, DDIM-10,")
+    rows = pipeline_rows(report)
+    assert rows[0].startswith("| teacher (mlp, 10 steps) |")
+    assert rows[1].startswith("| student (mlp, step 5 of 10, score ≥ 0.9, + demos, DDIM-10,")
 
 
-def test_update_results_doc_needs_markers(tmp_path):
+def test_update_needs_markers(tmp_path):
     (tmp_path / "results.md").write_text("no markers")
     with pytest.raises(ValueError, match=r"results\.md lacks the <!-- results:start -->"):
         update_results_doc(tmp_path / "results.md", tmp_path)
+    with pytest.raises(ValueError, match=r"results\.md lacks the <!-- headline:start -->"):
+        update_headline(tmp_path / "results.md", tmp_path)
+
+
+def test_headline_rows_carry_the_report_numbers_and_the_note_verdict(tmp_path):
+    results = tmp_path / "results"
+    _claim_folder(results, "measured", _paired_report())
+    claims = (
+        Claim("measured", "S2L on a toy", "`pusht_s2l.py:smoke`", "CPU", "bid_step"),
+        Claim("figures/fig9", "Fig. 9", "`pusht_sweep.py:seed`", "GPU"),
+    )
+    readme = tmp_path / "README.md"
+    readme.write_text(f"top\n{HEADLINE_START}\nold\n{HEADLINE_END}\nbottom\n")
+    update_headline(readme, results, claims)
+    lines = readme.read_text().splitlines()
+    assert lines[0] == "top" and lines[-1] == "bottom" and "old" not in lines
+    assert lines[4] == (
+        "| S2L on a toy | `pusht_s2l.py:smoke` | CPU | static: teacher 0.500, closed-loop teacher 0.250, "
+        "student 0.500 (paired gap +0.000 ± 0.400); `bid_step` 1: teacher 0.400, student 0.600 "
+        "(paired gap +0.200 ± 0.080) | student level with teacher | `results/measured/` |"
+    )
+    # a claim whose folder is not there yet says so, and names the folder it will fill
+    assert lines[5] == (
+        "| Fig. 9 | `pusht_sweep.py:seed` | GPU | not yet run | not yet tested under the paper's conditions "
+        "| `results/figures/fig9/` |"
+    )
+
+
+def test_benchmark_summaries_carry_their_numbers(tmp_path):
+    lat = {
+        "variant": "cpu", "student_rule": {"selection": {"num_candidates": 4, "pick": "farthest"},
+                                          "sampler": {"method": "ddim", "num_steps": 3}, "ms": 6.454},
+        "teacher": {"ms_per_chunk": 447.83, "ms_per_env_step": 55.98},
+    }  # fmt: skip
+    assert latency_summary([(tmp_path / "l.json", lat)]) == (
+        "`cpu` models: student (farthest of 4 DDIM-3 draws) 6.45 ms per step, teacher 447.8 ms per chunk "
+        "(55.98 ms per step)"
+    )
+    b1 = [{"results": [{"resample_impl": "xla", "ms": 28.0}, {"resample_impl": "matmul", "ms": 24.93}]},
+          {"results": [{"resample_impl": "matmul", "ms": 24.45}]}]  # fmt: skip
+    prof = [{"ms": {"scan16": {"median": 4.8696}}}]
+    assert unet_summary(b1, prof) == (
+        "train step 4.87 ms (16 fused per call; DP 23 ms); batch-1 100-step sample 24.45–24.93 ms (DP 470 ms)"
+    )
+    row = {"batch": 4096, "steps_per_s": 926_890.4, "compile_s": 8.4}
+    bench = {"mjx_physics_variants": {"default": [row], "fast": [dict(row, steps_per_s=2_246_461.9)]}}
+    ev = {"episodes": 100, "pymunk_second_call": {"wall_s": 13.8}, "mjx_second_call": {"wall_s": 0.56}}
+    assert mjx_speed_summary(
+        [bench, {"mjx": [dict(row, batch=64)], "eval": [dict(ev, mjx_physics="fast")]}]
+    ) == (
+        "B=4096: 926,890 steps/s `default`, 2,246,462 steps/s `fast`; 100-episode evaluation vs pymunk: 24.6× `fast`"
+    )
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="no result file the table knows"):
+        folder_summary(tmp_path / "empty", Claim("empty", "-", "-", "-"))
 
 
 def test_mjx_benchmark_and_fidelity_lines(tmp_path):
-    run = tmp_path / "results" / "gpu"
-    run.mkdir(parents=True)
+    run = tmp_path / "results" / "twin"
     bench = {
         "device_kind": "H100", "cpu_count": 16, "jax": "0.0",
-        "mjx": [{"batch": 4096, "steps_per_s": 335_000.0, "compile_s": 8.0}],
         "mjx_physics_variants": {"default": [{"batch": 4096, "steps_per_s": 335_000.0, "compile_s": 8.0}],
                                  "fast": [{"batch": 4096, "steps_per_s": 810_000.0, "compile_s": 7.0}]},
         "pymunk": {"one_core": {"workers": 1, "batch_per_worker": 64, "steps_per_s": 3300.0}},
-        "eval": [{"policy": "p", "episodes": 100, "pymunk": {"wall_s": 12.0},
-                  "mjx_first_call": {"wall_s": 9.0}, "mjx_second_call": {"wall_s": 3.0}},
-                 {"policy": "p", "episodes": 100, "pymunk_second_call": {"wall_s": 12.0}, "mjx_physics": "fast",
+        "eval": [{"policy": "p", "episodes": 100, "pymunk_second_call": {"wall_s": 12.0}, "mjx_physics": "fast",
                   "mjx_first_call": {"wall_s": 8.0}, "mjx_second_call": {"wall_s": 0.5}}],
     }  # fmt: skip
     side = {"n_episodes": 100, "mean_score_ci95": 0.05, "success_rate": 0.6}
     fid = {
-        "device": "cuda:0",
+        "device": "cpu:0",
+        "one_step": {"keypoint_error_mean_px": 0.0167, "keypoint_error_p90_px": 0.0233},
         "open_loop": {"seeds": [1, 2], "summary": {"keypoint": {f"mean_at_{s}": 0.5 for s in (10, 50, 100, 300)}}},
         "closed_loop": {"checkpoint": "ck", "pymunk": {**side, "mean_score": 0.80}, "mjx": {**side, "mean_score": 0.81},
                         "score_gap": 0.01, "per_seed_score_correlation": 0.97},
     }  # fmt: skip
+    _claim_folder(tmp_path / "results", "twin")
     (run / "bench_mjx_env.json").write_text(json.dumps(bench))
-    (run / "mjx_fidelity.json").write_text(json.dumps(fid))
-    doc = tmp_path / "results.md"
-    doc.write_text(f"{START}\n{END}\n")
-    body = update_results_doc(doc, tmp_path / "results")
-    assert "| MJX twin, jitted scan | 4096 | 335,000 | 8.0 |" in body
-    assert "pymunk 12.0 s" in body and "4.0× faster" in body
-    # a named physics variant gets its own rows (its "default" repeats the twin's) and eval line
-    assert "| MJX twin, physics `fast` | 4096 | 810,000 | 7.0 |" in body and "physics `default`" not in body
-    assert "300 steps, MJX physics `fast`: pymunk 12.0 s (second call)" in body and "24.0× faster" in body
-    assert "pymunk 0.800 ± 0.050 (success 0.60), MJX 0.810 ± 0.050" in body and "score gap +0.010" in body
+    (run / "mjx_fidelity_fast.json").write_text(json.dumps(fid))
+    body = render(tmp_path / "results", (Claim("twin", "twin", "-", "-"),))
+    assert "| MJX twin, `default` physics | 4096 | 335,000 | 8.0 |" in body
+    assert "| MJX twin, `fast` physics | 4096 | 810,000 | 7.0 |" in body
+    assert "twin physics `fast`: pymunk 12.0 s, twin 8.0 s" in body and "24.0× faster" in body
+    assert (
+        "`mjx_fidelity_fast.json` (twin physics `fast`, cpu:0): one control step from pymunk's states errs 0.017 px"
+        in body
+    )
+    assert "pymunk 0.800 ± 0.050, twin 0.810 ± 0.050; gap +0.010, per-seed correlation 0.970" in body
+    # the fidelity files are what the folder's headline cell summarizes
+    assert folder_summary(run, Claim("twin", "-", "-", "-")) == (
+        "100 test seeds; `fast` physics: pymunk 0.800, twin 0.810 (gap +0.010, per-seed r 0.97)"
+    )
 
 
-def test_results_doc_is_current(monkeypatch):
-    """The committed docs/results.md shows exactly what `python -m experiments results` renders from
-    results/, and the README links to it."""
-    from pathlib import Path
+def test_the_committed_tables_are_current(monkeypatch):
+    """docs/results.md and the README's headline table show exactly what `python -m experiments results`
+    renders from results/, and the README links to the results page."""
+    monkeypatch.chdir(ROOT)  # the tables name their files relative to the repo root
+    stale = "{} is stale: run `python -m experiments results`"
+    for doc, (start, end), fn in (
+        (RESULTS_DOC, (START, END), render),
+        (README, (HEADLINE_START, HEADLINE_END), render_headline),
+    ):
+        text = (ROOT / doc).read_text()
+        assert text[text.index(start) + len(start) : text.index(end)].strip() == fn("results").strip(), (
+            stale.format(doc)
+        )
+    assert f"]({RESULTS_DOC})" in (ROOT / README).read_text()
 
-    from s2l_jax.eval.results_table import RESULTS_DOC, render
 
-    root = Path(__file__).resolve().parents[1]
-    monkeypatch.chdir(root)  # the table names its files relative to the repo root
-    text = (root / RESULTS_DOC).read_text()
-    block = text[text.index(START) + len(START) : text.index(END)]
-    stale = f"{RESULTS_DOC} is stale: run `python -m experiments results`"
-    assert block.strip() == render("results").strip(), stale
-    assert f"]({RESULTS_DOC})" in (root / "README.md").read_text()
+def test_results_holds_only_the_claims_folders_each_with_its_note():
+    """Curation: every folder under results/ is a headline claim's, and each says how it was measured."""
+    claimed = {c.folder for c in CLAIMS}
+    folders = {
+        p.parent.relative_to(ROOT / "results").as_posix()
+        for p in (ROOT / "results").glob("*/**/*")
+        if p.is_file()
+    }
+    assert folders and folders <= claimed, f"folders no headline claim names: {sorted(folders - claimed)}"
+    assert not list((ROOT / "results").rglob("*.py")), "lab scripts belong in git history, not in results/"
+    for folder in folders:
+        fields = note_fields(ROOT / "results" / folder / "NOTE.md")
+        assert {"command", "commit", "machine", "date", "verdict"} <= set(fields), folder
+    # the main job's row carries its report's numbers
+    cpu_plus = folder_summary(
+        ROOT / "results" / "pusht_s2l_cpu_plus", next(c for c in CLAIMS if c.folder == "pusht_s2l_cpu_plus")
+    )
+    assert cpu_plus.startswith(
+        "static: teacher 0.643, student 0.777 (paired gap +0.133 ± 0.090); `bid_step` 1:"
+    )
 
 
-def test_notes_render_collapsed_with_their_headings_nested(tmp_path):
-    run = tmp_path / "results" / "run_c"
-    run.mkdir(parents=True)
-    (run / "NOTE.md").write_text("**What ran.**\n\n## A section\n\ntext\n")
-    doc = tmp_path / "results.md"
-    doc.write_text(f"{START}\n{END}\n")
-    body = update_results_doc(doc, tmp_path / "results")
-    lines = body.splitlines()
-    start = lines.index(f"<details><summary><b>run_c</b> ({run.as_posix()}/NOTE.md)</summary>")
-    assert lines[start + 2 : start + 7] == ["**What ran.**", "", "#### A section", "", "text"]
-    assert lines[start + 8] == "</details>"
-    assert "\n## " not in body
+def test_note_fields_keep_repeated_keys(tmp_path):
+    note = tmp_path / "NOTE.md"
+    note.write_text(NOTE + "- command: `second`\n")
+    fields = note_fields(note)
+    assert fields["command"].endswith("; `second`") and fields["verdict"] == "student level with teacher"
 
 
 def test_nest_headings_keeps_order_caps_at_h6_and_skips_code():
     text = "# a\n#### b\n##### c\n```\n# a shell comment\n```\nnot#heading"
     assert nest_headings(text) == "### a\n###### b\n###### c\n```\n# a shell comment\n```\nnot#heading"
-
-
-def test_report_hardware_prefers_gpu_txt_then_the_machine_record(tmp_path):
-    from s2l_jax.eval.results_table import report_hardware
-
-    cpu = {"machine": {"backend": "cpu", "cpu": "AMD EPYC", "cores": 2, "devices": ["cpu"]}}
-    gpu = {
-        "machine": {"backend": "gpu", "cpu": "Intel Xeon", "cores": 16, "devices": ["NVIDIA H100 80GB HBM3"]}
-    }
-    assert report_hardware(cpu, tmp_path) == "AMD EPYC, 2 cores"
-    assert report_hardware(gpu, tmp_path) == "NVIDIA H100 80GB HBM3"
-    assert report_hardware({}, tmp_path) == "CPU"  # a report written before the record
-    (tmp_path / "gpu.txt").write_text("NVIDIA H200, 143771 MiB\n")
-    assert report_hardware(cpu, tmp_path) == "NVIDIA H200"

@@ -34,7 +34,7 @@ def student_from(teacher: ml_collections.ConfigDict) -> ml_collections.ConfigDic
     s.policy.update(
         {"context": 8, "context_noise": 0.2, "horizon": 1, "n_action_steps": 1, "action_offset": 0}
     )
-    s.train.num_epochs = 300
+    s.train.num_epochs, s.train.lr = 300, 1e-4
     s.train.eval_every = s.train.ckpt_every = 0  # every ~10% of the epochs
     s.eval.val_episodes = 20
     s.init_from_teacher = False  # warm start from the run's teacher (not in the paper)
@@ -88,6 +88,10 @@ def base_config(arg: str) -> ml_collections.ConfigDict:
     # the U-Net halves its sequence twice: it predicts 4 actions and executes the first, one decision
     # per env step as the paper's h=1
     c.deviations = tuple(dict(d, field=f"teacher.{d['field']}") for d in c.teacher.deviations)
+    # the student is the teacher's denoiser: a smaller or faster teacher net is the student's too
+    c.deviations += tuple(
+        dict(d, field=f"student.{d['field']}") for d in c.teacher.deviations if d["field"].startswith("model")
+    )
     return c
 
 
@@ -124,6 +128,7 @@ def _cpu(c: ml_collections.ConfigDict) -> None:
     deviate(c, "collect.sampler", sampler("ddim", 10), "scale", "16 candidates per decision on CPU")
     deviate(c, "eval.noise_levels", (0.0, 1.0), "scale", "CPU time")
     deviate(c, "student.train.num_epochs", 20, "scale", "CPU time")
+    deviate(c, "student.train.lr", 1e-3, "scale", "a small net trained for few steps, as its teacher")
     deviate(c, "student.diffusion.sampler", "ddim", "scale", "one decision per env step on CPU")
     deviate(c, "student.diffusion.num_inference_steps", 3, "scale", "one decision per env step on CPU")
 
@@ -135,7 +140,8 @@ def _beyond_the_paper(c: ml_collections.ConfigDict) -> None:
                     "kind": "method", "reason": "warm start: the teacher's weights, new context rows at 0"})  # fmt: skip
     deviate(c, "student.policy.horizon", 16, "method", "the teacher's window, so every weight carries over")
     c.student.policy.action_offset = 1
-    c.student.train.num_epochs = 0
+    c.student.train.num_epochs, c.student.train.lr = 0, 1e-4
+    c.deviations = tuple(d for d in c.deviations if d["field"] != "student.train.lr")
     deviate(c, "student.train.num_steps", 1000, "method", "a fine-tune of the warm-started student")
     c.student.train.eval_every, c.student.train.ckpt_every = 500, 1000
     deviate(c, "student.data.add_run_demos", True, "method", "the expert demos join the rollouts")

@@ -1,23 +1,71 @@
-"""Builds docs/results.md, the results page, from the JSON artifacts under `results/` (never typed by hand)."""
+"""The README's headline table and docs/results.md, built from the curated folders under `results/`."""
 
 from __future__ import annotations
 
 import json
 import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from s2l_jax.eval.metrics import format_mean_ci, paired_gaps
 
 START, END = "<!-- results:start -->", "<!-- results:end -->"
-# the page `python -m experiments results` rewrites between those markers (relative to the repo root)
-RESULTS_DOC = "docs/results.md"
-# DP's PyTorch U-Net on one H100 (as reported for DP), the baseline our benchmark rows are compared with.
+HEADLINE_START, HEADLINE_END = "<!-- headline:start -->", "<!-- headline:end -->"
+# the files `python -m experiments results` rewrites between those markers (relative to the repo root)
+RESULTS_DOC, README = "docs/results.md", "README.md"
+# DP's PyTorch U-Net on one H100 (as reported for DP), what the U-Net speed rows are read against
 DP_TORCH_MS = {"train": 23.0, "1": 470.0, "16": 481.0, "1600": 1124.0}
+NOT_RUN = "not yet run"
+NOT_TESTED = "not yet tested under the paper's conditions"
 
 
-def _load(path: Path) -> dict[str, Any] | None:
-    return json.loads(path.read_text()) if path.exists() else None
+@dataclass(frozen=True)
+class Claim:
+    """One headline row: what is claimed, the config that measures it, and its folder under `results/`.
+    `bid_means` is the noise kind the folder's files mean by "bid" ("bid_step" for files written before
+    `bid` became BID's per-decision runner)."""
+
+    folder: str
+    claim: str
+    config: str
+    hardware: str
+    bid_means: str = "bid"
+
+
+FIGURE = "results/figures/{}/figure.png"
+# every folder under results/ is one of these, in this order; the paper's figures go to results/figures/<name>/
+# fmt: off
+CLAIMS: tuple[Claim, ...] = (
+    Claim("pusht_s2l_cpu", "Push-T S2L as published, at CPU scale", "`pusht_s2l.py:cpu`", "2 CPU cores"),
+    Claim("pusht_s2l_cpu_plus", "Push-T S2L plus method deviations", "`pusht_s2l.py:cpu_plus`", "2 CPU cores", "bid_step"),
+    Claim("pusht_s2l_gpu_bid_step", "Push-T S2L at GPU scale", "`pusht_s2l.py:gpu`", "1× H100", "bid_step"),
+    Claim("figures/fig2a_data_scale", "Fig. 2a: with more data, context replaces chunks", "`pusht_sweep.py:context`", "GPU"),
+    Claim("figures/fig2b_env_noise", "Fig. 2b: student beats teacher as env noise grows", "`pusht_s2l.py:paper`", "GPU"),
+    Claim("figures/fig3a_context_noise", "Fig. 3a: context noise σ ≤ 0.2 helps", "`pusht_sweep.py:context_noise`", "GPU"),
+    Claim("figures/fig3b_mode_seeking", "Fig. 3b: more mode seeking (larger d) helps", "`pusht_sweep.py:mode_coef`", "GPU"),
+    Claim("figures/fig4_tasks", "Fig. 4: student ≈ teacher static, better stochastic, 4 tasks", "`*_s2l.py:gpu`", "GPU"),
+    Claim("mjx_twin_fidelity", "MJX twin scores as pymunk Push-T does", "`benchmarks/mjx_fidelity.py`", "2 CPU cores"),
+    Claim("mjx_twin_speed", "MJX twin: ≥ 1M env steps/s, evaluation ≥ 20× faster", "`benchmarks/bench_mjx_env.py`", "1× H100"),
+    Claim("decision_latency_cpu", "Student decides faster than the teacher", "`benchmarks/bench_latency.py`", "2 CPU cores"),
+    Claim("decision_latency_h100", "Student decides faster than the teacher", "`benchmarks/bench_latency.py`", "1× H100"),
+    Claim("unet_speed_h100", "DP's U-Net in JAX beats DP's PyTorch", "`benchmarks/bench_unet_b1.py`", "1× H100"),
+)
+# fmt: on
+
+
+def _load(path: Path) -> dict[str, Any]:
+    return json.loads(path.read_text())
+
+
+def note_fields(note: Path) -> dict[str, str]:
+    """The `- key: value` lines of a folder's NOTE.md (command, commit, machine, date, config, verdict, ...);
+    a key given twice keeps both values, joined by "; "."""
+    fields: dict[str, str] = {}
+    for m in re.finditer(r"^- (\w+): (.+)$", note.read_text(), flags=re.M):
+        key, value = m.group(1), m.group(2).strip()
+        fields[key] = f"{fields[key]}; {value}" if key in fields else value
+    return fields
 
 
 def nest_headings(text: str, levels: int = 2) -> str:
@@ -32,19 +80,32 @@ def nest_headings(text: str, levels: int = 2) -> str:
     return "\n".join(out)
 
 
-def note_block(note: Path) -> list[str]:
-    """A run folder's NOTE.md as a collapsed block named after the folder, its headings nested two levels
-    below the results page's own."""
-    summary = f"<details><summary><b>{note.parent.name}</b> ({note.parent.as_posix()}/NOTE.md)</summary>"
-    return [summary, "", nest_headings(note.read_text().strip()), "", "</details>", ""]
+def noise_label(kind: str, bid_means: str = "bid") -> str:
+    return bid_means if kind == "bid" else kind
 
 
-def pipeline_rows(name: str, report: dict[str, Any]) -> list[str]:
+def _at(r: dict[str, Any]) -> tuple[str, float]:
+    """Where an evaluation (or a gap) was measured: (noise kind, level)."""
+    return r["noise"]["kind"], r["noise"]["level"]
+
+
+def _rule(selection: dict[str, Any] | None) -> str:
+    """A recorded decision rule in words: "farthest of 4 draws", "8 draws by density, d=-0.5"."""
+    if not selection:
+        return ""
+    n, pick = selection["num_candidates"], selection.get("pick", "density")
+    if pick == "density":
+        return f"{n} draws by density, d={selection['mode_coef']:g}"
+    return f"{pick} of {n} draws"
+
+
+def pipeline_rows(report: dict[str, Any], bid_means: str = "bid") -> list[str]:
     """One row per (policy, noise, context source) of a pipeline report; a student's row also gives its
-    gap to the teacher at the same noise, paired over their seeds, where both recorded per-episode scores."""
+    gaps to the open-loop and the closed-loop teacher at the same noise, paired over their seeds, where
+    the report kept per-episode scores."""
     cfg = report["config"]
     gaps = {
-        (g["policy"], g["noise"]["kind"], g["noise"]["level"], g["context_source"]): g
+        (g["policy"], g.get("baseline", "teacher"), *_at(g), g["context_source"]): g
         for g in paired_gaps(report)
     }
     rows = []
@@ -61,83 +122,57 @@ def pipeline_rows(name: str, report: dict[str, Any]) -> list[str]:
             lo, hi = r["success_rate_ci95"]
             smp = r.get("sampler")  # reports that lack it sampled with the policy's own
             how = trained + (f", {smp['method'].upper()}-{smp['num_steps']}" if smp else "")
-            if pick := r.get("selection"):  # decisions picked among several draws by kNN density
-                how += f", {pick['num_candidates']} draws, d={pick['mode_coef']:g}"
+            how += f", {rule}" if (rule := _rule(r.get("selection"))) else ""
             # the checkpoint evaluated, where the report records it and it is not the last step's
             saved = (r.get("checkpoint") or {}).get("step", steps)
             trained_for = f"{steps} steps" if saved == steps else f"step {saved} of {steps}"
-            g = gaps.get((policy, r["noise"]["kind"], r["noise"]["level"], r.get("context_source", "-")))
-            gap = format_mean_ci(g["gap"], g["gap_ci95"], signed=True) if g else "-"
+            found = [
+                gaps.get((policy, b, *_at(r), r.get("context_source", "-")))
+                for b in ("teacher", "teacher_closed")
+            ]
+            cells = [format_mean_ci(g["gap"], g["gap_ci95"], signed=True) if g else "-" for g in found]
             rows.append(
-                f"| {name} | {policy} ({model}, {trained_for}{how}) | {r['noise']['kind']} {r['noise']['level']:g} | {ctx} | "
-                f"{format_mean_ci(r['mean_score'], r['mean_score_ci95'])} | {r['success_rate']:.2f} [{lo:.2f}, {hi:.2f}] | "
-                f"{gap} | {r['n_episodes']} |"
+                f"| {policy} ({model}, {trained_for}{how}) | {noise_label(r['noise']['kind'], bid_means)} "
+                f"{r['noise']['level']:g} | {ctx} | {format_mean_ci(r['mean_score'], r['mean_score_ci95'])} | "
+                f"{r['success_rate']:.2f} [{lo:.2f}, {hi:.2f}] | {cells[0]} | {cells[1]} | {r['n_episodes']} |"
             )
     return rows
 
 
-def benchmark_rows(bench: dict[str, Any]) -> list[str]:
-    rows = []
-    for r in bench["results"]:
-        s = r["sample_ms"]
-        cells = [f"{r['train_step_ms']:.1f}"] + [
-            f"{s[b]:.1f}" if b in s else "-" for b in ("1", "16", "1600")
-        ]
-        # the floor is an H100 HBM figure, so the ratio only means something on a GPU
-        on_gpu = bench.get("platform") == "gpu" and "floor_ratio_b1" in r
-        ratio = f"{r['floor_ratio_b1']:.1f}" if on_gpu else "-"
-        # batch-1 sampling at each tried scan unroll: the best one, e.g. "27.5 (5)"
-        by_unroll = {u: ms["1"] for u, ms in r.get("sample_ms_by_unroll", {}).items() if "1" in ms}
-        best = min(by_unroll.items(), key=lambda kv: kv[1]) if by_unroll else None
-        cells.append(f"{best[1]:.1f} ({best[0]})" if best else "-")
-        rows.append(f"| {r['variant']} | {r['params']:,} | " + " | ".join(cells) + f" | {ratio} |")
-    return rows
+PIPELINE_HEADER = [
+    "| policy | env noise | student context | mean score (95% CI) | success [95% CI] | − teacher, paired | − closed-loop teacher, paired | episodes |",
+    "|---|---|---|---|---|---|---|---|",
+]
 
 
-def mjx_bench_lines(path: Path, bench: dict[str, Any]) -> list[str]:
-    """The MJX-vs-pymunk throughput table and the evaluation wall times of `bench_mjx_env.py`."""
-    out = [
-        f"MJX Push-T throughput, {bench['device_kind']}, {bench['cpu_count']} CPU cores, jax {bench['jax']} "
-        f"(`{path.as_posix()}`): control steps per second (each control step is the env's physics substeps).",
-        "",
-        "| env | B | steps/s | compile s |",
-        "|---|---|---|---|",
-    ]
-    out += [
-        f"| MJX twin, jitted scan | {r['batch']} | {r['steps_per_s']:,.0f} | {r['compile_s']:.1f} |"
-        for r in bench["mjx"]
-    ]
-    # --physics-variants: the same batches under named physics ("default" repeats the rows above)
-    for name, rows in bench.get("mjx_physics_variants", {}).items():
-        if name == "default":
-            continue
-        out += [
-            f"| MJX twin, physics `{name}` | {r['batch']} | {r['steps_per_s']:,.0f} | {r['compile_s']:.1f} |"
-            for r in rows
-        ]
-    for r in bench.get("pymunk", {}).values():
-        out.append(
-            f"| pymunk, {r['workers']} process(es) | {r['batch_per_worker'] * r['workers']} | {r['steps_per_s']:,.0f} | - |"
-        )
-    evals = bench.get("eval", [])
-    for e in [evals] if isinstance(evals, dict) else evals:
-        # runs before pymunk was timed warm hold one pymunk call, its policy compile included
-        warm = "pymunk_second_call" in e
-        pymunk_s = e["pymunk_second_call" if warm else "pymunk"]["wall_s"]
-        physics = f", MJX physics `{e['mjx_physics']}`" if "mjx_physics" in e else ""
-        out += [
-            "",
-            f"Evaluation of {e['policy']}, {e['episodes']} episodes × 300 steps{physics}: pymunk {pymunk_s:.1f} s"
-            f"{' (second call)' if warm else ' (with the policy compile)'}, "
-            f"MJX {e['mjx_first_call']['wall_s']:.1f} s (first call, with compilation) / "
-            f"{e['mjx_second_call']['wall_s']:.1f} s (second call): "
-            f"{pymunk_s / e['mjx_second_call']['wall_s']:.1f}× faster.",
-        ]
-    return [*out, ""]
+def report_summary(report: dict[str, Any], bid_means: str = "bid") -> str:
+    """The headline cell of a pipeline report: per env-noise level, the teacher's and the student's mean
+    score (commanded context) and their paired gap; the closed-loop teacher's score where evaluated."""
+    commanded = lambda r: r.get("context_source", "commanded") == "commanded"
+    gaps = {
+        _at(g): g
+        for g in paired_gaps(report)
+        if g["policy"] == "student" and g.get("baseline", "teacher") == "teacher" and commanded(g)
+    }
+    closed = {_at(r): r for r in report["eval"].get("teacher_closed", [])}
+    students = {_at(r): r for r in report["eval"].get("student", []) if commanded(r)}
+    parts = []
+    for t in report["eval"]["teacher"]:
+        key = _at(t)
+        where = "static" if key[1] == 0 else f"`{noise_label(key[0], bid_means)}` {key[1]:g}"
+        text = f"{where}: teacher {t['mean_score']:.3f}"
+        if key in closed:
+            text += f", closed-loop teacher {closed[key]['mean_score']:.3f}"
+        if key in students:
+            text += f", student {students[key]['mean_score']:.3f}"
+        if key in gaps:
+            text += f" (paired gap {format_mean_ci(gaps[key]['gap'], gaps[key]['gap_ci95'], signed=True)})"
+        parts.append(text)
+    return "; ".join(parts)
 
 
-def sweep_table(sweep: dict[str, Any]) -> list[str]:
-    """Markdown rows of a student sweep (`distill.sweep`): per value, the teacher rollouts it trained on
+def sweep_table(sweep: dict[str, Any], bid_means: str = "bid") -> list[str]:
+    """Markdown rows of a student sweep (`pipeline.sweep`): per value, the teacher rollouts it trained on
     (collection sweeps), its score at each env-noise level and context source with its paired gap to the
     run's teacher (where the sweep recorded one), and, where it trained several seeds, each seed's row and
     their mean."""
@@ -146,7 +181,10 @@ def sweep_table(sweep: dict[str, Any]) -> list[str]:
         f"| {field} | seed | noise | context | mean score (95% CI) | success | − teacher, paired (95% CI) |",
         "|---|---|---|---|---|---|---|",
     ]
-    where = lambda e: f"{e['noise']['kind']} {e['noise']['level']:g} | {e.get('context_source', '-')}"
+
+    def where(e: dict[str, Any]) -> str:
+        return f"{noise_label(e['noise']['kind'], bid_means)} {e['noise']['level']:g} | {e.get('context_source', '-')}"
+
     for value, r in sweep["runs"].items():
         if "rollouts" in r:
             ro = r["rollouts"]
@@ -173,113 +211,268 @@ def sweep_table(sweep: dict[str, Any]) -> list[str]:
     return rows
 
 
+def _physics(path: Path) -> str:
+    """The twin physics a file measured, from its name: `mjx_fidelity_fast.json` → "fast"."""
+    return path.stem.split("_")[-1]
+
+
 def fidelity_lines(path: Path, fid: dict[str, Any]) -> list[str]:
-    """Open-loop pose error and the closed-loop score gap of `mjx_fidelity.py`."""
-    kp = fid["open_loop"]["summary"]["keypoint"]
+    """One-step and open-loop pose errors and the closed-loop score gap of `mjx_fidelity.py`."""
+    kp, step = fid["open_loop"]["summary"]["keypoint"], fid["one_step"]
     out = [
-        f"MJX fidelity (`{path.as_posix()}`, {fid['device']}): open loop, expert commands replayed on "
-        f"{len(fid['open_loop']['seeds'])} seeds, mean keypoint error {kp['mean_at_10']:.2f} / {kp['mean_at_50']:.2f} / "
-        f"{kp['mean_at_100']:.2f} / {kp['mean_at_300']:.2f} px at steps 10 / 50 / 100 / 300."
+        f"`{path.name}` (twin physics `{_physics(path)}`, {fid['device']}): one control step from pymunk's states "
+        f"errs {step['keypoint_error_mean_px']:.3f} px (p90 {step['keypoint_error_p90_px']:.3f}) in keypoints; "
+        f"replayed open loop over {len(fid['open_loop']['seeds'])} expert episodes, {kp['mean_at_10']:.2f} / "
+        f"{kp['mean_at_100']:.2f} / {kp['mean_at_300']:.2f} px at steps 10 / 100 / 300."
     ]
-    c = fid.get("closed_loop")
-    if c:
+    if c := fid.get("closed_loop"):
         pm, mj = c["pymunk"], c["mjx"]
         out[0] += (
-            f" Closed loop, `{c['checkpoint']}` on the same {pm['n_episodes']} test seeds: pymunk "
-            f"{format_mean_ci(pm['mean_score'], pm['mean_score_ci95'])} (success {pm['success_rate']:.2f}), MJX "
-            f"{format_mean_ci(mj['mean_score'], mj['mean_score_ci95'])} (success {mj['success_rate']:.2f}); score gap "
-            f"{c['score_gap']:+.3f}, per-seed correlation {c['per_seed_score_correlation']:.3f}."
+            f" Closed loop on {pm['n_episodes']} test seeds: pymunk "
+            f"{format_mean_ci(pm['mean_score'], pm['mean_score_ci95'])}, twin "
+            f"{format_mean_ci(mj['mean_score'], mj['mean_score_ci95'])}; gap {c['score_gap']:+.3f}, "
+            f"per-seed correlation {c['per_seed_score_correlation']:.3f}."
         )
     return [*out, ""]
 
 
-def report_hardware(report: dict[str, Any], folder: Path) -> str:
-    """What a pipeline report was measured on: the GPU named in the folder's gpu.txt (written by the GPU
-    scripts), else the report's `machine` record ("AMD EPYC, 2 cores"; a GPU's device kind), else "CPU"
-    (reports written before the record)."""
-    if (folder / "gpu.txt").exists():
-        return (folder / "gpu.txt").read_text().split(",")[0].strip()
-    machine = report.get("machine")
-    if not machine:
-        return "CPU"
-    if machine.get("backend") == "cpu":
-        return f"{machine['cpu']}, {machine['cores']} cores"
-    return str(machine["devices"][0])
+def fidelity_summary(files: list[tuple[Path, dict[str, Any]]]) -> str:
+    parts = []
+    for path, fid in files:
+        c = fid["closed_loop"]
+        parts.append(
+            f"`{_physics(path)}` physics: pymunk {c['pymunk']['mean_score']:.3f}, twin {c['mjx']['mean_score']:.3f} "
+            f"(gap {c['score_gap']:+.3f}, per-seed r {c['per_seed_score_correlation']:.2f})"
+        )
+    return f"{files[0][1]['closed_loop']['pymunk']['n_episodes']} test seeds; " + "; ".join(parts)
 
 
-def render(results_dir: str | Path) -> str:
-    """Markdown for every `results/<run>/` folder: pipeline reports, denoiser and latency benchmarks."""
+def _physics_rows(bench: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
+    """The twin's throughput rows by physics name ("default" the twin's own)."""
+    return bench.get("mjx_physics_variants") or {"default": bench["mjx"]}
+
+
+def mjx_bench_lines(path: Path, bench: dict[str, Any]) -> list[str]:
+    """The MJX-vs-pymunk throughput table and the evaluation wall times of `bench_mjx_env.py`."""
+    out = [
+        f"`{path.name}`, {bench['device_kind']}, {bench['cpu_count']} CPU cores, jax {bench['jax']}: "
+        "control steps per second (each the env's physics substeps).",
+        "",
+        "| env | B | steps/s | compile s |",
+        "|---|---|---|---|",
+    ]
+    for name, rows in _physics_rows(bench).items():
+        out += [
+            f"| MJX twin, `{name}` physics | {r['batch']} | {r['steps_per_s']:,.0f} | {r['compile_s']:.1f} |"
+            for r in rows
+        ]
+    for r in bench.get("pymunk", {}).values():
+        out.append(
+            f"| pymunk, {r['workers']} process(es) | {r['batch_per_worker'] * r['workers']} | {r['steps_per_s']:,.0f} | - |"
+        )
+    for e in bench.get("eval", []):
+        pymunk_s = e["pymunk_second_call"]["wall_s"]
+        out += [
+            "",
+            f"Evaluation of the {e['policy']}, {e['episodes']} episodes × 300 steps, twin physics "
+            f"`{e.get('mjx_physics', 'default')}`: pymunk {pymunk_s:.1f} s, twin {e['mjx_first_call']['wall_s']:.1f} s "
+            f"(first call, with compilation) / {e['mjx_second_call']['wall_s']:.1f} s (second call): "
+            f"{pymunk_s / e['mjx_second_call']['wall_s']:.1f}× faster.",
+        ]
+    return [*out, ""]
+
+
+def mjx_speed_summary(benches: list[dict[str, Any]]) -> str:
+    """The twin's steps/s at the largest batch measured, per physics, and each evaluation's speed-up."""
+    rows = [(name, r) for b in benches for name, rs in _physics_rows(b).items() for r in rs]
+    top = max(r["batch"] for _, r in rows)
+    parts = [
+        f"B={top}: "
+        + ", ".join(f"{r['steps_per_s']:,.0f} steps/s `{name}`" for name, r in rows if r["batch"] == top)
+    ]
+    evals = [e for b in benches for e in b.get("eval", [])]
+    if evals:
+        speedups = ", ".join(
+            f"{e['pymunk_second_call']['wall_s'] / e['mjx_second_call']['wall_s']:.1f}× `{e.get('mjx_physics', 'default')}`"
+            for e in evals
+        )
+        parts.append(f"{evals[0]['episodes']}-episode evaluation vs pymunk: {speedups}")
+    return "; ".join(parts)
+
+
+def _student_rule(lat: dict[str, Any]) -> tuple[str, float]:
+    """The benchmarked student's own decision rule in words and its ms per decision."""
+    r = lat["student_rule"]
+    draws = f"{r['sampler']['method'].upper()}-{r['sampler']['num_steps']}"
+    sel = r.get("selection")
+    words = f"{sel['pick']} of {sel['num_candidates']} {draws} draws" if sel else f"one {draws} draw"
+    return words, r["ms"]
+
+
+def latency_lines(path: Path, lat: dict[str, Any]) -> list[str]:
+    s, t = lat["student"]["ms"], lat["teacher"]
+    rule, ms = _student_rule(lat)
+    return [
+        f"`{path.name}`, {lat['device_kind']}, jax {lat['jax_version']}, the `{lat['variant']}` variant's models: "
+        f"student ({lat['student']['model']['kind']}, c={lat['student']['context']}, predicts "
+        f"{lat['student']['predicted_horizon']}, executes {lat['student']['executed']}) {s['1']:.2f} / {s['3']:.2f} / "
+        f"{s['100']:.2f} ms per decision at k = 1 / 3 / 100 DDIM steps, {ms:.2f} ms with its rule ({rule}); "
+        f"teacher (N={t['num_candidates']} × {t['steps']} {t['sampler'].upper()} steps + selection) "
+        f"{t['ms_per_chunk']:.1f} ms per chunk = {t['ms_per_env_step']:.2f} ms per env step.",
+        "",
+    ]
+
+
+def latency_summary(files: list[tuple[Path, dict[str, Any]]]) -> str:
+    parts = []
+    for _, lat in files:
+        rule, ms = _student_rule(lat)
+        t = lat["teacher"]
+        parts.append(
+            f"`{lat['variant']}` models: student ({rule}) {ms:.2f} ms per step, teacher {t['ms_per_chunk']:.1f} ms "
+            f"per chunk ({t['ms_per_env_step']:.2f} ms per step)"
+        )
+    return "; ".join(parts)
+
+
+def _b1_samples(files: list[dict[str, Any]]) -> list[float]:
+    """Batch-1 100-step sample times of the U-Net with its stride-2 convs as matmuls (the configs')."""
+    return [r["ms"] for b in files for r in b["results"] if r["resample_impl"] == "matmul"]
+
+
+def _train_steps(files: list[dict[str, Any]]) -> list[tuple[int, float]]:
+    """(steps fused per call, median ms per step) of `profile_unet.py --only scan` files."""
+    return [(int(k[4:]), v["median"]) for p in files for k, v in p["ms"].items() if k.startswith("scan")]
+
+
+def unet_lines(b1: list[tuple[Path, dict[str, Any]]], prof: list[tuple[Path, dict[str, Any]]]) -> list[str]:
+    out = []
+    for path, p in prof:
+        for n, ms in _train_steps([p]):
+            out.append(
+                f"`{path.name}`, {p['device_kind']}, jax {p['jax_version']}: train step of DP's U-Net, batch "
+                f"{p['train_batch']}, {p['dtype']}, {n} steps fused per call, stride-2 convs `{p['resample_impl']}`: "
+                f"{ms:.3f} ms per step (DP's PyTorch: {DP_TORCH_MS['train']:g} ms)."
+            )
+    for path, b in b1:
+        samples = ", ".join(
+            f"`{r['resample_impl']}` stride-2 convs {r['ms']:.2f} ms ({r['floor_ratio']:.1f}× the bandwidth floor)"
+            for r in b["results"]
+        )
+        out.append(
+            f"`{path.name}`, {b['device_kind']}, jax {b['jax_version']}: batch-1 100-step DDPM sample, {b['dtype']}: "
+            f"{samples} (DP's PyTorch: {DP_TORCH_MS['1']:g} ms)."
+        )
+    return [x for line in out for x in (line, "")]
+
+
+def unet_summary(b1: list[dict[str, Any]], prof: list[dict[str, Any]]) -> str:
+    parts = [f"train step {ms:.2f} ms ({n} fused per call; DP 23 ms)" for n, ms in _train_steps(prof)]
+    if samples := _b1_samples(b1):
+        parts.append(f"batch-1 100-step sample {min(samples):.2f}–{max(samples):.2f} ms (DP 470 ms)")
+    return "; ".join(parts)
+
+
+def _files(folder: Path, pattern: str) -> list[tuple[Path, dict[str, Any]]]:
+    return [(p, _load(p)) for p in sorted(folder.glob(pattern))]
+
+
+def folder_summary(folder: Path, claim: Claim) -> str:
+    """The headline cell of a measured folder, from its JSON files (the first kind found)."""
+    if (folder / "report.json").exists():
+        return report_summary(_load(folder / "report.json"), claim.bid_means)
+    if fid := _files(folder, "mjx_fidelity*.json"):
+        return fidelity_summary(fid)
+    if bench := _files(folder, "bench_mjx_env*.json"):
+        return mjx_speed_summary([b for _, b in bench])
+    if lat := _files(folder, "bench_latency*.json"):
+        return latency_summary(lat)
+    b1, prof = _files(folder, "bench_unet_b1*.json"), _files(folder, "profile_unet*.json")
+    if b1 or prof:
+        return unet_summary([b for _, b in b1], [p for _, p in prof])
+    if (folder / "figure.png").exists():
+        return f"[figure.png]({FIGURE.format(folder.name)})"
+    raise ValueError(
+        f"{folder}: no result file the table knows (report.json, mjx_fidelity*, bench_*, figure.png)"
+    )
+
+
+def folder_details(folder: Path, claim: Claim) -> list[str]:
+    """The results page's tables and lines for a measured folder, every JSON file it holds."""
+    out: list[str] = []
+    if (folder / "report.json").exists():
+        report = _load(folder / "report.json")
+        out += [*PIPELINE_HEADER, *pipeline_rows(report, claim.bid_means), ""]
+    for path, sweep in _files(folder, "*sweep*.json"):
+        out += [
+            f"Student sweep over `{sweep['field']}` (`{path.name}`):",
+            "",
+            *sweep_table(sweep, claim.bid_means),
+            "",
+        ]
+    for path, fid in _files(folder, "mjx_fidelity*.json"):
+        out += fidelity_lines(path, fid)
+    for path, bench in _files(folder, "bench_mjx_env*.json"):
+        out += mjx_bench_lines(path, bench)
+    for path, lat in _files(folder, "bench_latency*.json"):
+        out += latency_lines(path, lat)
+    out += unet_lines(_files(folder, "bench_unet_b1*.json"), _files(folder, "profile_unet*.json"))
+    # plots, linked relative to docs/
+    out += [f"![{p.name}](../results/{claim.folder}/{p.name})" for p in sorted(folder.glob("*.png"))]
+    return out
+
+
+def render_headline(results_dir: str | Path, claims: tuple[Claim, ...] = CLAIMS) -> str:
+    """The README's headline table: one row per claim, its numbers read from the folder's files and its
+    verdict from the folder's NOTE.md; a claim whose folder does not exist yet says so."""
+    results_dir = Path(results_dir)
+    rows = ["| claim | config | hardware | result | verdict | folder |", "|---|---|---|---|---|---|"]
+    for c in claims:
+        folder = results_dir / c.folder
+        if folder.exists():
+            result, verdict = folder_summary(folder, c), note_fields(folder / "NOTE.md")["verdict"]
+        else:
+            result, verdict = NOT_RUN, NOT_TESTED
+        rows.append(
+            f"| {c.claim} | {c.config} | {c.hardware} | {result} | {verdict} | `results/{c.folder}/` |"
+        )
+    return "\n".join(rows) + "\n"
+
+
+def render(results_dir: str | Path, claims: tuple[Claim, ...] = CLAIMS) -> str:
+    """The results page: per claim, its folder's NOTE.md and every number of its JSON files."""
     results_dir = Path(results_dir)
     out: list[str] = []
-    reports = sorted(results_dir.glob("*/report.json"))
-    if reports:
+    for c in claims:
+        folder = results_dir / c.folder
+        if not folder.exists():
+            out += [f"## {c.claim}", "", f"{NOT_RUN.capitalize()}: `results/{c.folder}/`, {c.config}.", ""]
+            continue
         out += [
-            "| run | policy | env noise | student context | mean score (95% CI) | success [95% CI] | − teacher, paired (95% CI) | episodes |",
-            "|---|---|---|---|---|---|---|---|",
-        ]
-        for path in reports:
-            report = _load(path)
-            out += pipeline_rows(f"{path.parent.name} ({report_hardware(report, path.parent)})", report)
-        out.append("")
-        for path in reports:
-            note = path.parent / "NOTE.md"
-            if note.exists():
-                out += note_block(note)
-    # runs whose report was not written (e.g. cut short on a GPU lease) are described by their NOTE.md alone
-    for note in sorted(results_dir.glob("*/NOTE.md")):
-        if not (note.parent / "report.json").exists():
-            out += note_block(note)
-    for path in sorted(results_dir.glob("*/sweep*.json")):
-        sweep = _load(path)
-        if "runs" in sweep and "field" in sweep:  # student sweeps (the MJX contact sweeps are not)
-            out += [
-                f"Student sweep over `{sweep['field']}` (`{path.as_posix()}`):",
-                "",
-                *sweep_table(sweep),
-                "",
-            ]
-    for path in sorted(results_dir.glob("*/bench_denoisers*.json")):
-        bench = _load(path)
-        flags = f", XLA_FLAGS `{bench['xla_flags']}`" if bench.get("xla_flags") else ""
-        out += [
-            f"Denoiser benchmark, {bench['device_kind']}, jax {bench['jax_version']}{flags} (`{path.as_posix()}`); "
-            f"DP's PyTorch U-Net on an H100: train {DP_TORCH_MS['train']:g} ms, 100-step sample "
-            f"{DP_TORCH_MS['1']:g} / {DP_TORCH_MS['16']:g} / {DP_TORCH_MS['1600']:g} ms at batch 1 / 16 / 1600.",
+            nest_headings((folder / "NOTE.md").read_text().strip(), 1),
             "",
-            "| denoiser | params | train step ms (b=256) | sample ms b=1 | b=16 | b=1600 | b=1, best scan unroll (u) | b=1 / H100 bandwidth floor |",
-            "|---|---|---|---|---|---|---|---|",
-            *benchmark_rows(bench),
+            *folder_details(folder, c),
             "",
         ]
-    for path in sorted(results_dir.glob("*/bench_mjx_env*.json")):
-        out += mjx_bench_lines(path, _load(path))
-    for path in sorted(results_dir.glob("*/mjx_fidelity*.json")):
-        out += fidelity_lines(path, _load(path))
-    for path in sorted(results_dir.glob("*/bench_latency.json")):
-        lat = _load(path)
-        s, t = lat["student"]["ms"], lat["teacher"]
-        pred = lat["student"].get("predicted_horizon")
-        pred = f", predicts {pred}" if pred else ""
-        out += [
-            f"Decision latency, {lat['device_kind']} (`{path.as_posix()}`): student (c=8, executes 1{pred}, "
-            f"{lat['student']['model']['kind']}) {s['1']:.2f} / {s['3']:.2f} / {s['100']:.2f} ms per env step at "
-            f"k = 1 / 3 / 100 DDIM steps; teacher ({t['model']['kind']}, N=16 candidates × 100 DDPM steps + "
-            f"selection) {t['ms_per_chunk']:.1f} ms per chunk = {t['ms_per_env_step']:.2f} ms per env step.",
-            "",
-        ]
-    return "\n".join(out).rstrip() + "\n"
+    return re.sub(r"\n{3,}", "\n\n", "\n".join(out)).rstrip() + "\n"
 
 
-def update_results_doc(doc: str | Path, results_dir: str | Path) -> str:
-    """Replaces the text between the results markers of the markdown file `doc` (the repo's
-    docs/results.md) with `render(results_dir)`, and returns that text."""
+def _replace_block(doc: str | Path, start: str, end: str, body: str) -> str:
     doc = Path(doc)
     text = doc.read_text()
-    if START not in text or END not in text:
-        raise ValueError(f"{doc} lacks the {START} ... {END} markers")
-    body = render(results_dir)
-    new = re.sub(
-        re.escape(START) + ".*?" + re.escape(END), lambda _: f"{START}\n{body}{END}", text, flags=re.S
+    if start not in text or end not in text:
+        raise ValueError(f"{doc} lacks the {start} ... {end} markers")
+    doc.write_text(
+        re.sub(re.escape(start) + ".*?" + re.escape(end), lambda _: f"{start}\n{body}{end}", text, flags=re.S)
     )
-    doc.write_text(new)
     return body
+
+
+def update_results_doc(doc: str | Path, results_dir: str | Path, claims: tuple[Claim, ...] = CLAIMS) -> str:
+    """Replaces the text between the results markers of `doc` (docs/results.md) with `render(results_dir)`."""
+    return _replace_block(doc, START, END, render(results_dir, claims))
+
+
+def update_headline(readme: str | Path, results_dir: str | Path, claims: tuple[Claim, ...] = CLAIMS) -> str:
+    """Replaces the text between the headline markers of `readme` with `render_headline(results_dir)`."""
+    return _replace_block(readme, HEADLINE_START, HEADLINE_END, render_headline(results_dir, claims))
