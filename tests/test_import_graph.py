@@ -11,7 +11,7 @@ ALLOWED = {
     "policies": {"models", "diffusion", "data"},
     "experts": {"envs", "data"},
     "distill": {"policies", "envs", "data", "parallel"},
-    "train": {"policies", "data", "parallel", "models"},
+    "train": {"policies", "data", "parallel"},
     "eval": {"policies", "envs", "data"},
 }
 

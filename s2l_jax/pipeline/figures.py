@@ -1,0 +1,310 @@
+"""The paper's figures as commands: pipeline runs per teacher seed, student sweeps, one row per cell.
+
+A figure config is a pipeline config plus `figure` (experiments/configs/figures.py): teacher training
+seeds (one run folder each), student seeds, an optional swept student or collection field, and extra env
+noises every policy is also evaluated in. Every stage is the pipeline's or the sweep's, cached in the
+figure's folder, so a figure builds over several calls. `figure.json` holds one row per (setting, policy,
+noise, context source): the mean score over all training seeds' episodes with its 95% CI, the success rate
+with its Wilson interval, and, for students, the paired differences to the open- and closed-loop teacher.
+"""
+
+from __future__ import annotations
+
+import copy
+import subprocess
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import jax
+import ml_collections
+import numpy as np
+
+from s2l_jax.eval.metrics import mean_ci, wilson_ci
+from s2l_jax.io import write_json_atomic
+from s2l_jax.pipeline.checkpoint_eval import eval_setup
+from s2l_jax.pipeline.main_job import run_pipeline
+from s2l_jax.pipeline.stages import _eval_stage, teacher_checkpoint
+from s2l_jax.pipeline.sweep import _slug, run_student_sweep
+from s2l_jax.policies.decision import DecisionRule, Sampler
+
+TEACHERS = ("teacher", "teacher_closed")
+
+
+def _commit() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        )
+        return out.stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _run_config(config: ml_collections.ConfigDict, teacher_seed: int) -> ml_collections.ConfigDict:
+    """The pipeline config of one teacher seed, in its own folder under the figure's."""
+    run = copy.deepcopy(config)
+    with run.unlocked():
+        del run["figure"]
+        run.run_dir = str(Path(config.run_dir) / f"teacher_seed{teacher_seed}")
+        run.teacher.train.seed = teacher_seed
+    return run
+
+
+def _extra_noise_evals(run: ml_collections.ConfigDict, ckpts: dict[str, tuple[Path, int, Any]], log) -> list:
+    """Every policy of `ckpts` ({name: (checkpoint, n_action_steps, rule-and-sampler)}) evaluated in the
+    figure's extra env noises; returns (name, eval) pairs."""
+    out = []
+    setup = eval_setup(run, run.eval)
+    for kind, level in run_extra_noise(run):
+        ev = ml_collections.ConfigDict(run.eval.to_dict())
+        ev.noise_kind = kind
+        for name, (ckpt, n_action, (rule, sampler)) in ckpts.items():
+            folder = Path(run.run_dir) / "eval"
+            res = _eval_stage(
+                name, ckpt, ev, setup, folder, log, rule, sampler, levels=(level,), n_action_steps=n_action
+            )
+            out += [(name, r) for r in res]
+    return out
+
+
+def run_extra_noise(run: ml_collections.ConfigDict) -> tuple[tuple[str, float], ...]:
+    return tuple((str(k), float(v)) for k, v in run.get("extra_noise", ()))
+
+
+def _student_rule(student: ml_collections.ConfigDict) -> tuple[DecisionRule, Sampler]:
+    return DecisionRule.from_config(student.eval.rule), Sampler.from_config(student.eval.sampler)
+
+
+def run_figure(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
+    """Builds the figure of `config.figure` from runs in `config.run_dir`; writes
+    `figures/<name>/figure.json` and `figure.png` there."""
+    fig = config.figure
+    cells: list[dict[str, Any]] = []  # one per (setting, policy, eval), before pooling over seeds
+    for t_seed in fig.teacher_seeds:
+        run = _run_config(config, int(t_seed))
+        with run.unlocked():
+            run.extra_noise = tuple(fig.extra_noise)
+        report = run_pipeline(run, log)
+        base = {"teacher_seed": int(t_seed)}
+        for name in (*TEACHERS, "student"):
+            for r in report["eval"].get(name, []):
+                cells.append({"setting": {}, "policy": name, "eval": r, **base, "student_seed": 0})
+        ckpts = {
+            "teacher": (teacher_checkpoint(run), 0, (DecisionRule(), Sampler())),
+            "teacher_closed": (teacher_checkpoint(run), 1, (DecisionRule(), Sampler())),
+            "student": (Path(run.run_dir) / "student" / "ckpt", 0, _student_rule(run.student)),
+        }
+        for name, r in _extra_noise_evals(run, ckpts, log):
+            cells.append({"setting": {}, "policy": name, "eval": r, **base, "student_seed": 0})
+        cells += _sweep_cells(run, fig, base, log)
+    rows = figure_rows(cells)
+    out = {
+        "name": fig.name,
+        "reading": fig.reading,
+        "verdicts": verdicts(rows),
+        "rows": rows,
+        "commit": _commit(),
+        "device": jax.devices()[0].device_kind,
+        "teacher_seeds": list(fig.teacher_seeds),
+        "student_seeds": list(fig.student_seeds),
+    }
+    folder = Path(config.run_dir) / "figures" / fig.name
+    write_json_atomic(folder / "figure.json", out)
+    plot_figure(out, folder / "figure.png")
+    log(f"wrote {folder / 'figure.json'} and {folder / 'figure.png'} ({len(rows)} rows)")
+    return out
+
+
+def _sweep_cells(run: ml_collections.ConfigDict, fig, base: dict[str, int], log) -> list[dict[str, Any]]:
+    """The students of the figure's sweep (a field over a grid, or more training seeds of the run's own
+    student), evaluated as the pipeline's student is; [] when the figure sweeps nothing."""
+    field, grid = fig.sweep_field, tuple(fig.sweep_grid)
+    seeds = tuple(int(s) for s in fig.student_seeds)
+    if not field:
+        if len(seeds) <= 1:
+            return []
+        field, grid, seeds = "train.seed", tuple(s for s in seeds if s != run.student.train.seed), ()
+    sweep_cfg = copy.deepcopy(run)
+    with sweep_cfg.unlocked():
+        sweep_cfg.sweep = ml_collections.ConfigDict(
+            {"field": field, "grid": grid, "num_steps": 0, "seeds": seeds}
+        )
+    results = run_student_sweep(sweep_cfg, log)
+    cells = []
+    for value, entry in results["runs"].items():
+        per_seed = entry.get("seeds") or {str(entry["seed"]): entry}
+        setting = {} if field == "train.seed" else {field: entry_value(results, value)}
+        for s, r in per_seed.items():
+            seed = int(value) if field == "train.seed" else int(s)
+            for e in r["eval"]:
+                cells.append(
+                    {"setting": setting, "policy": "student", "eval": e, **base, "student_seed": seed}
+                )
+        cells += _sweep_extra(run, fig, field, value, per_seed, setting, base, log)
+    return cells
+
+
+def entry_value(results: dict[str, Any], key: str) -> Any:
+    """The swept value whose string is `key`, as the grid gave it."""
+    return next(v for v in results["values"] if str(v) == key)
+
+
+def _sweep_extra(run, fig, field, value, per_seed, setting, base, log) -> list[dict[str, Any]]:
+    """The sweep's students in the figure's extra env noises."""
+    if not fig.extra_noise:
+        return []
+    folder = Path(run.run_dir) / f"sweep_{_slug(field)}" / _slug(value)
+    cells = []
+    for s in per_seed:
+        wd = folder if int(s) == run.student.train.seed or field == "train.seed" else folder / f"seed{s}"
+        ckpt = wd / "student" / "ckpt"
+        sub = copy.deepcopy(run)
+        with sub.unlocked():
+            sub.run_dir = str(wd)
+        for name, r in _extra_noise_evals(sub, {"student": (ckpt, 0, _student_rule(run.student))}, log):
+            seed = int(value) if field == "train.seed" else int(s)
+            cells.append({"setting": setting, "policy": name, "eval": r, **base, "student_seed": seed})
+    return cells
+
+
+def _key(cell: dict[str, Any]) -> tuple:
+    e = cell["eval"]
+    ctx = e.get("context_source", "commanded") if cell["policy"] == "student" else "-"
+    return (
+        tuple(sorted(cell["setting"].items())),
+        cell["policy"],
+        e["noise"]["kind"],
+        float(e["noise"]["level"]),
+        ctx,
+    )
+
+
+def figure_rows(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per (setting, policy, noise, context source), pooling the episodes of every training seed,
+    plus each student row's paired differences to the open- and closed-loop teacher of its teacher seed
+    (by test seed, averaged over student seeds first)."""
+    groups: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
+    for c in cells:
+        groups[_key(c)].append(c)
+    rows = []
+    for key, members in groups.items():
+        setting, policy, kind, level, ctx = key
+        scores = np.concatenate([m["eval"]["scores"] for m in members])
+        successes = np.concatenate([m["eval"]["successes"] for m in members]).astype(bool)
+        mean, half = mean_ci(scores)
+        lo, hi = wilson_ci(int(successes.sum()), len(successes))
+        row = {
+            "setting": dict(setting),
+            "policy": policy,
+            "noise": {"kind": kind, "level": level},
+            "context_source": ctx,
+            "mean": mean,
+            "ci95": half,
+            "success": float(successes.mean()),
+            "success_ci95": [lo, hi],
+            "n_episodes": len(scores),
+            "seeds": sorted({(m["teacher_seed"], m["student_seed"]) for m in members}),
+        }
+        if policy == "student":
+            for base in TEACHERS:
+                gap = _paired(members, groups.get(((), base, kind, level, "-"), []))
+                if gap is not None:
+                    row[f"minus_{base}"] = gap
+        rows.append(row)
+    return sorted(
+        rows, key=lambda r: (str(r["setting"]), r["policy"], r["noise"]["kind"], r["noise"]["level"])
+    )
+
+
+def _paired(students: list[dict[str, Any]], teachers: list[dict[str, Any]]) -> dict[str, float] | None:
+    """Mean over test seeds of (student − teacher) with its 95% CI, each teacher seed's students against
+    that teacher; None without a shared test seed."""
+    teacher = {
+        (t["teacher_seed"], s): v for t in teachers for s, v in zip(t["eval"]["seeds"], t["eval"]["scores"])
+    }
+    per_episode: dict[tuple, list[float]] = defaultdict(list)
+    for m in students:
+        for s, v in zip(m["eval"]["seeds"], m["eval"]["scores"]):
+            if (m["teacher_seed"], s) in teacher:
+                per_episode[(m["teacher_seed"], s)].append(v - teacher[(m["teacher_seed"], s)])
+    if not per_episode:
+        return None
+    diffs = np.array([np.mean(v) for v in per_episode.values()])
+    mean, half = mean_ci(diffs)
+    return {"mean": mean, "ci95": half, "n": len(diffs)}
+
+
+def _gap_row(rows: list[dict[str, Any]], kind: str, level: float) -> dict[str, Any] | None:
+    return next(
+        (r for r in rows if r["policy"] == "student" and not r["setting"] and r["context_source"] == "commanded"
+         and r["noise"]["kind"] == kind and r["noise"]["level"] == level and "minus_teacher" in r),
+        None,
+    )  # fmt: skip
+
+
+def verdicts(rows: list[dict[str, Any]], noise_kind: str = "bid") -> dict[str, dict[str, Any]]:
+    """The paper's two claims read from a figure's rows as pre-registered (experiments/configs/figures.py):
+    static match when the paired student − teacher(open) CI includes 0 and its lower end is ≥ −0.03;
+    stochastic win when student − teacher(open) > 0 (CI above 0) under `noise_kind` 1, "reproduced" only
+    if it also beats the closed-loop teacher, else "reproduced only against the open-loop teacher"."""
+    out: dict[str, dict[str, Any]] = {}
+    static = _gap_row(rows, "none", 0.0)
+    if static is not None:
+        g = static["minus_teacher"]
+        lo, hi = g["mean"] - g["ci95"], g["mean"] + g["ci95"]
+        ok = lo <= 0.0 <= hi and lo >= -0.03
+        out["static_match"] = {"verdict": "reproduced" if ok else "not reproduced", "minus_teacher": g}
+    noisy = _gap_row(rows, noise_kind, 1.0)
+    if noisy is not None:
+        g, c = noisy["minus_teacher"], noisy.get("minus_teacher_closed")
+        open_win = g["mean"] - g["ci95"] > 0
+        closed_win = c is not None and c["mean"] - c["ci95"] > 0
+        verdict = "not reproduced"
+        if open_win:
+            verdict = "reproduced" if closed_win else "reproduced only against the open-loop teacher"
+        out["stochastic_win"] = {"verdict": verdict, "minus_teacher": g, "minus_teacher_closed": c}
+    return out
+
+
+def plot_figure(fig: dict[str, Any], path: Path) -> Path:
+    """Mean score (± 95% CI) per cell: one group of bars per setting and noise, one bar per policy."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in fig["rows"] if r["context_source"] in ("-", "commanded")]
+    groups = sorted({(str(r["setting"]), r["noise"]["kind"], r["noise"]["level"]) for r in rows})
+    policies = sorted({r["policy"] for r in rows})
+    width = 0.8 / max(len(policies), 1)
+    f, ax = plt.subplots(figsize=(max(5, 0.9 * len(groups) + 2), 3.5))
+    for j, p in enumerate(policies):
+        xs, ys, es = [], [], []
+        for i, g in enumerate(groups):
+            r = next(
+                (
+                    r
+                    for r in rows
+                    if r["policy"] == p and (str(r["setting"]), r["noise"]["kind"], r["noise"]["level"]) == g
+                ),
+                None,
+            )
+            if r is not None:
+                xs.append(i + j * width)
+                ys.append(r["mean"])
+                es.append(0.0 if np.isnan(r["ci95"]) else r["ci95"])
+        ax.bar(xs, ys, width, yerr=es, capsize=2, label=p)
+    labels = [f"{s if s != '{}' else ''} {k} {lv:g}".strip() for s, k, lv in groups]
+    ax.set_xticks(
+        [i + 0.4 - width / 2 for i in range(len(groups))], labels, rotation=30, ha="right", fontsize=7
+    )
+    ax.set_ylabel("mean score")
+    ax.set_ylim(0, 1.02)
+    ax.set_title(f"{fig['name']} ({fig['device']}, {fig['commit']})", fontsize=8)
+    ax.legend(fontsize=7)
+    f.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    f.savefig(path, dpi=120)
+    plt.close(f)
+    return path
