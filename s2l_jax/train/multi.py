@@ -1,0 +1,201 @@
+"""K policies of one shape trained as one vmapped train state: per-model keys, data, values and learning rate."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from s2l_jax.train.state import LossFn, TrainState, ema_decay, init_train_state
+
+if TYPE_CHECKING:
+    from s2l_jax.policies.diffusion_policy import DiffusionPolicy
+    from s2l_jax.train.checkpoint import CheckpointStore
+
+# (state_K, keys_K[, active_K]) -> (state_K, metrics_K): every leaf gains a leading model axis K
+MultiTrainSteps = Callable[..., tuple[TrainState, dict[str, jax.Array]]]
+
+
+def stack_states(states: Sequence[TrainState]) -> TrainState:
+    """K train states of one structure -> one whose every leaf has a leading axis K."""
+    return jax.tree.map(lambda *x_K: jnp.stack(x_K), *states)
+
+
+def model_slice(tree_K: Any, k: int) -> Any:
+    """Model k's part of a stacked pytree (a TrainState, params or metrics)."""
+    return jax.tree.map(lambda x_K: x_K[k], tree_K)
+
+
+def unstack_state(state_K: TrainState) -> list[TrainState]:
+    """The inverse of `stack_states`."""
+    return [model_slice(state_K, k) for k in range(int(state_K.step.shape[0]))]
+
+
+def init_states(
+    init_params: Callable[[jax.Array], Any], tx: optax.GradientTransformation, keys_K: jax.Array
+) -> TrainState:
+    """`init_train_state(init_params(key), tx)` for each of the K keys, as one stacked state."""
+    return jax.jit(jax.vmap(lambda key: init_train_state(init_params(key), tx)))(keys_K)
+
+
+def with_context_noise(policy: DiffusionPolicy) -> LossFn:
+    """`policy.loss` with the context-noise σ read from `batch["context_noise"]` (a traced scalar), so K
+    models of different σ share one compiled step (σ goes in through `per_model`).
+
+    The wrapper draws the corruption itself, from the same key and with the same draw as `policy.loss`
+    (`key_ctx, _ = split(key)`; context + σ·N(0, I)), then calls the loss of a copy of the policy with
+    σ = 0 on the corrupted context; there `ctx + 0·noise` leaves it unchanged and the diffusion noise comes
+    from the same `key_diff`. So each batch's loss equals `policy.loss` with `spec.context_noise = σ`
+    sample for sample, not only in distribution (tests/test_multi_model.py checks it).
+    """
+    if not policy.spec.context:
+        raise ValueError("with_context_noise needs a policy with action context (spec.context > 0)")
+    clean = policy.replace(spec=dataclasses.replace(policy.spec, context_noise=0.0))
+
+    def loss(params: Any, batch: dict[str, jax.Array], key: jax.Array) -> tuple[jax.Array, dict]:
+        batch = dict(batch)
+        sigma = batch.pop("context_noise")
+        ctx_BxCxA = batch["context"]
+        key_ctx, _ = jax.random.split(key)
+        batch["context"] = ctx_BxCxA + sigma * jax.random.normal(key_ctx, ctx_BxCxA.shape)
+        return clean.loss(params, batch, key)
+
+    return loss
+
+
+def make_multi_train_steps(
+    loss_fn: LossFn,
+    tx: optax.GradientTransformation,
+    data: dict[str, jax.Array],
+    batch_size: int,
+    steps_per_call: int,
+    shared_data: bool = False,
+    num_rows_K: jax.Array | None = None,
+    per_model: dict[str, jax.Array] | None = None,
+    lr_scale_K: jax.Array | None = None,
+    ema_power: float = 0.75,
+    ema_max: float = 0.9999,
+    update_mask: Any = None,
+) -> MultiTrainSteps:
+    """A jitted `(state_K, keys_K[, active_K]) -> (state_K, metrics_K)`: `vmap` over K models of
+    `state.make_train_steps`' step, one compiled program. The step is restated here (same key folding,
+    sampling, update and EMA; no `batch_sharding`) so that a row count and lr scale can be traced per
+    model; tests/test_multi_model.py checks that model k ends where `make_train_steps` takes it alone.
+
+    `data`: dict of (K, M, ...) arrays, model k's rows at [k]; or (M, ...) arrays all models sample from
+    (`shared_data=True`, one copy in memory). `num_rows_K` (K,) ints: model k samples its first n_k rows
+    only, so datasets of different window counts train together padded to one M. `per_model`: dict of
+    (K, ...) values merged into every batch of model k (e.g. `{"context_noise": σ_K}` with
+    `with_context_noise`). `lr_scale_K` (K,) multiplies each model's updates: with `make_optimizer`'s
+    AdamW (schedule and weight decay linear in the peak lr, clipping before) that is training at
+    `lr_scale · train.lr`. `active_K` (K,) bools, if given, keeps the state of the models at False as it
+    was (early-stopped models ride along, frozen); pass it on every call or on none, or it compiles twice.
+    Metrics are each model's means over the call's steps, shape (K,).
+    """
+    rows = next(iter(data.values())).shape[0 if shared_data else 1]
+    if num_rows_K is not None:
+        n_K = np.asarray(num_rows_K)
+        if n_K.min() < 1 or n_K.max() > rows:
+            raise ValueError(f"num_rows_K must lie in [1, {rows}] (the rows of data), got {n_K.tolist()}")
+        num_rows_K = jnp.asarray(n_K, jnp.int32)
+    per_model = dict(per_model or {})
+    lr_scale_K = None if lr_scale_K is None else jnp.asarray(lr_scale_K, jnp.float32)
+
+    def one_step(state: TrainState, base_key: jax.Array, data: dict, extra: dict, num_rows, lr_scale, mask):
+        key_idx, key_loss = jax.random.split(jax.random.fold_in(base_key, state.step))
+        idx_B = jax.random.randint(key_idx, (batch_size,), 0, rows if num_rows is None else num_rows)
+        batch = {**jax.tree.map(lambda x: x[idx_B], data), **extra}
+        (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, batch, key_loss)
+        updates, opt_state = tx.update(grads, state.opt_state, state.params)
+        if lr_scale is not None:
+            updates = jax.tree.map(lambda u: u * lr_scale.astype(u.dtype), updates)
+        if mask is not None:
+            updates = jax.tree.map(jnp.multiply, updates, mask)
+        params = optax.apply_updates(state.params, updates)
+        decay = ema_decay(state.step, ema_power, ema_max)
+        ema = jax.tree.map(lambda e, p: decay * e + (1.0 - decay) * p, state.ema_params, params)
+        metrics = {**metrics, "grad_norm": optax.tree_utils.tree_norm(grads)}
+        return TrainState(state.step + 1, params, ema, opt_state), metrics
+
+    def one_model(state, base_key, data, extra, num_rows, lr_scale, mask):
+        step = lambda s, _: one_step(s, base_key, data, extra, num_rows, lr_scale, mask)
+        state, metrics = jax.lax.scan(step, state, None, length=steps_per_call)
+        return state, jax.tree.map(jnp.mean, metrics)
+
+    @jax.jit
+    def scan_models(state_K, keys_K, data, extra_K, num_rows_K, lr_scale_K, mask, active_K):
+        in_axes = (0, 0, None if shared_data else 0, 0, 0, 0, None)
+        new_K, metrics_K = jax.vmap(one_model, in_axes=in_axes)(
+            state_K, keys_K, data, extra_K, num_rows_K, lr_scale_K, mask
+        )
+        if active_K is not None:
+            keep = lambda new, old: jnp.where(active_K.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
+            new_K = jax.tree.map(keep, new_K, state_K)
+        return new_K, metrics_K
+
+    # data and the per-model values are arguments, not closed-over constants (see make_train_steps)
+    def train_steps(state_K: TrainState, keys_K: jax.Array, active_K: jax.Array | None = None):
+        return scan_models(state_K, keys_K, data, per_model, num_rows_K, lr_scale_K, update_mask, active_K)
+
+    return train_steps
+
+
+class PerModelBest:
+    """Host bookkeeping of K models' validation: each one's best score and the step it came from, and
+    early stopping after `patience` validations without improvement (0 = never stop).
+
+    With `stores` (one `CheckpointStore` per model), `update` saves each improved model's slice as its
+    `best` and `save_latest` each model's slice as its `latest`.
+    """
+
+    def __init__(self, num_models: int, patience: int = 0, stores: Sequence[CheckpointStore] | None = None):
+        if stores is not None and len(stores) != num_models:
+            raise ValueError(f"{len(stores)} checkpoint stores for {num_models} models")
+        self.patience, self.stores = patience, stores
+        self.best_score_K = np.full(num_models, -np.inf)
+        self.best_step_K = np.full(num_models, -1, np.int64)
+        self.stale_K = np.zeros(num_models, np.int64)  # validations since the last improvement
+
+    @property
+    def active_K(self) -> np.ndarray:
+        """(K,) bools: the models still training (pass to the step as `active_K`)."""
+        if self.patience <= 0:
+            return np.ones_like(self.stale_K, bool)
+        return self.stale_K < self.patience
+
+    @property
+    def all_stopped(self) -> bool:
+        return not self.active_K.any()
+
+    def update(self, state_K: TrainState, scores_K: Sequence[float]) -> np.ndarray:
+        """Records one validation of every model; returns (K,) bools, the models that improved (strictly).
+        Stopped models are not counted (their state is frozen, so their score is a repeat)."""
+        scores_K = np.asarray(scores_K, np.float64)
+        active_K = self.active_K
+        improved_K = active_K & (scores_K > self.best_score_K)
+        steps_K = np.asarray(jax.device_get(state_K.step)).astype(np.int64)
+        self.best_score_K = np.where(improved_K, scores_K, self.best_score_K)
+        self.best_step_K = np.where(improved_K, steps_K, self.best_step_K)
+        self.stale_K = np.where(improved_K, 0, self.stale_K + active_K)
+        if self.stores is not None:
+            for k in np.flatnonzero(improved_K):
+                self.stores[k].save_best(model_slice(state_K, int(k)), float(scores_K[k]))
+        return improved_K
+
+    def save_latest(self, state_K: TrainState) -> None:
+        if self.stores is None:
+            raise ValueError("PerModelBest was made without checkpoint stores")
+        for k, store in enumerate(self.stores):
+            store.save_latest(model_slice(state_K, k))
+
+    def to_dict(self) -> dict[str, list]:
+        return {
+            "best_score": self.best_score_K.tolist(),
+            "best_step": self.best_step_K.tolist(),
+            "stopped": (~self.active_K).tolist(),
+        }

@@ -1,0 +1,87 @@
+"""Figure rows pool training seeds, pair students with both teacher baselines, and read the claims as
+pre-registered; the figure commands run end to end at smoke size."""
+
+import json
+
+import numpy as np
+import pytest
+
+from experiments.configs import figures as figure_configs
+from s2l_jax.pipeline.figures import figure_rows, run_figure, verdicts
+
+
+def _eval(kind, level, scores, seeds=(1, 2, 3), source="commanded"):
+    return {
+        "noise": {"kind": kind, "level": level},
+        "context_source": source,
+        "scores": list(scores),
+        "successes": [s > 0.95 for s in scores],
+        "seeds": list(seeds),
+    }
+
+
+def _cell(policy, ev, teacher_seed=0, student_seed=0, setting=None):
+    return {
+        "setting": setting or {},
+        "policy": policy,
+        "eval": ev,
+        "teacher_seed": teacher_seed,
+        "student_seed": student_seed,
+    }
+
+
+def test_rows_pool_seeds_and_pair_students_with_each_teacher():
+    cells = [
+        _cell("teacher", _eval("none", 0.0, [0.9, 0.8, 1.0])),
+        _cell("teacher_closed", _eval("none", 0.0, [0.5, 0.5, 0.5])),
+        _cell("student", _eval("none", 0.0, [0.8, 0.8, 0.9]), student_seed=0),
+        _cell("student", _eval("none", 0.0, [1.0, 0.8, 0.9]), student_seed=1),
+    ]
+    rows = {r["policy"]: r for r in figure_rows(cells)}
+    student = rows["student"]
+    assert student["n_episodes"] == 6 and student["seeds"] == [(0, 0), (0, 1)]
+    assert student["mean"] == pytest.approx(np.mean([0.8, 0.8, 0.9, 1.0, 0.8, 0.9]))
+    # per test seed, the mean over the two students minus the teacher: (−0.0, 0.0, −0.1)
+    assert student["minus_teacher"]["mean"] == pytest.approx(np.mean([0.0, 0.0, -0.1]))
+    assert student["minus_teacher"]["n"] == 3
+    assert student["minus_teacher_closed"]["mean"] == pytest.approx(np.mean([0.4, 0.3, 0.4]))
+    assert rows["teacher"]["success"] == pytest.approx(1 / 3)
+
+
+def test_verdicts_follow_the_preregistered_reading():
+    level = [0.6, 0.7, 0.8, 0.7]
+    cells = [
+        _cell("teacher", _eval("none", 0.0, level, seeds=(1, 2, 3, 4))),
+        _cell(
+            "student",
+            _eval("none", 0.0, [v + d for v, d in zip(level, (0.01, -0.01, 0.0, 0.0))], seeds=(1, 2, 3, 4)),
+        ),
+        _cell("teacher", _eval("bid", 1.0, [0.3, 0.4, 0.3, 0.4], seeds=(1, 2, 3, 4))),
+        _cell("teacher_closed", _eval("bid", 1.0, [0.8, 0.9, 0.8, 0.9], seeds=(1, 2, 3, 4))),
+        _cell("student", _eval("bid", 1.0, [0.6, 0.7, 0.6, 0.7], seeds=(1, 2, 3, 4))),
+    ]
+    v = verdicts(figure_rows(cells))
+    assert v["static_match"]["verdict"] == "reproduced"
+    assert v["stochastic_win"]["verdict"] == "reproduced only against the open-loop teacher"
+    worse = [_cell("student", _eval("none", 0.0, [x - 0.2 for x in level], seeds=(1, 2, 3, 4))), *cells[2:]]
+    assert verdicts(figure_rows([cells[0], *worse]))["static_match"]["verdict"] == "not reproduced"
+
+
+@pytest.mark.slow
+def test_every_figure_runs_at_smoke_size(tmp_path):
+    for name in ("fig4_pusht", "fig2b", "fig3a", "fig3b"):
+        config = figure_configs.get_config(f"{name},smoke")
+        config.run_dir = str(tmp_path)
+        out = run_figure(config, log=lambda *_: None)
+        saved = json.loads((tmp_path / "figures" / name / "figure.json").read_text())
+        assert saved["rows"] == json.loads(json.dumps(out["rows"]))
+        assert (tmp_path / "figures" / name / "figure.png").stat().st_size > 0
+        policies = {r["policy"] for r in saved["rows"]}
+        assert {"teacher", "teacher_closed", "student"} <= policies
+        if name == "fig2b":
+            assert {(r["noise"]["kind"], r["noise"]["level"]) for r in saved["rows"]} >= {
+                ("bid", 0.5),
+                ("bid_step", 1.0),
+            }
+        if name in ("fig3a", "fig3b"):
+            assert any(r["setting"] for r in saved["rows"])
