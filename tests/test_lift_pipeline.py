@@ -3,16 +3,17 @@
 import json
 
 import jax
-import ml_collections
 import numpy as np
 import pytest
 
-from experiments.configs import can_s2l, lift_s2l, pusht_teacher, square_s2l
+from experiments.configs import can_s2l, lift_s2l, pusht_s2l, pusht_teacher, square_s2l
 from s2l_jax.data.normalizer import min_max
 from s2l_jax.data.replay_store import load_replay
-from s2l_jax.distill.collect import collect_batch, make_propose_and_select
-from s2l_jax.distill.pipeline import format_gaps, format_table, run_pipeline
+from s2l_jax.distill.collect import collect_batch
 from s2l_jax.envs import TaskSpec, register
+from s2l_jax.pipeline.main_job import run_pipeline
+from s2l_jax.pipeline.report import format_gaps, format_table
+from s2l_jax.policies.decision import DecisionRule, Sampler, make_act_fn
 from s2l_jax.policies.diffusion_policy import make_policy
 
 
@@ -44,9 +45,10 @@ def _episode_length(**collect) -> int:
     norm = min_max(np.stack([np.zeros(20), np.full(20, 512.0)]))
     policy = make_policy(c, norm, min_max(np.stack([np.zeros(2), np.full(2, 512.0)])))
     params = policy.init_params(jax.random.key(0))
-    propose = make_propose_and_select(policy, params, 4, 3, 2, "ddim")
-    cfg = ml_collections.ConfigDict({"mode_coef": 0.5, "store_candidates": False, **collect})
-    (ep,) = collect_batch(propose, policy, np.array([0]), jax.random.key(0), cfg, "rising_toy")
+    act = make_act_fn(policy, params, DecisionRule(4, 0.5, n_modes=3), Sampler("ddim", 2))
+    cfg = pusht_s2l.collect_config(stall_patience=0)
+    cfg.update(collect)
+    (ep,) = collect_batch(act, policy, np.array([0]), jax.random.key(0), cfg, "rising_toy")
     assert ep["steps"]["state"].shape == (ep["meta"]["length"], 1)
     return ep["meta"]["length"]
 
@@ -69,9 +71,10 @@ def test_robomimic_s2l_variants(module):
         assert c.teacher.task == c.student.task == c.task
         assert c.teacher.policy.context == 0 and c.student.policy.context == 8
         assert c.student.policy.n_action_steps == 1 and c.student.policy.context_noise == 0.2
-        assert c.collect.num_candidates == 16 and c.collect.mode_coef == 0.5
+        assert DecisionRule.from_config(c.collect.rule) == DecisionRule(16, 0.5, n_modes=3)
         assert c.eval.noise_kind == "gaussian" and 0.0 in c.eval.noise_levels
-        kind = "unet" if arg in ("gpu", "cpu_unet") else "mlp"
+        assert c.eval.teacher_closed_loop  # the student is paired with the closed-loop teacher too
+        kind = "unet" if arg == "gpu" else "mlp"
         assert c.teacher.model.kind == c.student.model.kind == kind
     with pytest.raises(ValueError, match="unknown variant"):
         module.get_config("tpu")
@@ -98,7 +101,7 @@ def test_lift_smoke_pipeline_end_to_end(tmp_path):
     rollouts = load_replay(tmp_path / "run" / "rollouts" / "rollouts.zarr")
     assert rollouts.data["obs"].shape[1] == 19 and rollouts.data["action"].shape[1] == 7
     assert rollouts.data["state"].shape[1] == 32  # MuJoCo (time, qpos, qvel) of each step
-    for name in ("teacher", "student"):
+    for name in ("teacher", "teacher_closed", "student"):
         results = report["eval"][name]
         assert sorted({r["noise"]["level"] for r in results}) == [0.0, 0.2]
         for r in results:
@@ -110,12 +113,13 @@ def test_lift_smoke_pipeline_end_to_end(tmp_path):
     assert sources == ["commanded", "executed"]
     saved = json.loads((tmp_path / "run" / "report.json").read_text())
     assert set(saved["seconds"]) == {"demos", "teacher", "collect", "student", "eval"}
-    assert format_table(saved).count("\n") == 6  # header, rule, 2 teacher rows, 3 student rows
-    # and each student row's gap to the teacher at its noise, paired over the same 2 seeds
-    assert [(g["noise"]["level"], g["context_source"], g["n"]) for g in saved["paired"]] == [
-        (0.0, "commanded", 2),
-        (0.2, "commanded", 2),
-        (0.2, "executed", 2),
+    # header, rule, 2 rows of each teacher (open and closed loop), 3 student rows
+    assert format_table(saved).count("\n") == 8
+    # and each student row's gap to each teacher at its noise, paired over the same 2 seeds
+    rows = [(0.0, "commanded", 2), (0.2, "commanded", 2), (0.2, "executed", 2)]
+    assert [(g["baseline"], g["noise"]["level"], g["context_source"], g["n"]) for g in saved["paired"]] == [
+        (base, *row) for base in ("teacher", "teacher_closed") for row in rows
     ]
+    assert saved["deviations"] == []  # the smoke variant declares none, so the report has no table of them
     assert saved["table"] == format_table(saved) + "\n\n" + format_gaps(saved["paired"])
     assert (tmp_path / "run" / "report.png").exists() and (tmp_path / "run" / "report.md").exists()

@@ -6,7 +6,8 @@ import ml_collections
 import pytest
 
 from experiments.configs import pusht
-from s2l_jax.distill.lineage import (
+from s2l_jax.pipeline.demos import collect_expert_demos
+from s2l_jax.pipeline.lineage import (
     INPUTS_FILE,
     check_inputs,
     config_changes,
@@ -14,7 +15,6 @@ from s2l_jax.distill.lineage import (
     read_inputs,
     without,
 )
-from s2l_jax.experts.collect import collect_expert_demos
 
 
 def test_without_removes_dotted_fields_and_leaves_the_original():
@@ -90,7 +90,7 @@ def test_demo_store_refuses_a_collection_with_other_settings_before_any_episode(
 
 def test_train_stage_refuses_a_policy_whose_extra_store_came_from_other_inputs(tmp_path):
     from experiments.configs import pusht_s2l
-    from s2l_jax.distill.pipeline import _train_stage
+    from s2l_jax.pipeline.stages import _train_stage
 
     def record(folder, inputs):
         folder.mkdir(parents=True, exist_ok=True)
@@ -126,7 +126,7 @@ def test_config_changes_compares_lists_of_records_item_by_item_and_adopts_missin
 
 
 def test_checkpoint_lineage_tells_two_runs_of_one_config_apart(tmp_path):
-    from s2l_jax.distill.pipeline import checkpoint_lineage
+    from s2l_jax.pipeline.stages import checkpoint_lineage
 
     for name, run_id in (("a", "1" * 32), ("b", "2" * 32), ("old", None)):
         ckpt = tmp_path / name / "ckpt"
@@ -141,7 +141,7 @@ def test_checkpoint_lineage_tells_two_runs_of_one_config_apart(tmp_path):
 
 def test_pipeline_refuses_up_front_to_retrain_a_teacher_beside_its_predecessors_rollouts(tmp_path):
     from experiments.configs import pusht_s2l
-    from s2l_jax.distill.pipeline import run_pipeline
+    from s2l_jax.pipeline.main_job import run_pipeline
 
     c = pusht_s2l.get_config("smoke")
     c.run_dir = str(tmp_path / "run")

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from s2l_jax.distill.pipeline import format_table
 from s2l_jax.eval.metrics import format_mean_ci, summarize
+from s2l_jax.pipeline.report import format_table
 
 
 def test_mean_and_interval_are_printed_to_three_decimals():

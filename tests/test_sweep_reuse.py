@@ -1,15 +1,15 @@
-"""Which stored teacher rollouts a collection sweep may reuse or extend (distill.sweep)."""
+"""Which stored teacher rollouts a collection sweep may reuse or extend (pipeline.sweep)."""
 
 import json
 
 import ml_collections
 import numpy as np
 
-from experiments.configs import lift_s2l, pusht_s2l
+from experiments.configs import pusht_s2l
 from s2l_jax.data.replay_store import ReplayWriter
-from s2l_jax.distill.lineage import check_inputs
-from s2l_jax.distill.pipeline import collection_inputs
-from s2l_jax.distill.sweep import (
+from s2l_jax.pipeline.lineage import check_inputs
+from s2l_jax.pipeline.stages import collection_inputs
+from s2l_jax.pipeline.sweep import (
     COLLECT_RECORD,
     _base_store,
     _copy_atomic,
@@ -117,18 +117,21 @@ def test_base_store_is_the_largest_complete_collection_the_value_extends(tmp_pat
     assert _base_store(config, want, sweep_dir, run_is_base=True) == run / "rollouts"
 
 
-def test_a_stall_patience_value_derives_the_students_stall_tail():
-    config = pusht_s2l.get_config("cpu")
+def test_a_collection_value_leaves_the_students_stall_tail_and_the_run_config_as_they_were():
+    config = pusht_s2l.get_config("cpu_plus")  # the variant whose student drops the stalled tails
     assert config.collect.stall_patience == 15 and config.teacher.policy.n_action_steps == 8
-    assert derived_student(config, "stall_patience", 5).data.stall_tail_steps == 40
-    assert derived_student(config, "mode_coef", 1.0).data.stall_tail_steps == 120
+    assert config.student.data.stall_tail_steps == 120
+    assert derived_student(config, "rule.mode_coef", 1.0).data.stall_tail_steps == 120
     assert derived_student(config, None, 5).data.stall_tail_steps == 120
-    assert config.student.data.stall_tail_steps == 120  # the run's config is left as it was
-    # smoke sets its tail to 0 outright: no longer derived, so a patience value keeps it
+    assert config.collect.stall_patience == 15  # the run's config is left as it was
+    # smoke sets its tail to 0 outright, and a patience value keeps it
     assert derived_student(pusht_s2l.get_config("smoke"), "stall_patience", 5).data.stall_tail_steps == 0
-    # a command-line style override of the patience moves the tail too, on Push-T and RoboMimic
+
+
+def test_a_stall_patience_value_derives_the_students_stall_tail():
+    config = pusht_s2l.get_config("cpu_plus")
+    assert derived_student(config, "stall_patience", 5).data.stall_tail_steps == 40
+    assert config.student.data.stall_tail_steps == 120  # the run's config is left as it was
+    # a command-line style override of the patience moves the tail too
     config.collect.stall_patience = 4
     assert config.student.data.stall_tail_steps == 32
-    lift = lift_s2l.get_config("cpu")
-    lift.collect.stall_patience = 3
-    assert lift.student.data.stall_tail_steps == 3 * lift.teacher.policy.n_action_steps

@@ -8,7 +8,7 @@ import pytest
 
 from experiments.configs import pusht_s2l, pusht_teacher
 from s2l_jax.data.normalizer import min_max
-from s2l_jax.distill.pipeline import add_run_demos, teacher_checkpoint, warm_start_from_teacher
+from s2l_jax.pipeline.stages import add_run_demos, teacher_checkpoint, warm_start_from_teacher
 from s2l_jax.policies.diffusion_policy import make_policy
 from s2l_jax.train.checkpoint import load_policy
 from s2l_jax.train.loop import train_and_evaluate
@@ -27,6 +27,15 @@ def _tiny_unet_teacher():
 def _student_of(teacher_cfg, horizon: int):
     s = pusht_s2l.student_from(teacher_cfg)
     s.policy.horizon = horizon
+    return s
+
+
+def _smoke_student_of(teacher_cfg):
+    """The student of the smoke teacher, trained on the teacher's schedule (40 steps, a checkpoint every 20)
+    rather than the paper's 300 epochs."""
+    s = pusht_s2l.student_from(teacher_cfg)
+    s.train.num_epochs = 0
+    s.train.eval_every, s.train.ckpt_every = teacher_cfg.train.eval_every, teacher_cfg.train.ckpt_every
     return s
 
 
@@ -65,17 +74,27 @@ def test_graft_names_a_parameter_it_cannot_carry():
         graft_params(unet.init_params(jax.random.key(0)), teacher.init_params(jax.random.key(1)))
 
 
-def test_training_from_init_from_starts_at_the_checkpoint(circle_demos, tmp_path):
+@pytest.fixture(scope="module")
+def smoke_teacher(tmp_path_factory):
+    """(config, checkpoint folder) of the smoke teacher trained on the circle demos, once per module."""
+    from conftest import write_circle_demos
+
+    tmp = tmp_path_factory.mktemp("warm_start")
     tc = pusht_teacher.get_config("smoke")
-    tc.data.path, tc.eval.val_episodes = circle_demos, 0
-    train_and_evaluate(tc, tmp_path / "teacher")
-    sc = pusht_s2l.student_from(tc)
+    tc.data.path, tc.eval.val_episodes = write_circle_demos(tmp / "demos.zarr"), 0
+    train_and_evaluate(tc, tmp / "teacher")
+    return tc, tmp / "teacher" / "ckpt"
+
+
+def test_training_from_init_from_starts_at_the_checkpoint(smoke_teacher, tmp_path):
+    tc, teacher_ckpt = smoke_teacher
+    sc = _smoke_student_of(tc)
     sc.policy.horizon, sc.policy.n_action_steps = 16, 1  # same flattened chunk as the MLP teacher
-    sc.init_from = str(tmp_path / "teacher" / "ckpt")
+    sc.init_from = str(teacher_ckpt)
     sc.train.lr = 0.0  # no update: the student's EMA params must be the teacher's, grown by zero rows
     summary = train_and_evaluate(sc, tmp_path / "student")
     assert summary["warm_start"]["grown"] > 0
-    teacher, t_params, _ = load_policy(tmp_path / "teacher" / "ckpt", which="latest")
+    teacher, t_params, _ = load_policy(teacher_ckpt, which="latest")
     student, s_params, _ = load_policy(tmp_path / "student" / "ckpt", which="latest")
     np.testing.assert_array_equal(student.action_norm.scale, teacher.action_norm.scale)
     grown = 0
@@ -92,18 +111,16 @@ def test_training_from_init_from_starts_at_the_checkpoint(circle_demos, tmp_path
         train_and_evaluate(sc, tmp_path / "student2")
 
 
-def test_trainable_new_trains_only_the_grown_rows(circle_demos, tmp_path):
-    tc = pusht_teacher.get_config("smoke")
-    tc.data.path, tc.eval.val_episodes = circle_demos, 0
-    train_and_evaluate(tc, tmp_path / "teacher")
-    sc = pusht_s2l.student_from(tc)
+def test_trainable_new_trains_only_the_grown_rows(smoke_teacher, tmp_path):
+    tc, teacher_ckpt = smoke_teacher
+    sc = _smoke_student_of(tc)
     sc.policy.horizon, sc.policy.n_action_steps = 16, 1
-    sc.init_from = str(tmp_path / "teacher" / "ckpt")
+    sc.init_from = str(teacher_ckpt)
     sc.train.lr, sc.train.warmup_steps, sc.train.weight_decay = 1e-2, 0, 0.1
     sc.train.trainable = "new"
     summary = train_and_evaluate(sc, tmp_path / "student")
     assert summary["trainable"] == "new"
-    _, t_params, _ = load_policy(tmp_path / "teacher" / "ckpt", which="latest")
+    _, t_params, _ = load_policy(teacher_ckpt, which="latest")
     _, s_params, _ = load_policy(tmp_path / "student" / "ckpt", which="latest")
     moved = 0
     for t_leaf, s_leaf in zip(jax.tree.leaves(t_params), jax.tree.leaves(s_params), strict=True):
@@ -117,30 +134,30 @@ def test_trainable_new_trains_only_the_grown_rows(circle_demos, tmp_path):
     sc.init_from = ""
     with pytest.raises(ValueError, match="trainable='new'"):
         train_and_evaluate(sc, tmp_path / "cold")
-    sc.init_from, sc.train.trainable = str(tmp_path / "teacher" / "ckpt"), "some"
+    sc.init_from, sc.train.trainable = str(teacher_ckpt), "some"
     with pytest.raises(ValueError, match="valid"):
         train_and_evaluate(sc, tmp_path / "bad")
 
 
 def test_pipeline_points_a_warm_student_at_its_teacher(tmp_path):
-    c = pusht_s2l.get_config("cpu")
+    c = pusht_s2l.get_config("cpu_plus")
     c.run_dir = str(tmp_path / "run")
     warm_start_from_teacher(c.student, teacher_checkpoint(c))
     assert c.student.init_from == str(tmp_path / "run" / "teacher" / "ckpt")
     c.teacher.checkpoint = str(tmp_path / "imported")  # e.g. from `import_dp`
     warm_start_from_teacher(c.student, teacher_checkpoint(c))
     assert c.student.init_from == str(tmp_path / "imported")
-    cold = pusht_s2l.get_config("cpu_unet")
+    cold = pusht_s2l.get_config("cpu")  # the paper's student trains from scratch
     warm_start_from_teacher(cold.student, teacher_checkpoint(cold))
     assert cold.student.init_from == ""
 
 
-def test_the_main_jobs_student_adds_the_run_demos_under_any_out(tmp_path):
-    c = pusht_s2l.get_config("cpu")
+def test_the_cpu_plus_student_adds_the_run_demos_under_any_out(tmp_path):
+    c = pusht_s2l.get_config("cpu_plus")
     assert c.student.data.add_run_demos and not pusht_s2l.get_config("gpu").student.data.add_run_demos
     for _ in range(2):  # once, however often it is applied
         add_run_demos(c.student, tmp_path / "other_out")
     assert tuple(c.student.data.extra_paths) == (str(tmp_path / "other_out" / "demos" / "demos.zarr"),)
-    off = pusht_s2l.get_config("cpu_unet")
+    off = pusht_s2l.get_config("cpu")
     add_run_demos(off.student, tmp_path)
     assert tuple(off.student.data.extra_paths) == ()

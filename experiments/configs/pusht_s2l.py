@@ -66,7 +66,9 @@ def collect_config(stall_patience: int) -> ml_collections.ConfigDict:
 def pipeline_eval(noise_kind: str, noise_levels: tuple[float, ...]) -> ml_collections.ConfigDict:
     """The final evaluation of teacher (open and closed loop) and student on the 100 test seeds."""
     ev = eval_fields(noise_kind, noise_levels)
-    ev.teacher_closed_loop = True  # also evaluate the teacher executing 1 action per decision
+    ev.teacher_closed_loop = True  # also evaluate the teacher executing 1 action per decision ...
+    ev.teacher_closed_levels = ()  # ... at these noise levels (() = all) ...
+    ev.teacher_closed_episodes = 0  # ... on the first n test seeds (0 = all)
     ev.student_ddim_steps = ()  # extra static-env evaluations of the student with k-step DDIM
     return ev
 
@@ -127,6 +129,9 @@ def _cpu(c: ml_collections.ConfigDict) -> None:
     c.collect.num_envs = 50
     deviate(c, "collect.sampler", sampler("ddim", 10), "scale", "16 candidates per decision on CPU")
     deviate(c, "eval.noise_levels", (0.0, 1.0), "scale", "CPU time")
+    # the closed-loop teacher decides every step with 100 DDPM steps: ~10x its open-loop cost
+    deviate(c, "eval.teacher_closed_levels", (1.0,), "scale", "CPU time: the stochastic claim's bar only")
+    deviate(c, "eval.teacher_closed_episodes", 50, "scale", "CPU time: the first 50 test seeds")
     deviate(c, "student.train.num_epochs", 20, "scale", "CPU time")
     deviate(c, "student.train.lr", 1e-3, "scale", "a small net trained for few steps, as its teacher")
     deviate(c, "student.diffusion.sampler", "ddim", "scale", "one decision per env step on CPU")
@@ -147,6 +152,8 @@ def _beyond_the_paper(c: ml_collections.ConfigDict) -> None:
     deviate(c, "student.data.add_run_demos", True, "method", "the expert demos join the rollouts")
     deviate(c, "student.data.min_score", 0.95, "method", "rollouts scoring below 0.95 are dropped")
     deviate(c, "student.data.stall_tail_steps", 15 * 8, "method", "stalled rollouts lose their stalled tail")
+    # ... the last stall_patience decisions' steps: a reference, so a patience override or sweep moves it
+    c.student.data.stall_tail_steps = c.collect.get_ref("stall_patience") * c.teacher.policy.n_action_steps
     c.student.data.min_episode_steps = 16
     deviate(c, "student.eval.rule", decision_rule(4, 0.0, "farthest"), "method",
             "of 4 draws, the one acting farthest from the agent")  # fmt: skip

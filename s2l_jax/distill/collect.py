@@ -44,7 +44,9 @@ def collect_batch(
     stall = StallRule(int(cfg.stall_patience), float(cfg.stall_min_improvement))
     with make_batched_env(task, len(seeds), noise) as env:  # worker-backed envs (robosuite) hold processes
         rec = TrajectoryRecorder(len(seeds), candidates=cfg.store_candidates)
-        out = unroll(env, act_fn, policy.spec, seeds, key, max_steps=cfg.max_steps, stall=stall, recorders=[rec])
+        out = unroll(
+            env, act_fn, policy.spec, seeds, key, max_steps=cfg.max_steps, stall=stall, recorders=[rec]
+        )
     return [_episode(out, i, cfg.store_candidates) for i in range(len(seeds))]
 
 

@@ -94,7 +94,9 @@ def evaluate_checkpoint(
     for level in ev.noise_levels:
         noise = NoiseConfig(kind=ev.noise_kind if level else "none", level=float(level))
         gifs = int(ev.get("gif_episodes", 0) or 0)
-        results.append(evaluate_policy(policy, params, setup, noise, rule, sampler, gifs=gifs, gif_dir=out_dir))
+        results.append(
+            evaluate_policy(policy, params, setup, noise, rule, sampler, gifs=gifs, gif_dir=out_dir)
+        )
     report = {
         "checkpoint": str(checkpoint),
         "which": which,

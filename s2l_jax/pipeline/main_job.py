@@ -7,6 +7,7 @@ interrupted one (the demo and rollout stores skip committed seeds, training resu
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -95,14 +96,18 @@ def check_deviations(deviations: Any) -> list[dict[str, Any]]:
 
 def _evaluations(config: ml_collections.ConfigDict, setup: EvalSetup, run: Path, clock, log) -> dict:
     """The teacher's evaluations: open loop (its own executed actions) and, with
-    `eval.teacher_closed_loop`, closed loop (one action per decision, the same sampler)."""
+    `eval.teacher_closed_loop`, closed loop (one action per decision, the same sampler) at
+    `eval.teacher_closed_levels` (() = every level) on the first `eval.teacher_closed_episodes` seeds
+    (0 = all of them)."""
     ev, ckpt = config.eval, teacher_checkpoint(config)
     out = {}
     with clock("eval"):
         out["teacher"] = _eval_stage("teacher", ckpt, ev, setup, run / "eval", log)
         if ev.teacher_closed_loop:
+            closed = dataclasses.replace(setup, num_episodes=ev.teacher_closed_episodes or setup.num_episodes)
+            levels = tuple(ev.teacher_closed_levels) or None
             out["teacher_closed"] = _eval_stage(
-                "teacher_closed", ckpt, ev, setup, run / "eval", log, n_action_steps=1
+                "teacher_closed", ckpt, ev, closed, run / "eval", log, levels=levels, n_action_steps=1
             )
     return out
 
@@ -148,7 +153,9 @@ def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]
     student_ckpt, sev = run / "student" / "ckpt", config.student.eval
     rule, sampler = DecisionRule.from_config(sev.rule), Sampler.from_config(sev.sampler)
     with clock("eval"):
-        evals["student"] = _eval_stage("student", student_ckpt, config.eval, setup, run / "eval", log, rule, sampler)
+        evals["student"] = _eval_stage(
+            "student", student_ckpt, config.eval, setup, run / "eval", log, rule, sampler
+        )
     report["eval"] = evals
     write_report(report, clock, run, config, previous)  # written now so a job cut short still leaves it
     # Few-step inference of the same student (the paper's k axis): DDIM with k steps, static env.

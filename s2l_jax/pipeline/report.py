@@ -119,7 +119,11 @@ def write_report(
             totals[stage] = totals.get(stage, 0.0) + t
     report["stage_seconds"] = totals
     report["paired"] = paired_gaps(report)
-    tables = (format_table(report), format_gaps(report["paired"]), format_deviations(report.get("deviations", [])))
+    tables = (
+        format_table(report),
+        format_gaps(report["paired"]),
+        format_deviations(report.get("deviations", [])),
+    )
     report["table"] = "\n\n".join(t for t in tables if t)
     write_json_atomic(run / "report.json", report)
     (run / "report.md").write_text(report["table"] + "\n\n" + format_timing(report) + "\n")
@@ -140,5 +144,7 @@ def format_deviations(deviations: list[dict[str, Any]]) -> str:
     if not deviations:
         return ""
     rows = ["| deviation | paper | here | kind | why |", "|---|---|---|---|---|"]
-    rows += [f"| {d['field']} | {d['paper']} | {d['here']} | {d['kind']} | {d['reason']} |" for d in deviations]
+    rows += [
+        f"| {d['field']} | {d['paper']} | {d['here']} | {d['kind']} | {d['reason']} |" for d in deviations
+    ]
     return "\n".join(rows)

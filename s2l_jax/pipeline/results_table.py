@@ -193,7 +193,8 @@ def sweep_table(sweep: dict[str, Any], bid_means: str = "bid") -> list[str]:
             )
         per_seed = r.get("seeds") or {str(r.get("seed", "-")): r}
         for seed, s in per_seed.items():
-            gaps = {where(g): g for g in s.get("paired", [])}
+            # the column is the open-loop teacher's gap (the closed-loop one's pairs share their keys)
+            gaps = {where(g): g for g in s.get("paired", []) if g.get("baseline", "teacher") == "teacher"}
             for e in s["eval"]:
                 g = gaps.get(where(e))
                 gap = format_mean_ci(g["gap"], g["gap_ci95"], signed=True) if g else "-"

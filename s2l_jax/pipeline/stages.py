@@ -179,12 +179,13 @@ def _eval_stage(
         "policy": checkpoint_lineage(ckpt),
         "num_episodes": setup.num_episodes,
         "env": {"backend": setup.backend, "physics": setup.physics},
+        # the actions executed per decision, recorded whether overridden or the policy's own, so that an
+        # open-loop result does not stand for a closed-loop one of the same name, nor the other way round
+        "n_action_steps": int(policy.spec.n_action_steps),
     }
-    if n_action_steps:
-        inputs["n_action_steps"] = n_action_steps
     # seed_start > 0: the episodes' seeds from there (e.g. the validation seeds, to choose settings on)
-    # instead of the task's test seeds, recorded and named in the file
-    suffix = eval_seed_start(ev)[1]
+    # instead of the task's test seeds, recorded and named in the file (by the seeds `setup` runs)
+    suffix = f"_from{setup.seed_start}" if setup.seed_start else ""
     if setup.seed_start:
         inputs["seed_start"] = setup.seed_start
     results = []

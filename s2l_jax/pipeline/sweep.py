@@ -296,7 +296,9 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
             log(f"sweep {field}={value}" + (f", seed {seed}" if seeds else "") + f": training in {wd}")
             summary = _train_stage(cfg_s, store, wd / "student", log)
             rule, sampler = DecisionRule.from_config(cfg_s.eval.rule), Sampler.from_config(cfg_s.eval.sampler)
-            evals = _eval_stage("student", wd / "student" / "ckpt", config.eval, setup, wd / "eval", log, rule, sampler)
+            evals = _eval_stage(
+                "student", wd / "student" / "ckpt", config.eval, setup, wd / "eval", log, rule, sampler
+            )
             paired = paired_gaps({"eval": {**teachers, "student": evals}})
             by_seed[seed] = {"seed": seed, "train": summary, "eval": evals, "paired": paired}
         entry = dict(next(iter(by_seed.values())))
