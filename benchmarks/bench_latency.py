@@ -1,6 +1,6 @@
 """Decision latency: the context student (one env, c=8, h=1) at k DDIM steps vs the teacher's N=16 chunk.
 
-    python benchmarks/bench_latency.py --out latency.json [--variant cpu|cpu_mlp|gpu] [--device-note ...]
+    python benchmarks/bench_latency.py --out latency.json [--variant cpu|cpu_plus|gpu] [--device-note ...]
 
 The teacher and student are those of a `pusht_s2l.py` variant (default: gpu on a GPU, cpu on a CPU).
 
@@ -22,9 +22,8 @@ from bench_denoisers import _timed  # same timing loop as the denoiser benchmark
 
 from experiments.configs import pusht_s2l
 from s2l_jax.data.normalizer import min_max
-from s2l_jax.distill.collect import make_propose_and_select
 from s2l_jax.envs import task_spec
-from s2l_jax.eval.rollout import decision_fn, mode_seeking_decision_fn, selection_info
+from s2l_jax.policies.decision import DecisionRule, Sampler, make_decide
 from s2l_jax.policies.diffusion_policy import make_policy
 
 
@@ -72,25 +71,32 @@ def main() -> None:
         fn = jax.jit(lambda o, c, m, kk, k=k: student.predict(sp, o, kk, c, m, num_steps=k, method="ddim"))
         out["student"]["ms"][str(k)] = _median_ms(lambda fn=fn: fn(obs, ctx, mask, key), args.iters)
 
-    # the variant's own decision rule: its sampler, and its pick among draws (the cpu student: the farthest
-    # of 4 DDIM-3 draws), end to end from obs to the executed action
-    rule = selection_info(cfg.eval.student_candidates, cfg.eval.student_mode_coef, cfg.eval.student_pick)
-    if rule:
-        decide = mode_seeking_decision_fn(student, sp, **rule, agent_dims=task_spec(cfg.task).agent_obs_dims)
-    else:
-        decide = decision_fn(student, sp)
-    decide = jax.jit(decide)
+    # the variant's own decision rule (config.student.eval.rule, .sampler): its sampler, and its pick among
+    # draws (cpu_plus: the farthest of 4 draws), end to end from obs to the executed action
+    rule = DecisionRule.from_config(cfg.student.eval.rule)
+    sampler = Sampler.from_config(cfg.student.eval.sampler)
+    decide = jax.jit(make_decide(student, sp, rule, sampler, task_spec(cfg.task).agent_obs_dims))
     out["student_rule"] = {
-        "selection": rule,
-        "sampler": {"method": student.spec.sampler, "num_steps": student.spec.num_inference_steps},
+        "selection": rule.info(),
+        "sampler": sampler.info(student),
         "ms": _median_ms(lambda: decide(obs, ctx, mask, key), args.iters),
     }
 
+    # the teacher's collection decision: N=16 candidates of its own sampler, kNN densities and the pick
     teacher = make_policy(cfg.teacher, obs_norm, act_norm)
     tp = teacher.init_params(jax.random.key(2))
-    propose = make_propose_and_select(teacher, tp, 16, 3, None, None)
-    out["teacher"] = {"model": dict(cfg.teacher.model), "num_candidates": 16, "steps": 100, "sampler": "ddpm"}
-    out["teacher"]["ms_per_chunk"] = _median_ms(lambda: propose(obs, key, 0.5), max(3, args.iters // 2))
+    propose = jax.jit(make_decide(teacher, tp, DecisionRule(num_candidates=16, mode_coef=0.5, n_modes=3)))
+    no_ctx, no_mask = jnp.zeros((1, 0, 2), jnp.float32), jnp.zeros((1, 0), bool)
+    own = Sampler().info(teacher)
+    out["teacher"] = {
+        "model": dict(cfg.teacher.model),
+        "num_candidates": 16,
+        "steps": own["num_steps"],
+        "sampler": own["method"],
+    }
+    out["teacher"]["ms_per_chunk"] = _median_ms(
+        lambda: propose(obs, no_ctx, no_mask, key), max(3, args.iters // 2)
+    )
     out["teacher"]["ms_per_env_step"] = out["teacher"]["ms_per_chunk"] / teacher.spec.n_action_steps
     with open(args.out, "w") as f:
         json.dump(out, f, indent=2, default=str)
@@ -101,7 +107,8 @@ def main() -> None:
     print(f"student, the variant's rule {r['selection']} {r['sampler']}: {r['ms']:8.2f} ms per decision")
     t = out["teacher"]
     print(
-        f"teacher N=16 x 100 DDPM:  {t['ms_per_chunk']:8.2f} ms per chunk ({t['ms_per_env_step']:.2f} ms per env step)"
+        f"teacher N=16 x {t['steps']} {t['sampler'].upper()}:  {t['ms_per_chunk']:8.2f} ms per chunk "
+        f"({t['ms_per_env_step']:.2f} ms per env step)"
     )
 
 

@@ -7,7 +7,8 @@ Bare env: env steps per second of a jitted `lax.scan` over control steps for B e
 drawn inside the scan), compile time reported apart; pymunk: `make_batched_env` stepped on one core,
 and one such batch per worker process on all cores. Evaluation: 100 episodes × 300 steps of a student
 policy (the `--checkpoint`, or untrained students of the `--students` configs of `pusht_s2l`, e.g.
-`smoke` (small MLP) and `gpu` (DP U-Net): the timing does not depend on the weights) through `eval.run.evaluate_policy` (pymunk) and `eval.mjx_eval.evaluate_policy_mjx`.
+`smoke` (small MLP) and `gpu` (DP U-Net): the timing does not depend on the weights) through
+`eval.run.evaluate_policy` on each env backend (`EvalSetup.backend` "pymunk" and "mjx").
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from s2l_jax.envs import NoiseConfig, make_batched_env
+from s2l_jax.envs import make_batched_env
 from s2l_jax.envs import mjx_pusht as mp
 from s2l_jax.envs.mjx_pusht_model import PhysicsParams, parse_physics
 
@@ -130,13 +131,12 @@ def bench_eval(
     twin); pymunk is timed once for all. `sampler`: "METHOD:STEPS" (e.g. "ddim:1") instead of the
     policy's own sampler, in both backends.
     """
-    from s2l_jax.eval.mjx_eval import evaluate_policy_mjx, twin
-    from s2l_jax.eval.rollout import make_act_fn
-    from s2l_jax.eval.run import evaluate_policy
+    from s2l_jax.eval.run import EvalSetup, evaluate_policy
+    from s2l_jax.policies.decision import Sampler, make_act_fn
 
     policy, params, name = _student(checkpoint, variant)
     method, _, k = sampler.partition(":")
-    sampling = {"method": method, "num_steps": int(k)} if sampler else {}
+    sampling = Sampler(method, int(k)) if sampler else Sampler()
     base: dict[str, Any] = {
         "policy": name,
         "episodes": episodes,
@@ -145,18 +145,18 @@ def bench_eval(
     }
     # pymunk too is timed twice with one decision function, so that neither backend's number includes
     # compilation (the first pymunk call compiles the policy for the batch of envs)
-    act_fn = make_act_fn(policy, params, **sampling)
+    act_fn = make_act_fn(policy, params, sampler=sampling)
     for run in ("first_call", "second_call"):
         t0 = time.perf_counter()
-        res = evaluate_policy(policy, params, "pusht", episodes, NoiseConfig(), act_fn=act_fn)
+        res = evaluate_policy(policy, params, EvalSetup("pusht", episodes), act_fn=act_fn)
         base[f"pymunk_{run}"] = {"wall_s": time.perf_counter() - t0, "mean_score": res["mean_score"]}
     outs = []
     for phys in physics.split(";"):
         out = {**base, "mjx_physics": phys or "default"}
-        env = twin(phys)
+        setup = EvalSetup("pusht", episodes, backend="mjx", physics=phys)
         for run in ("first_call", "second_call"):  # the first call includes compilation, the second not
             t0 = time.perf_counter()
-            res = evaluate_policy_mjx(policy, params, "pusht", episodes, NoiseConfig(), env=env, **sampling)
+            res = evaluate_policy(policy, params, setup, sampler=sampling)
             out[f"mjx_{run}"] = {"wall_s": time.perf_counter() - t0, "mean_score": res["mean_score"]}
         out["speedup_second_call"] = out["pymunk_second_call"]["wall_s"] / out["mjx_second_call"]["wall_s"]
         outs.append(out)

@@ -8,8 +8,8 @@ Weak scaling: each device keeps the same work (`--batch-per-device` 256 train wi
 `--global-batch` / `--global-envs` for strong scaling (fixed global work) instead. Speed-up is throughput
 (windows/s, chunks/s) on n devices over throughput on 1; efficiency = speed-up / n (1.0 is ideal).
 The train step is the teacher config's (`pusht_teacher.py:gpu`, DP's U-Net in bf16) with the batch split
-over the mesh's `data` axis; sampling is `make_propose_and_select` (100 DDPM steps, kNN selection) with
-envs split the same way. `--quick` uses a tiny U-Net, small batches and 2 denoising steps, so it runs in
+over the mesh's `data` axis; sampling is the teacher's collection decision (`policies.decision.make_decide`
+with N=16 candidates: 100 DDPM steps, kNN selection) with envs split the same way (`shard_decide`). `--quick` uses a tiny U-Net, small batches and 2 denoising steps, so it runs in
 a few minutes on a 2-core CPU; its numbers only show that the script runs. `--cpu-devices` fakes that many CPU
 devices (XLA's host platform device count) and must be given before JAX starts, so it is read first.
 """
@@ -68,8 +68,8 @@ def main() -> None:
 
     from experiments.configs import pusht_teacher
     from s2l_jax.data.normalizer import min_max
-    from s2l_jax.distill.collect import make_propose_and_select
-    from s2l_jax.parallel import data_sharding, make_mesh, place_for_training, replicate, shard_propose
+    from s2l_jax.parallel import data_sharding, make_mesh, place_for_training, replicate, shard_decide
+    from s2l_jax.policies.decision import DecisionRule, Sampler, make_decide
     from s2l_jax.policies.diffusion_policy import make_policy
     from s2l_jax.train.state import init_train_state, make_optimizer, make_train_steps
 
@@ -129,12 +129,19 @@ def main() -> None:
 
         envs = args.global_envs or per_dev_envs * n
         obs = jnp.asarray(rng.uniform(0, 512, (envs, s.n_obs_steps, s.obs_dim)), jnp.float32)
-        propose = make_propose_and_select(
-            policy, replicate(state0.ema_params, mesh), 16, 3, num_steps, "ddpm"
+        ctx = jnp.zeros((envs, 0, s.action_dim), jnp.float32)  # the teacher has no action context
+        mask = jnp.zeros((envs, 0), bool)
+        decide = make_decide(
+            policy,
+            replicate(state0.ema_params, mesh),
+            DecisionRule(num_candidates=16, mode_coef=0.5, n_modes=3),
+            Sampler("ddpm", num_steps),
         )
-        sharded = shard_propose(propose, mesh, envs)
+        sharded = shard_decide(decide, mesh, envs)
         first_s, times = _timed(
-            lambda sharded=sharded, obs=obs: sharded(obs, key, 0.5)[0], 1, max(3, iters // 2)
+            lambda sharded=sharded, obs=obs, ctx=ctx, mask=mask: sharded(obs, ctx, mask, key)[0],
+            1,
+            max(3, iters // 2),
         )
         sample_rows.append(
             {

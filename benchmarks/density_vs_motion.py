@@ -97,7 +97,7 @@ def main() -> None:
     policy, params, _ = load_policy(args.checkpoint)
     cfg = pusht_s2l.get_config(args.variant).collect
     cfg.num_episodes, cfg.num_envs = args.episodes, min(args.episodes, cfg.num_envs)
-    cfg.store_candidates, cfg.mode_coef = True, args.mode_coef
+    cfg.store_candidates, cfg.rule.mode_coef = True, args.mode_coef
     # more episodes of the same collection extend the store; any other change needs a fresh workdir
     settings = {"checkpoint": str(Path(args.checkpoint).resolve()), "variant": args.variant}
     settings |= {k: v for k, v in cfg.to_dict().items() if k not in ("num_episodes", "num_envs")}

@@ -31,8 +31,10 @@ import numpy as np
 
 import s2l_jax.eval.run as run
 from s2l_jax.envs.noise import NoiseConfig
-from s2l_jax.eval.rollout import make_act_fn
+from s2l_jax.eval.run import EvalSetup
 from s2l_jax.io import write_json_atomic
+from s2l_jax.pipeline.checkpoint_eval import with_policy_fields
+from s2l_jax.policies.decision import DecisionRule, Sampler, make_act_fn
 from s2l_jax.train.checkpoint import load_policy
 
 KEYS = {
@@ -69,17 +71,17 @@ def _on_mjx(setting: dict[str, Any]) -> bool:
     return setting.get("candidates", 0) > 1 or bool(setting.get("mjx"))
 
 
-def fixed_key_act_fn(policy, params, key: jax.Array, num_steps=None, method=None):
+def fixed_key_act_fn(policy, params, key: jax.Array, sampler: Sampler = Sampler()):
     """The policy's decision function with every decision sampled from `key` (the rollout's keys ignored)."""
-    act = make_act_fn(policy, params, num_steps=num_steps, method=method)
+    act = make_act_fn(policy, params, sampler=sampler)
     return lambda obs, ctx, mask, _key: act(obs, ctx, mask, key)
 
 
-def masked_context_act_fn(policy, params, num_steps=None, method=None):
+def masked_context_act_fn(policy, params, sampler: Sampler = Sampler()):
     """The policy's decision function with its context mask all zeros: no previous action is seen."""
     if not policy.spec.context:
         raise ValueError("masked_context=1 needs a policy with an action context (a student)")
-    act = make_act_fn(policy, params, num_steps=num_steps, method=method)
+    act = make_act_fn(policy, params, sampler=sampler)
     return lambda obs, ctx, mask, key: act(obs, ctx, np.zeros_like(mask), key)
 
 
@@ -89,36 +91,27 @@ def evaluate_setting(
     """`restored` = load_policy's (policy, params, config), loaded once for all settings; `seed_start`
     0 = the task's test seeds."""
     policy, params, config = restored
-    policy = run.with_policy_fields(policy, config, n_action_steps=setting.get("nact", 0))
-    method, steps = setting.get("method"), setting.get("steps")
+    policy = with_policy_fields(policy, config, n_action_steps=setting.get("nact", 0))
+    sampler = Sampler(method=setting.get("method", ""), num_steps=setting.get("steps", 0))
+    backend = "mjx" if _on_mjx(setting) else "pymunk"
+    setup = EvalSetup(config.task, episodes, seed_start=seed_start, backend=backend)
     t0 = time.perf_counter()
-    if _on_mjx(setting):  # the MJX twin, where one candidate is one draw (evaluate_policy's rule)
-        res = run.evaluate_policy(
-            policy, params, config.task, episodes, NoiseConfig(), backend="mjx",
-            num_candidates=setting.get("candidates"), mode_coef=setting.get("d", 0.5),
-            num_steps=steps, method=method, seed_start=seed_start,
-        )  # fmt: skip
+    if _on_mjx(setting):  # the MJX twin, where one candidate is one draw
+        rule = DecisionRule(
+            num_candidates=max(1, setting.get("candidates", 1)), mode_coef=setting.get("d", 0.5)
+        )
+        res = run.evaluate_policy(policy, params, setup, NoiseConfig(), rule, sampler)
     else:
         act_fn = None  # the policy's own decisions
         if setting.get("masked_context"):
-            act_fn = masked_context_act_fn(policy, params, steps, method)
+            act_fn = masked_context_act_fn(policy, params, sampler)
         elif setting.get("fixed_noise"):
-            act_fn = fixed_key_act_fn(policy, params, jax.random.key(123), steps, method)
-        res = run.evaluate_policy(
-            policy,
-            params,
-            config.task,
-            episodes,
-            NoiseConfig(),
-            num_steps=steps,
-            method=method,
-            act_fn=act_fn,
-            seed_start=seed_start,
-        )
+            act_fn = fixed_key_act_fn(policy, params, jax.random.key(123), sampler)
+        res = run.evaluate_policy(policy, params, setup, NoiseConfig(), sampler=sampler, act_fn=act_fn)
     keep = ("mean_score", "mean_score_ci95", "success_rate", "success_rate_ci95", "mean_length", "scores")
     return {
         **{k: res[k] for k in keep},
-        "backend": "mjx" if _on_mjx(setting) else "pymunk",
+        "backend": backend,
         "n_action_steps": policy.spec.n_action_steps,
         "wall_s": time.perf_counter() - t0,
     }

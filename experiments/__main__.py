@@ -7,6 +7,7 @@ Commands:
   eval           a checkpoint (--checkpoint DIR) on the test seeds at the configured noise levels
   render         a GIF of an expert or policy episode
   sweep          student ablations on a finished pipeline run's rollouts (or on re-collected ones)
+  figure         one of the paper's figures: pipeline runs, sweeps, figure.json and figure.png
   import_dp      a Diffusion Policy (PyTorch) checkpoint as one of ours
   results        rebuilds docs/results.md, the results page, from results/*/
 Each one parses its config and calls into `s2l_jax`; a missing or malformed input (checkpoint, dataset,

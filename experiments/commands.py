@@ -117,8 +117,21 @@ def sweep(config, checkpoint, out, cli) -> None:
     print(run_student_sweep(config)["table"])
 
 
+def figure(config, checkpoint, out, cli) -> None:
+    from s2l_jax.pipeline.figures import run_figure
+
+    out = _out_folder(out)
+    config = _need(config, "figure", "experiments/configs/figures.py:fig4_pusht")
+    if out:
+        with config.unlocked():
+            config.run_dir = out
+    fig = run_figure(config)
+    for claim, v in fig["verdicts"].items():
+        print(f"{claim}: {v['verdict']}")
+
+
 def import_dp_checkpoint(config, checkpoint, out, cli) -> None:
-    from s2l_jax.train.dp_import import import_dp
+    from s2l_jax.pipeline.dp_import import import_dp
 
     out = _out_folder(out)
     if checkpoint is None or out is None:
@@ -131,20 +144,23 @@ def import_dp_checkpoint(config, checkpoint, out, cli) -> None:
         from experiments.configs.pusht_teacher import get_config
 
         config = get_config("gpu")
-    ckpt_dir = import_dp(checkpoint, out, base_config=config)
-    print(f"wrote {ckpt_dir}; evaluate with: python -m experiments eval --checkpoint {ckpt_dir}")
+    result = import_dp(checkpoint, out, base_config=config)
+    print(result.summary())
+    print(f"evaluate with: python -m experiments eval --checkpoint {result.out_dir}")
 
 
 def results(config, checkpoint, out, cli) -> None:
-    from s2l_jax.pipeline.results_table import RESULTS_DOC, update_results_doc
+    from s2l_jax.pipeline.results_table import README, RESULTS_DOC, update_headline, update_results_doc
 
     print(update_results_doc(out or RESULTS_DOC, "results"))
+    print(update_headline(README, "results"))
 
 
 COMMANDS: dict[str, Callable] = {
     "results": results,
     "pipeline": pipeline,
     "sweep": sweep,
+    "figure": figure,
     "collect_demos": collect_demos,
     "train": train,
     "eval": evaluate,

@@ -20,7 +20,6 @@ import numpy as np
 
 from experiments.configs import pusht_teacher
 from s2l_jax.data.normalizer import min_max
-from s2l_jax.distill.collect import make_propose_and_select
 from s2l_jax.parallel import (
     DATA_AXIS,
     data_sharding,
@@ -28,8 +27,9 @@ from s2l_jax.parallel import (
     make_mesh,
     place_training_set,
     replicate,
-    shard_propose,
+    shard_decide,
 )
+from s2l_jax.policies.decision import DecisionRule, make_decide
 from s2l_jax.policies.diffusion_policy import make_policy
 from s2l_jax.train.state import init_train_state, make_optimizer, make_train_steps
 
@@ -93,19 +93,26 @@ def sampling_checks(mesh, config, num_envs: int = 8) -> dict:
     policy = _policy(config)
     params = jax.jit(policy.init_params)(jax.random.key(3))
     obs = jnp.asarray(np.random.default_rng(1).uniform(0, 512, (num_envs, 2, 20)), jnp.float32)
+    ctx = jnp.zeros((num_envs, 0, 2), jnp.float32)  # a teacher: no action context
+    mask = jnp.zeros((num_envs, 0), bool)
     key = jax.random.key(4)
-    ref = make_propose_and_select(policy, params, 16, 3, None, None)(obs, key, 0.5)
-    sharded = shard_propose(
-        make_propose_and_select(policy, replicate(params, mesh), 16, 3, None, None), mesh, num_envs
-    )
-    got = sharded(obs, key, 0.5)
-    chosen, idx, z, cands = got
+    rule = DecisionRule(num_candidates=16, mode_coef=0.5, n_modes=3)
+    _, ref = jax.jit(make_decide(policy, params, rule))(obs, ctx, mask, key)
+    sharded = shard_decide(make_decide(policy, replicate(params, mesh), rule), mesh, num_envs)
+    _, got = sharded(obs, ctx, mask, key)
+    cands = got["candidates"]
+
+    def picked(aux) -> np.ndarray:  # which candidate each env executes: the one the window is a copy of
+        c, w = np.asarray(aux["candidates"]), np.asarray(aux["window"])
+        return np.argmin(np.abs(c - w[:, None]).max(axis=(2, 3)), axis=1)
+
+    idx = picked(got)
     return {
-        "chosen_max_diff": _max_diff(ref[0], chosen),
-        "z_max_diff": _max_diff(ref[2], z),
-        "cands_max_diff": _max_diff(ref[3], cands),
-        "idx_equal": bool(np.array_equal(np.asarray(ref[1]), np.asarray(idx))),
-        "idx": np.asarray(idx).tolist(),
+        "chosen_max_diff": _max_diff(ref["window"], got["window"]),
+        "z_max_diff": _max_diff(ref["z"], got["z"]),
+        "cands_max_diff": _max_diff(ref["candidates"], cands),
+        "idx_equal": bool(np.array_equal(picked(ref), idx)),
+        "idx": idx.tolist(),
         "cands_shape": list(cands.shape),
         "cands_shard_shape": list(cands.addressable_shards[0].data.shape),
         "cands_spread": float(jnp.std(cands)),
@@ -124,7 +131,8 @@ def collect_checks(config) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         # 8 envs split 2 per device; 6 envs padded to 8 (two of them repeats, dropped after sampling)
         for name, enabled, num_envs in (("one", False, 8), ("mesh", True, 8), ("padded", True, 6)):
-            cfg = pusht_s2l.collect_config(0, num_episodes=num_envs, num_envs=num_envs, max_steps=16)
+            cfg = pusht_s2l.collect_config(0)
+            cfg.num_episodes, cfg.num_envs, cfg.max_steps = num_envs, num_envs, 16
             cfg.mesh.enabled = enabled
             collect_teacher_rollouts(policy, params, cfg, "pusht", Path(tmp) / name)
             replay = load_replay(Path(tmp) / name / "rollouts.zarr")

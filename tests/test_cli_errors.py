@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from experiments.configs import pusht_s2l, pusht_teacher
-from s2l_jax.distill.pipeline import check_pipeline_config
+from s2l_jax.pipeline.main_job import check_pipeline_config
 from s2l_jax.train.checkpoint import load_policy, restore_policy, saved_step
 from s2l_jax.train.loop import train_and_evaluate
 
@@ -134,10 +134,16 @@ def test_pipeline_config_is_checked_before_any_stage():
         ("eval.noise_levels", (0.0, -1.0), r"eval\.noise_kind / noise_level\(s\): noise level must be >= 0"),
         ("collect.noise_kind", "nope", r"collect\.noise_kind / noise_level\(s\): unknown noise kind 'nope'"),
         (
-            "collect.method",
+            "collect.sampler.method",
             "nope",
-            r"unknown collect\.method 'nope'; valid: '' \(the teacher's own\), ddpm, ddim",
+            r"collect\.rule / sampler: unknown sampler method 'nope'; valid: \('ddpm', 'ddim'\)",
         ),
+        (
+            "collect.rule.mode_coef",
+            1.5,
+            r"collect\.rule / sampler: mode_coef d must lie in \[-1, 1\], got 1\.5",
+        ),
+        ("student.eval.rule.pick", "nearest", r"student\.eval\.rule / sampler: unknown pick 'nearest'"),
     ):
         bad = pusht_s2l.get_config("smoke")
         parent, _, leaf = field.rpartition(".")
@@ -160,7 +166,7 @@ def test_pipeline_config_is_checked_before_any_stage():
         (
             ["--config=experiments/configs/pusht_teacher.py:nosuch"],
             "error: flag --config=experiments/configs/pusht_teacher.py:nosuch: Error whilst parsing config file: "
-            "ValueError: unknown variant 'nosuch'; valid: ('cpu', 'cpu_mlp', 'gpu', 'paper', 'smoke')",
+            "ValueError: unknown variant 'nosuch'; valid: ('paper', 'gpu', 'cpu', 'cpu_mlp', 'smoke')",
         ),
         (
             ["--config=experiments/configs/nosuch.py:cpu"],
@@ -211,8 +217,7 @@ def test_asyncio_filter_drops_only_unretrieved_tensorstore_reads():
 
 
 def test_render_and_gifs_refuse_tasks_they_cannot_draw():
-    from s2l_jax.envs import NoiseConfig
-    from s2l_jax.eval.run import evaluate_policy
+    from s2l_jax.eval.run import EvalSetup, evaluate_policy
 
     out = _cli("render", "--config", "experiments/configs/lift.py:smoke")
     assert (
@@ -220,7 +225,7 @@ def test_render_and_gifs_refuse_tasks_they_cannot_draw():
         and out.stderr.strip() == "error: render draws Push-T only; the config's task is 'lift'"
     )
     with pytest.raises(ValueError, match=r"GIFs \(gif_episodes\) are drawn for Push-T only, not task 'lift'"):
-        evaluate_policy(None, None, "lift", 1, NoiseConfig(), gif_episodes=1)
+        evaluate_policy(None, None, EvalSetup("lift", num_episodes=1), gifs=1)
 
 
 def test_help_lists_the_flags():

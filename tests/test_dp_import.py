@@ -15,13 +15,13 @@ nn = torch.nn
 
 from s2l_jax.diffusion import make_schedule  # noqa: E402
 from s2l_jax.diffusion.sampling import ddpm_sample  # noqa: E402
-from s2l_jax.train.checkpoint import load_policy  # noqa: E402
 from s2l_jax.pipeline.dp_import import (  # noqa: E402
     BlockedGlobalWarning,
     RestrictedUnpickler,
     import_dp,
     load_dp_checkpoint,
 )
+from s2l_jax.train.checkpoint import load_policy  # noqa: E402
 
 BASE = pytest.importorskip("experiments.configs.pusht_teacher").get_config("gpu")  # what the CLI passes
 

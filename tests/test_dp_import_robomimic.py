@@ -14,8 +14,8 @@ from test_dp_import import BASE, make_cfg, robomimic_task_cfg, save_dp_ckpt
 
 from s2l_jax.envs import robomimic_tasks
 from s2l_jax.envs.registry import task_spec
-from s2l_jax.train.checkpoint import load_policy
 from s2l_jax.pipeline.dp_import import DP_ROBOMIMIC_OBS_KEYS, config_from_dp_cfg, import_dp
+from s2l_jax.train.checkpoint import load_policy
 
 TINY = (8,)  # one U-Net level (DP's ConditionalUnet1D allows it): the cheapest compile
 FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}

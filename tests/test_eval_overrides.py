@@ -52,8 +52,9 @@ def test_eval_config_contributes_its_backend_and_the_command_line_values():
         "--config.eval.num_episodes=20",
         "--config.eval.seed_start=200000",
         "--config.eval.max_envs=25",
-        "--config.eval.num_candidates=8",
-        "--config.eval.mode_coef=-0.5",
+        "--config.eval.rule.num_candidates=8",
+        "--config.eval.rule.mode_coef=-0.5",
+        "--config.eval.sampler.method=ddim",
     )
     assert eval_overrides(config, cli) == {
         "env": {"backend": "mjx", "physics": "fast"},
@@ -61,8 +62,8 @@ def test_eval_config_contributes_its_backend_and_the_command_line_values():
             "num_episodes": 20,
             "seed_start": 200000,
             "max_envs": 25,
-            "num_candidates": 8,
-            "mode_coef": -0.5,
+            "rule": {"num_candidates": 8, "mode_coef": -0.5},
+            "sampler": {"method": "ddim"},
         },
     }
     config, cli = _parse("--config=experiments/configs/eval.py")

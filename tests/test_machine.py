@@ -5,7 +5,7 @@ import time
 
 import jax
 
-from s2l_jax.eval.machine import StageClock, cpu_seconds, machine_info, usable_cores
+from s2l_jax.io.machine import StageClock, cpu_seconds, machine_info, usable_cores
 
 
 def _busy(seconds: float) -> None:

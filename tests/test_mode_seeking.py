@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from s2l_jax.distill.mode_seeking import (
+from s2l_jax.policies.mode_seeking import (
     farthest_kept,
     knn_density,
     num_kept,

@@ -10,7 +10,6 @@ pytest.importorskip("robosuite")
 
 from s2l_jax.data.replay_store import load_replay
 from s2l_jax.envs import robomimic_tasks as rt
-from s2l_jax.experts.collect import collect_expert_demos
 from s2l_jax.experts.robomimic_collect import collect_robomimic_demos
 from s2l_jax.experts.robomimic_expert import (
     R_DOWN,
@@ -22,6 +21,7 @@ from s2l_jax.experts.robomimic_expert import (
     yaw_of,
 )
 from s2l_jax.experts.robomimic_plans import make_expert
+from s2l_jax.pipeline.demos import collect_expert_demos
 
 
 def test_delta_action_is_a_clipped_proportional_step():

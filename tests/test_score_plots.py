@@ -2,7 +2,7 @@
 
 import math
 
-from s2l_jax.eval.run import error_bar
+from s2l_jax.eval.plots import error_bar
 
 
 def test_plot_bars_are_the_seed_range_of_a_seed_mean_and_the_ci_otherwise():

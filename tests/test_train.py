@@ -12,7 +12,9 @@ import pytest
 
 from experiments.configs import pusht_teacher
 from s2l_jax.data.normalizer import min_max
-from s2l_jax.eval.run import evaluate_checkpoint
+from s2l_jax.pipeline.checkpoint_eval import evaluate_checkpoint
+from s2l_jax.pipeline.stages import make_validator
+from s2l_jax.policies.decision import DecisionRule, Sampler
 from s2l_jax.policies.diffusion_policy import make_policy
 from s2l_jax.train.checkpoint import load_policy
 from s2l_jax.train.loop import _check_finite, train_and_evaluate
@@ -92,7 +94,7 @@ def test_nan_guard_names_the_step():
 def test_checkpoint_restore_and_eval(circle_demos, tmp_path, monkeypatch):
     c = _smoke_config(circle_demos)
     c.eval.val_episodes = 2
-    train_and_evaluate(c, tmp_path / "run")
+    train_and_evaluate(c, tmp_path / "run", validate=make_validator(c))
     report = evaluate_checkpoint(
         tmp_path / "run" / "ckpt",
         tmp_path / "eval",
@@ -109,14 +111,15 @@ def test_checkpoint_restore_and_eval(circle_demos, tmp_path, monkeypatch):
 
     seen = []
     real = run.make_act_fn
-    monkeypatch.setattr(run, "make_act_fn", lambda *a, **kw: seen.append(kw) or real(*a, **kw))
+    monkeypatch.setattr(run, "make_act_fn", lambda *a, **kw: seen.append((*a[2:], kw)) or real(*a, **kw))
     ddim = evaluate_checkpoint(
         tmp_path / "run" / "ckpt",
         tmp_path / "eval_ddim",
-        {"eval": {"num_episodes": 2, "noise_levels": (0.0,), "method": "ddim", "num_steps": 2}},
+        {"eval": {"num_episodes": 2, "noise_levels": (0.0,), "sampler": {"method": "ddim", "num_steps": 2}}},
     )
     assert ddim["sampler"] == {"method": "ddim", "num_steps": 2}
-    assert seen == [{"num_steps": 2, "method": "ddim"}]
+    # (rule, sampler, the task's agent dims): one draw per decision, with the overriding sampler
+    assert seen == [(DecisionRule(), Sampler("ddim", 2), (18, 19), {})]
     assert report["n_action_steps"] == ddim["n_action_steps"] == c.policy.n_action_steps
 
     # executing another number of actions per chunk rebuilds the policy with it
@@ -165,18 +168,21 @@ def test_checkpoint_restore_and_eval(circle_demos, tmp_path, monkeypatch):
             tmp_path / "run" / "ckpt", tmp_path / "eval_bad", {"eval": {"n_action_steps": c.policy.horizon}}
         )
 
-    # validation decides as config.eval.val_candidates / val_mode_coef say: one draw when 0
-    import s2l_jax.train.loop as loop
+    # validation decides as config.eval.rule / eval.sampler say (the policy is evaluated so): one draw by default
+    import s2l_jax.pipeline.stages as stages
 
     calls = []
-    monkeypatch.setattr(loop, "make_act_fn", lambda *a, **kw: calls.append(kw) or real(*a, **kw))
+    monkeypatch.setattr(stages, "make_act_fn", lambda *a, **kw: calls.append(a[2:4]) or real(*a, **kw))
     policy, params, _ = load_policy(tmp_path / "run" / "ckpt")
-    seeds, key = np.array([200_000]), jax.random.key(0)
-    one = loop.validate(policy, params, c, seeds, key)
-    c.eval.val_candidates, c.eval.val_mode_coef = 4, -0.5
-    picked = loop.validate(policy, params, c, seeds, key)
-    assert calls == [{}, {"num_candidates": 4, "mode_coef": -0.5}]
+    key = jax.random.key(0)
+    c.eval.val_episodes = 1  # seed 200000
+    one = make_validator(c)(policy, params, key)
+    c.eval.rule.num_candidates, c.eval.rule.mode_coef = 4, -0.5
+    picked = make_validator(c)(policy, params, key)
+    assert calls == [(DecisionRule(), Sampler()), (DecisionRule(4, -0.5), Sampler())]
     assert 0.0 <= one["mean_score"] <= 1.0 and 0.0 <= picked["mean_score"] <= 1.0
+    c.eval.val_episodes = 0
+    assert make_validator(c) is None  # no validation episodes: no validator, no best checkpoint
 
 
 def test_missing_checkpoint_is_a_clear_error(tmp_path):

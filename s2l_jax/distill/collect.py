@@ -12,7 +12,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from s2l_jax.data.replay_store import ReplayWriter, load_replay
-from s2l_jax.envs import NoiseConfig, make_batched_env
+from s2l_jax.envs import NoiseConfig, make_batched_env, task_spec
 from s2l_jax.io import write_json_atomic
 from s2l_jax.parallel import mesh_from_config, replicate, shard_decide_padded
 from s2l_jax.policies.decision import ActFn, DecisionRule, Sampler, make_act_fn, make_decide
@@ -88,10 +88,11 @@ def collect_teacher_rollouts(
     out_dir.mkdir(parents=True, exist_ok=True)
     mesh = mesh_from_config(cfg)
     rule, sampler = collection_rule(cfg)
+    dims = task_spec(task).agent_obs_dims  # what a "farthest" pick measures from
     if mesh is None:
-        act_fn = make_act_fn(policy, params, rule, sampler)
+        act_fn = make_act_fn(policy, params, rule, sampler, dims)
     else:
-        act_fn = shard_decide_padded(make_decide(policy, replicate(params, mesh), rule, sampler), mesh)
+        act_fn = shard_decide_padded(make_decide(policy, replicate(params, mesh), rule, sampler, dims), mesh)
     return collect_into_store(
         cfg, out_dir, lambda seeds, key: collect_batch(act_fn, policy, seeds, key, cfg, task)
     )

@@ -16,7 +16,7 @@ import ml_collections
 import numpy as np
 
 from s2l_jax.distill.collect import collect_into_store, collection_rule
-from s2l_jax.envs import NoiseConfig
+from s2l_jax.envs import NoiseConfig, task_spec
 from s2l_jax.envs import mjx_pusht as mp
 from s2l_jax.envs.mjx_loop import twin_episodes
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy
@@ -43,7 +43,8 @@ def collect_batch_mjx(
     loop, init, draws = twin_episodes(seeds, noise, env)
     final, traces = policy_unroll(
         loop, policy, params, init, draws, key,
-        rule=rule, sampler=sampler, stall=stall, keep=("window", "z", "chosen_z"),
+        rule=rule, sampler=sampler, agent_dims=task_spec(task).agent_obs_dims, stall=stall,
+        keep=("window", "z", "chosen_z"),
     )  # fmt: skip
     final, traces = jax.device_get((final.env, traces))
     dec = traces["decisions"]

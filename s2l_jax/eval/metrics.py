@@ -97,7 +97,7 @@ def summarize(
 
 
 def still_summary(still_steps: np.ndarray, lengths: np.ndarray) -> dict[str, Any]:
-    """Per-episode hovering steps and their share of all episode steps (`rollout(agent_dims=...)`)."""
+    """Per-episode hovering steps and their share of all episode steps (`policies.unroll.HoverRecorder`)."""
     still_steps = np.asarray(still_steps, np.int64)
     total = max(int(np.sum(lengths)), 1)
     return {"still_steps": still_steps.tolist(), "still_fraction": float(still_steps.sum() / total)}

@@ -64,7 +64,7 @@ def farthest_kept(moves_BxN: jax.Array, z_BxN: jax.Array, d: jax.Array | float) 
     (`selection_probs` > 0: all at d = 0, the m sparsest at d < 0, the m densest at d > 0).
 
     `moves` is each candidate's move, e.g. the distance from the agent to its first executed action: the
-    "farthest" pick (`eval.rollout.mode_seeking_decision_fn`) executes the boldest of the kept draws.
+    "farthest" pick (`policies.decision.make_decide`) executes the boldest of the kept draws.
     """
     probs = jax.vmap(lambda z: selection_probs(z, d))(z_BxN)
     return jnp.argmax(jnp.where(probs > 0, moves_BxN, -jnp.inf), axis=-1)

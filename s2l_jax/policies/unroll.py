@@ -61,7 +61,9 @@ class Recorder(Protocol):
 
     def on_decision(self, active_B: np.ndarray, aux: dict[str, np.ndarray]) -> None: ...
 
-    def on_step(self, env: Any, active_B: np.ndarray, obs_BxO: np.ndarray, commanded_BxA: np.ndarray) -> None: ...
+    def on_step(
+        self, env: Any, active_B: np.ndarray, obs_BxO: np.ndarray, commanded_BxA: np.ndarray
+    ) -> None: ...
 
     def result(self, env: Any) -> dict[str, Any]: ...
 
@@ -205,13 +207,17 @@ def unroll(
             obs, _, _, info = env.step(actions[:, j])
             hist = shift_in(hist, obs)
             if context:
-                used = info["executed_action"] if context_source == "executed" else actions[:, j]
+                # an env without a noise wrapper executes what it is commanded (and reports nothing)
+                executed = info.get("executed_action", actions[:, j])
+                used = executed if context_source == "executed" else actions[:, j]
                 ctx = shift_in(ctx, used)
                 mask = shift_in(mask, np.ones(b, bool))
             t += 1
             bar.update(1)
         if stall.patience:
-            stall_carry, newly = stall.update(stall_carry, env_progress(env.info_arrays()), was_active, env.done)
+            stall_carry, newly = stall.update(
+                stall_carry, env_progress(env.info_arrays()), was_active, env.done
+            )
             env.done[newly] = True  # early stop: a stalled episode ends here and is flagged
     bar.close()
     out = {
@@ -224,4 +230,3 @@ def unroll(
     for r in recorders:
         out.update(r.result(env))
     return out
-

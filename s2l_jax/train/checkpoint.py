@@ -30,7 +30,7 @@ def save_policy_recipe(
 ) -> None:
     """Stores what `load_policy` needs to rebuild the policy: the config and the fitted normalizers, and
     an `id` naming this training run (or import), so that two checkpoints of one config are told apart
-    (`distill.pipeline.checkpoint_lineage`). `keep_id`: a resumed run keeps the id it already has."""
+    (`pipeline.stages.checkpoint_lineage`). `keep_id`: a resumed run keeps the id it already has."""
     path = Path(ckpt_dir) / POLICY_FILE
     run_id = uuid.uuid4().hex
     if keep_id and path.exists():
