@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from s2l_jax.data.robomimic_abs_actions import delta_to_abs_actions, make_robosuite_env
-from s2l_jax.data.rotation6d import rot6d_action_to_axis_angle
+from s2l_jax.geometry.rotation6d import rot6d_action_to_axis_angle
 
 
 def _pose(obs) -> tuple[np.ndarray, np.ndarray]:

@@ -4,8 +4,9 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1] / "s2l_jax"
-LEAVES = ("envs", "data", "models", "diffusion", "io", "parallel")
-# what each subpackage may import besides itself and the leaf `io`; the integration layer may import all
+LEAVES = ("envs", "data", "models", "diffusion", "io", "geometry", "parallel")
+# what each subpackage may import besides itself and the shared leaves `io` and `geometry` (pure math);
+# the integration layer may import all
 ALLOWED = {
     **{leaf: set() for leaf in LEAVES},
     "policies": {"models", "diffusion", "data"},
@@ -51,7 +52,7 @@ def forbidden_edges(graph: dict[str, set[str]]) -> list[str]:
         if allowed is None:
             bad.append(f"{pkg}: a subpackage without a place in the layering")
             continue
-        bad += [f"{pkg} -> {t}" for t in sorted(targets - allowed - {"io"})]
+        bad += [f"{pkg} -> {t}" for t in sorted(targets - allowed - {"io", "geometry"})]
     return bad
 
 

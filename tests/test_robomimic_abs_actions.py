@@ -10,7 +10,7 @@ from robosuite.controllers import load_composite_controller_config
 from s2l_jax.data.dataset_formats import load_training_replay
 from s2l_jax.data.robomimic_abs_actions import _arm_configs, delta_to_abs_actions, make_robosuite_env
 from s2l_jax.data.robomimic_hdf5 import write_robomimic_hdf5
-from s2l_jax.data.rotation6d import rot6d_action_to_axis_angle, rot6d_to_matrix
+from s2l_jax.geometry.rotation6d import rot6d_action_to_axis_angle, rot6d_to_matrix
 
 STEPS = 20
 # Measured on these 20 random steps (12 cm of eef travel): 0.47 mm (benchmarks/abs_action_replay.py,

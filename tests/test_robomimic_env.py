@@ -8,6 +8,7 @@ pytest.importorskip("robosuite")
 from s2l_jax.envs import NoiseConfig, make_batched_env, task_spec
 from s2l_jax.envs import robomimic_tasks as rt
 from s2l_jax.envs.worker_pool import ProcessBatchedEnv
+from s2l_jax.geometry.rotation6d import matrix_to_rot6d, rot6d_to_matrix
 
 OBS_DIMS = {"lift": 19, "can": 23, "square": 23}
 
@@ -45,12 +46,12 @@ def test_rot6d_round_trip_and_gram_schmidt():
     rng = np.random.default_rng(0)
     q, _ = np.linalg.qr(rng.normal(size=(5, 3, 3)))
     q *= np.sign(np.linalg.det(q))[:, None, None]  # proper rotations
-    r6 = rt.matrix_to_rot6d(q)
+    r6 = matrix_to_rot6d(q)
     assert r6.shape == (5, 6)
     np.testing.assert_allclose(r6[:, :3], q[:, 0, :])
-    np.testing.assert_allclose(rt.rot6d_to_matrix(r6), q, atol=1e-12)
-    np.testing.assert_allclose(rt.rot6d_to_matrix(2.0 * r6), q, atol=1e-12)  # scale-free
-    np.testing.assert_allclose(rt.rot6d_to_matrix([1, 0, 0, 1, 1, 0]), np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(rot6d_to_matrix(r6), q, atol=1e-12)
+    np.testing.assert_allclose(rot6d_to_matrix(2.0 * r6), q, atol=1e-12)  # scale-free
+    np.testing.assert_allclose(rot6d_to_matrix([1, 0, 0, 1, 1, 0]), np.eye(3), atol=1e-12)
 
 
 def test_reset_is_deterministic_per_seed():

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from s2l_jax.data.rotation6d import (
+from s2l_jax.geometry.rotation6d import (
     axis_angle_action_to_rot6d,
     axis_angle_to_matrix,
     matrix_to_axis_angle,

@@ -14,8 +14,8 @@ import numpy as np
 
 from s2l_jax.data.replay_store import Replay, load_replay
 from s2l_jax.data.robomimic_hdf5 import DEFAULT_OBS_KEYS, read_robomimic_hdf5
-from s2l_jax.data.rotation6d import axis_angle_action_to_rot6d
 from s2l_jax.data.training_set import pusht_obs
+from s2l_jax.geometry.rotation6d import axis_angle_action_to_rot6d
 
 FORMATS = ("replay", "dp_zarr", "robomimic_hdf5")
 ROBOMIMIC_TASKS = ("lift", "can", "square")

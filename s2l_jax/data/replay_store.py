@@ -31,7 +31,9 @@ After a crash, ``ReplayWriter(path).close()`` truncates the tail so DP's strict 
 zarr reads a missing chunk as its fill value, so a deleted chunk file would pass for rows of zeros. Stores
 this writer created write every chunk (zeros included) and say so in the record (``all_chunks``);
 ``load_replay`` then checks that each chunk under the committed rows is on disk. Stores written before
-that, and DP's, cannot be checked this way.
+that, and DP's, cannot be checked this way: ``load_replay`` warns (``UncheckedStore``) of each array of
+theirs with a missing chunk file. The writer also marks the store's root ``.zattrs`` (``MARKER_KEY``) with
+its first record, so a store of ours whose record was lost is refused as damaged rather than read as DP's.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ import os
 import re
 import shutil
 import uuid
+import warnings
 from collections.abc import Iterable, Mapping
 from typing import Any
 
@@ -50,7 +53,12 @@ import numcodecs
 import numpy as np
 import zarr
 
+from s2l_jax.io.lock import LockHeld
+
 RECORD_KEY = "s2l_replay"
+# in the store's root .zattrs, written with its first record: a store this writer made, so that a store
+# whose record (meta/.zattrs) is gone is told from DP's (which has none) and refused as damaged
+MARKER_KEY = "s2l_replay_store"
 _VERSION = 1
 _ALLOWED_KINDS = "biuf"  # plain numeric/bool: anything else needs codecs DP's readers may lack
 
@@ -131,11 +139,35 @@ def _check_chunks_on_disk(arr: zarr.Array, folder: str, rows: int, what: str) ->
             )
 
 
-def _read_record(root: zarr.Group) -> dict[str, Any] | None:
+def _read_record(root: zarr.Group, where: str = "") -> dict[str, Any] | None:
     record = dict(root["meta"].attrs).get(RECORD_KEY) if "meta" in root else None
     if record is not None and record.get("version") != _VERSION:
         raise StoreError(f"unsupported replay record version {record.get('version')!r}")
+    if record is None and dict(root.attrs).get(MARKER_KEY):
+        raise StoreError(
+            f"{where or root.store}: its record (meta/.zattrs, key {RECORD_KEY!r}) is missing, though "
+            "ReplayWriter made this store: its episodes' metadata and its damage checks are lost, so the "
+            "store is damaged; restore meta/.zattrs from a copy, or collect it again"
+        )
     return record
+
+
+def _warn_unchecked_chunks(root: zarr.Group, where: str, group: str, k: str, rows: int) -> None:
+    """A store without a record (DP's, or one made before records) cannot say whether all its chunks were
+    written: a missing chunk file reads as zeros. Warns once per array that has one."""
+    try:
+        _check_chunks_on_disk(root[group][k], os.path.join(where, group, k), rows, f"{where}: {group}/{k}")
+    except StoreError as e:
+        warnings.warn(
+            f"{e.args[0].removesuffix('; the store is damaged')}: it reads as zeros (the store has no record "
+            "saying every chunk was written, so this may be an all-zero chunk or damage)",
+            UncheckedStore,
+            stacklevel=4,
+        )
+
+
+class UncheckedStore(UserWarning):
+    """A replay store without a record holds rows that read as fill values from missing chunk files."""
 
 
 def _read_ends(meta: zarr.Group, name: str, committed: int | None, strict: bool, where: str) -> np.ndarray:
@@ -188,7 +220,7 @@ def load_replay(
     for group in ("data", "meta"):
         if group not in root:
             raise StoreError(f"{where}: group {group}/ is missing (need data/<key> and meta/episode_ends)")
-    record = _read_record(root)
+    record = _read_record(root, where)
     committed = None if record is None else len(record["episodes"])
     if "episode_ends" in root["meta"]:
         # episode ends are positive, so no chunk of them is ever left unwritten as all fill value: a
@@ -222,6 +254,8 @@ def load_replay(
         _check_length(arr, f"{group}/{k}", end, tail_ok=record is not None, where=where)
         if record is not None and record.get("all_chunks"):
             _check_chunks_on_disk(arr, os.path.join(where, group, k), end, f"{where}: {group}/{k}")
+        elif record is None:
+            _warn_unchecked_chunks(root, where, group, k, end)
         want, got = (expected_shapes or {}).get(k), tuple(arr.shape[1:])
         if want is not None and (len(want) != len(got) or any(w not in (None, g) for w, g in zip(want, got))):
             raise StoreError(f"{where}: {group}/{k} has trailing shape {got}, expected {tuple(want)}")
@@ -337,6 +371,7 @@ class ReplayWriter:
         self._lock_fd = self._lock()
         try:
             self._root = _open_group(self.path, mode="r+")
+            self._marked = bool(dict(self._root.attrs).get(MARKER_KEY))
             meta_attrs = self._root["meta"].attrs.items() if "meta" in self._root else []
             self._meta_attrs = {k: v for k, v in meta_attrs if k != RECORD_KEY}  # kept across commits
             self._spec, self._episodes = self._load_or_adopt()
@@ -442,11 +477,14 @@ class ReplayWriter:
             pass
         except BlockingIOError:
             os.close(fd)
-            raise RuntimeError(f"another ReplayWriter holds {self.path}") from None
+            raise LockHeld(
+                f"another ReplayWriter holds {self.path} (another process is writing to it); wait for it to "
+                "finish, or pass another --out"
+            ) from None
         return fd
 
     def _load_or_adopt(self) -> tuple[dict[str, Any] | None, list[dict[str, Any]]]:
-        record = _read_record(self._root)
+        record = _read_record(self._root, self.path)
         if record is not None:
             self._all_chunks = bool(record.get("all_chunks", False))
             return record["spec"], [dict(ep) for ep in record["episodes"]]
@@ -497,6 +535,14 @@ class ReplayWriter:
             "all_chunks": self._all_chunks,
         }
         _replace_json(os.path.join(self.path, "meta", ".zattrs"), {**self._meta_attrs, RECORD_KEY: record})
+        if not self._marked:  # after the record: a store killed in between has a record and no marker
+            root_attrs = os.path.join(self.path, ".zattrs")
+            attrs = {}
+            if os.path.exists(root_attrs):
+                with open(root_attrs) as f:
+                    attrs = json.load(f)
+            _replace_json(root_attrs, {**attrs, MARKER_KEY: {"format": "s2l_jax.replay"}})
+            self._marked = True
 
     def _new_array(self, group: zarr.Group, name: str, dtype: np.dtype, trail: tuple[int, ...]) -> None:
         row_bytes = max(1, int(np.prod(trail, dtype=np.int64)) * np.dtype(dtype).itemsize)

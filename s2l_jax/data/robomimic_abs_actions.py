@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from s2l_jax.data.rotation6d import matrix_to_rot6d
+from s2l_jax.geometry.rotation6d import matrix_to_rot6d
 
 ARM_ACTION_DIM = 7  # pos 3, axis-angle 3, gripper 1
 _NO_RENDER = {"has_renderer": False, "has_offscreen_renderer": False, "use_camera_obs": False}

@@ -13,6 +13,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from s2l_jax.envs import robomimic_tasks as rt
+from s2l_jax.geometry.rotation6d import matrix_to_rot6d, rot6d_to_matrix
 
 
 def _quiet_robosuite() -> None:
@@ -124,7 +125,7 @@ class RobomimicEnv:
         """7-D actions pass through; 10-D ones become (pos, rotation vector, gripper) for the OSC input."""
         if self.action_mode == "delta":
             return action
-        rotvec = Rotation.from_matrix(rt.rot6d_to_matrix(action[3:9])).as_rotvec()
+        rotvec = Rotation.from_matrix(rot6d_to_matrix(action[3:9])).as_rotvec()
         return np.concatenate([action[:3], rotvec, action[9:10]])
 
     def info(self) -> dict[str, Any]:
@@ -193,7 +194,7 @@ class RobomimicEnv:
             origin_ori = np.array(c.origin_ori)
             pos = np.array(c.origin_pos) + origin_ori @ np.array(c.goal_pos)
             rot = origin_ori @ np.array(c.goal_ori)
-        return np.concatenate([pos, rt.matrix_to_rot6d(rot), [self._grip]])
+        return np.concatenate([pos, matrix_to_rot6d(rot), [self._grip]])
 
     def object_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """World position (3,) and quaternion (w, x, y, z) of the task's object body (MuJoCo order)."""

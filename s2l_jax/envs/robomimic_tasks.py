@@ -81,19 +81,3 @@ def make_env(task: str, action_mode: str = "delta", **kwargs: Any) -> Any:
 
     return RobomimicEnv(task, action_mode, **kwargs)
 
-
-def matrix_to_rot6d(rot_3x3: np.ndarray) -> np.ndarray:
-    """The first two rows of a rotation matrix (..., 3, 3) → (..., 6)."""
-    rot_3x3 = np.asarray(rot_3x3, np.float64)
-    return rot_3x3[..., :2, :].reshape(*rot_3x3.shape[:-2], 6)
-
-
-def rot6d_to_matrix(rot6d: np.ndarray) -> np.ndarray:
-    """Inverse of `matrix_to_rot6d` for any (non-degenerate) 6-vector: Gram–Schmidt on the two rows."""
-    rot6d = np.asarray(rot6d, np.float64)
-    a, b = rot6d[..., :3], rot6d[..., 3:6]
-    r1 = a / np.linalg.norm(a, axis=-1, keepdims=True)
-    b = b - np.sum(r1 * b, axis=-1, keepdims=True) * r1
-    r2 = b / np.linalg.norm(b, axis=-1, keepdims=True)
-    r3 = np.cross(r1, r2)
-    return np.stack([r1, r2, r3], axis=-2)

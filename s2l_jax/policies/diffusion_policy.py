@@ -94,7 +94,10 @@ class PolicySpec:
     @classmethod
     def from_config(cls, config: ml_collections.ConfigDict, obs_dim: int, action_dim: int) -> PolicySpec:
         fields = {f.name for f in dataclasses.fields(cls)} - {"obs_dim", "action_dim"}
-        kwargs = {k: v for k, v in config.items() if k in fields}
+        unknown = sorted(set(config.keys()) - fields)
+        if unknown:
+            raise ValueError(f"unknown policy/diffusion config fields {unknown}; valid: {sorted(fields)}")
+        kwargs = dict(config.items())
         if "action_origin" in kwargs:
             kwargs["action_origin"] = tuple(int(i) for i in kwargs["action_origin"])
         return cls(obs_dim=obs_dim, action_dim=action_dim, **kwargs)
