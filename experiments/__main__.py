@@ -11,12 +11,17 @@ Commands:
   import_dp      a Diffusion Policy (PyTorch) checkpoint as one of ours
   results        rebuilds docs/results.md, the results page, from results/*/
 Each one parses its config and calls into `s2l_jax`; a missing or malformed input (checkpoint, dataset,
-config value) ends with a one-line error instead of a traceback (S2L_TRACEBACK=1 shows the traceback).
+config value), a folder in use, a missing optional package or an environment fault (a full disk) ends
+with a one-line error instead of a traceback (--debug or S2L_TRACEBACK=1 shows the traceback), and a
+warning is one `warning:` line. `train --new_run` starts a new run in a folder that holds another one.
 """
 
+import errno
 import logging as py_logging
 import os
+import re
 import sys
+import warnings
 
 from absl import app, flags, logging
 from ml_collections import config_flags
@@ -34,7 +39,25 @@ flags.DEFINE_string(
     "eval/render: checkpoint folder written by `train` (its ckpt/ folder); import_dp: a DP epoch=XXXX.ckpt file",
 )
 flags.DEFINE_string("out", None, "where to write outputs (defaults depend on the command)")
+flags.DEFINE_bool(
+    "new_run",
+    False,
+    "train: start a new run (a new id) in an --out that holds one trained otherwise, moving that one to "
+    "<out>/replaced/<its id> (without it, such a folder is refused)",
+)
+flags.DEFINE_bool(
+    "debug", False, "show the traceback of an error instead of its one line (as S2L_TRACEBACK=1)"
+)
 FLAGS = flags.FLAGS
+
+# the optional packages a command may need, and the extra that installs them
+EXTRAS = {
+    "torch": "import",
+    "dill": "import",
+    "omegaconf": "import",
+    "tensorboardX": "loggers",
+    "wandb": "loggers",
+}
 
 
 def main(argv: list[str]) -> None:
@@ -47,6 +70,7 @@ def main(argv: list[str]) -> None:
     # whose failures asyncio logs as never retrieved when their tasks are collected
     sys.unraisablehook = _quiet_abandoned_io(sys.unraisablehook)
     py_logging.getLogger("asyncio").addFilter(abandoned_read_filter)
+    warnings.showwarning = _one_line_warnings
     logging.set_verbosity(logging.WARNING)  # keep orbax's per-checkpoint INFO lines out of the progress bars
     from s2l_jax.parallel import initialize_from_env
 
@@ -59,18 +83,15 @@ def main(argv: list[str]) -> None:
                 line.strip() for line in str(e).splitlines() if "No such file" in line or "Errno" in line
             ]
             raise SystemExit(f"error: cannot load --config: {where[-1] if where else e}") from None
+    kwargs = {}
+    if FLAGS.new_run:
+        if argv[1] != "train":
+            raise SystemExit(f"error: --new_run applies to `train` only, not `{argv[1]}`")
+        kwargs["new_run"] = True
     try:
         # the --config.a.b=v values given on the command line, flat ({"a.b": v}); `eval` applies only these
         cli = config_flags.get_override_values(FLAGS["config"]) if FLAGS.config is not None else {}
-        commands.COMMANDS[argv[1]](FLAGS.config, FLAGS.checkpoint, FLAGS.out, cli)
-    except (FileNotFoundError, ValueError) as e:  # missing or malformed input (StoreError is a ValueError)
-        if os.environ.get("S2L_TRACEBACK"):
-            raise
-        raise SystemExit(f"error: {e}") from None  # S2L_TRACEBACK=1: the traceback instead
-    except (FileExistsError, NotADirectoryError, IsADirectoryError, PermissionError) as e:
-        if os.environ.get("S2L_TRACEBACK"):
-            raise
-        raise SystemExit(f"error: cannot write {e.filename}: {e.strerror}") from None
+        commands.COMMANDS[argv[1]](FLAGS.config, FLAGS.checkpoint, FLAGS.out, cli, **kwargs)
     except KeyboardInterrupt:
         # stores and checkpoints are written atomically, so what was finished is kept
         print(
@@ -78,6 +99,63 @@ def main(argv: list[str]) -> None:
             file=sys.stderr,
         )
         raise SystemExit(130) from None
+    except Exception as e:
+        line = error_line(e, argv[1])
+        if line is None or FLAGS.debug or os.environ.get("S2L_TRACEBACK"):
+            raise
+        raise SystemExit(line) from None
+
+
+def error_line(e: BaseException, command: str = "") -> str | None:
+    """The one `error:` line for a user error or an environment fault (None for anything else, a bug,
+    whose traceback is kept): missing or malformed input, a folder in use, a missing optional package,
+    a folder that cannot be written, a full disk."""
+    from s2l_jax.io.lock import LockHeld
+
+    if isinstance(e, ModuleNotFoundError) and e.name:
+        top = e.name.split(".")[0]
+        extra = EXTRAS.get(top)
+        if extra is None:
+            return None
+        return (
+            f"error: `{command}` needs the optional package {top}, which is not installed: "
+            f"pip install -e '.[{extra}]'"
+        )
+    if isinstance(e, LockHeld | FileNotFoundError | ValueError):  # StoreError is a ValueError
+        return f"error: {_first_line(e)}"
+    if isinstance(e, FileExistsError | NotADirectoryError | IsADirectoryError | PermissionError):
+        return f"error: cannot write {e.filename}: {e.strerror}"
+    fault = _os_fault(e)
+    if fault is not None:
+        where = f" ({fault.filename})" if fault.filename else ""
+        hint = (
+            ": free some space, then run the same command again (finished work is kept)"
+            if fault.errno == errno.ENOSPC
+            else ""
+        )
+        return f"error: {fault.strerror or fault}{where}{hint}"
+    return None
+
+
+def _os_fault(e: BaseException) -> OSError | None:
+    """The OSError with an errno in `e` or the exceptions it was raised from (zarr and orbax wrap them)."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, OSError) and e.errno is not None:
+            return e
+        e = e.__cause__ or e.__context__
+    return None
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e) if not isinstance(e, KeyError) else str(e.args[0] if e.args else e)
+    return " ".join(text.split("\n")).strip()
+
+
+def _one_line_warnings(message, category, filename, lineno, file=None, line=None) -> None:
+    """Warnings as one `warning:` line each, without the source line Python prints by default."""
+    print(f"warning: {message}", file=file or sys.stderr)
 
 
 def _quiet_abandoned_io(hook):
@@ -114,13 +192,31 @@ def parse_flags(argv: list[str]) -> list[str]:
         head, last = lines[0].rstrip(":"), lines[-1].strip()
         raise SystemExit(f"error: {head}" + (f": {last}" if last != lines[0] else "")) from None
     except (AttributeError, KeyError) as e:  # ml_collections: an override names a field the config lacks
-        name = str(e).strip("\"'")  # (KeyError when a middle part of the dotted name is missing)
+        name, hint = _missing_field(e)  # (KeyError when a middle part of the dotted name is missing)
         bad = [
             a.split("=")[0] for a in argv if a.startswith("--config.") and name in a.split("=")[0].split(".")
         ]
         raise SystemExit(
             f"error: the config has no field {name!r} (in {', '.join(bad) or 'an override'})"
+            + (f"; did you mean {hint!r}?" if hint else "")
         ) from None
+
+
+def _missing_field(e: BaseException) -> tuple[str, str]:
+    """(the field name, ml_collections' suggestion or "") of the error an override of a missing field
+    raises: an AttributeError holding a KeyError whose message is "'name'" and, maybe, a line
+    'Did you mean "other" instead of "name"?'."""
+    inner = e.args[0] if e.args else e
+    while isinstance(inner, BaseException) and inner.args:
+        inner = inner.args[0]
+    lines = str(inner).splitlines() or [""]
+    name = lines[0].strip().strip("\"'")
+    hint = ""
+    for line in lines[1:]:
+        m = re.search(r'Did you mean "([^"]+)"', line)
+        if m:
+            hint = m.group(1)
+    return name, hint
 
 
 if __name__ == "__main__":

@@ -33,21 +33,28 @@ def _out_folder(out: str | None) -> str | None:
 
 def collect_demos(config, checkpoint, out, cli) -> None:
     from s2l_jax.pipeline.demos import collect_expert_demos
+    from s2l_jax.pipeline.validate import raise_problems, validate_demos_config
 
     out = _out_folder(out)
     config = _need(config, "collect_demos", "experiments/configs/pusht.py:default")
+    # every problem of the config and of the output folder, up front
+    raise_problems(validate_demos_config(config.demos, out or config.run_dir))
     # the task's scripted expert (Push-T, or RoboMimic's lift/can/square); an unknown task is an error
     summary = collect_expert_demos(config.demos, out or config.run_dir, task=config.task)
     print(json.dumps({k: v for k, v in summary.items() if not isinstance(v, list)}, indent=2))
 
 
-def train(config, checkpoint, out, cli) -> None:
+def train(config, checkpoint, out, cli, new_run: bool = False) -> None:
     from s2l_jax.pipeline.stages import make_validator
+    from s2l_jax.pipeline.validate import raise_problems, validate_train_config
     from s2l_jax.train.loop import train_and_evaluate
 
     out = _out_folder(out)
     config = _need(config, "train", "experiments/configs/pusht_teacher.py:cpu")
-    summary = train_and_evaluate(config, out or config.run_dir, validate=make_validator(config))
+    # every problem of the config and of the output folder, before any work
+    raise_problems(validate_train_config(config, out))
+    workdir = out or config.run_dir
+    summary = train_and_evaluate(config, workdir, validate=make_validator(config), new_run=new_run)
     print(json.dumps(summary, indent=2))
 
 
@@ -96,7 +103,7 @@ def pipeline(config, checkpoint, out, cli) -> None:
     from s2l_jax.pipeline.report import format_timing
 
     out = _out_folder(out)
-    config = _need(config, "pipeline", "experiments/configs/pusht_s2l.py:cpu")
+    config = _need(config, "pipeline", "experiments/configs/pusht_s2l.py:cpu")  # run_pipeline validates it
     if out:
         with config.unlocked():
             config.run_dir = out
@@ -137,6 +144,15 @@ def import_dp_checkpoint(config, checkpoint, out, cli) -> None:
     if checkpoint is None or out is None:
         raise SystemExit(
             "error: `import_dp` needs --checkpoint path/to/epoch=XXXX.ckpt (a DP checkpoint) and --out DIR"
+        )
+    if not Path(checkpoint).is_file():  # before torch is needed: a wrong path is the likelier mistake
+        raise FileNotFoundError(f"no DP checkpoint at {checkpoint}")
+    import importlib.util
+
+    if importlib.util.find_spec("torch") is None:
+        raise SystemExit(
+            "error: `import_dp` reads DP's PyTorch checkpoints with torch, which is not installed: "
+            "pip install -e '.[import]'"
         )
     # --config, if given, supplies the train/eval fields (default: experiments/configs/pusht_teacher.py:gpu);
     # everything about the policy itself comes from the DP checkpoint's cfg.

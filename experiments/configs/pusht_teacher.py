@@ -91,6 +91,8 @@ def base_config() -> ml_collections.ConfigDict:
             "eval_every": 25_000,
             "ckpt_every": 5000,
             "trainable": "all",  # or "new": only what a warm start (init_from) added
+            # metric writers: metrics.jsonl always, plus "tensorboard" and/or "wandb" (the [loggers] extra)
+            "writers": ("jsonl",),
         }
     )
     c.env = ml_collections.ConfigDict({"backend": "pymunk", "physics": ""})  # or "mjx": the MJX twin

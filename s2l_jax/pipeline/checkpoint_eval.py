@@ -14,6 +14,8 @@ from s2l_jax.eval.metrics import format_mean_ci
 from s2l_jax.eval.plots import plot_noise_curve
 from s2l_jax.eval.run import EvalSetup, evaluate_policy
 from s2l_jax.io import write_json_atomic
+from s2l_jax.io.writers import open_writers
+from s2l_jax.pipeline.validate import raise_problems, validate_eval_config
 from s2l_jax.policies.decision import DecisionRule, Sampler
 from s2l_jax.policies.diffusion_policy import make_policy
 from s2l_jax.train.checkpoint import load_policy, restore_policy
@@ -32,6 +34,44 @@ def with_policy_fields(policy, config: ml_collections.ConfigDict, **fields: Any)
         with node.unlocked():
             node[k] = v
     return make_policy(config, policy.obs_norm, policy.action_norm)
+
+
+def validate_eval(
+    ev: ml_collections.ConfigDict, config: ml_collections.ConfigDict, out_dir: str | Path, env: dict[str, Any]
+) -> list[str]:
+    """Every problem of the eval settings `ev` for the checkpoint trained with `config` (its chunk, task and
+    env backend), and of the output folder `out_dir`."""
+    problems = validate_eval_config(ev, config, out_dir)
+    try:
+        eval_setup(config, ev, **env)
+    except (TypeError, ValueError) as e:
+        if str(e) not in " ".join(problems):
+            problems.append(str(e))
+    return problems
+
+
+def write_eval_metrics(
+    config: ml_collections.ConfigDict,
+    folder: str | Path,
+    results: list[dict[str, Any]],
+    step: int,
+    prefix: str,
+    run_name: str = "",
+) -> None:
+    """Sends evaluation results (one per noise level and context source) to the metric writers that
+    `config.train.writers` names beyond the JSONL file (the results have their own JSON files), tagged
+    `<prefix><noise kind><level>[_<context source>]/<metric>` at training step `step`."""
+    train = config.get("train", None) if hasattr(config, "get") else None
+    names = [w for w in (train.get("writers", ()) if train is not None else ()) if w != "jsonl"]
+    if not names or not results:
+        return
+    with open_writers(names, folder, run_name=run_name, jsonl=False) as writers:
+        for r in results:
+            tag = f"{r['noise']['kind']}{r['noise']['level']:g}"
+            if "context_source" in r:
+                tag += f"_{r['context_source']}"
+            metrics = {k: r[k] for k in ("mean_score", "success_rate", "still_fraction") if k in r}
+            writers.write(metrics, int(step), prefix=f"{prefix}{tag}/")
 
 
 def eval_setup(config: ml_collections.ConfigDict, ev: ml_collections.ConfigDict, **env: Any) -> EvalSetup:
@@ -81,6 +121,9 @@ def evaluate_checkpoint(
             ev[k].update(v)
         else:
             ev[k] = v
+    # every setting is checked, and the output folder, before the first episode: a typo or an unwritable
+    # folder would otherwise surface after the whole evaluation, whose results would then be lost
+    raise_problems(validate_eval(ev, config, out_dir, overrides.get("env", {})), "the eval settings")
     policy = with_policy_fields(
         policy,
         config,
@@ -90,9 +133,11 @@ def evaluate_checkpoint(
     sampler, rule = Sampler.from_config(ev.get("sampler", {})), DecisionRule.from_config(ev.get("rule", {}))
     setup = eval_setup(config, ev, **overrides.get("env", {}))
     out_dir = Path(out_dir)
+    noises = [
+        NoiseConfig(kind=ev.noise_kind if level else "none", level=float(level)) for level in ev.noise_levels
+    ]
     results = []
-    for level in ev.noise_levels:
-        noise = NoiseConfig(kind=ev.noise_kind if level else "none", level=float(level))
+    for noise in noises:
         gifs = int(ev.get("gif_episodes", 0) or 0)
         results.append(
             evaluate_policy(policy, params, setup, noise, rule, sampler, gifs=gifs, gif_dir=out_dir)
@@ -112,6 +157,7 @@ def evaluate_checkpoint(
         "table": noise_table(results),
     }
     write_json_atomic(out_dir / "eval.json", report)
+    write_eval_metrics(config, out_dir, results, restored["step"], "eval/", run_name=f"eval {checkpoint}")
     plot_noise_curve({"policy": results}, out_dir / "eval.png", title=f"{config.task}: {checkpoint}")
     return report
 

@@ -14,9 +14,16 @@ from tqdm.auto import tqdm
 from s2l_jax.data.replay_store import ReplayWriter, load_replay
 from s2l_jax.envs import robomimic_tasks
 from s2l_jax.io import write_json_atomic
-from s2l_jax.pipeline.lineage import check_inputs, without
+from s2l_jax.pipeline.lineage import check_inputs, warn_fewer, without
 
 STEP_KEYS = ("action", "state", "keypoint", "n_contacts")
+DEMOS_GROW = ("demos.num_episodes",)  # a demo store may grow by more episodes
+
+
+def demo_inputs(d: ml_collections.ConfigDict, task: str) -> dict[str, Any]:
+    """What a demo store collected with the `demos` block `d` for `task` is made from (recorded beside it
+    in inputs.json): the task and `d`'s fields but the worker count."""
+    return {"task": task.removesuffix("_abs"), "demos": without(d.to_dict(), ("workers",))}
 
 
 def _run(args: tuple[int, int | None, bool, float]) -> dict[str, Any]:
@@ -65,9 +72,9 @@ def collect_expert_demos(
         raise ValueError(
             f"no scripted expert for task {task!r}; experts: {known} (RoboMimic ones also as <task>_abs)"
         )
-    inputs = {"task": task.removesuffix("_abs"), "demos": without(d.to_dict(), ("workers",))}
-    check_inputs(run_dir, inputs, "expert demos", grow=("demos.num_episodes",))
+    fewer = check_inputs(run_dir, demo_inputs(d, task), "expert demos", grow=DEMOS_GROW)
     if robomimic:
+        warn_fewer(run_dir, "expert demos", fewer)
         from s2l_jax.experts.robomimic_collect import collect_robomimic_demos
 
         return collect_robomimic_demos(task.removesuffix("_abs"), d, run_dir)
@@ -76,7 +83,12 @@ def collect_expert_demos(
     seeds = d.seed_start + np.arange(d.num_episodes)
     style = None if d.style < 0 else int(d.style)
     with ReplayWriter(run_dir / "demos.zarr") as writer:
-        todo = [int(s) for s in seeds if int(s) not in writer.completed_seeds()]
+        done = writer.completed_seeds()
+        beyond = sorted(done - {int(s) for s in seeds})
+        if beyond and not fewer:  # a store without a record of how many it was asked for
+            fewer = [f"{len(done)} episodes stored, seeds up to {beyond[-1]} > {len(seeds)} asked"]
+        warn_fewer(run_dir, "expert demos", fewer)
+        todo = [int(s) for s in seeds if int(s) not in done]
         jobs = [(s, style, bool(d.legacy), float(d.get("action_noise", 0.0))) for s in todo]
         bar = tqdm(
             total=len(seeds),

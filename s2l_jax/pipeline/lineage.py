@@ -12,55 +12,14 @@ from __future__ import annotations
 
 import json
 import shutil
+import warnings
 from pathlib import Path
 from typing import Any
 
 from s2l_jax.io import write_json_atomic
+from s2l_jax.io.records import config_changes, dotted_parent, without
 
 INPUTS_FILE = "inputs.json"
-
-
-def config_changes(
-    recorded: dict[str, Any], current: dict[str, Any], free: tuple[str, ...] = (), prefix: str = ""
-) -> list[str]:
-    """Dotted names of the fields whose values differ between two config dicts (JSON-normalized), except
-    those under `free` (dotted paths) and those the recorded one lacks (fields added to the code since).
-    Lists of dicts of equal length are compared item by item (``extra_data[1].demos.style``)."""
-    changed = []
-    for name in sorted(recorded):
-        path = f"{prefix}{name}"
-        if path in free:
-            continue
-        changed += _value_changes(recorded.get(name), current.get(name), free, path)
-    return changed
-
-
-def _value_changes(a: Any, b: Any, free: tuple[str, ...], path: str) -> list[str]:
-    if isinstance(a, dict) and isinstance(b, dict):
-        return config_changes(a, b, free, f"{path}.")
-    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b) and a and isinstance(a[0], dict):
-        return [c for i, (x, y) in enumerate(zip(a, b)) for c in _value_changes(x, y, free, f"{path}[{i}]")]
-    return [path] if a != b else []
-
-
-def _parent(d: Any, dotted: str) -> tuple[dict[str, Any] | None, str]:
-    """The dict holding dotted field `dotted` of the nested dict `d` (None where a level is missing),
-    and the field's last name."""
-    *parents, leaf = dotted.split(".")
-    for p in parents:
-        d = d.get(p) if isinstance(d, dict) else None
-    return (d if isinstance(d, dict) else None), leaf
-
-
-def without(d: dict[str, Any], fields: tuple[str, ...]) -> dict[str, Any]:
-    """A JSON-normalized copy of the nested dict `d` with the dotted `fields` removed (those absent are
-    ignored)."""
-    out = json.loads(json.dumps(d, default=float))
-    for dotted in fields:
-        node, leaf = _parent(out, dotted)
-        if node is not None:
-            node.pop(leaf, None)
-    return out
 
 
 def read_inputs(folder: str | Path) -> dict[str, Any]:
@@ -88,17 +47,27 @@ def holds_no_work(folder: str | Path) -> bool:
     return all(p.name in _SKELETON_FILES for p in Path(folder).rglob("*") if p.is_file())
 
 
-def check_inputs(folder: str | Path, inputs: dict[str, Any], what: str, grow: tuple[str, ...] = ()) -> None:
-    """Raises a ValueError if `folder` records inputs other than `inputs` (the dotted fields in `grow`
-    aside: a store may grow by more episodes); otherwise records `inputs` there, each `grow` field at the
-    larger of its recorded and requested values (a store asked for fewer episodes keeps those it has)."""
-    folder = Path(folder)
+def planned_inputs(
+    folder: str | Path, inputs: dict[str, Any], what: str, grow: tuple[str, ...] = ()
+) -> dict[str, Any]:
+    """What `check_inputs` would record in `folder` for `inputs`, without writing anything: raises the
+    ValueError it would raise for a folder that records other inputs, and returns the record (JSON-
+    normalized, each `grow` field at the larger of its recorded and requested values). A folder that holds
+    no work (`holds_no_work`) counts as empty, as `check_inputs` would clear it."""
+    return _plan(Path(folder), inputs, what, grow)[0]
+
+
+def _plan(
+    folder: Path, inputs: dict[str, Any], what: str, grow: tuple[str, ...]
+) -> tuple[dict[str, Any], bool, list[str]]:
+    """(the record to write, whether the folder is to be cleared first, the grow fields asked below what
+    the folder holds, as "field=held > asked")."""
     recorded = read_inputs(folder)
     changed = config_changes(recorded, inputs, grow)
-    if changed and holds_no_work(folder):
+    clear = bool(changed) and holds_no_work(folder)
+    if clear:
         # an attempt that failed before its first episode or checkpoint (a typo, an empty data filter)
         # left only its record and empty store skeletons: nothing to keep, so the corrected settings start
-        shutil.rmtree(folder)
         recorded, changed = {}, []
     if changed:
         names = ", ".join(changed[:6]) + (", ..." if len(changed) > 6 else "")
@@ -107,10 +76,42 @@ def check_inputs(folder: str | Path, inputs: dict[str, Any], what: str, grow: tu
             f"delete {folder} (and the stages made from it) to make it again"
         )
     inputs = without(inputs, ())
+    fewer = []
     for dotted in grow:
-        (old, leaf), (new, _) = _parent(recorded, dotted), _parent(inputs, dotted)
+        (old, leaf), (new, _) = dotted_parent(recorded, dotted), dotted_parent(inputs, dotted)
         before, after = (old or {}).get(leaf), (new or {}).get(leaf)
         if isinstance(before, (int, float)) and isinstance(after, (int, float)) and before > after:
             new[leaf] = before
+            fewer.append(f"{dotted}={before:g} > {after:g}")
+    return inputs, clear, fewer
+
+
+def check_inputs(
+    folder: str | Path, inputs: dict[str, Any], what: str, grow: tuple[str, ...] = ()
+) -> list[str]:
+    """Raises a ValueError if `folder` records inputs other than `inputs` (the dotted fields in `grow`
+    aside: a store may grow by more episodes); otherwise records `inputs` there, each `grow` field at the
+    larger of its recorded and requested values (a store only grows). Returns the `grow` fields asked
+    below what the folder holds ("field=held > asked"), for the caller to warn of."""
+    folder = Path(folder)
+    record, clear, fewer = _plan(folder, inputs, what, grow)
+    if clear:
+        shutil.rmtree(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(folder / INPUTS_FILE, inputs)
+    write_json_atomic(folder / INPUTS_FILE, record)
+    return fewer
+
+
+class FewerThanStored(UserWarning):
+    """A stage asked for fewer episodes than its store holds; the store keeps (and serves) them all."""
+
+
+def warn_fewer(folder: str | Path, what: str, fewer: list[str], stacklevel: int = 3) -> None:
+    """Warns that the store in `folder` holds more `what` than asked for (`check_inputs`' list)."""
+    if fewer:
+        warnings.warn(
+            f"{folder} already holds more {what} than asked for ({', '.join(fewer)}) and keeps them all: "
+            "a store only grows; pass another --out for fewer",
+            FewerThanStored,
+            stacklevel=stacklevel,
+        )

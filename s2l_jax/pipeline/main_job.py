@@ -14,12 +14,13 @@ from typing import Any
 
 import ml_collections
 
-from s2l_jax.envs import NoiseConfig, task_spec
-from s2l_jax.eval.run import EvalSetup, check_env_backend
+from s2l_jax.eval.run import EvalSetup
+from s2l_jax.io.lock import FolderLock
 from s2l_jax.io.machine import StageClock
 from s2l_jax.pipeline.checkpoint_eval import eval_setup
 from s2l_jax.pipeline.demos import collect_expert_demos
 from s2l_jax.pipeline.lineage import read_inputs
+from s2l_jax.pipeline.preflight import check_before_writes
 from s2l_jax.pipeline.report import previous_report, write_report
 from s2l_jax.pipeline.stages import (
     _eval_stage,
@@ -29,6 +30,7 @@ from s2l_jax.pipeline.stages import (
     link_student_inputs,
     teacher_checkpoint,
 )
+from s2l_jax.pipeline.validate import raise_problems, validate_pipeline_config
 from s2l_jax.policies.decision import DecisionRule, Sampler
 from s2l_jax.train.checkpoint import POLICY_FILE
 
@@ -36,32 +38,20 @@ DEVIATION_KINDS = ("scale", "method")
 
 
 def check_pipeline_config(config: ml_collections.ConfigDict) -> None:
-    """Raises a ValueError naming a task, env backend, physics, env noise or sampler setting that a stage
-    could not run, before any stage runs (so a typo does not surface after the teacher's training)."""
-    task_spec(config.task)
-    backend, physics = env_backend(config)
-    check_env_backend(config.task, backend, physics)
-    for where, kind, levels in (
-        ("eval", config.eval.noise_kind, config.eval.noise_levels),
-        ("collect", config.collect.get("noise_kind", "none"), (config.collect.get("noise_level", 0.0),)),
-    ):
-        try:
-            for level in levels:
-                NoiseConfig(kind=kind, level=float(level))
-        except ValueError as e:
-            raise ValueError(f"{where}.noise_kind / noise_level(s): {e}") from None
-    for where, node in (("collect", config.collect), ("student.eval", config.student.eval)):
-        try:
-            DecisionRule.from_config(node.rule)
-            Sampler.from_config(node.sampler)
-        except ValueError as e:
-            raise ValueError(f"{where}.rule / sampler: {e}") from None
-    check_deviations(config.get("deviations", ()))
-    if backend == "mjx" and config.collect.get("mesh", {}).get("enabled", False):
-        raise ValueError(
+    """Raises one ValueError naming every setting that a stage could not run (`validate_pipeline_config`:
+    task, env backend, physics, env noise, samplers, decision rules, ranges, the run folder), before any
+    stage runs (so a typo does not surface after the teacher's training)."""
+    problems = validate_pipeline_config(config)
+    try:
+        check_deviations(config.get("deviations", ()))
+    except ValueError as e:
+        problems.append(str(e))
+    if env_backend(config)[0] == "mjx" and config.collect.get("mesh", {}).get("enabled", False):
+        problems.append(
             "collect.mesh.enabled splits the pymunk collection's sampling over devices; the MJX collection "
             "(env.backend='mjx') runs on one device, so drop one of the two"
         )
+    raise_problems(problems)
 
 
 def check_orphaned_stages(config: ml_collections.ConfigDict, run: Path) -> None:
@@ -113,11 +103,20 @@ def _evaluations(config: ml_collections.ConfigDict, setup: EvalSetup, run: Path,
 
 
 def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
-    """Runs every stage of `config` in `config.run_dir` and writes report.json, report.md and report.png."""
+    """Runs every stage of `config` in `config.run_dir` and writes report.json, report.md and report.png.
+
+    Before any work: the whole config is validated (`check_pipeline_config`), the run folder is locked
+    against a second pipeline (`io.lock.FolderLock`), and every stage's refusal check runs on the records
+    the stages would write (`preflight.check_before_writes`), so a refused re-run changes nothing."""
     check_pipeline_config(config)  # before any stage, so a typo does not surface after 25 minutes
     run = Path(config.run_dir)
-    check_orphaned_stages(config, run)
-    run.mkdir(parents=True, exist_ok=True)
+    with FolderLock(run, "pipeline", log=log):
+        check_orphaned_stages(config, run)
+        check_before_writes(config)
+        return _run_stages(config, run, log)
+
+
+def _run_stages(config: ml_collections.ConfigDict, run: Path, log) -> dict[str, Any]:
     clock = StageClock()  # the evaluation stage's time counts the teacher's evaluation and the student's
     previous = previous_report(run)  # earlier invocations' stage times, read before this one writes
 

@@ -15,11 +15,11 @@ from s2l_jax.envs import NoiseConfig, make_batched_env, task_spec
 from s2l_jax.eval.metrics import format_mean_ci
 from s2l_jax.eval.run import EvalSetup, evaluate_policy
 from s2l_jax.io import write_json_atomic
-from s2l_jax.pipeline.checkpoint_eval import with_policy_fields
-from s2l_jax.pipeline.lineage import check_inputs, config_changes, read_inputs, without
+from s2l_jax.pipeline.checkpoint_eval import with_policy_fields, write_eval_metrics
+from s2l_jax.pipeline.lineage import check_inputs, config_changes, read_inputs, warn_fewer, without
 from s2l_jax.policies.decision import DecisionRule, Sampler, make_act_fn
 from s2l_jax.policies.unroll import unroll
-from s2l_jax.train.checkpoint import POLICY_FILE, load_policy, restore_policy
+from s2l_jax.train.checkpoint import POLICY_FILE, RERUN_FREE, load_policy, restore_policy
 from s2l_jax.train.loop import Validator, train_and_evaluate
 
 
@@ -29,12 +29,6 @@ def _stage_done(path: Path) -> dict[str, Any] | None:
         if out.get("finished", True):
             return out
     return None
-
-
-# Config fields that may differ between a cached training stage and a re-run without making it another
-# run: paths (a moved run folder; what the data stores hold is traced by their records, lineage.py),
-# evaluation settings, device placement and the steps fused per call.
-RERUN_FREE = ("eval", "run_dir", "data.path", "data.extra_paths", "init_from", "mesh", "train.steps_per_call")
 
 
 def _check_cached_config(cfg: ml_collections.ConfigDict, workdir: Path) -> None:
@@ -188,7 +182,7 @@ def _eval_stage(
     suffix = f"_from{setup.seed_start}" if setup.seed_start else ""
     if setup.seed_start:
         inputs["seed_start"] = setup.seed_start
-    results = []
+    results, fresh = [], []
     for level in ev.noise_levels if levels is None else levels:
         sources = ["commanded"]
         if policy.spec.context and level > 0:
@@ -208,6 +202,7 @@ def _eval_stage(
                 res["checkpoint"] = restored
                 res["seconds"] = time.time() - t0
                 write_json_atomic(path, res)
+                fresh.append(res)
             res["noise"]["level"] = float(level)  # "none" at level 0 is reported on the noise axis as 0
             log(
                 f"{name} {res['noise']['kind']} {level:g} ({source}): score "
@@ -219,6 +214,10 @@ def _eval_stage(
                 )
             )
             results.append({k: v for k, v in res.items() if k != "inputs"})  # the file keeps them
+    # the evaluations made now (not the cached ones) go to the checkpoint's metric writers, if any
+    if fresh:
+        step = (restored or {}).get("step", 0)
+        write_eval_metrics(config, out, fresh, step, f"eval/{name}/", run_name=f"{out.parent.name} {name}")
     return results
 
 
@@ -233,17 +232,20 @@ COLLECTION_GROWS = ("collect.num_episodes",)  # a store of teacher rollouts may 
 
 
 def collection_inputs(
-    config: ml_collections.ConfigDict, collect: ml_collections.ConfigDict
+    config: ml_collections.ConfigDict,
+    collect: ml_collections.ConfigDict,
+    teacher: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """What teacher rollouts collected with `collect` by the pipeline `config` are made from (recorded by
     `collect_stage` in the store's folder): task, env backend, the collection's settings but where they
-    ran (`num_envs`, `mesh`), and the teacher's `checkpoint_lineage`."""
+    ran (`num_envs`, `mesh`), and the teacher's `checkpoint_lineage` (`teacher`, if given: the lineage it
+    will have once its stage has run)."""
     backend, physics = env_backend(config)
     return {
         "task": config.task,
         "env": {"backend": backend, "physics": physics},
         "collect": without(collect.to_dict(), ("num_envs", "mesh")),
-        "teacher": checkpoint_lineage(teacher_checkpoint(config)),
+        "teacher": teacher if teacher is not None else checkpoint_lineage(teacher_checkpoint(config)),
     }
 
 
@@ -269,7 +271,8 @@ def collect_stage(
     (resumable), on the env backend of `config.env`; returns the collection summary."""
     ckpt = teacher_checkpoint(config)
     backend, physics = env_backend(config)
-    check_inputs(out, collection_inputs(config, collect), "teacher rollouts", grow=COLLECTION_GROWS)
+    fewer = check_inputs(out, collection_inputs(config, collect), "teacher rollouts", grow=COLLECTION_GROWS)
+    warn_fewer(out, "teacher rollouts", fewer)
     policy, params, _ = load_policy(ckpt)
     if backend == "mjx":  # the whole collection as jitted scans on the MJX twin
         from s2l_jax.distill.collect_mjx import collect_teacher_rollouts_mjx

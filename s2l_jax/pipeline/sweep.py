@@ -29,6 +29,7 @@ from s2l_jax.distill.collect import rollout_summary
 from s2l_jax.eval.metrics import paired_gaps
 from s2l_jax.eval.plots import plot_noise_curve, plot_score_curves
 from s2l_jax.io import write_json_atomic
+from s2l_jax.io.lock import FolderLock
 from s2l_jax.pipeline.checkpoint_eval import eval_setup
 from s2l_jax.pipeline.main_job import check_pipeline_config
 from s2l_jax.pipeline.results_table import sweep_table
@@ -268,64 +269,68 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     own = run / "rollouts" / "rollouts.zarr"
     run_is_base = inner is not None and _is_run_collection(config, own)
     out = run / f"sweep_{_slug(field)}"
-    results: dict[str, Any] = {"field": field, "values": list(values), "runs": {}}
-    curves = {}
-    seeds = training_seeds(config)
-    teachers = {name: _teacher_evals(run, config.eval, name) for name in ("teacher", "teacher_closed")}
-    setup = eval_setup(config, config.eval)
-    for value in values:
-        workdir = out / _slug(value)
-        store, rollouts = _rollouts_for(config, field, value, workdir, run_is_base, log)
-        cfg = derived_student(config, inner, value)
-        if inner is None:
-            apply_sweep_value(cfg, field, value)
-        link_student_inputs(cfg, config)
-        if config.sweep.get("num_steps", 0):
-            n = int(config.sweep.num_steps)
-            t = cfg.train
-            t.num_steps, t.steps_per_call = n, math.gcd(n, t.steps_per_call)
-            t.eval_every = t.eval_every if n % t.eval_every == 0 else n
-            t.ckpt_every = t.ckpt_every if n % t.ckpt_every == 0 else n
-        own_seed = int(cfg.train.seed)
-        by_seed = {}
-        for seed in seeds or (own_seed,):
-            # the student's own seed trains in the value's folder (where a sweep without seeds put it)
-            wd = workdir if seed == own_seed else workdir / f"seed{seed}"
-            cfg_s = copy.deepcopy(cfg)
-            cfg_s.train.seed = seed
-            log(f"sweep {field}={value}" + (f", seed {seed}" if seeds else "") + f": training in {wd}")
-            summary = _train_stage(cfg_s, store, wd / "student", log)
-            rule, sampler = DecisionRule.from_config(cfg_s.eval.rule), Sampler.from_config(cfg_s.eval.sampler)
-            evals = _eval_stage(
-                "student", wd / "student" / "ckpt", config.eval, setup, wd / "eval", log, rule, sampler
-            )
-            paired = paired_gaps({"eval": {**teachers, "student": evals}})
-            by_seed[seed] = {"seed": seed, "train": summary, "eval": evals, "paired": paired}
-        entry = dict(next(iter(by_seed.values())))
-        if seeds:
-            entry["seeds"] = {str(s): r for s, r in by_seed.items()}
-            entry["seed_mean"] = seed_means(list(by_seed.values()))
-        if inner is not None:
-            entry["rollouts"] = rollouts
-        results["runs"][str(value)] = entry
-        curve = entry["seed_mean"] if seeds else entry["eval"]
-        curves[f"{field.split('+')[0].split('.')[-1]}={value}"] = [
-            r for r in curve if r.get("context_source", "commanded") == "commanded"
-        ]
-    # a sweep evaluated on other seeds than the test seeds (eval.seed_start) writes files of its own
-    start, suffix = eval_seed_start(config.eval)
-    name = f"sweep{suffix}"
-    results["seed_start"] = start
-    write_json_atomic(out / f"{name}.json", results)
-    title = f"{config.task} student sweep over {field}" + (f", seeds from {start}" if start else "")
-    plot_noise_curve(curves, out / f"{name}.png", title=title)
-    if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
-        plot_value_curve(results, out / f"{name}_values.png", title=title)
-    rows = sweep_table(results)
-    results["table"] = "\n".join(rows)
-    (out / f"{name}.md").write_text(results["table"] + "\n")
-    log(f"wrote {out / f'{name}.json'} and {out / f'{name}.png'}")
-    return results
+    with FolderLock(out, "sweep", log=log):  # one sweep of a field at a time
+        results: dict[str, Any] = {"field": field, "values": list(values), "runs": {}}
+        curves = {}
+        seeds = training_seeds(config)
+        teachers = {name: _teacher_evals(run, config.eval, name) for name in ("teacher", "teacher_closed")}
+        setup = eval_setup(config, config.eval)
+        for value in values:
+            workdir = out / _slug(value)
+            store, rollouts = _rollouts_for(config, field, value, workdir, run_is_base, log)
+            cfg = derived_student(config, inner, value)
+            if inner is None:
+                apply_sweep_value(cfg, field, value)
+            link_student_inputs(cfg, config)
+            if config.sweep.get("num_steps", 0):
+                n = int(config.sweep.num_steps)
+                t = cfg.train
+                t.num_steps, t.steps_per_call = n, math.gcd(n, t.steps_per_call)
+                t.eval_every = t.eval_every if n % t.eval_every == 0 else n
+                t.ckpt_every = t.ckpt_every if n % t.ckpt_every == 0 else n
+            own_seed = int(cfg.train.seed)
+            by_seed = {}
+            for seed in seeds or (own_seed,):
+                # the student's own seed trains in the value's folder (where a sweep without seeds put it)
+                wd = workdir if seed == own_seed else workdir / f"seed{seed}"
+                cfg_s = copy.deepcopy(cfg)
+                cfg_s.train.seed = seed
+                log(f"sweep {field}={value}" + (f", seed {seed}" if seeds else "") + f": training in {wd}")
+                summary = _train_stage(cfg_s, store, wd / "student", log)
+                rule, sampler = (
+                    DecisionRule.from_config(cfg_s.eval.rule),
+                    Sampler.from_config(cfg_s.eval.sampler),
+                )
+                evals = _eval_stage(
+                    "student", wd / "student" / "ckpt", config.eval, setup, wd / "eval", log, rule, sampler
+                )
+                paired = paired_gaps({"eval": {**teachers, "student": evals}})
+                by_seed[seed] = {"seed": seed, "train": summary, "eval": evals, "paired": paired}
+            entry = dict(next(iter(by_seed.values())))
+            if seeds:
+                entry["seeds"] = {str(s): r for s, r in by_seed.items()}
+                entry["seed_mean"] = seed_means(list(by_seed.values()))
+            if inner is not None:
+                entry["rollouts"] = rollouts
+            results["runs"][str(value)] = entry
+            curve = entry["seed_mean"] if seeds else entry["eval"]
+            curves[f"{field.split('+')[0].split('.')[-1]}={value}"] = [
+                r for r in curve if r.get("context_source", "commanded") == "commanded"
+            ]
+        # a sweep evaluated on other seeds than the test seeds (eval.seed_start) writes files of its own
+        start, suffix = eval_seed_start(config.eval)
+        name = f"sweep{suffix}"
+        results["seed_start"] = start
+        write_json_atomic(out / f"{name}.json", results)
+        title = f"{config.task} student sweep over {field}" + (f", seeds from {start}" if start else "")
+        plot_noise_curve(curves, out / f"{name}.png", title=title)
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+            plot_value_curve(results, out / f"{name}_values.png", title=title)
+        rows = sweep_table(results)
+        results["table"] = "\n".join(rows)
+        (out / f"{name}.md").write_text(results["table"] + "\n")
+        log(f"wrote {out / f'{name}.json'} and {out / f'{name}.png'}")
+        return results
 
 
 def plot_value_curve(results: dict[str, Any], path: Path, title: str = "") -> Path:

@@ -2,24 +2,106 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
 import uuid
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
 import ml_collections
+import numpy as np
 import orbax.checkpoint as ocp
 
 from s2l_jax.data.normalizer import Normalizer
 from s2l_jax.io import write_json_atomic
+from s2l_jax.io.records import config_changes
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy, make_policy
 from s2l_jax.train.state import TrainState, init_train_state, make_optimizer
 
 POLICY_FILE = "policy.json"
+
+# Config fields that may differ between a saved training run and one that resumes it without making it
+# another run: paths (a moved run folder; the data itself is compared by its record, `data_record`),
+# evaluation settings, device placement, the steps fused per call and where metrics go.
+RERUN_FREE = (
+    "eval",
+    "run_dir",
+    "data.path",
+    "data.extra_paths",
+    "init_from",
+    "mesh",
+    "train.steps_per_call",
+    "train.writers",
+)
+
+
+class CheckpointFallback(UserWarning):
+    """A checkpoint folder lacks the train state asked for and another one is used."""
+
+
+def data_record(obs: np.ndarray, actions: np.ndarray, ends: np.ndarray) -> dict[str, Any]:
+    """What a run trained on, as its recipe records it: episode and step counts and a digest of the
+    selected obs, actions and episode ends (two runs on different data differ in it)."""
+    h = hashlib.sha256()
+    for a in (obs, actions, ends):
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    return {
+        "num_episodes": len(ends),
+        "num_steps": int(ends[-1]) if len(ends) else 0,
+        "sha256": h.hexdigest(),
+    }
+
+
+def has_saved_state(ckpt_dir: str | os.PathLike) -> bool:
+    """Whether checkpoint folder `ckpt_dir` holds a saved train state (latest/ or best/ step folder)."""
+    ckpt_dir = Path(ckpt_dir)
+    return any(
+        (ckpt_dir / name).is_dir() and any(p.name.isdigit() for p in (ckpt_dir / name).iterdir())
+        for name in ("latest", "best")
+    )
+
+
+def resume_changes(
+    ckpt_dir: str | os.PathLike,
+    config: ml_collections.ConfigDict,
+    policy: DiffusionPolicy,
+    data: dict[str, Any] | None,
+) -> list[str]:
+    """How a run of `config` on `data` (`data_record`), whose normalizers `policy` holds, differs from the
+    run saved in `ckpt_dir`: the changed config fields (RERUN_FREE aside) and "data (...)" for other
+    data. [] when it may resume there (or nothing is saved there)."""
+    recipe_path = Path(ckpt_dir) / POLICY_FILE
+    if not recipe_path.exists() or not has_saved_state(ckpt_dir):
+        return []
+    try:
+        recipe = json.loads(recipe_path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"corrupt checkpoint recipe {recipe_path}: {e}") from e
+    if not isinstance(recipe, dict):
+        raise ValueError(f"corrupt checkpoint recipe {recipe_path}: not a JSON object")
+    changed = config_changes(recipe.get("config", {}), json.loads(config.to_json_best_effort()), RERUN_FREE)
+    before = recipe.get("data")
+    if isinstance(before, dict) and data is not None:
+        if before.get("num_episodes") != data["num_episodes"] or before.get("num_steps") != data["num_steps"]:
+            changed.append(
+                f"data ({before.get('num_episodes')} episodes of {before.get('num_steps')} steps, now "
+                f"{data['num_episodes']} of {data['num_steps']})"
+            )
+        elif before.get("sha256") != data["sha256"]:
+            changed.append("data (the same counts, other values)")
+    elif (recipe.get("obs_norm"), recipe.get("action_norm")) != (
+        json.loads(json.dumps(policy.obs_norm.to_dict(), default=float)),
+        json.loads(json.dumps(policy.action_norm.to_dict(), default=float)),
+    ):
+        changed.append("data (the normalizers fitted on it differ)")
+    return changed
 
 
 def save_policy_recipe(
@@ -27,10 +109,12 @@ def save_policy_recipe(
     config: ml_collections.ConfigDict,
     policy: DiffusionPolicy,
     keep_id: bool = False,
-) -> None:
+    data: dict[str, Any] | None = None,
+) -> str:
     """Stores what `load_policy` needs to rebuild the policy: the config and the fitted normalizers, and
     an `id` naming this training run (or import), so that two checkpoints of one config are told apart
-    (`pipeline.stages.checkpoint_lineage`). `keep_id`: a resumed run keeps the id it already has."""
+    (`pipeline.stages.checkpoint_lineage`). `keep_id`: a resumed run keeps the id it already has.
+    `data`: what it trains on (`data_record`), which a resumed run must match. Returns the id."""
     path = Path(ckpt_dir) / POLICY_FILE
     run_id = uuid.uuid4().hex
     if keep_id and path.exists():
@@ -45,8 +129,10 @@ def save_policy_recipe(
             "config": json.loads(config.to_json_best_effort()),
             "obs_norm": policy.obs_norm.to_dict(),
             "action_norm": policy.action_norm.to_dict(),
+            **({"data": data} if data is not None else {}),
         },
     )
+    return run_id
 
 
 class CheckpointStore:
@@ -76,10 +162,19 @@ class CheckpointStore:
         self.best.wait_until_finished()
 
     def restore_latest(self, like: TrainState) -> TrainState | None:
+        """The latest saved train state (None if there is none); a damaged one is a ValueError naming its
+        folder, as `restore_policy`'s."""
         step = self.latest.latest_step()
         if step is None:
             return None
-        return self.latest.restore(step, args=ocp.args.StandardRestore(like))
+        folder = self.directory / "latest" / str(step)
+        hint = f"; pass --new_run to train afresh there (the damaged run is moved aside), or delete {folder.parent.parent.parent}"
+        if not (folder / "default").is_dir():
+            raise ValueError(f"cannot resume from {folder}: its state folder default/ is missing{hint}")
+        try:
+            return self.latest.restore(step, args=ocp.args.StandardRestore(like))
+        except Exception as e:  # unreadable or truncated array files, mismatched tree
+            raise ValueError(f"cannot resume from {folder}: {_root_cause(e)}{hint}") from e
 
 
 class RestoredPolicy(NamedTuple):
@@ -141,6 +236,18 @@ def restore_policy(ckpt_dir: str | os.PathLike, which: str = "best") -> Restored
             state = mngr.restore(step, args=ocp.args.StandardRestore(like))
         except Exception as e:  # unreadable or truncated array files, mismatched tree
             raise ValueError(f"cannot restore {folder}: {_root_cause(e)}") from e
+        if which == "best" and name == "latest":
+            if not config.get("eval", {}).get("val_episodes", 0):
+                why = "no validation ran (eval.val_episodes = 0)"
+            elif "dp_source" in config:
+                why = "an imported checkpoint has no validation of its own"
+            else:  # validation was configured: stopped before its first one, or best/ was removed
+                why = "no validated state was saved (a run stopped before its first validation, or a removed best/)"
+            warnings.warn(
+                f"{ckpt_dir}: no best/ checkpoint, so latest/{step} is used: {why}",
+                CheckpointFallback,
+                stacklevel=3,
+            )
         return RestoredPolicy(policy, state.ema_params, config, {"which": name, "step": int(step)})
     raise FileNotFoundError(f"checkpoint folder {ckpt_dir} holds no saved train state under {_order(which)}")
 

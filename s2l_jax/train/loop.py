@@ -25,9 +25,18 @@ from s2l_jax.data.training_set import (
     relative_to_origin,
 )
 from s2l_jax.io import write_json_atomic
+from s2l_jax.io.lock import FolderLock
+from s2l_jax.io.writers import METRICS_FILE, Writers, open_writers
 from s2l_jax.parallel import data_sharding, mesh_from_config, place_for_training, replicate
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy, make_policy
-from s2l_jax.train.checkpoint import CheckpointStore, load_policy, save_policy_recipe
+from s2l_jax.train.checkpoint import (
+    POLICY_FILE,
+    CheckpointStore,
+    data_record,
+    load_policy,
+    resume_changes,
+    save_policy_recipe,
+)
 from s2l_jax.train.state import init_train_state, make_optimizer, make_train_steps
 from s2l_jax.train.warm_start import graft_params, new_rows_mask
 
@@ -135,7 +144,11 @@ def train_schedule(tcfg: ml_collections.ConfigDict, num_windows: int) -> tuple[i
     if steps <= 0:
         raise ValueError(f"train.num_steps (or num_epochs) must be positive, got {steps}")
     steps, tenth = up(steps), up(max(steps // 10, 1))
-    return steps, up(tcfg.eval_every) if tcfg.eval_every else tenth, up(tcfg.ckpt_every) if tcfg.ckpt_every else tenth
+    return (
+        steps,
+        up(tcfg.eval_every) if tcfg.eval_every else tenth,
+        up(tcfg.ckpt_every) if tcfg.ckpt_every else tenth,
+    )
 
 
 def _check_finite(metrics: dict[str, float], step: int) -> None:
@@ -173,15 +186,54 @@ def train_and_evaluate(
     workdir: str | Path,
     stop_at: int | None = None,
     validate: Validator | None = None,
+    new_run: bool = False,
 ) -> dict[str, Any]:
     """Trains the policy of `config` in `workdir`, resuming from `workdir/ckpt` if a run was interrupted.
 
     `stop_at` ends this call after that many total steps (as an interruption would), keeping checkpoints.
     `validate` scores the EMA params every `train.eval_every` steps; the best score's state is kept as
     the `best` checkpoint (without it, `best` is not written and evaluation reads `latest`).
+    A run saved in `workdir` with other settings or on other data (`checkpoint.resume_changes`) is
+    refused, naming what differs; `new_run` instead moves it to `workdir/replaced/<its id>` and starts a
+    new run (a new id) there. `workdir` is locked for the call (`io.lock.FolderLock`): a second run on it
+    is refused, naming this one. Metrics go to `train.writers` (metrics.jsonl always; see io.writers);
+    a resumed run drops the records of the steps it trains again.
     Returns a summary dict (also written to `workdir/train_summary.json`).
     """
     workdir = Path(workdir)
+    if jax.process_index() != 0:  # the first process holds the lock for the job
+        return _train(config, workdir, stop_at, validate, new_run)
+    with FolderLock(workdir, "train"):
+        return _train(config, workdir, stop_at, validate, new_run)
+
+
+def _move_aside(workdir: Path) -> Path | None:
+    """Moves the run saved in `workdir` (checkpoints, metrics, summary) to `workdir/replaced/<its id>`;
+    returns that folder (None if nothing was there)."""
+    names = ("ckpt", METRICS_FILE, "train_summary.json", "tensorboard", "wandb")
+    present = [n for n in names if (workdir / n).exists()]
+    if not present:
+        return None
+    try:
+        old_id = json.loads((workdir / "ckpt" / POLICY_FILE).read_text()).get("id", "")
+    except (OSError, json.JSONDecodeError, AttributeError):
+        old_id = ""
+    dest = workdir / "replaced" / (old_id or time.strftime("%Y%m%d-%H%M%S"))
+    while dest.exists():
+        dest = dest.with_name(dest.name + "_")
+    dest.mkdir(parents=True)
+    for n in present:
+        os.replace(workdir / n, dest / n)
+    return dest
+
+
+def _train(
+    config: ml_collections.ConfigDict,
+    workdir: Path,
+    stop_at: int | None,
+    validate: Validator | None,
+    new_run: bool,
+) -> dict[str, Any]:
     workdir.mkdir(parents=True, exist_ok=True)
     tcfg = config.train
     trainable = tcfg.trainable
@@ -213,12 +265,32 @@ def train_and_evaluate(
     tx = make_optimizer(tcfg, num_steps)
     key = jax.random.key(tcfg.seed)
     key_init, key_train, key_val = jax.random.split(key, 3)
-    store = CheckpointStore(workdir / "ckpt")
     # In a job of several processes every one trains (and calls orbax, which coordinates the checkpoint
     # writes); only the first writes the recipe, the metrics log and the summary, or they would race.
     primary = jax.process_index() == 0
+    trained_on = data_record(obs, actions, ends)
+    if new_run:
+        if jax.process_count() > 1:  # the others would open the checkpoints while the first moves them
+            raise ValueError(
+                f"new_run in a job of {jax.process_count()} processes: move {workdir} aside first"
+            )
+        moved = _move_aside(workdir)
+        if moved is not None:
+            print(f"{workdir}: new run; the previous one is in {moved}")
+    else:  # every process reads the same recipe, so all refuse alike
+        changed = resume_changes(workdir / "ckpt", config, policy, trained_on)
+        if changed:
+            raise ValueError(
+                f"{workdir} holds a run trained with other settings ({', '.join(changed[:6])}"
+                f"{', ...' if len(changed) > 6 else ''} differ); pass another --out, or --new_run to start a "
+                f"new run there (the old one is moved to {workdir / 'replaced'})"
+            )
+    store = CheckpointStore(workdir / "ckpt")
+    run_id = ""
     if primary:  # a run that resumes keeps its id
-        save_policy_recipe(workdir / "ckpt", config, policy, keep_id=store.latest.latest_step() is not None)
+        run_id = save_policy_recipe(
+            workdir / "ckpt", config, policy, keep_id=store.latest.latest_step() is not None, data=trained_on
+        )
     params = policy.init_params(key_init)
     grafted: dict[str, int] = {}
     if warm is not None:  # new input rows (e.g. the student's context) start at zero
@@ -245,13 +317,19 @@ def train_and_evaluate(
         batch_sharding=None if mesh is None else data_sharding(mesh),
         update_mask=update_mask,
     )
-    log_path = workdir / "metrics.jsonl"
     end = num_steps if stop_at is None else min(stop_at, num_steps)
     start_step = int(state.step)
     t0 = time.time()
     quiet = {} if primary else {"disable": True}  # (an explicit disable=False would override TQDM_DISABLE)
+    if primary:  # a resumed run drops what its writers recorded after its restored step (trained again)
+        writers = open_writers(
+            tcfg.get("writers", ("jsonl",)), workdir, run_id=run_id, run_name=workdir.name,
+            config=json.loads(config.to_json_best_effort()), resume_step=start_step,
+        )  # fmt: skip
+    else:
+        writers = Writers([])
     bar = tqdm(total=num_steps, initial=start_step, desc="train", unit="step", **quiet)
-    with open(log_path if primary else os.devnull, "a") as log:
+    with writers:
         while int(state.step) < end:
             state, metrics = train_steps(state, key_train)
             step = int(state.step)
@@ -265,8 +343,7 @@ def train_and_evaluate(
                 store.save_best(state, val["mean_score"])
             if step % ckpt_every == 0 or step == end:
                 store.save_latest(state)
-            log.write(json.dumps(record) + "\n")
-            log.flush()
+            writers.write({k_: v for k_, v in record.items() if k_ != "step"}, step)
             bar.update(k)
             bar.set_postfix(
                 loss=f"{m['loss']:.4f}",
