@@ -3,11 +3,15 @@
     python benchmarks/mjx_fidelity.py --out results/mjx_fidelity.json                 # open loop only
     python benchmarks/mjx_fidelity.py --checkpoint RUN/ckpt --episodes 100 --out F.json  # + closed loop
     python benchmarks/mjx_fidelity.py --sweep --seeds 10 --out sweep.json             # contact-parameter grid
+    python benchmarks/mjx_fidelity.py --walls T.npz --out walls.json                  # earlier vs current walls
 
 Open loop: the scripted expert's episodes (s2l_jax/experts) are recorded on pymunk, and their command
 sequences are replayed in both backends from the same start state; the block pose error over time is
 written to the JSON and plotted next to it. Closed loop: the same policy, keys and seeds on both
 backends (the pymunk env through `eval.run.evaluate_policy`, the twin through one jitted scan).
+Walls (`--walls`): trajectories from `record_wall_trajectories.py` (random pushes into and across the
+walls, and expert episodes) replayed on the earlier twin (half-space walls) and the current one (pymunk's
+thin segments): one-step error over contact steps, wall-contact steps among them, and open-loop error.
 """
 
 from __future__ import annotations
@@ -41,9 +45,19 @@ def expert_commands(seeds: np.ndarray, steps: int, action_noise: float) -> np.nd
     return out
 
 
+def pre_step_state(b: pusht.PushTBodies) -> np.ndarray:
+    """(10,) [agent_xy, agent_velocity, block pose, block origin velocity, ω]: what the twin needs to take
+    one step from a pymunk state (`one_step_error`)."""
+    # pymunk's body velocity is the centre of gravity's; the twin's slide joints move the origin.
+    w = b.block.angular_velocity
+    r = np.asarray(b.block.local_to_world(tuple(geom.T_CENTER_OF_GRAVITY))) - np.asarray(b.block.position)
+    v_origin = np.asarray(b.block.velocity) + w * np.array([r[1], -r[0]])
+    return np.array([*b.agent.position, *b.agent.velocity, *pusht.block_pose(b), *v_origin, w])
+
+
 def pymunk_replay(seeds: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Block poses (B, T, 3) after each step of `actions` on the pymunk env (no early stop), and the
-    state before each step (B, T, 10) = [agent_xy, agent_velocity, block pose, block origin velocity, ω]."""
+    state before each step (B, T, 10) (`pre_step_state`)."""
     poses = np.zeros((*actions.shape[:2], 3))
     before = np.zeros((*actions.shape[:2], 10))
     for i, s in enumerate(seeds):
@@ -51,13 +65,7 @@ def pymunk_replay(seeds: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, n
         env.reset(seed=int(s))
         b = env.bodies
         for t, a in enumerate(actions[i]):
-            # pymunk's body velocity is the centre of gravity's; the twin's slide joints move the origin.
-            w = b.block.angular_velocity
-            r = np.asarray(b.block.local_to_world(tuple(geom.T_CENTER_OF_GRAVITY))) - np.asarray(
-                b.block.position
-            )
-            v_origin = np.asarray(b.block.velocity) + w * np.array([r[1], -r[0]])
-            before[i, t] = [*b.agent.position, *b.agent.velocity, *pusht.block_pose(b), *v_origin, w]
+            before[i, t] = pre_step_state(b)
             pusht.pd_substeps(b, a)
             poses[i, t] = pusht.block_pose(b)
     return poses, before
@@ -118,12 +126,11 @@ def _one_step_fn():
     return one_step
 
 
-def one_step_error(env: mp.MJXPushT, actions: np.ndarray, ref, one_step=None) -> dict[str, float]:
-    """Teacher-forced error: from every pymunk state along the replays, one control step on the twin.
-
-    Free of the chaotic growth of open-loop error, it measures the local model mismatch; reported over
-    the steps where pymunk moved the block (contact steps) and as a ratio to pymunk's own motion.
-    """
+def one_step_errors(
+    env: mp.MJXPushT, actions: np.ndarray, ref, one_step=None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per step (B·T,): the twin's mean keypoint error after one control step from pymunk's state before
+    it, and pymunk's own keypoint motion over that step (px)."""
     poses, before = ref
     one_step = one_step or _one_step_fn()
     n = actions.shape[0] * actions.shape[1]
@@ -133,6 +140,16 @@ def one_step_error(env: mp.MJXPushT, actions: np.ndarray, ref, one_step=None) ->
     kp = lambda p: geom.keypoints(p)
     err = np.linalg.norm(kp(got) - kp(want), axis=-1).mean(-1)
     motion = np.linalg.norm(kp(want) - kp(start), axis=-1).mean(-1)
+    return err, motion
+
+
+def one_step_error(env: mp.MJXPushT, actions: np.ndarray, ref, one_step=None) -> dict[str, float]:
+    """Teacher-forced error: from every pymunk state along the replays, one control step on the twin.
+
+    Free of the chaotic growth of open-loop error, it measures the local model mismatch; reported over
+    the steps where pymunk moved the block (contact steps) and as a ratio to pymunk's own motion.
+    """
+    err, motion = one_step_errors(env, actions, ref, one_step)
     moving = motion > 1e-3
     return {
         "contact_steps": int(moving.sum()),
@@ -167,6 +184,108 @@ def open_loop(env: mp.MJXPushT, seeds: np.ndarray, actions: np.ndarray, ref, rep
         "summary": summary,
         "curves": {k: _curve(v) for k, v in err.items()},
     }
+
+
+# The twins compared on the wall trajectories, as PhysicsParams overrides on top of --physics: the
+# earlier default model (preset "earlier": half-space walls) and the current one.
+WALL_VARIANTS = "old=earlier;new=default"
+OPEN_LOOP_STEPS = (10, 50, 100)
+
+
+def _quantiles(x: np.ndarray) -> dict[str, float]:
+    if not x.size:
+        return {"n": 0}
+    return {
+        "n": int(x.size),
+        "median": float(np.median(x)),
+        "p90": float(np.quantile(x, 0.9)),
+        "mean": float(x.mean()),
+        "max": float(x.max()),
+    }
+
+
+def wall_comparison(trajs: dict[str, dict[str, np.ndarray]], variants: dict[str, Any]) -> dict[str, Any]:
+    """The twins `variants` ({name: PhysicsParams}) on recorded trajectories (`record_wall_trajectories.py`).
+
+    Per trajectory kind: the one-step (teacher-forced) keypoint error over contact steps (pymunk moved
+    the block), split into steps where the block touched a wall in pymunk and the others (and those of
+    the former where a corner of the T lay beyond a wall's centre line, before or after), and the
+    open-loop keypoint error at steps 10/50/100 replayed from the recorded start states. All kinds go
+    through one jitted call per twin (they share the episode length).
+    """
+    kinds = list(trajs)
+    cat = lambda key: np.concatenate([trajs[k][key] for k in kinds])
+    actions, before, poses, wall, init = (
+        cat(k) for k in ("actions", "before", "poses", "wall_contact", "init")
+    )
+    owner = np.concatenate([np.full(len(trajs[k]["actions"]), i) for i, k in enumerate(kinds)])
+    from record_wall_trajectories import across_wall
+
+    across = across_wall(before[..., 4:7]) | across_wall(poses)  # a corner beyond a wall's centre line
+    replay, one_step = _replay_fn(), _one_step_fn()
+    out: dict[str, Any] = {"variants": {}, "kinds": {}, "seconds": {}}
+    for name, physics in variants.items():
+        out["variants"][name] = dataclasses.asdict(physics)
+        env = mp.make_env(physics)
+        t0 = time.time()
+        err, motion = one_step_errors(env, actions, (poses, before), one_step)
+        err, motion = err.reshape(wall.shape), motion.reshape(wall.shape)
+        got = np.asarray(
+            jax.block_until_ready(replay(env, jnp.asarray(init, jnp.float32), jnp.asarray(actions))),
+            np.float64,
+        )
+        out["seconds"][name] = time.time() - t0
+        open_kp = pose_errors(poses, got)["keypoint"]
+        for i, kind in enumerate(kinds):
+            sel = owner == i
+            e, moving, w, x = err[sel], motion[sel] > 1e-3, wall[sel], across[sel]
+            row = out["kinds"].setdefault(kind, {"episodes": int(sel.sum()), "steps": int(wall.shape[1])})
+            row[name] = {
+                "one_step_keypoint_px": {
+                    "contact": _quantiles(e[moving]),
+                    "wall_contact": _quantiles(e[moving & w]),
+                    "contact_no_wall": _quantiles(e[moving & ~w]),
+                    "across_wall": _quantiles(e[moving & x]),
+                    "idle_max": float(e[~moving].max()) if (~moving).any() else 0.0,
+                },
+                "open_loop_keypoint_px": {
+                    f"at_{t}": {
+                        "mean": float(open_kp[sel, t - 1].mean()),
+                        "median": float(np.median(open_kp[sel, t - 1])),
+                    }
+                    for t in OPEN_LOOP_STEPS
+                    if t <= wall.shape[1]
+                },
+            }
+    return out
+
+
+def print_wall_table(res: dict[str, Any]) -> None:
+    names = list(res["variants"])
+    print(
+        f"{'one-step keypoint error (px)':<34} |"
+        + "|".join(f" {w + ': median / p90 / max':>28} " for w in names)
+    )
+    for kind, row in res["kinds"].items():
+        for subset in ("contact", "wall_contact", "across_wall", "contact_no_wall"):
+            cells = []
+            for w in names:
+                q = row[w]["one_step_keypoint_px"][subset]
+                cells.append(f"{q['median']:7.3f} / {q['p90']:6.2f} / {q['max']:6.1f}" if q["n"] else "-")
+            n = row[names[0]]["one_step_keypoint_px"][subset]["n"]
+            label = f"{kind} {subset} (n={n})"
+            print(f"{label:<34} |" + "|".join(f" {c:>28} " for c in cells))
+    steps = "/".join(map(str, OPEN_LOOP_STEPS))
+    print(
+        f"{'open-loop keypoint error, mean (px)':<34} |"
+        + "|".join(f" {w + ' at ' + steps:>28} " for w in names)
+    )
+    for kind, row in res["kinds"].items():
+        cells = [
+            " / ".join(f"{v['mean']:6.2f}" for v in row[w]["open_loop_keypoint_px"].values()) for w in names
+        ]
+        label = f"{kind} ({row['episodes']} episodes)"
+        print(f"{label:<34} |" + "|".join(f" {c:>28} " for c in cells))
 
 
 def sweep(env: mp.MJXPushT, seeds: np.ndarray, actions: np.ndarray, ref) -> list[dict[str, Any]]:
@@ -238,6 +357,37 @@ def plot(res: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def walls_main(npz: str, variants: dict[str, Any], out: Path) -> None:
+    import record_wall_trajectories as rec
+
+    path = Path(npz)
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path, **rec.record(16, 8, 120))
+    with np.load(path) as z:
+        flat = dict(z)
+    res: dict[str, Any] = {"device": str(jax.devices()[0]), "trajectories": str(path)}
+    res["recorded"] = rec.summary(flat)
+    res.update(wall_comparison(rec.load(path), variants))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=1))
+    print(
+        f"device: {res['device']}; trajectories {path}: "
+        + ", ".join(
+            f"{k} {v['episodes']}x{v['steps']} ({v['wall_contact_steps']} wall-contact steps)"
+            for k, v in res["recorded"].items()
+        )
+    )
+    print(
+        "; ".join(
+            f"{k}: walls={p.walls}, eulerdamp={p.eulerdamp}, max_contacts={p.max_contacts}"
+            for k, p in variants.items()
+        )
+    )
+    print_wall_table(res)
+    print(f"wrote {out}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", required=True, help="JSON path (a .png plot is written beside it)")
@@ -257,11 +407,31 @@ def main() -> None:
     ap.add_argument(
         "--physics", default="", help="PhysicsParams overrides, e.g. 'timestep=0.02,iterations=4'"
     )
+    ap.add_argument(
+        "--walls",
+        default=None,
+        metavar="NPZ",
+        help="instead: the --wall-variants twins on the trajectories of record_wall_trajectories.py "
+        "(recorded with its defaults if the file is missing); --out gets their comparison (name it other "
+        "than mjx_fidelity*.json: the results table reads those as open-loop reports)",
+    )
+    ap.add_argument(
+        "--wall-variants",
+        default=WALL_VARIANTS,
+        help="';'-separated NAME=OVERRIDES twins for --walls, each on top of --physics",
+    )
     args = ap.parse_args()
 
-    physics = dataclasses.replace(parse_physics(args.physics), pymunk_order=not args.semi_implicit)
-    if args.solref:
-        physics = dataclasses.replace(physics, solref=tuple(args.solref))
+    def physics_with(overrides: str = ""):
+        p = parse_physics(",".join(o for o in (args.physics, overrides) if o not in ("", "default")))
+        p = dataclasses.replace(p, pymunk_order=not args.semi_implicit)
+        return dataclasses.replace(p, solref=tuple(args.solref)) if args.solref else p
+
+    if args.walls:
+        named = [v.partition("=") for v in args.wall_variants.split(";")]
+        walls_main(args.walls, {n: physics_with(o) for n, _, o in named}, Path(args.out))
+        return
+    physics = physics_with()
     env = mp.make_env(physics)
     seeds = 100_000 + np.arange(args.seeds)
     res: dict[str, Any] = {"device": str(jax.devices()[0])}

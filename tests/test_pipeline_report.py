@@ -64,6 +64,7 @@ def test_the_report_evaluates_both_teachers_and_the_student_as_configured(tmp_pa
     by_name = {call["name"]: call for call in calls}
     # the teacher decides as it was trained, open loop (its own 8 actions) and closed loop (1 action)
     assert by_name["teacher"]["n_action_steps"] == 0 and by_name["teacher_closed"]["n_action_steps"] == 1
+    assert by_name["teacher_closed"]["levels"] == (1.0,)  # cpu scale: the closed-loop bar at bid 1 only
     for name in ("teacher", "teacher_closed"):
         assert (by_name[name]["rule"], by_name[name]["sampler"]) == (DecisionRule(), Sampler())
     # the student decides by its own rule (cpu_plus: the farthest of 4 draws), with its own sampler ...
@@ -106,7 +107,8 @@ def test_a_config_without_deviations_reports_none_and_no_table_of_them(tmp_path,
 
 
 def test_the_report_pairs_every_student_evaluation_with_both_teacher_baselines(tmp_path, monkeypatch):
-    report, _, _ = _run(tmp_path, monkeypatch, student_ddim_steps=(3,))
+    # the closed-loop teacher at every level (cpu_plus evaluates it at bid 1 only)
+    report, _, _ = _run(tmp_path, monkeypatch, student_ddim_steps=(3,), teacher_closed_levels=())
     got = [(g["policy"], g["baseline"], g["noise"]["level"], g["n"]) for g in report["paired"]]
     assert got == [
         ("student", "teacher", 0.0, 2),

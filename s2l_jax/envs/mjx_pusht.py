@@ -23,7 +23,9 @@ from mujoco import mjx
 from s2l_jax.envs import pusht
 from s2l_jax.envs import pusht_geometry as geom
 from s2l_jax.envs import pusht_geometry_jax as gj
-from s2l_jax.envs.mjx_pusht_model import PhysicsParams, make_mj_model
+from s2l_jax.envs.mjx_pusht_model import WALL_RADIUS, PhysicsParams, make_mj_model, wall_planes
+
+_WALL_PLANES = wall_planes()
 
 
 @struct.dataclass
@@ -96,6 +98,29 @@ def reset(env: MJXPushT, init_5: jax.Array) -> State:
     )
 
 
+def contact_model(env: MJXPushT, block_pose_3: jax.Array) -> mjx.Model:
+    """The model that a substep solves with the block at `block_pose_3`.
+
+    With `walls="segments"`, each (block box, wall) plane is put on the side of pymunk's thin wall that
+    the box leaves by the shorter way: the inner face facing in, or the outer face facing out once the
+    box lies mostly beyond the wall (see `mjx_pusht_model.WallPlanes`). Other wall models are static.
+    """
+    if env.params.walls != "segments":
+        return env.model
+    t, m = _WALL_PLANES, env.model
+    dtype = m.geom_pos.dtype
+    corners = gj.to_world(jnp.asarray(gj.T_RECTS[t.box], dtype), block_pose_3.astype(dtype))  # (8, 4, 2)
+    depth = (
+        jnp.einsum("pkd,pd->pk", corners, jnp.asarray(t.normal, dtype))
+        - jnp.asarray(t.offset, dtype)[:, None]
+    )
+    outwards = (depth.max(-1) + 2 * WALL_RADIUS <= -depth.min(-1))[:, None]
+    n = len(t.box)
+    pos = jnp.where(outwards, jnp.asarray(t.pos_out, dtype), jnp.asarray(t.pos_in, dtype))
+    quat = jnp.where(outwards, jnp.asarray(t.quat_out, dtype), jnp.asarray(t.quat_in, dtype))
+    return m.replace(geom_pos=m.geom_pos.at[:n].set(pos), geom_quat=m.geom_quat.at[:n].set(quat))
+
+
 def _substep(env: MJXPushT, data: mjx.Data, target_2: jax.Array) -> mjx.Data:
     dt = env.params.timestep
     pos, vel = data.qpos[:2], data.qvel[:2]
@@ -105,11 +130,11 @@ def _substep(env: MJXPushT, data: mjx.Data, target_2: jax.Array) -> mjx.Data:
         # at the new positions; MuJoCo's own position update is discarded and its velocity kept.
         moved = jnp.concatenate([pos + dt * vel, data.qpos[2:5] + dt * data.qvel[2:5]])
         data = data.replace(qpos=moved, qvel=jnp.concatenate([vel, jnp.zeros(3, data.qvel.dtype)]))
-        solved = mjx.step(env.model, data)
+        solved = mjx.step(contact_model(env, moved[2:5]), data)
         return data.replace(qvel=solved.qvel.at[:2].set(vel))
     # The block starts every substep at rest (pymunk's damping 0); the agent gets its PD velocity.
     data = data.replace(qvel=jnp.concatenate([vel, jnp.zeros(3, data.qvel.dtype)]))
-    data = mjx.step(env.model, data)
+    data = mjx.step(contact_model(env, data.qpos[2:5]), data)
     # Kinematic agent: whatever the contact did to it is overwritten by the commanded motion.
     qpos = data.qpos.at[:2].set(pos + dt * vel)
     return data.replace(qpos=qpos, qvel=data.qvel.at[:2].set(vel))

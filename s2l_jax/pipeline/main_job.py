@@ -94,7 +94,8 @@ def _evaluations(config: ml_collections.ConfigDict, setup: EvalSetup, run: Path,
     with clock("eval"):
         out["teacher"] = _eval_stage("teacher", ckpt, ev, setup, run / "eval", log)
         if ev.teacher_closed_loop:
-            closed = dataclasses.replace(setup, num_episodes=ev.teacher_closed_episodes or setup.num_episodes)
+            n = min(ev.teacher_closed_episodes or setup.num_episodes, setup.num_episodes)
+            closed = dataclasses.replace(setup, num_episodes=n)
             levels = tuple(ev.teacher_closed_levels) or None
             out["teacher_closed"] = _eval_stage(
                 "teacher_closed", ckpt, ev, closed, run / "eval", log, levels=levels, n_action_steps=1
