@@ -148,9 +148,11 @@ def test_window_of_one_slot_uses_the_previous_commanded_action():
 
 
 def test_noise_dims_level_zero_and_bad_windows():
+    # BID's runner perturbs the whole action vector: a task's noise_dims (RoboMimic's position dims,
+    # which bid_step and gaussian keep to) do not mask it; first step: S1 ⊙ (p1 − p0) · σ = S1 ⊙ (0.5, 1)
     env = _env(BID, noise_dims=(1,))
     env.begin_decision(_both(P1))
-    np.testing.assert_allclose(_step(env, C[0]), C[0] + S1 * [0.0, 1.0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(_step(env, C[0]), C[0] + S1 * [0.5, 1.0], rtol=0, atol=1e-12)
     with pytest.raises(ValueError, match="changed length"):
         env.begin_decision(_both(P1[:3]))
     with pytest.raises(ValueError, match="window must be"):
