@@ -17,6 +17,7 @@ def test_parse_variant_reads_and_checks_the_layout():
             bench.parse_variant(bad)
 
 
+@pytest.mark.slow
 def test_layouts_sample_the_same_chunk(tmp_path, monkeypatch):
     out = tmp_path / "b1.json"
     argv = ["bench_unet_b1.py", "--quick", "--iters", "1", "--variants", "matmul:xla@1,matmul:matmul@2"]

@@ -49,6 +49,7 @@ def _damaged(checkpoint: Path, tmp_path: Path, damage) -> Path:
     return copy
 
 
+@pytest.mark.slow  # tests/test_robustness_cli.py keeps a fast damaged-checkpoint case
 def test_damaged_checkpoints_name_the_problem(checkpoint, tmp_path):
     assert load_policy(checkpoint, which="latest")[2].task == "pusht"
     # no validation ran, so "best" falls back to the latest state, as load_policy does
@@ -235,7 +236,14 @@ def test_help_lists_the_flags():
     assert all(f"--{name}:" in text for name in ("config", "checkpoint", "out"))
 
 
-@pytest.mark.parametrize("command", ["pipeline", "eval", "collect_demos"])
+@pytest.mark.parametrize(
+    "command",
+    [
+        "pipeline",
+        pytest.param("eval", marks=pytest.mark.slow),
+        pytest.param("collect_demos", marks=pytest.mark.slow),
+    ],
+)
 def test_out_on_a_file_is_refused_before_any_work(command, tmp_path):
     afile = tmp_path / "afile"
     afile.write_text("kept")

@@ -92,6 +92,7 @@ def test_trains_from_dp_pusht_zarr(tmp_path):
     np.testing.assert_allclose(policy.action_norm.scale, 2 / np.ptp(arrays["action"], axis=0), rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_trains_from_robomimic_hdf5(tmp_path):
     rng = np.random.default_rng(0)
     episodes = []

@@ -35,7 +35,9 @@ def _train_and_score(context: int, steps: int, rule: DecisionRule = DecisionRule
     config = _config(context)
     obs_norm, action_norm = fit_normalizers(obs, actions)
     policy = make_policy(config, obs_norm, action_norm)
-    data = jax.tree.map(jnp.asarray, build_training_set(obs, actions, ends, policy.spec, obs_norm, action_norm))
+    data = jax.tree.map(
+        jnp.asarray, build_training_set(obs, actions, ends, policy.spec, obs_norm, action_norm)
+    )
     tx = make_optimizer(config.train, max(steps, 1))
     state = init_train_state(policy.init_params(jax.random.key(0)), tx)
     if steps:

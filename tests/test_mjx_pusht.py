@@ -153,6 +153,7 @@ def test_physics_presets_expand_and_later_items_override():
         _ = parse_physics("timestep=0.03").substeps
 
 
+@pytest.mark.slow
 def test_max_contacts_keeps_the_deepest_contacts_and_rebase_carries_the_state():
     """A twin that solves only the 8 deepest of its 34 contact candidates pushes the block like the full
     model (circle pushes, and the bar pressed flat against the left wall by a push at the stem's end)."""

@@ -33,7 +33,9 @@ def mlp(width: int = 512, num_blocks: int = 4) -> ml_collections.ConfigDict:
     )  # fmt: skip
 
 
-def decision_rule(num_candidates: int = 1, mode_coef: float = 0.5, pick: str = "density") -> ml_collections.ConfigDict:
+def decision_rule(
+    num_candidates: int = 1, mode_coef: float = 0.5, pick: str = "density"
+) -> ml_collections.ConfigDict:
     """`policies.decision.DecisionRule`: one draw (1), or N candidates picked by mode seeking with d."""
     return ml_collections.ConfigDict(
         {"num_candidates": num_candidates, "mode_coef": mode_coef, "pick": pick, "n_modes": 3}
@@ -45,7 +47,9 @@ def sampler(method: str = "", num_steps: int = 0) -> ml_collections.ConfigDict:
     return ml_collections.ConfigDict({"method": method, "num_steps": num_steps})
 
 
-def eval_fields(noise_kind: str = "bid", noise_levels: tuple[float, ...] = (0.0, 1.0)) -> ml_collections.ConfigDict:
+def eval_fields(
+    noise_kind: str = "bid", noise_levels: tuple[float, ...] = (0.0, 1.0)
+) -> ml_collections.ConfigDict:
     """How a policy is evaluated and validated: what a checkpoint carries, and what `eval` overrides."""
     return ml_collections.ConfigDict(
         {

@@ -69,7 +69,9 @@ class TwinLoop:
         """Shows the noise the policy's predicted window (env units) before a decision's steps."""
         if self.noise.kind != "bid":
             return s
-        noise = jax.vmap(nj.begin_decision, in_axes=(None, 0, 0, 0))(self.noise, s.draws, s.noise, window_BxTxA)
+        noise = jax.vmap(nj.begin_decision, in_axes=(None, 0, 0, 0))(
+            self.noise, s.draws, s.noise, window_BxTxA
+        )
         return s.replace(noise=noise)
 
     def step(self, s: LoopState, action_BxA: jax.Array) -> tuple[LoopState, dict[str, jax.Array]]:

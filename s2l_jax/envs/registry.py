@@ -26,7 +26,9 @@ class TaskSpec:
     test_seed_start: int
     make: Callable[..., HostEnv]
     make_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)  # fixed constructor arguments
-    noise_dims: tuple[int, ...] | None = None  # action dims that bid_step/gaussian noise perturbs (None: all; bid takes all, as BID's runner)
+    noise_dims: tuple[int, ...] | None = (
+        None  # action dims that bid_step/gaussian noise perturbs (None: all; bid takes all, as BID's runner)
+    )
     push_unit: float = 1.0  # env units per unit of NoiseConfig.push_distance
     in_workers: bool = False  # slow sims: step the B envs in worker processes
     agent_obs_dims: tuple[int, ...] = ()  # obs dims of the agent's position (rollouts measure hovering)

@@ -80,4 +80,3 @@ def make_env(task: str, action_mode: str = "delta", **kwargs: Any) -> Any:
     from s2l_jax.envs.robomimic import RobomimicEnv
 
     return RobomimicEnv(task, action_mode, **kwargs)
-

@@ -58,5 +58,3 @@ def plot_score_curves(
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
-
-

@@ -74,7 +74,9 @@ def shard_decide_padded(decide: Callable[..., Any], mesh: Mesh) -> Callable[...,
 
     def pad(x: Any) -> np.ndarray:
         x = np.asarray(x)
-        return x if x.shape[0] % n == 0 else np.concatenate([x, np.repeat(x[-1:], n - x.shape[0] % n, axis=0)])
+        return (
+            x if x.shape[0] % n == 0 else np.concatenate([x, np.repeat(x[-1:], n - x.shape[0] % n, axis=0)])
+        )
 
     def fn(obs: Any, ctx: Any, mask: Any, key: jax.Array) -> Any:
         b = np.asarray(obs).shape[0]
