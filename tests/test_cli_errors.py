@@ -217,6 +217,7 @@ def test_asyncio_filter_drops_only_unretrieved_tensorstore_reads():
     assert abandoned_read_filter(record("Task exception was never retrieved", None))
 
 
+@pytest.mark.slow
 def test_render_and_gifs_refuse_tasks_they_cannot_draw():
     from s2l_jax.eval.run import EvalSetup, evaluate_policy
 

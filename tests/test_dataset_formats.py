@@ -74,6 +74,7 @@ def _short_run(config):
     return config
 
 
+@pytest.mark.slow
 def test_trains_from_dp_pusht_zarr(tmp_path):
     path, arrays = _dp_pusht_zarr(
         tmp_path / "pusht_cchi_v7_replay.zarr", [12, 30, 41], np.random.default_rng(0)

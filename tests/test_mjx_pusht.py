@@ -37,6 +37,7 @@ def _run(env, init, actions):
     return states
 
 
+@pytest.mark.slow
 def test_jit_vmap_shapes_no_nan_deterministic(env):
     init = mp.initial_states(SEEDS)
     acts = _circle_actions(12)

@@ -46,6 +46,7 @@ def four_devices() -> dict:
     return out
 
 
+@pytest.mark.slow
 def test_sharded_train_step_matches_one_device(four_devices):
     r = four_devices["train"]["sharded"]  # rows split over devices; the loop test covers replicated data
     assert r["step"] == 10
