@@ -13,8 +13,8 @@ it must rise by 5 mm within the patience (decisions; `STALL`).
 
 Variants:
   gpu    DP's U-Nets for teacher and student, as pusht_s2l.py:gpu (scale deviations only).
-  cpu    residual-MLP teacher and student (SPEC §3), 100 demos, 150 rollouts, fewer steps. Lift: ~40 min
-         on 2 cores; teacher success ~0.9 static.
+  cpu    residual-MLP teacher and student (SPEC §3), 100 demos, 150 rollouts, fewer steps. Not yet run in this
+         form (the former variant: ~40 min on 2 cores, teacher success ~0.9 static).
   smoke  every stage at toy size (2 demos, tiny MLPs, 2 test seeds) for tests (~80 s on 2 cores).
 """
 
