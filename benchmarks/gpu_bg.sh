@@ -1,13 +1,16 @@
 #!/usr/bin/env bash
-# The :gpu pipeline as a background job that outlives one device call (a call runs at most 10 minutes; the
-# pipeline takes ~15-20). On the GPU machine, from the repo root, after benchmarks/gpu_checks.sh installed
-# the carried wheels into /tmp/site:
+# The :gpu pipeline (or, with CMD=figure, a figure) as a background job that outlives one device call (a
+# call runs at most 10 minutes; the pipeline takes ~15-20). On the GPU machine, from the repo root, after
+# benchmarks/gpu_checks.sh (or gpu_env.sh's install_wheels) installed the carried wheels into /tmp/site:
 #   bash benchmarks/gpu_bg.sh start [extra --config.* overrides]   # starts it in its own session, returns
 #   bash benchmarks/gpu_bg.sh wait SECONDS                         # waits until it ends or SECONDS pass
-# Each `wait` copies what exists so far into $OUT (log, report, metrics; the rest in pipeline.tgz), so a
-# lease that ends early still brings back the finished stages' numbers (the pipeline evaluates its teacher
-# as soon as it is trained). Stages are cached in the run folder.
+#   bash benchmarks/gpu_bg.sh stop                                 # ends it (its finished stages stay)
+# Each `wait` copies what exists so far into $OUT: the log, report and metrics, and the whole run folder
+# but its weights (checkpoints' best/ and latest/; a DP-size one cannot come back) as run.tgz.part-*
+# (15 MiB each; at home: cat run.tgz.part-* | tar xzf - -C RUN). Carried back to the GPU machine, such a
+# folder resumes: its finished stages are reused without their weights. Stages are cached in the run folder.
 set -uo pipefail
+CMD=${CMD:-pipeline}
 CONFIG=${CONFIG:-experiments/configs/pusht_s2l.py:gpu}
 R=${RUN:-runs/pusht_s2l_gpu}
 LOG=$R.log
@@ -28,6 +31,9 @@ collect() {  # quietly unless asked to print the log's last lines and the files
     [ -e "$R/$f" ] && extra+=("$f")
   done
   [ ${#extra[@]} -gt 0 ] && tar czf "$OUT/pipeline.tgz" -C "$R" "${extra[@]}"
+  rm -f "$OUT"/run.tgz.part-*
+  tar --exclude='*/ckpt/best' --exclude='*/ckpt/latest' --exclude=LOCK -czf - -C "$R" . |
+    split -b 15m - "$OUT/run.tgz.part-"
   if [ "${1:-}" = print ]; then
     grep -v -E "it/s\]|step/s|ep/s|s/it\]" "$LOG" | tail -30
     ls -la "$OUT"
@@ -38,17 +44,21 @@ case "${1:-}" in
   start)
     shift
     running && { echo "already running: pid $(cat "$PID")"; exit 0; }
-    setsid nohup python3 -m experiments pipeline --config "$CONFIG" --out "$R" "$@" \
+    setsid nohup python3 -m experiments "$CMD" --config "$CONFIG" --out "$R" "$@" \
       > "$LOG" 2>&1 < /dev/null &
     echo $! > "$PID"
     echo "started pid $(cat "$PID"), log $LOG"
     ;;
   wait)
-    wait_job "${2:?wait SECONDS}" pipeline
+    wait_job "${2:?wait SECONDS}" "$CMD"
+    collect print
+    ;;
+  stop)
+    running && kill -- -"$(cat "$PID")" && echo "stopped pid $(cat "$PID")"
     collect print
     ;;
   *)
-    echo "usage: $0 start [overrides] | wait SECONDS" >&2
+    echo "usage: $0 start [overrides] | wait SECONDS | stop" >&2
     exit 2
     ;;
 esac

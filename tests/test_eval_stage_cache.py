@@ -23,7 +23,9 @@ def _fake_stage(tmp_path, monkeypatch):
     (ckpt.parent / "inputs.json").write_text(json.dumps(data))
     spec = types.SimpleNamespace(context=0, sampler="ddim", num_inference_steps=3, n_action_steps=8)
     policy = types.SimpleNamespace(spec=spec)
-    monkeypatch.setattr(stages, "restore_policy", lambda ckpt: (policy, None, None, None))
+    config = ml_collections.ConfigDict({"train": {"lr": 1e-4}})
+    monkeypatch.setattr(stages, "policy_from_recipe", lambda ckpt: (policy, config))
+    monkeypatch.setattr(stages, "restore_policy", lambda ckpt: (policy, None, config, None))
 
     def with_fields(policy, config, n_action_steps=0):  # a closed-loop policy: one action per chunk
         if not n_action_steps:
@@ -135,3 +137,24 @@ def test_an_evaluation_from_other_seeds_is_named_by_the_seeds_it_ran(tmp_path, m
         json.loads((out / "teacher_bid0_commanded_from200000.json").read_text())["inputs"]["seed_start"]
         == 200_000
     )
+
+
+def test_cached_results_are_reported_without_the_weights(tmp_path, monkeypatch):
+    """The weights are restored once, and only while some result is not cached: a run folder whose
+    checkpoint holds only its recipe (carried home from another machine) still reports its evaluations."""
+    ckpt, _, calls = _fake_stage(tmp_path, monkeypatch)
+    policy, config = stages.policy_from_recipe(ckpt)
+    restores = []
+
+    def restore(ckpt):
+        restores.append(ckpt)
+        return policy, None, config, {"which": "best", "step": 7}
+
+    monkeypatch.setattr(stages, "restore_policy", restore)
+    ev = ml_collections.ConfigDict({"noise_levels": (0.0, 1.0), "noise_kind": "bid", "num_episodes": 2})
+    setup = EvalSetup("pusht", num_episodes=2)
+    first = stages._eval_stage("teacher", ckpt, ev, setup, tmp_path / "eval", print)
+    assert len(restores) == 1 and len(calls) == 2 and first[1]["checkpoint"] == {"which": "best", "step": 7}
+    again = stages._eval_stage("teacher", ckpt, ev, setup, tmp_path / "eval", print)
+    assert len(restores) == 1 and len(calls) == 2
+    assert [r["mean_score"] for r in again] == [r["mean_score"] for r in first]

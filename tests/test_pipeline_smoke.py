@@ -99,6 +99,25 @@ def test_a_rerun_finds_every_stage_cached_and_keeps_the_stage_history(smoke):
     assert resaved["seconds"]["teacher"] < saved["seconds"]["teacher"]
 
 
+def test_a_run_folder_carried_without_its_weights_reports_as_before(smoke, tmp_path):
+    """A run folder copied home without its checkpoints' weights (as benchmarks/gpu_bg.sh brings one back
+    from the GPU machine) resumes with every finished stage reused; a stage that needs the weights says so."""
+    c, report, _ = smoke
+    carried = tmp_path / "carried"
+    shutil.copytree(c.run_dir, carried, ignore=shutil.ignore_patterns("best", "latest", "LOCK"))
+    assert (carried / "teacher" / "ckpt" / "policy.json").exists()
+    assert not list(carried.glob("*/ckpt/latest")) and not list(carried.glob("*/ckpt/best"))
+    c2 = ml_collections.ConfigDict(c.to_dict())
+    c2.run_dir = str(carried)
+    again = run_pipeline(c2, log=QUIET)
+    assert again["eval"] == report["eval"] and again["table"] == report["table"]
+    next(carried.glob("eval/student_*.json")).unlink()  # a result to make again: the weights are needed
+    with pytest.raises(
+        FileNotFoundError, match=r"student/ckpt holds no saved train state .* without its weights"
+    ):
+        run_pipeline(c2, log=QUIET)
+
+
 def test_stages_made_with_other_settings_are_refused(smoke, tmp_path):
     c, _, _ = smoke
     run = Path(c.run_dir)

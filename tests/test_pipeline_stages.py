@@ -95,12 +95,13 @@ def _collect_config(tmp_path):
 def _fake_collection(monkeypatch):
     collected = []
 
-    def collect(policy, params, cfg, task, out):
+    def collect(policy, params, cfg, task, out, workers=None):
         collected.append(cfg.num_episodes)
         _rollouts(Path(out), read_inputs(out))  # the collector's episodes: work to keep
         return {"num_episodes": cfg.num_episodes}
 
     monkeypatch.setattr(stages, "load_policy", lambda ckpt: (None, None, None))
+    monkeypatch.setattr(stages, "missing_seeds", lambda cfg, out: [cfg.seed_start])  # a fake store's
     monkeypatch.setattr(stages, "collect_teacher_rollouts", collect)
     return collected
 

@@ -47,7 +47,7 @@ def _train(cfg, workdir, stop_at=None, validate=None, new_run=False):
     return summary
 
 
-def _collect(policy, params, cfg, task, out):
+def _collect(policy, params, cfg, task, out, workers=None):
     chunk = Path(out) / "rollouts.zarr" / "data" / "action" / f"{cfg.num_episodes}.0"
     chunk.parent.mkdir(parents=True, exist_ok=True)
     chunk.write_bytes(b"\0" * 8)  # the collector's episodes: work to keep
@@ -59,6 +59,7 @@ def faked(monkeypatch):
     monkeypatch.setattr(demos, "_run", _expert)
     monkeypatch.setattr(stages, "train_and_evaluate", _train)
     monkeypatch.setattr(stages, "load_policy", lambda ckpt: (None, None, None))
+    monkeypatch.setattr(stages, "missing_seeds", lambda cfg, out: [cfg.seed_start])  # a fake store's
     monkeypatch.setattr(stages, "collect_teacher_rollouts", _collect)
     monkeypatch.setattr(main_job, "_eval_stage", lambda *a, **k: [])
     monkeypatch.setattr(

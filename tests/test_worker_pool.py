@@ -83,3 +83,31 @@ def test_a_killed_worker_is_named_with_the_likely_cause():
             WorkerError, match=r"env worker 1 died \(exit code -9\): killed by SIGKILL.*held 2 envs"
         ):
             pool.step(np.zeros((4, 1)))
+
+
+def test_pusht_in_worker_processes_steps_as_in_this_process():
+    """`make_batched_env(..., num_workers=2)` runs Push-T (in this process by default) in two workers, under
+    BID's noise, with the same observations, rewards and ends as the default, and recorders that read
+    env state (`get_state`) still work through the workers."""
+    from s2l_jax.envs import NoiseConfig, make_batched_env
+
+    seeds, noise = [100000, 100001, 100002], NoiseConfig(kind="bid", level=1.0)
+    rng = np.random.default_rng(0)
+    windows = rng.uniform(100, 400, size=(6, 3, 8, 2))  # 6 decisions' predicted windows of 8 actions
+    runs = []
+    for workers in (None, 2):
+        with make_batched_env("pusht", 3, noise, workers) as env:
+            assert type(env.env).__name__ == ("ProcessBatchedEnv" if workers else "BatchedEnv")
+            obs, steps = [env.reset(seeds)], []
+            for window in windows:
+                env.begin_decision(window)
+                for a in window.transpose(1, 0, 2)[:7]:  # a window of 8 executes at most 7
+                    steps.append(env.step(a)[:3])
+            runs.append((obs, steps, [env.env.envs[i].get_state() for i in range(3)]))
+    (obs0, steps0, state0), (obs1, steps1, state1) = runs
+    np.testing.assert_array_equal(obs0[0], obs1[0])
+    for a, b in zip(steps0, steps1):
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(np.asarray(state0), np.asarray(state1))
+    assert max(r.max() for _, r, _ in steps0) > 0  # the pushes reached the block

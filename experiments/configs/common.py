@@ -47,6 +47,14 @@ def sampler(method: str = "", num_steps: int = 0) -> ml_collections.ConfigDict:
     return ml_collections.ConfigDict({"method": method, "num_steps": num_steps})
 
 
+def env_fields(backend: str = "pymunk") -> ml_collections.ConfigDict:
+    """Where episodes run: `backend` "pymunk" (the host envs: pymunk Push-T, robosuite) or "mjx" (the MJX
+    twin, Push-T), the twin's PhysicsParams overrides `physics`, and `workers` > 0 host-env processes that
+    step the episodes in parallel, with the same results (0 = the task's way: Push-T in this process,
+    robosuite one process per core)."""
+    return ml_collections.ConfigDict({"backend": backend, "physics": "", "workers": 0})
+
+
 def eval_fields(
     noise_kind: str = "bid", noise_levels: tuple[float, ...] = (0.0, 1.0)
 ) -> ml_collections.ConfigDict:

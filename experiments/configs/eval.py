@@ -14,7 +14,7 @@ field its type.
 
 import ml_collections
 
-from experiments.configs.common import eval_fields
+from experiments.configs.common import env_fields, eval_fields
 
 VARIANTS = ("pymunk", "mjx")
 
@@ -22,4 +22,4 @@ VARIANTS = ("pymunk", "mjx")
 def get_config(arg: str = "pymunk") -> ml_collections.ConfigDict:
     if arg not in VARIANTS:
         raise ValueError(f"unknown variant {arg!r}; valid: {VARIANTS}")
-    return ml_collections.ConfigDict({"env": {"backend": arg, "physics": ""}, "eval": eval_fields()})
+    return ml_collections.ConfigDict({"env": env_fields(arg), "eval": eval_fields()})

@@ -21,7 +21,7 @@ Variants:
 import ml_collections
 
 from experiments.configs import pusht_s2l, pusht_teacher
-from experiments.configs.common import deviate, sampler
+from experiments.configs.common import deviate, env_fields, sampler
 from experiments.configs.robomimic_demos import demo_config
 
 VARIANTS = ("gpu", "cpu", "smoke")
@@ -54,7 +54,7 @@ def robomimic_s2l_config(task: str, arg: str) -> ml_collections.ConfigDict:
     c.collect = pusht_s2l.collect_config(patience)
     c.collect.stall_min_improvement = min_gain
     c.eval = pusht_s2l.pipeline_eval("gaussian", (0.0, 0.2))
-    c.env = ml_collections.ConfigDict({"backend": "pymunk", "physics": ""})  # host envs (robosuite)
+    c.env = env_fields()  # host envs (robosuite)
     c.student = pusht_s2l.student_from(c.teacher)
     c.student.run_dir = ""
     c.deviations = tuple(dict(d, field=f"teacher.{d['field']}") for d in c.teacher.deviations)

@@ -21,7 +21,7 @@ Variants (the base is the paper's, SPEC §1; each lists its departures in `devia
 import ml_collections
 
 from experiments.configs import pusht, pusht_teacher
-from experiments.configs.common import decision_rule, deviate, eval_fields, sampler
+from experiments.configs.common import decision_rule, deviate, env_fields, eval_fields, sampler
 
 VARIANTS = ("paper", "gpu", "cpu", "cpu_plus", "smoke")
 TEACHER = {"paper": "paper", "gpu": "gpu", "cpu": "cpu", "cpu_plus": "cpu", "smoke": "smoke"}
@@ -69,6 +69,7 @@ def pipeline_eval(noise_kind: str, noise_levels: tuple[float, ...]) -> ml_collec
     ev.teacher_closed_loop = True  # also evaluate the teacher executing 1 action per decision ...
     ev.teacher_closed_levels = ()  # ... at these noise levels (() = all) ...
     ev.teacher_closed_episodes = 0  # ... on the first n test seeds (0 = all)
+    ev.extra_noise = ()  # further (kind, level) env noises every policy is evaluated in
     ev.student_ddim_steps = ()  # extra static-env evaluations of the student with k-step DDIM
     return ev
 
@@ -84,7 +85,7 @@ def base_config(arg: str) -> ml_collections.ConfigDict:
     c.teacher.checkpoint = ""  # a checkpoint folder (e.g. from `import_dp`) replaces teacher training
     c.collect = collect_config(stall_patience=15)
     c.eval = pipeline_eval("bid", (0.0, 1.0, 2.0))
-    c.env = ml_collections.ConfigDict({"backend": "pymunk", "physics": ""})
+    c.env = env_fields()
     c.student = student_from(c.teacher)
     c.student.run_dir = ""
     # the U-Net halves its sequence twice: it predicts 4 actions and executes the first, one decision
@@ -106,6 +107,7 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
                 "DP's U-Net needs a multiple of 4; it still executes 1 action per decision (h=1)")  # fmt: skip
     if arg == "gpu":
         c.demos.workers = 8
+        host_workers(c, 16)  # the GPU machine's 16 cores step the pymunk episodes
         deviate(c, "demos.num_episodes", 500, "scale", "scripted demos replace DP's 206 human ones")
         c.eval.student_ddim_steps = (1, 3, 8, 15)
     elif arg in ("cpu", "cpu_plus"):
@@ -121,6 +123,12 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.student.train.eval_every = c.student.train.ckpt_every = 20
         c.student.eval.val_episodes = 2
     return c
+
+
+def host_workers(c: ml_collections.ConfigDict, n: int) -> None:
+    """Every stage's host envs (evaluation, validation, collection) in `n` processes: the same episodes."""
+    for env in (c.env, c.teacher.env, c.student.env):
+        env.workers = n
 
 
 def _cpu(c: ml_collections.ConfigDict) -> None:

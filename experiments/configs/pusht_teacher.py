@@ -15,7 +15,7 @@ Variants (the base is DP's; each lists its departures in `deviations`):
 
 import ml_collections
 
-from experiments.configs.common import deviate, eval_fields, mlp, unet
+from experiments.configs.common import deviate, env_fields, eval_fields, mlp, unet
 
 VARIANTS = ("paper", "gpu", "cpu", "cpu_mlp", "smoke")
 
@@ -95,7 +95,7 @@ def base_config() -> ml_collections.ConfigDict:
             "writers": ("jsonl",),
         }
     )
-    c.env = ml_collections.ConfigDict({"backend": "pymunk", "physics": ""})  # or "mjx": the MJX twin
+    c.env = env_fields()  # or "mjx": the MJX twin
     c.eval = eval_fields()
     c.eval.val_episodes = 50
     c.init_from = ""  # a checkpoint folder whose EMA params start this policy (a warm start)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -32,17 +33,19 @@ def collect_batch(
     key: jax.Array,
     cfg: ml_collections.ConfigDict,
     task: str,
+    workers: int | None = None,
 ) -> list[dict[str, Any]]:
     """Rolls the teacher out on `seeds` (one env each) with its mode-seeking decisions `act_fn` and
     returns one episode dict per seed.
 
     Stall rule (`policies.unroll.StallRule`): an episode whose progress has not risen by more than
     `cfg.stall_min_improvement` for `cfg.stall_patience` decisions is stopped and flagged; 0 disables
-    it. `cfg.max_steps` (0 = the task's own limit) caps the episode length.
+    it. `cfg.max_steps` (0 = the task's own limit) caps the episode length. `workers`: the host envs'
+    processes (`envs.make_batched_env`).
     """
     noise = NoiseConfig(kind=cfg.noise_kind, level=cfg.noise_level)
     stall = StallRule(int(cfg.stall_patience), float(cfg.stall_min_improvement))
-    with make_batched_env(task, len(seeds), noise) as env:  # worker-backed envs (robosuite) hold processes
+    with make_batched_env(task, len(seeds), noise, workers) as env:  # worker-backed envs hold processes
         rec = TrajectoryRecorder(len(seeds), candidates=cfg.store_candidates)
         out = unroll(
             env, act_fn, policy.spec, seeds, key, max_steps=cfg.max_steps, stall=stall, recorders=[rec]
@@ -75,9 +78,15 @@ def _episode(out: dict[str, Any], i: int, candidates: bool) -> dict[str, Any]:
 
 
 def collect_teacher_rollouts(
-    policy: DiffusionPolicy, params: Any, cfg: ml_collections.ConfigDict, task: str, out_dir: str | Path
+    policy: DiffusionPolicy,
+    params: Any,
+    cfg: ml_collections.ConfigDict,
+    task: str,
+    out_dir: str | Path,
+    workers: int | None = None,
 ) -> dict[str, Any]:
-    """Collects `cfg.num_episodes` teacher episodes (seeds from `cfg.seed_start`) into `out_dir/rollouts.zarr`.
+    """Collects `cfg.num_episodes` teacher episodes (seeds from `cfg.seed_start`) into `out_dir/rollouts.zarr`,
+    the host envs in `workers` processes (`envs.make_batched_env`; None = the task's way).
 
     Resumable: seeds already committed are skipped, in batches of `cfg.num_envs` parallel envs.
     Writes `out_dir/summary.json` with success rate, mean score and mean chosen-chunk density.
@@ -94,7 +103,7 @@ def collect_teacher_rollouts(
     else:
         act_fn = shard_decide_padded(make_decide(policy, replicate(params, mesh), rule, sampler, dims), mesh)
     return collect_into_store(
-        cfg, out_dir, lambda seeds, key: collect_batch(act_fn, policy, seeds, key, cfg, task)
+        cfg, out_dir, lambda seeds, key: collect_batch(act_fn, policy, seeds, key, cfg, task, workers)
     )
 
 
@@ -113,7 +122,7 @@ def collect_into_store(
     """
     seeds = cfg.seed_start + np.arange(cfg.num_episodes)
     with ReplayWriter(out_dir / "rollouts.zarr") as writer:
-        todo = np.array([s for s in seeds if int(s) not in writer.completed_seeds()], np.int64)
+        todo = _todo(seeds, writer.completed_seeds())
         bar = tqdm(
             total=len(seeds), initial=len(seeds) - len(todo), desc=desc, unit="ep", disable=not len(todo)
         )
@@ -126,6 +135,32 @@ def collect_into_store(
         bar.close()
     summary = {**rollout_summary(out_dir / "rollouts.zarr"), **(summary_extra or {})}
     write_json_atomic(out_dir / "summary.json", summary)
+    return summary
+
+
+def _todo(seeds: np.ndarray, completed: set[int]) -> np.ndarray:
+    return np.array([s for s in seeds if int(s) not in completed], np.int64)
+
+
+def missing_seeds(cfg: ml_collections.ConfigDict, out_dir: str | Path) -> np.ndarray:
+    """The seeds of collection `cfg` that `out_dir/rollouts.zarr` does not hold yet (all of them when
+    there is no store)."""
+    seeds = cfg.seed_start + np.arange(cfg.num_episodes)
+    store = Path(out_dir) / "rollouts.zarr"
+    if not store.exists():
+        return seeds
+    return _todo(seeds, {int(e["seed"]) for e in load_replay(store).episodes})
+
+
+def finished_summary(out_dir: str | Path) -> dict[str, Any]:
+    """The summary of a complete collection in `out_dir`: the one it wrote, or, where that is missing or
+    counts other episodes (a run cut off between its last episode and its summary), made from its store."""
+    path, summary = Path(out_dir) / "summary.json", rollout_summary(Path(out_dir) / "rollouts.zarr")
+    if path.exists():
+        written = json.loads(path.read_text())
+        if written.get("num_episodes") == summary["num_episodes"]:
+            return written
+    write_json_atomic(path, summary)
     return summary
 
 

@@ -103,12 +103,15 @@ def make_batched_env(
 ):
     """A batched env of `batch_size` copies of task `name`, wrapped in its stochastic noise if given.
 
-    Tasks marked `in_workers` (robosuite) run in `num_workers` processes (default: one per core, at most
-    B); close the env (`env.close()`) to stop them. `num_workers=0` keeps every env in this process.
+    `num_workers`: None = the task's way (tasks marked `in_workers`, robosuite, in one process per core, at
+    most B; the others here), 0 = every env in this process, n > 0 = n worker processes for any task (the
+    same episodes, stepped in parallel). Close the env (`env.close()`) to stop the workers.
     """
     spec = task_spec(name)
     kwargs = {**spec.make_kwargs, **env_kwargs}
-    if spec.in_workers and num_workers != 0:
+    if num_workers is None and not spec.in_workers:
+        num_workers = 0
+    if num_workers != 0:
         from s2l_jax.envs.worker_pool import ProcessBatchedEnv
 
         env: BatchedEnv = ProcessBatchedEnv(

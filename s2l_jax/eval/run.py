@@ -25,7 +25,8 @@ class EvalSetup:
     """Which episodes an evaluation runs, and where: the first `num_episodes` test seeds of `task` (from
     `seed_start` instead when > 0, e.g. the validation seeds), the policy's key `seed`, the env `backend`
     ("mjx": the twin, Push-T only, with PhysicsParams overrides `physics`), and at most `max_envs` host
-    envs at once (0 = all; each batch of seeds gets its own key), which bounds memory."""
+    envs at once (0 = all; each batch of seeds gets its own key), which bounds memory. `workers` > 0 steps
+    the host envs in that many processes (`envs.make_batched_env`; None = the task's way)."""
 
     task: str
     num_episodes: int = 100
@@ -34,6 +35,7 @@ class EvalSetup:
     backend: str = "pymunk"
     physics: str = ""
     max_envs: int = 0
+    workers: int | None = None
 
     def __post_init__(self):
         check_env_backend(self.task, self.backend, self.physics)
@@ -41,6 +43,8 @@ class EvalSetup:
             raise ValueError(f"eval.num_episodes must be >= 1, got {self.num_episodes}")
         if self.max_envs < 0:
             raise ValueError(f"max_envs must be >= 0 (0 = all episodes at once), got {self.max_envs}")
+        if self.workers is not None and self.workers < 0:
+            raise ValueError(f"env.workers must be >= 0 (0 = the task's way), got {self.workers}")
         if self.seed_start < 0:
             raise ValueError(f"seed_start must be >= 0 (0 = the task's test seeds), got {self.seed_start}")
 
@@ -83,7 +87,9 @@ def evaluate_policy(
     spec = task_spec(setup.task)
     if setup.backend == "mjx":
         if act_fn is not None or gifs:
-            raise ValueError("act_fn and GIFs apply to the host backends only: the mjx backend jits the policy")
+            raise ValueError(
+                "act_fn and GIFs apply to the host backends only: the mjx backend jits the policy"
+            )
         from s2l_jax.eval.mjx_eval import evaluate_on_twin
 
         raw = evaluate_on_twin(
@@ -133,8 +139,11 @@ def _evaluate_on_host(
         if i == 0 and gifs:  # GIFs of the first seeds only
             recorders.append(FrameRecorder(render_pusht_env, min(gifs, len(part_seeds))))
         key = jax.random.key(setup.seed) if i == 0 else jax.random.fold_in(jax.random.key(setup.seed), i)
-        with make_batched_env(setup.task, len(part_seeds), noise) as env:
-            parts.append(unroll(env, act_fn, policy.spec, part_seeds, key, context_source, recorders=recorders))
+        workers = 0 if i == 0 and gifs else setup.workers  # frames are drawn from envs in this process
+        with make_batched_env(setup.task, len(part_seeds), noise, workers) as env:
+            parts.append(
+                unroll(env, act_fn, policy.spec, part_seeds, key, context_source, recorders=recorders)
+            )
     out = {k: np.concatenate([p[k] for p in parts]) for k in ("seeds", "scores", "successes", "lengths")}
     if all("still_steps" in p for p in parts):
         out["still_steps"] = np.concatenate([p["still_steps"] for p in parts])

@@ -85,7 +85,13 @@ def eval_setup(config: ml_collections.ConfigDict, ev: ml_collections.ConfigDict,
         backend=env_cfg.get("backend", "pymunk") or "pymunk",
         physics=env_cfg.get("physics", "") or "",
         max_envs=int(ev.get("max_envs", 0) or 0),
+        workers=env_workers(config),
     )
+
+
+def env_workers(config: ml_collections.ConfigDict) -> int | None:
+    """The host envs' worker processes of `config.env.workers` (0 or absent = the task's way: None)."""
+    return int(config.get("env", {}).get("workers", 0) or 0) or None
 
 
 def noise_table(results: list[dict[str, Any]]) -> str:

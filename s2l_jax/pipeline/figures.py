@@ -24,7 +24,7 @@ from s2l_jax.eval.metrics import mean_ci, wilson_ci
 from s2l_jax.io import write_json_atomic
 from s2l_jax.pipeline.checkpoint_eval import eval_setup
 from s2l_jax.pipeline.main_job import run_pipeline
-from s2l_jax.pipeline.stages import _eval_stage, teacher_checkpoint
+from s2l_jax.pipeline.stages import _eval_stage
 from s2l_jax.pipeline.sweep import _slug, run_student_sweep
 from s2l_jax.policies.decision import DecisionRule, Sampler
 
@@ -48,6 +48,7 @@ def _run_config(config: ml_collections.ConfigDict, teacher_seed: int) -> ml_coll
         del run["figure"]
         run.run_dir = str(Path(config.run_dir) / f"teacher_seed{teacher_seed}")
         run.teacher.train.seed = teacher_seed
+        run.eval.extra_noise = tuple(tuple(kl) for kl in config.figure.extra_noise)
     return run
 
 
@@ -69,7 +70,7 @@ def _extra_noise_evals(run: ml_collections.ConfigDict, ckpts: dict[str, tuple[Pa
 
 
 def run_extra_noise(run: ml_collections.ConfigDict) -> tuple[tuple[str, float], ...]:
-    return tuple((str(k), float(v)) for k, v in run.get("extra_noise", ()))
+    return tuple((str(k), float(v)) for k, v in run.eval.get("extra_noise", ()))
 
 
 def _student_rule(student: ml_collections.ConfigDict) -> tuple[DecisionRule, Sampler]:
@@ -83,20 +84,11 @@ def run_figure(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
     cells: list[dict[str, Any]] = []  # one per (setting, policy, eval), before pooling over seeds
     for t_seed in fig.teacher_seeds:
         run = _run_config(config, int(t_seed))
-        with run.unlocked():
-            run.extra_noise = tuple(fig.extra_noise)
-        report = run_pipeline(run, log)
+        report = run_pipeline(run, log)  # every policy also in the figure's extra noises (eval.extra_noise)
         base = {"teacher_seed": int(t_seed)}
         for name in (*TEACHERS, "student"):
             for r in report["eval"].get(name, []):
                 cells.append({"setting": {}, "policy": name, "eval": r, **base, "student_seed": 0})
-        ckpts = {
-            "teacher": (teacher_checkpoint(run), 0, (DecisionRule(), Sampler())),
-            "teacher_closed": (teacher_checkpoint(run), 1, (DecisionRule(), Sampler())),
-            "student": (Path(run.run_dir) / "student" / "ckpt", 0, _student_rule(run.student)),
-        }
-        for name, r in _extra_noise_evals(run, ckpts, log):
-            cells.append({"setting": {}, "policy": name, "eval": r, **base, "student_seed": 0})
         cells += _sweep_cells(run, fig, base, log)
     rows = figure_rows(cells)
     out = {

@@ -85,22 +85,47 @@ def check_deviations(deviations: Any) -> list[dict[str, Any]]:
 
 
 def _evaluations(config: ml_collections.ConfigDict, setup: EvalSetup, run: Path, clock, log) -> dict:
-    """The teacher's evaluations: open loop (its own executed actions) and, with
+    """The teacher's evaluations (at the eval's levels, then in each of `eval.extra_noise`): open loop (its
+    own executed actions) and, with
     `eval.teacher_closed_loop`, closed loop (one action per decision, the same sampler) at
     `eval.teacher_closed_levels` (() = every level) on the first `eval.teacher_closed_episodes` seeds
     (0 = all of them)."""
     ev, ckpt = config.eval, teacher_checkpoint(config)
     out = {}
     with clock("eval"):
-        out["teacher"] = _eval_stage("teacher", ckpt, ev, setup, run / "eval", log)
+        out["teacher"] = eval_in_every_noise("teacher", ckpt, ev, setup, run / "eval", log)
         if ev.teacher_closed_loop:
             n = min(ev.teacher_closed_episodes or setup.num_episodes, setup.num_episodes)
             closed = dataclasses.replace(setup, num_episodes=n)
             levels = tuple(ev.teacher_closed_levels) or None
-            out["teacher_closed"] = _eval_stage(
+            out["teacher_closed"] = eval_in_every_noise(
                 "teacher_closed", ckpt, ev, closed, run / "eval", log, levels=levels, n_action_steps=1
             )
     return out
+
+
+def eval_in_every_noise(
+    name: str,
+    ckpt: Path,
+    ev: ml_collections.ConfigDict,
+    setup: EvalSetup,
+    out: Path,
+    log,
+    rule: DecisionRule = DecisionRule(),
+    sampler: Sampler = Sampler(),
+    levels: tuple[float, ...] | None = None,
+    n_action_steps: int = 0,
+) -> list[dict]:
+    """`_eval_stage` at the eval's levels of `ev.noise_kind` (or `levels`), then in each further env noise
+    (kind, level) of `ev.extra_noise` (a figure's `bid_step` 1, say)."""
+    results = _eval_stage(name, ckpt, ev, setup, out, log, rule, sampler, levels, n_action_steps)
+    for kind, level in ev.get("extra_noise", ()) or ():
+        other = ml_collections.ConfigDict(ev.to_dict())
+        other.noise_kind = str(kind)
+        results += _eval_stage(
+            name, ckpt, other, setup, out, log, rule, sampler, (float(level),), n_action_steps
+        )
+    return results
 
 
 def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
@@ -153,7 +178,7 @@ def _run_stages(config: ml_collections.ConfigDict, run: Path, log) -> dict[str, 
     student_ckpt, sev = run / "student" / "ckpt", config.student.eval
     rule, sampler = DecisionRule.from_config(sev.rule), Sampler.from_config(sev.sampler)
     with clock("eval"):
-        evals["student"] = _eval_stage(
+        evals["student"] = eval_in_every_noise(
             "student", student_ckpt, config.eval, setup, run / "eval", log, rule, sampler
         )
     report["eval"] = evals

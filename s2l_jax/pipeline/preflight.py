@@ -76,13 +76,15 @@ def _teacher_lineage(
     """`stages.checkpoint_lineage` of the teacher once its stage has run: UNKNOWN if it is trained afresh
     (a new id)."""
     recipe_path = ckpt / POLICY_FILE
-    if inputs is UNKNOWN or not recipe_path.exists() or not _has_saved_state(ckpt):
+    if inputs is UNKNOWN or not recipe_path.exists():
         return UNKNOWN
     recipe = json.loads(recipe_path.read_text())
     if not isinstance(recipe, dict) or not recipe.get("id"):
         return UNKNOWN  # a recipe without an id gets a new one when its run goes on
     summary = ckpt.parent / "train_summary.json"
     finished = summary.exists() and json.loads(summary.read_text()).get("finished", True)
+    if not finished and not _has_saved_state(ckpt):
+        return UNKNOWN  # starts over with a new id (a finished one keeps it, its weights carried off or not)
     # a finished stage is reused as it is; one that goes on rewrites its recipe with this config
     config = recipe.get("config", {}) if finished else json.loads(cfg.to_json_best_effort())
     return {"config": without(config, RERUN_FREE), "inputs": inputs, "id": recipe["id"]}

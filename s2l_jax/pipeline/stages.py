@@ -10,16 +10,16 @@ from typing import Any
 import ml_collections
 import numpy as np
 
-from s2l_jax.distill.collect import collect_teacher_rollouts
+from s2l_jax.distill.collect import collect_teacher_rollouts, finished_summary, missing_seeds
 from s2l_jax.envs import NoiseConfig, make_batched_env, task_spec
 from s2l_jax.eval.metrics import format_mean_ci
 from s2l_jax.eval.run import EvalSetup, evaluate_policy
 from s2l_jax.io import write_json_atomic
-from s2l_jax.pipeline.checkpoint_eval import with_policy_fields, write_eval_metrics
+from s2l_jax.pipeline.checkpoint_eval import env_workers, with_policy_fields, write_eval_metrics
 from s2l_jax.pipeline.lineage import check_inputs, config_changes, read_inputs, warn_fewer, without
 from s2l_jax.policies.decision import DecisionRule, Sampler, make_act_fn
 from s2l_jax.policies.unroll import unroll
-from s2l_jax.train.checkpoint import POLICY_FILE, RERUN_FREE, load_policy, restore_policy
+from s2l_jax.train.checkpoint import POLICY_FILE, RERUN_FREE, load_policy, policy_from_recipe, restore_policy
 from s2l_jax.train.loop import Validator, train_and_evaluate
 
 
@@ -73,7 +73,7 @@ def make_validator(config: ml_collections.ConfigDict) -> Validator | None:
 
     def validate(policy, params, key):
         act = make_act_fn(policy, params, rule, sampler, agent_dims)
-        with make_batched_env(config.task, len(seeds), NoiseConfig()) as env:
+        with make_batched_env(config.task, len(seeds), NoiseConfig(), env_workers(config)) as env:
             raw = unroll(env, act, policy.spec, seeds, key)
         return {"mean_score": float(np.mean(raw["scores"])), "success_rate": float(np.mean(raw["successes"]))}
 
@@ -166,8 +166,12 @@ def _eval_stage(
     reused only if it was sampled and picked the same way, of a policy with the same lineage
     (`checkpoint_lineage`), on as many episodes of the same env backend.
     """
-    policy, params, config, restored = restore_policy(ckpt)  # restored: the train state evaluated, its step
+    # the weights are restored only if some result is not cached: a run folder carried home without them
+    # still reports (and resumes past) its evaluations
+    policy, config = policy_from_recipe(ckpt)
     policy = with_policy_fields(policy, config, n_action_steps=n_action_steps)
+    params = restored = None
+    loaded = False
     sampler_rec, selection = sampler.info(policy), rule.info()
     inputs = {
         "policy": checkpoint_lineage(ckpt),
@@ -195,6 +199,9 @@ def _eval_stage(
                 log(f"{path.name}: cached {stale}, evaluating again")
                 res = None
             if res is None:
+                if not loaded:  # restored: the train state evaluated, its step
+                    _, params, _, restored = restore_policy(ckpt)
+                    loaded = True
                 noise = NoiseConfig(kind=ev.noise_kind if level else "none", level=float(level))
                 t0 = time.time()
                 res = evaluate_policy(policy, params, setup, noise, rule, sampler, context_source=source)
@@ -273,10 +280,12 @@ def collect_stage(
     backend, physics = env_backend(config)
     fewer = check_inputs(out, collection_inputs(config, collect), "teacher rollouts", grow=COLLECTION_GROWS)
     warn_fewer(out, "teacher rollouts", fewer)
+    if not len(missing_seeds(collect, out)):  # complete: the teacher's weights are not needed
+        return finished_summary(out)
     policy, params, _ = load_policy(ckpt)
     if backend == "mjx":  # the whole collection as jitted scans on the MJX twin
         from s2l_jax.distill.collect_mjx import collect_teacher_rollouts_mjx
         from s2l_jax.envs.mjx_loop import twin
 
         return collect_teacher_rollouts_mjx(policy, params, collect, config.task, out, env=twin(physics))
-    return collect_teacher_rollouts(policy, params, collect, config.task, out)
+    return collect_teacher_rollouts(policy, params, collect, config.task, out, env_workers(config))

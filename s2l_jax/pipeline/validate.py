@@ -223,6 +223,11 @@ def _check_eval(
         c.noise(ev.get("noise_kind", "none"), ev.get("noise_levels", ()), "eval.noise_kind / noise_level(s)")
     if pipeline:
         c.number(ev, "eval.teacher_closed_episodes", 0, integer=True)
+        for pair in ev.get("extra_noise", ()) or ():
+            if not isinstance(pair, list | tuple) or len(pair) != 2:
+                c.add(f"{c.name('eval.extra_noise')}: {pair!r} is not a (kind, level) pair")
+            else:
+                c.noise(pair[0], (pair[1],), "eval.extra_noise")
         for k in ev.get("student_ddim_steps", ()) or ():
             if isinstance(k, bool) or not isinstance(k, int) or k < 1:
                 c.add(f"{c.name('eval.student_ddim_steps')}: {k!r} is not a step count >= 1")
@@ -293,6 +298,7 @@ def _task_problems(c: _Checker, config: Mapping[str, Any]) -> str | None:
         check_env_backend(task, env.get("backend", "pymunk"), env.get("physics", ""))
     except ValueError as e:
         c.add(str(e))
+    c.number(env, "env.workers", 0, integer=True)
     return task
 
 

@@ -96,7 +96,9 @@ def unroll_scan(
     return final, traces
 
 
-@functools.partial(jax.jit, static_argnames=("rule", "sampler", "agent_dims", "context_source", "stall", "keep"))
+@functools.partial(
+    jax.jit, static_argnames=("rule", "sampler", "agent_dims", "context_source", "stall", "keep")
+)
 def policy_unroll(
     env: LoopEnv,
     policy: DiffusionPolicy,

@@ -35,6 +35,7 @@ RERUN_FREE = (
     "data.extra_paths",
     "init_from",
     "mesh",
+    "env.workers",
     "train.steps_per_call",
     "train.writers",
 )
@@ -201,6 +202,42 @@ def restore_policy(ckpt_dir: str | os.PathLike, which: str = "best") -> Restored
     if which not in ("best", "latest"):
         raise ValueError(f"which must be 'best' or 'latest', got {which!r}")
     ckpt_dir = Path(ckpt_dir).absolute()
+    policy, config = policy_from_recipe(ckpt_dir)
+    like = abstract_train_state(policy, config)
+    for name, mngr, step in _saved(ckpt_dir, which):
+        folder = ckpt_dir / name / str(step)
+        if not (folder / "default").is_dir():  # orbax's own error for this names "Composite" args instead
+            raise ValueError(f"damaged checkpoint {folder}: its state folder default/ is missing")
+        try:
+            state = mngr.restore(step, args=ocp.args.StandardRestore(like))
+        except Exception as e:  # unreadable or truncated array files, mismatched tree
+            raise ValueError(f"cannot restore {folder}: {_root_cause(e)}") from e
+        if which == "best" and name == "latest":
+            _warn_latest(ckpt_dir, config, step)
+        return RestoredPolicy(policy, state.ema_params, config, {"which": name, "step": int(step)})
+    raise FileNotFoundError(
+        f"checkpoint folder {ckpt_dir} holds no saved train state under {_order(which)}; only its recipe "
+        f"{POLICY_FILE} is there (a run folder copied without its weights?)"
+    )
+
+
+def _warn_latest(ckpt_dir: Path, config: ml_collections.ConfigDict, step: int) -> None:
+    if not config.get("eval", {}).get("val_episodes", 0):
+        why = "no validation ran (eval.val_episodes = 0)"
+    elif "dp_source" in config:
+        why = "an imported checkpoint has no validation of its own"
+    else:  # validation was configured: stopped before its first one, or best/ was removed
+        why = "no validated state was saved (a run stopped before its first validation, or a removed best/)"
+    warnings.warn(
+        f"{ckpt_dir}: no best/ checkpoint, so latest/{step} is used: {why}", CheckpointFallback, stacklevel=4
+    )
+
+
+def policy_from_recipe(ckpt_dir: str | os.PathLike) -> tuple[DiffusionPolicy, ml_collections.ConfigDict]:
+    """The policy (its spec, networks and normalizers, no weights) and training config recorded in a
+    checkpoint folder's recipe: all an evaluation needs to tell whether its cached results stand, so a run
+    folder carried home without its weights still reuses them."""
+    ckpt_dir = Path(ckpt_dir).absolute()
     recipe_path = ckpt_dir / POLICY_FILE
     if not recipe_path.exists():
         hint = ""
@@ -226,30 +263,7 @@ def restore_policy(ckpt_dir: str | os.PathLike, which: str = "best") -> Restored
         )
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"corrupt checkpoint recipe {recipe_path}: {type(e).__name__}: {e}") from e
-    policy = make_policy(config, obs_norm, act_norm)
-    like = abstract_train_state(policy, config)
-    for name, mngr, step in _saved(ckpt_dir, which):
-        folder = ckpt_dir / name / str(step)
-        if not (folder / "default").is_dir():  # orbax's own error for this names "Composite" args instead
-            raise ValueError(f"damaged checkpoint {folder}: its state folder default/ is missing")
-        try:
-            state = mngr.restore(step, args=ocp.args.StandardRestore(like))
-        except Exception as e:  # unreadable or truncated array files, mismatched tree
-            raise ValueError(f"cannot restore {folder}: {_root_cause(e)}") from e
-        if which == "best" and name == "latest":
-            if not config.get("eval", {}).get("val_episodes", 0):
-                why = "no validation ran (eval.val_episodes = 0)"
-            elif "dp_source" in config:
-                why = "an imported checkpoint has no validation of its own"
-            else:  # validation was configured: stopped before its first one, or best/ was removed
-                why = "no validated state was saved (a run stopped before its first validation, or a removed best/)"
-            warnings.warn(
-                f"{ckpt_dir}: no best/ checkpoint, so latest/{step} is used: {why}",
-                CheckpointFallback,
-                stacklevel=3,
-            )
-        return RestoredPolicy(policy, state.ema_params, config, {"which": name, "step": int(step)})
-    raise FileNotFoundError(f"checkpoint folder {ckpt_dir} holds no saved train state under {_order(which)}")
+    return make_policy(config, obs_norm, act_norm), config
 
 
 def _order(which: str) -> list[str]:
