@@ -487,12 +487,16 @@ def test_dill_type_table_gives_only_data_types():
 def test_library_takes_base_config_as_argument(tmp_path):
     import ast
     import inspect
+    from pathlib import Path
 
     import s2l_jax.pipeline.dp_import as dp_import
 
-    tree = ast.parse(inspect.getsource(dp_import))
-    imported = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
-    imported += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+    modules = sorted(Path(dp_import.__file__).parent.glob("*.py"))
+    assert len(modules) > 1  # the package's modules, not only its __init__
+    trees = [ast.parse(m.read_text()) for m in modules]
+    nodes = [n for tree in trees for n in ast.walk(tree)]
+    imported = [a.name for n in nodes if isinstance(n, ast.Import) for a in n.names]
+    imported += [n.module or "" for n in nodes if isinstance(n, ast.ImportFrom)]
     assert not [m for m in imported if m.split(".")[0] == "experiments"]
     assert inspect.signature(import_dp).parameters["base_config"].default is inspect.Parameter.empty
     with pytest.raises(ValueError, match="base_config"):
