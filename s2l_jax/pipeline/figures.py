@@ -267,7 +267,10 @@ def plot_figure(fig: dict[str, Any], path: Path) -> Path:
     import matplotlib.pyplot as plt
 
     rows = [r for r in fig["rows"] if r["context_source"] in ("-", "commanded")]
-    groups = sorted({(str(r["setting"]), r["noise"]["kind"], r["noise"]["level"]) for r in rows})
+    groups = sorted(  # per setting: the static env first, then each noise kind by level
+        {(str(r["setting"]), r["noise"]["kind"], r["noise"]["level"]) for r in rows},
+        key=lambda g: (g[0], g[1] != "none", g[1], g[2]),
+    )
     policies = sorted({r["policy"] for r in rows})
     width = 0.8 / max(len(policies), 1)
     f, ax = plt.subplots(figsize=(max(5, 0.9 * len(groups) + 2), 3.5))
