@@ -1,4 +1,5 @@
-"""K vmapped models train exactly as K separate `make_train_steps` runs: per-model keys, data, σ and lr."""
+"""K vmapped models train as K separate `make_train_steps` runs (one model: bit for bit): per-model keys,
+data, σ and lr."""
 
 import jax
 import jax.numpy as jnp
@@ -103,6 +104,26 @@ def test_k_vmapped_models_equal_k_separate_runs_with_their_keys_data_context_noi
         state, metrics = _run(single, starts[k], train_keys_K[k])
         _assert_states_close(state_k, state)
         np.testing.assert_allclose(float(metrics_K["loss"][k]), float(metrics["loss"]), rtol=1e-5)
+
+
+def test_one_vmapped_model_is_the_plain_step_bit_for_bit():
+    """K=1 runs `make_train_steps`' own step: the same numbers to the last bit, through the σ wrapper and
+    per-model data too (K > 1 differs by float rounding only: vmapped kernels)."""
+    config = _config(context_noise=0.3)
+    policy, full = _policy_and_data(config)
+    data = jax.tree.map(jnp.asarray, full)
+    tx = make_optimizer(config.train, NUM_STEPS)
+    start, key = _random_start(policy, tx, 0), jax.random.key(1)
+    state, metrics = _run(make_train_steps(policy.loss, tx, data, BATCH, STEPS_PER_CALL), start, key)
+    sigma_K = {"context_noise": jnp.asarray([0.3], jnp.float32)}
+    data_K = jax.tree.map(lambda x: x[None], data)
+    multi = make_multi_train_steps(
+        with_context_noise(policy), tx, data_K, BATCH, STEPS_PER_CALL, per_model=sigma_K
+    )
+    state_K, metrics_K = _run(multi, stack_states([start]), key[None], jnp.array([True]))
+    _assert_states_close(model_slice(state_K, 0), state, atol=0)
+    assert float(metrics_K["loss"][0]) == float(metrics["loss"])
+    assert float(metrics_K["grad_norm"][0]) == float(metrics["grad_norm"])
 
 
 def test_with_context_noise_needs_a_context_policy():

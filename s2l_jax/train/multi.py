@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from s2l_jax.train.state import LossFn, TrainState, ema_decay, init_train_state
+from s2l_jax.train.state import LossFn, TrainState, init_train_state, make_scan_steps
 
 if TYPE_CHECKING:
     from s2l_jax.policies.diffusion_policy import DiffusionPolicy
@@ -82,20 +82,18 @@ def make_multi_train_steps(
     ema_max: float = 0.9999,
     update_mask: Any = None,
 ) -> MultiTrainSteps:
-    """A jitted `(state_K, keys_K[, active_K]) -> (state_K, metrics_K)`: `vmap` over K models of
-    `state.make_train_steps`' step, one compiled program. The step is restated here (same key folding,
-    sampling, update and EMA; no `batch_sharding`) so that a row count and lr scale can be traced per
-    model; tests/test_multi_model.py checks that model k ends where `make_train_steps` takes it alone.
+    """A jitted `(state_K, keys_K[, active_K]) -> (state_K, metrics_K)`: `state.make_scan_steps` (the step
+    `make_train_steps` runs) vmapped over K models, one compiled program; model k ends where
+    `make_train_steps` takes it alone (tests/test_multi_model.py).
 
     `data`: dict of (K, M, ...) arrays, model k's rows at [k]; or (M, ...) arrays all models sample from
     (`shared_data=True`, one copy in memory). `num_rows_K` (K,) ints: model k samples its first n_k rows
     only, so datasets of different window counts train together padded to one M. `per_model`: dict of
     (K, ...) values merged into every batch of model k (e.g. `{"context_noise": σ_K}` with
-    `with_context_noise`). `lr_scale_K` (K,) multiplies each model's updates: with `make_optimizer`'s
-    AdamW (schedule and weight decay linear in the peak lr, clipping before) that is training at
-    `lr_scale · train.lr`. `active_K` (K,) bools, if given, keeps the state of the models at False as it
-    was (early-stopped models ride along, frozen); pass it on every call or on none, or it compiles twice.
-    Metrics are each model's means over the call's steps, shape (K,).
+    `with_context_noise`). `lr_scale_K` (K,) multiplies each model's updates (`state.train_step`).
+    `update_mask` is shared by all models. `active_K` (K,) bools, if given, keeps the state of the models
+    at False as it was (finished or stopped models ride along, frozen); pass it on every call or on none,
+    or it compiles twice. Metrics are each model's means over the call's steps, shape (K,).
     """
     rows = next(iter(data.values())).shape[0 if shared_data else 1]
     if num_rows_K is not None:
@@ -105,34 +103,18 @@ def make_multi_train_steps(
         num_rows_K = jnp.asarray(n_K, jnp.int32)
     per_model = dict(per_model or {})
     lr_scale_K = None if lr_scale_K is None else jnp.asarray(lr_scale_K, jnp.float32)
-
-    def one_step(state: TrainState, base_key: jax.Array, data: dict, extra: dict, num_rows, lr_scale, mask):
-        key_idx, key_loss = jax.random.split(jax.random.fold_in(base_key, state.step))
-        idx_B = jax.random.randint(key_idx, (batch_size,), 0, rows if num_rows is None else num_rows)
-        batch = {**jax.tree.map(lambda x: x[idx_B], data), **extra}
-        (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, batch, key_loss)
-        updates, opt_state = tx.update(grads, state.opt_state, state.params)
-        if lr_scale is not None:
-            updates = jax.tree.map(lambda u: u * lr_scale.astype(u.dtype), updates)
-        if mask is not None:
-            updates = jax.tree.map(jnp.multiply, updates, mask)
-        params = optax.apply_updates(state.params, updates)
-        decay = ema_decay(state.step, ema_power, ema_max)
-        ema = jax.tree.map(lambda e, p: decay * e + (1.0 - decay) * p, state.ema_params, params)
-        metrics = {**metrics, "grad_norm": optax.tree_utils.tree_norm(grads)}
-        return TrainState(state.step + 1, params, ema, opt_state), metrics
-
-    def one_model(state, base_key, data, extra, num_rows, lr_scale, mask):
-        step = lambda s, _: one_step(s, base_key, data, extra, num_rows, lr_scale, mask)
-        state, metrics = jax.lax.scan(step, state, None, length=steps_per_call)
-        return state, jax.tree.map(jnp.mean, metrics)
+    scan_steps = make_scan_steps(loss_fn, tx, batch_size, steps_per_call, ema_power, ema_max)
+    # (state, base_key, data, update_mask, num_rows, extra, lr_scale): the mask is shared
+    in_axes = (0, 0, None if shared_data else 0, None, 0, 0, 0)
 
     @jax.jit
-    def scan_models(state_K, keys_K, data, extra_K, num_rows_K, lr_scale_K, mask, active_K):
-        in_axes = (0, 0, None if shared_data else 0, 0, 0, 0, None)
-        new_K, metrics_K = jax.vmap(one_model, in_axes=in_axes)(
-            state_K, keys_K, data, extra_K, num_rows_K, lr_scale_K, mask
-        )
+    def scan_models(state_K, keys_K, data, mask, num_rows_K, extra_K, lr_scale_K, active_K):
+        args = (state_K, keys_K, data, mask, num_rows_K, extra_K, lr_scale_K)
+        if keys_K.shape[0] == 1:  # one model: the plain step, bit for bit (vmap picks other kernels)
+            one = [a if axis is None else jax.tree.map(lambda x: x[0], a) for a, axis in zip(args, in_axes)]
+            new_K, metrics_K = jax.tree.map(lambda x: x[None], scan_steps(*one))
+        else:
+            new_K, metrics_K = jax.vmap(scan_steps, in_axes=in_axes)(*args)
         if active_K is not None:
             keep = lambda new, old: jnp.where(active_K.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
             new_K = jax.tree.map(keep, new_K, state_K)
@@ -140,7 +122,7 @@ def make_multi_train_steps(
 
     # data and the per-model values are arguments, not closed-over constants (see make_train_steps)
     def train_steps(state_K: TrainState, keys_K: jax.Array, active_K: jax.Array | None = None):
-        return scan_models(state_K, keys_K, data, per_model, num_rows_K, lr_scale_K, update_mask, active_K)
+        return scan_models(state_K, keys_K, data, update_mask, num_rows_K, per_model, lr_scale_K, active_K)
 
     return train_steps
 

@@ -54,6 +54,78 @@ def init_train_state(params: Any, tx: optax.GradientTransformation) -> TrainStat
 
 LossFn = Callable[[Any, dict[str, jax.Array], jax.Array], tuple[jax.Array, dict[str, jax.Array]]]
 
+# (state, base_key, data, update_mask=None, num_rows=None, extra=None, lr_scale=None) -> (state, metrics)
+ScanSteps = Callable[..., tuple[TrainState, dict[str, jax.Array]]]
+
+
+def train_step(
+    state: TrainState,
+    batch: dict[str, jax.Array],
+    key: jax.Array,
+    loss_fn: LossFn,
+    tx: optax.GradientTransformation,
+    ema_power: float = 0.75,
+    ema_max: float = 0.9999,
+    update_mask: Any = None,
+    lr_scale: jax.Array | None = None,
+) -> tuple[TrainState, dict[str, jax.Array]]:
+    """One update of `state` on `batch` (the loss drawing its noise from `key`), then the EMA.
+
+    `update_mask` (a params-shaped pytree of 0/1, e.g. `warm_start.new_rows_mask`) multiplies every update:
+    entries at 0 stay frozen (weight decay included), while the optimizer state keeps its usual structure.
+    `lr_scale` (a scalar, traced per model by `multi.make_multi_train_steps`) multiplies every update: with
+    `make_optimizer`'s AdamW (schedule and weight decay linear in the peak lr, clipping before) that is
+    training at `lr_scale · train.lr`.
+    """
+    (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, batch, key)
+    updates, opt_state = tx.update(grads, state.opt_state, state.params)
+    if lr_scale is not None:
+        updates = jax.tree.map(lambda u: u * lr_scale.astype(u.dtype), updates)
+    if update_mask is not None:
+        updates = jax.tree.map(jnp.multiply, updates, update_mask)
+    params = optax.apply_updates(state.params, updates)
+    decay = ema_decay(state.step, ema_power, ema_max)
+    ema = jax.tree.map(lambda e, p: decay * e + (1.0 - decay) * p, state.ema_params, params)
+    metrics = {**metrics, "grad_norm": optax.tree_utils.tree_norm(grads)}
+    return TrainState(state.step + 1, params, ema, opt_state), metrics
+
+
+def make_scan_steps(
+    loss_fn: LossFn,
+    tx: optax.GradientTransformation,
+    batch_size: int,
+    steps_per_call: int,
+    ema_power: float = 0.75,
+    ema_max: float = 0.9999,
+    batch_sharding: jax.sharding.Sharding | None = None,
+) -> ScanSteps:
+    """The pure, unjitted `(state, base_key, data, update_mask=None, num_rows=None, extra=None,
+    lr_scale=None) -> (state, metrics)`: `steps_per_call` `train_step`s in one scan, metrics averaged.
+
+    Each step's key is `fold_in(base_key, step)`, split into the batch draw and the loss's key; the batch
+    is drawn uniformly with replacement from the rows of `data` (dict of (M, ...) arrays), or from its
+    first `num_rows` only (a traced count: padded per-model data), then `extra` (dict of values the loss
+    reads, e.g. a per-model σ) joins it. `make_train_steps` jits this for one model and
+    `multi.make_multi_train_steps` vmaps it over K, so both run the same step.
+    """
+
+    def one_step(state: TrainState, base_key: jax.Array, data: dict, mask: Any, num_rows, extra, lr_scale):
+        key_idx, key_loss = jax.random.split(jax.random.fold_in(base_key, state.step))
+        rows = next(iter(data.values())).shape[0] if num_rows is None else num_rows
+        idx_B = jax.random.randint(key_idx, (batch_size,), 0, rows)
+        batch = jax.tree.map(lambda x: x[idx_B], data)
+        if batch_sharding is not None:
+            batch = jax.lax.with_sharding_constraint(batch, batch_sharding)
+        batch = {**batch, **(extra or {})}
+        return train_step(state, batch, key_loss, loss_fn, tx, ema_power, ema_max, mask, lr_scale)
+
+    def scan_steps(state, base_key, data, update_mask=None, num_rows=None, extra=None, lr_scale=None):
+        step = lambda s, _: one_step(s, base_key, data, update_mask, num_rows, extra, lr_scale)
+        state, metrics = jax.lax.scan(step, state, None, length=steps_per_call)
+        return state, jax.tree.map(jnp.mean, metrics)
+
+    return scan_steps
+
 
 def make_train_steps(
     loss_fn: LossFn,
@@ -66,39 +138,17 @@ def make_train_steps(
     batch_sharding: jax.sharding.Sharding | None = None,
     update_mask: Any = None,
 ) -> Callable[[TrainState, jax.Array], tuple[TrainState, dict[str, jax.Array]]]:
-    """A jitted `(state, base_key) -> (state, metrics)` running `steps_per_call` updates in one scan.
+    """A jitted `(state, base_key) -> (state, metrics)` running `steps_per_call` updates in one scan
+    (`make_scan_steps`) on the device-resident `data` (dict of (M, ...) arrays).
 
-    The device-resident `data` (dict of (M, ...) arrays) is sampled uniformly with replacement; each step's
-    key is `fold_in(base_key, step)`, so a resumed run reproduces an uninterrupted one exactly.
+    Each step's key is `fold_in(base_key, step)`, so a resumed run reproduces an uninterrupted one exactly.
     `batch_sharding` (e.g. `s2l_jax.parallel.data_sharding(mesh)`, with state and data placed on that mesh)
     splits each batch over devices: data parallelism, with gradients all-reduced by XLA.
-    `update_mask` (a params-shaped pytree of 0/1, e.g. `warm_start.new_rows_mask`) multiplies every update:
-    entries at 0 stay frozen (weight decay included), while the optimizer state keeps its usual structure.
+    `update_mask`: see `train_step`.
     """
-    num = next(iter(data.values())).shape[0]
-
-    def one_step(state: TrainState, base_key: jax.Array, data: dict[str, jax.Array], mask: Any):
-        key_idx, key_loss = jax.random.split(jax.random.fold_in(base_key, state.step))
-        idx = jax.random.randint(key_idx, (batch_size,), 0, num)
-        batch = jax.tree.map(lambda x: x[idx], data)
-        if batch_sharding is not None:
-            batch = jax.lax.with_sharding_constraint(batch, batch_sharding)
-        (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, batch, key_loss)
-        updates, opt_state = tx.update(grads, state.opt_state, state.params)
-        if mask is not None:
-            updates = jax.tree.map(jnp.multiply, updates, mask)
-        params = optax.apply_updates(state.params, updates)
-        decay = ema_decay(state.step, ema_power, ema_max)
-        ema = jax.tree.map(lambda e, p: decay * e + (1.0 - decay) * p, state.ema_params, params)
-        metrics = {**metrics, "grad_norm": optax.tree_utils.tree_norm(grads)}
-        return TrainState(state.step + 1, params, ema, opt_state), metrics
-
-    @jax.jit
-    def scan_steps(state: TrainState, base_key: jax.Array, data: dict[str, jax.Array], mask: Any):
-        step = lambda s, _: one_step(s, base_key, data, mask)
-        state, metrics = jax.lax.scan(step, state, None, length=steps_per_call)
-        return state, jax.tree.map(jnp.mean, metrics)
-
+    scan_steps = jax.jit(
+        make_scan_steps(loss_fn, tx, batch_size, steps_per_call, ema_power, ema_max, batch_sharding)
+    )
     # `data` (and the mask) are arguments rather than closed-over constants: constants are copied into the
     # compiled program, and an array spread over several hosts cannot be one.
     return lambda state, base_key: scan_steps(state, base_key, data, update_mask)
