@@ -151,14 +151,21 @@ class CheckpointStore:
             ),
         )
 
+    # A step already saved is kept as it is: a run resumed from an earlier latest state (one interrupted
+    # between its best and latest saves, say) reaches it again with the same state, training being exact.
+
     def save_latest(self, state: TrainState) -> None:
-        self.latest.save(int(state.step), args=ocp.args.StandardSave(state), force=True)
+        step = int(state.step)
+        if step in self.latest.all_steps():
+            return
+        self.latest.save(step, args=ocp.args.StandardSave(state), force=True)
         self.latest.wait_until_finished()
 
     def save_best(self, state: TrainState, score: float) -> None:
-        self.best.save(
-            int(state.step), args=ocp.args.StandardSave(state), metrics={"score": float(score)}, force=True
-        )
+        step = int(state.step)
+        if step in self.best.all_steps():
+            return
+        self.best.save(step, args=ocp.args.StandardSave(state), metrics={"score": float(score)}, force=True)
         self.best.wait_until_finished()
 
     def restore_latest(self, like: TrainState) -> TrainState | None:
