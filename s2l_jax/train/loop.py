@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -14,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
+import optax
 from tqdm.auto import tqdm
 
 from s2l_jax.data.dataset_formats import load_training_replay, normalizer_family
@@ -37,7 +39,7 @@ from s2l_jax.train.checkpoint import (
     resume_changes,
     save_policy_recipe,
 )
-from s2l_jax.train.state import init_train_state, make_optimizer, make_train_steps
+from s2l_jax.train.state import TrainState, init_train_state, make_optimizer, make_train_steps
 from s2l_jax.train.warm_start import graft_params, new_rows_mask
 
 # (policy, EMA params, key) -> {"mean_score", "success_rate", ...}: the closed-loop validation that picks the
@@ -151,11 +153,11 @@ def train_schedule(tcfg: ml_collections.ConfigDict, num_windows: int) -> tuple[i
     )
 
 
-def _check_finite(metrics: dict[str, float], step: int) -> None:
+def _check_finite(metrics: dict[str, float], step: int, where: str = "") -> None:
     bad = {k: v for k, v in metrics.items() if not math.isfinite(v)}
     if bad:
         raise FloatingPointError(
-            f"non-finite training metrics at step {step}: {bad}. Lower train.lr, check the data for NaNs, "
+            f"{where}non-finite training metrics at step {step}: {bad}. Lower train.lr, check the data for NaNs, "
             "or resume from the last checkpoint with a different seed."
         )
 
@@ -227,13 +229,37 @@ def _move_aside(workdir: Path) -> Path | None:
     return dest
 
 
-def _train(
-    config: ml_collections.ConfigDict,
-    workdir: Path,
-    stop_at: int | None,
-    validate: Validator | None,
-    new_run: bool,
-) -> dict[str, Any]:
+@dataclasses.dataclass
+class PreparedRun:
+    """One model's training as `prepare_run` sets it up: the policy, its training windows (host arrays),
+    schedule, optimizer, keys, checkpoint store and the train state to start from (restored if saved)."""
+
+    config: ml_collections.ConfigDict
+    workdir: Path
+    policy: DiffusionPolicy
+    data_np: dict[str, np.ndarray]
+    num_still: int  # windows dropped by data.drop_still_px
+    num_episodes: int
+    num_steps: int
+    eval_every: int
+    ckpt_every: int
+    tx: optax.GradientTransformation
+    key_train: jax.Array
+    key_val: jax.Array
+    store: CheckpointStore
+    run_id: str
+    state: TrainState
+    update_mask: Any
+    grafted: dict[str, int]
+
+    @property
+    def num_windows(self) -> int:
+        return int(next(iter(self.data_np.values())).shape[0])
+
+
+def prepare_run(config: ml_collections.ConfigDict, workdir: Path, new_run: bool = False) -> PreparedRun:
+    """Loads the data of `config`, builds its policy and training windows, checks (or with `new_run`
+    moves aside) a run saved in `workdir`, writes the recipe and restores the latest train state."""
     workdir.mkdir(parents=True, exist_ok=True)
     tcfg = config.train
     trainable = tcfg.trainable
@@ -258,7 +284,6 @@ def _train(
     policy = make_policy(config, obs_norm, action_norm)
     data_np = build_training_set(obs, actions, ends, policy.spec, obs_norm, action_norm)
     data_np, num_still = drop_still_windows(data_np, obs, ends, config.data)
-    data = jax.tree.map(jnp.asarray, data_np)
 
     num_windows = int(next(iter(data_np.values())).shape[0])
     num_steps, eval_every, ckpt_every = train_schedule(tcfg, num_windows)
@@ -300,15 +325,94 @@ def _train(
     restored = store.restore_latest(state)
     if restored is not None:
         state = restored
+    return PreparedRun(
+        config, workdir, policy, data_np, num_still, len(ends), num_steps, eval_every, ckpt_every, tx,
+        key_train, key_val, store, run_id, state, update_mask, grafted,
+    )  # fmt: skip
+
+
+def open_run_writers(run: PreparedRun, start_step: int) -> Writers:
+    """The metric writers of `run` (`train.writers`) on the first process, none on the others; a resumed
+    run drops what they recorded after its restored step (trained again)."""
+    if jax.process_index() != 0:
+        return Writers([])
+    return open_writers(
+        run.config.train.get("writers", ("jsonl",)), run.workdir, run_id=run.run_id,
+        run_name=run.workdir.name, config=json.loads(run.config.to_json_best_effort()),
+        resume_step=start_step,
+    )  # fmt: skip
+
+
+def record_call(
+    run: PreparedRun,
+    state: TrainState,
+    metrics: dict[str, jax.Array],
+    end: int,
+    validate: Validator | None,
+    writers: Writers,
+    elapsed: float,
+) -> dict[str, Any]:
+    """What follows one call of the train step for `run` at `state`: the NaN guard, the validation that
+    keeps the best state (every `eval_every` steps and at the last), the latest checkpoint (every
+    `ckpt_every` steps and at `end`) and the metrics record, which it writes and returns."""
+    step = int(state.step)
+    m = {k: float(v) for k, v in jax.device_get(metrics).items()}
+    _check_finite(m, step, f"{run.workdir}: ")
+    record: dict[str, Any] = {"step": step, "time": elapsed, **m}
+    if validate is not None and (step % run.eval_every == 0 or step == run.num_steps):
+        val = validate(run.policy, state.ema_params, jax.random.fold_in(run.key_val, step))
+        record["val_score"] = val["mean_score"]
+        record["val_success"] = val["success_rate"]
+        run.store.save_best(state, val["mean_score"])
+    if step % run.ckpt_every == 0 or step == end:
+        run.store.save_latest(state)
+    writers.write({k: v for k, v in record.items() if k != "step"}, step)
+    return record
+
+
+def run_summary(
+    run: PreparedRun, state: TrainState, start_step: int, seconds: float, num_devices: int = 1
+) -> dict[str, Any]:
+    """The train summary of `run` ended at `state` (written to `workdir/train_summary.json`)."""
+    tcfg = run.config.train
+    trainable = tcfg.trainable
+    return {
+        "steps": int(state.step),
+        "finished": int(state.step) >= run.num_steps,
+        "num_steps": run.num_steps,
+        "epochs": run.num_steps * tcfg.batch_size / run.num_windows,
+        "train_seconds_this_call": seconds,
+        "resumed_from": start_step,
+        "num_train_windows": run.num_windows,
+        "num_episodes": run.num_episodes,
+        **({"dropped_still_windows": run.num_still} if run.num_still else {}),
+        "device": jax.devices()[0].device_kind,
+        "num_devices": num_devices,
+        **({"warm_start": {"from": str(run.config.init_from), **run.grafted}} if run.grafted else {}),
+        **({"trainable": trainable} if trainable != "all" else {}),
+    }
+
+
+def _train(
+    config: ml_collections.ConfigDict,
+    workdir: Path,
+    stop_at: int | None,
+    validate: Validator | None,
+    new_run: bool,
+) -> dict[str, Any]:
+    run = prepare_run(config, workdir, new_run)
+    tcfg = config.train
+    state, update_mask = run.state, run.update_mask
+    data = jax.tree.map(jnp.asarray, run.data_np)
     # Data parallelism (config.mesh): replicated state, each batch split over the mesh's `data` axis.
     mesh = mesh_from_config(config)
     if mesh is not None:
-        state, data = place_for_training(state, data_np, mesh, tcfg.batch_size, config.mesh.dataset)
+        state, data = place_for_training(state, run.data_np, mesh, tcfg.batch_size, config.mesh.dataset)
         update_mask = None if update_mask is None else replicate(update_mask, mesh)
     k = tcfg.steps_per_call
     train_steps = make_train_steps(
-        policy.loss,
-        tx,
+        run.policy.loss,
+        run.tx,
         data,
         tcfg.batch_size,
         k,
@@ -317,54 +421,24 @@ def _train(
         batch_sharding=None if mesh is None else data_sharding(mesh),
         update_mask=update_mask,
     )
+    num_steps = run.num_steps
     end = num_steps if stop_at is None else min(stop_at, num_steps)
     start_step = int(state.step)
     t0 = time.time()
+    primary = jax.process_index() == 0
     quiet = {} if primary else {"disable": True}  # (an explicit disable=False would override TQDM_DISABLE)
-    if primary:  # a resumed run drops what its writers recorded after its restored step (trained again)
-        writers = open_writers(
-            tcfg.get("writers", ("jsonl",)), workdir, run_id=run_id, run_name=workdir.name,
-            config=json.loads(config.to_json_best_effort()), resume_step=start_step,
-        )  # fmt: skip
-    else:
-        writers = Writers([])
     bar = tqdm(total=num_steps, initial=start_step, desc="train", unit="step", **quiet)
-    with writers:
+    with open_run_writers(run, start_step) as writers:
         while int(state.step) < end:
-            state, metrics = train_steps(state, key_train)
-            step = int(state.step)
-            m = {k_: float(v) for k_, v in jax.device_get(metrics).items()}
-            _check_finite(m, step)
-            record: dict[str, Any] = {"step": step, "time": time.time() - t0, **m}
-            if validate is not None and (step % eval_every == 0 or step == num_steps):
-                val = validate(policy, state.ema_params, jax.random.fold_in(key_val, step))
-                record["val_score"] = val["mean_score"]
-                record["val_success"] = val["success_rate"]
-                store.save_best(state, val["mean_score"])
-            if step % ckpt_every == 0 or step == end:
-                store.save_latest(state)
-            writers.write({k_: v for k_, v in record.items() if k_ != "step"}, step)
+            state, metrics = train_steps(state, run.key_train)
+            record = record_call(run, state, metrics, end, validate, writers, time.time() - t0)
             bar.update(k)
             bar.set_postfix(
-                loss=f"{m['loss']:.4f}",
+                loss=f"{record['loss']:.4f}",
                 **({"val": f"{record['val_score']:.3f}"} if "val_score" in record else {}),
             )
     bar.close()
-    summary = {
-        "steps": int(state.step),
-        "finished": int(state.step) >= num_steps,
-        "num_steps": num_steps,
-        "epochs": num_steps * tcfg.batch_size / num_windows,
-        "train_seconds_this_call": time.time() - t0,
-        "resumed_from": start_step,
-        "num_train_windows": num_windows,
-        "num_episodes": len(ends),
-        **({"dropped_still_windows": num_still} if num_still else {}),
-        "device": jax.devices()[0].device_kind,
-        "num_devices": 1 if mesh is None else mesh.size,
-        **({"warm_start": {"from": str(config.init_from), **grafted}} if grafted else {}),
-        **({"trainable": trainable} if trainable != "all" else {}),
-    }
+    summary = run_summary(run, state, start_step, time.time() - t0, 1 if mesh is None else mesh.size)
     if primary:
         write_json_atomic(workdir / "train_summary.json", summary)
     return summary
