@@ -1,0 +1,182 @@
+"""`train_and_evaluate_many`: K runs of one shape as one vmapped train state, each run's files as its own."""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+from tqdm.auto import tqdm
+
+from s2l_jax.io import write_json_atomic
+from s2l_jax.io.lock import FolderLock
+from s2l_jax.io.records import config_changes, without
+from s2l_jax.parallel import mesh_from_config
+from s2l_jax.train.loop import (
+    PreparedRun,
+    Validator,
+    open_run_writers,
+    prepare_run,
+    record_call,
+    run_summary,
+)
+from s2l_jax.train.multi import make_multi_train_steps, model_slice, stack_states, with_context_noise
+
+# Config fields in which the runs of one vmapped step may differ: the seed (init and batch keys), the
+# context-noise σ (a traced per-model value), the data (per-model windows of one shape), and what the
+# step does not read (validation and evaluation settings, paths, metric writers).
+PER_MODEL_FIELDS = ("train.seed", "policy.context_noise", "data", "eval", "run_dir", "train.writers")
+
+
+def program_config(config: ml_collections.ConfigDict) -> str:
+    """`config` without its PER_MODEL_FIELDS, as canonical JSON: runs whose strings are equal may share
+    one vmapped step, as far as their configs tell (the data they load must agree too, see
+    `train_and_evaluate_many`)."""
+    return json.dumps(without(json.loads(config.to_json_best_effort()), PER_MODEL_FIELDS), sort_keys=True)
+
+
+def why_not_one_step(configs: Sequence[ml_collections.ConfigDict]) -> str:
+    """Why the runs of `configs` cannot train as one vmapped step ("" when they can): config fields other
+    than PER_MODEL_FIELDS that differ, data parallelism (`mesh`), or a job of several processes."""
+    if jax.process_count() > 1:
+        return f"a job of {jax.process_count()} processes"
+    if any(mesh_from_config(c) is not None for c in configs):
+        return "data parallelism (mesh.enabled)"
+    first = json.loads(program_config(configs[0]))
+    changed: list[str] = []
+    for c in configs[1:]:
+        changed += [f for f in config_changes(first, json.loads(program_config(c))) if f not in changed]
+    return f"{', '.join(changed)} differ" if changed else ""
+
+
+def train_and_evaluate_many(
+    configs: Sequence[ml_collections.ConfigDict],
+    workdirs: Sequence[str | Path],
+    validators: Sequence[Validator | None] | None = None,
+    stop_at: int | None = None,
+    log=print,
+) -> list[dict[str, Any]]:
+    """`train_and_evaluate(configs[k], workdirs[k], stop_at, validators[k])` for every k, the runs that
+    load windows of one shape and train for as many steps taking one vmapped step together
+    (`multi.make_multi_train_steps`); the rest, in groups of their own, one group after another.
+
+    Each run keeps its own files as `train_and_evaluate` writes them: the recipe, latest and best
+    checkpoints in `workdirs[k]/ckpt`, the metrics and `train_summary.json` (with `models_in_step`, the
+    size of its group), its own validation and best-by-validation choice. A run resumes from its own
+    latest checkpoint; runs at different steps train together, each frozen once at its end. Each model
+    ends where its run alone would, to float rounding of the vmapped kernels (bit for bit in a group of
+    one). Configs may differ only in PER_MODEL_FIELDS (`why_not_one_step`), else ValueError.
+    """
+    workdirs = [Path(w) for w in workdirs]
+    validators = list(validators) if validators is not None else [None] * len(configs)
+    if not len(configs) == len(workdirs) == len(validators):
+        raise ValueError(f"{len(configs)} configs, {len(workdirs)} workdirs, {len(validators)} validators")
+    why = why_not_one_step(configs)
+    if why:
+        raise ValueError(f"these runs cannot train as one vmapped step: {why}")
+    with contextlib.ExitStack() as locks:
+        for w in workdirs:
+            locks.enter_context(FolderLock(w, "train"))
+        runs = [prepare_run(c, w) for c, w in zip(configs, workdirs)]
+        groups: dict[str, list[int]] = {}
+        for k, run in enumerate(runs):
+            groups.setdefault(_step_shape(run), []).append(k)
+        summaries: dict[int, dict[str, Any]] = {}
+        for members in groups.values():
+            if len(members) < len(runs):
+                log(
+                    f"training {len(members)} of {len(runs)} runs together (the others train for other step counts or on windows of other shapes)"
+                )
+            group = [runs[k] for k in members]
+            done = _train_group(group, [validators[k] for k in members], stop_at)
+            summaries.update(zip(members, done))
+    return [summaries[k] for k in range(len(runs))]
+
+
+def _step_shape(run: PreparedRun) -> str:
+    """What the vmapped step fixes for every model in it, beyond the config: the policy's spec (σ aside),
+    the steps the schedule runs, the train state's and the windows' shapes and dtypes."""
+    spec = dataclasses.replace(run.policy.spec, context_noise=0.0)
+    state = jax.tree.map(lambda x: (x.shape, str(x.dtype)), run.state)
+    windows = {k: (v.shape[1:], str(v.dtype)) for k, v in run.data_np.items()}
+    return repr((spec, run.num_steps, jax.tree.structure(state), jax.tree.leaves(state), windows))
+
+
+def _stack_data(
+    datasets: Sequence[dict[str, np.ndarray]],
+) -> tuple[dict[str, jax.Array], bool, list[int] | None]:
+    """(data, shared, num_rows_K) for `make_multi_train_steps`: one copy where every model has the same
+    windows, else each model's stacked, zero-padded to the most rows (never sampled: num_rows_K)."""
+    first = datasets[0]
+    same = lambda d: d.keys() == first.keys() and all(np.array_equal(d[n], first[n]) for n in first)
+    if all(same(d) for d in datasets[1:]):
+        return {n: jnp.asarray(v) for n, v in first.items()}, True, None
+    rows_K = [len(next(iter(d.values()))) for d in datasets]
+    rows = max(rows_K)
+    pad = lambda v: np.concatenate([v, np.zeros((rows - len(v), *v.shape[1:]), v.dtype)])
+    stacked = {n: jnp.asarray(np.stack([pad(d[n]) for d in datasets])) for n in first}
+    return stacked, False, None if len(set(rows_K)) == 1 else rows_K
+
+
+def _train_group(
+    runs: Sequence[PreparedRun], validators: Sequence[Validator | None], stop_at: int | None
+) -> list[dict[str, Any]]:
+    first = runs[0]
+    tcfg = first.config.train
+    loss, per_model = first.policy.loss, {}
+    sigma_K = [float(r.policy.spec.context_noise) for r in runs]
+    if first.policy.spec.context and len(set(sigma_K)) > 1:  # (without context, σ is never read)
+        loss, per_model = (
+            with_context_noise(first.policy),
+            {"context_noise": jnp.asarray(sigma_K, jnp.float32)},
+        )
+    data, shared, num_rows_K = _stack_data([r.data_np for r in runs])
+    train_steps = make_multi_train_steps(
+        loss, first.tx, data, tcfg.batch_size, tcfg.steps_per_call, shared_data=shared,
+        num_rows_K=num_rows_K, per_model=per_model, ema_power=tcfg.ema_power, ema_max=tcfg.ema_max,
+        update_mask=first.update_mask,
+    )  # fmt: skip
+    state_K = stack_states([r.state for r in runs])
+    keys_K = jnp.stack([r.key_train for r in runs])
+    start_K = np.array([int(r.state.step) for r in runs])
+    end_K = np.array([r.num_steps if stop_at is None else min(stop_at, r.num_steps) for r in runs])
+    steps_K = start_K.copy()
+    t0 = time.time()
+    bar = tqdm(
+        total=sum(r.num_steps for r in runs),
+        initial=int(start_K.sum()),
+        desc=f"train {len(runs)}",
+        unit="step",
+    )
+    with contextlib.ExitStack() as stack:
+        writers = [stack.enter_context(open_run_writers(r, int(s))) for r, s in zip(runs, start_K)]
+        while (steps_K < end_K).any():
+            active_K = steps_K < end_K
+            state_K, metrics_K = train_steps(state_K, keys_K, jnp.asarray(active_K))
+            steps_K = np.asarray(jax.device_get(state_K.step))
+            metrics_K = jax.device_get(metrics_K)
+            for k in np.flatnonzero(active_K):
+                state, metrics = model_slice(state_K, int(k)), model_slice(metrics_K, int(k))
+                record_call(
+                    runs[k], state, metrics, int(end_K[k]), validators[k], writers[k], time.time() - t0
+                )
+            bar.update(int(active_K.sum()) * tcfg.steps_per_call)
+    bar.close()
+    seconds = time.time() - t0
+    summaries = []
+    for k, run in enumerate(runs):
+        summary = {
+            **run_summary(run, model_slice(state_K, k), int(start_K[k]), seconds),
+            "models_in_step": len(runs),
+        }
+        write_json_atomic(run.workdir / "train_summary.json", summary)
+        summaries.append(summary)
+    return summaries
