@@ -9,6 +9,10 @@ The argument is `SWEEP[,VARIANT]`: the swept field and the pipeline variant (def
 collects its own rollouts) and evaluates it as the pipeline does, paired by seed with the run's teacher,
 open and closed loop. `--config.sweep.seeds='(0,1,2)'` trains every value with each seed and reports
 their mean; `--config.sweep.num_steps=N` shortens training. On the cpu variant one value takes ~5 min.
+Students that differ only in seed or σ (the seed and context_noise sweeps, and `sweep.seeds`) train as one
+vmapped step, `sweep.max_models` (8) at a time, each into its own folder as if alone; so do students on
+other data (mode_coef, episodes, ...) where they train for as many steps (`sweep.num_steps`). The others
+(context, horizon, lr, ...) train one after another, as all do with `--config.sweep.multi_model=False`.
 
 Variants: context_noise σ (Fig. 3a), context c (Fig. 2a), context_mode, horizon, diffusion_steps,
 train_timesteps, min_score, train_steps, lr, episodes, mode_coef d (Fig. 3b; each d collects its own
@@ -62,6 +66,9 @@ def get_config(arg: str = "context_noise") -> ml_collections.ConfigDict:
                 f"variant {base or 'cpu'!r} does not have{hint}"
             ) from None
     # seeds: the student training seeds every value trains with, reported with their mean (() = the
-    # student's own train.seed); e.g. --config.sweep.seeds='(0,1,2)'
-    c.sweep = ml_collections.ConfigDict({"field": field, "grid": values, "num_steps": 0, "seeds": ()})
+    # student's own train.seed); e.g. --config.sweep.seeds='(0,1,2)'. multi_model: students that differ
+    # only in seed, σ or data train as one vmapped step, up to max_models at a time (False: one by one).
+    c.sweep = ml_collections.ConfigDict(
+        {"field": field, "grid": values, "num_steps": 0, "seeds": (), "multi_model": True, "max_models": 8}
+    )
     return c

@@ -21,6 +21,7 @@ from s2l_jax.policies.decision import DecisionRule, Sampler, make_act_fn
 from s2l_jax.policies.unroll import unroll
 from s2l_jax.train.checkpoint import POLICY_FILE, RERUN_FREE, load_policy, restore_policy
 from s2l_jax.train.loop import Validator, train_and_evaluate
+from s2l_jax.train.multi_loop import program_config, train_and_evaluate_many, why_not_one_step
 
 
 def _stage_done(path: Path) -> dict[str, Any] | None:
@@ -80,10 +81,13 @@ def make_validator(config: ml_collections.ConfigDict) -> Validator | None:
     return validate
 
 
-def _train_stage(cfg: ml_collections.ConfigDict, data_path: Path, workdir: Path, log) -> dict[str, Any]:
-    """Trains `cfg` on the store at `data_path` in `workdir`, unless a finished run is cached there
-    with the same settings (`_check_cached_config`) and data (the inputs recorded beside the store and
-    beside each of `data.extra_paths`)."""
+def _cached_training(
+    cfg: ml_collections.ConfigDict, data_path: Path, workdir: Path, log
+) -> dict[str, Any] | None:
+    """Points `cfg` at the store at `data_path` and returns the summary of the finished run cached in
+    `workdir` (None when there is none yet), refusing one made with other settings
+    (`_check_cached_config`) or data (the inputs recorded beside the store and beside each of
+    `data.extra_paths`)."""
     with cfg.unlocked():
         cfg.data.path = str(data_path)
     _check_cached_config(cfg, workdir)
@@ -94,7 +98,55 @@ def _train_stage(cfg: ml_collections.ConfigDict, data_path: Path, workdir: Path,
     if done is not None and done.get("finished"):
         log(f"{workdir.name}: cached ({done['steps']} steps)")
         return done
+    return None
+
+
+def _train_stage(cfg: ml_collections.ConfigDict, data_path: Path, workdir: Path, log) -> dict[str, Any]:
+    """Trains `cfg` on the store at `data_path` in `workdir`, unless a finished run is cached there
+    (`_cached_training`)."""
+    done = _cached_training(cfg, data_path, workdir, log)
+    if done is not None:
+        return done
     return train_and_evaluate(cfg, workdir, validate=make_validator(cfg))
+
+
+def train_stages(
+    jobs: list[tuple[ml_collections.ConfigDict, Path, Path]], multi_model: bool, max_models: int, log
+) -> list[dict[str, Any]]:
+    """The train summary of each (student config, data store, workdir) of `jobs`, each trained (or found
+    cached) as `_train_stage` does: with `multi_model`, the students yet to train whose configs differ
+    only in what one vmapped step keeps per model (`multi_loop.PER_MODEL_FIELDS`: seed, σ, data) train
+    together, up to `max_models` at a time (`train_and_evaluate_many`), each into its own workdir and
+    files as if alone; the others (other context lengths or horizons, say), and all without
+    `multi_model`, train one after another (`train_and_evaluate`). Students on different stores (a
+    collection sweep's) share a step only where they train for as many steps (a `sweep.num_steps`, not
+    `train.num_epochs` of stores of different sizes) on windows of one shape; the others train alone."""
+    summaries = [_cached_training(cfg, store, wd, log) for cfg, store, wd in jobs]
+    groups: dict[str, list[int]] = {}
+    for i, (cfg, _, _) in enumerate(jobs):
+        if summaries[i] is None:
+            groups.setdefault(program_config(cfg) if multi_model else str(i), []).append(i)
+    chunks = [
+        m[j : j + max(max_models, 1)] for m in groups.values() for j in range(0, len(m), max(max_models, 1))
+    ]
+    if multi_model and len(groups) > 1:
+        why = why_not_one_step([jobs[m[0]][0] for m in groups.values()])
+        log(f"sweep: {len(groups)} groups of students train one after another ({why})")
+    for chunk in chunks:
+        configs = [jobs[i][0] for i in chunk]
+        why = why_not_one_step(configs) if len(chunk) > 1 else "one student"
+        if why:
+            if len(chunk) > 1:
+                log(f"sweep: {len(chunk)} students train one after another ({why})")
+            for i in chunk:
+                summaries[i] = _train_stage(*jobs[i], log)
+            continue
+        log(f"sweep: {len(chunk)} students train as one vmapped step")
+        validators = [make_validator(c) for c in configs]
+        done = train_and_evaluate_many(configs, [jobs[i][2] for i in chunk], validators, log=log)
+        for i, summary in zip(chunk, done):
+            summaries[i] = summary
+    return summaries
 
 
 def teacher_checkpoint(config: ml_collections.ConfigDict) -> Path:

@@ -35,12 +35,12 @@ from s2l_jax.pipeline.main_job import check_pipeline_config
 from s2l_jax.pipeline.results_table import sweep_table
 from s2l_jax.pipeline.stages import (
     _eval_stage,
-    _train_stage,
     collect_stage,
     collection_changes,
     eval_seed_start,
     link_student_inputs,
     same_collection_source,
+    train_stages,
 )
 from s2l_jax.pipeline.sweep_fields import collection_field, field_parent
 from s2l_jax.policies.decision import DecisionRule, Sampler
@@ -259,6 +259,9 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     each student is paired by episode seed with the run's teacher evaluation at the same env noise, where
     the run folder holds one on the same seeds (``run/eval``); ``eval.seed_start`` > 0 evaluates on those
     seeds (e.g. the validation seeds) and writes ``sweep_from<seed_start>.*`` beside the test seeds' files.
+    Every value's rollouts come first, then the students train, then they are evaluated: with
+    ``sweep.multi_model`` (default True) those that differ only in seed, σ or data train as one vmapped
+    step, ``sweep.max_models`` (default 8) at a time, the others one after another (`stages.train_stages`).
     """
     check_pipeline_config(config)
     run = Path(config.run_dir)
@@ -275,6 +278,7 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
         seeds = training_seeds(config)
         teachers = {name: _teacher_evals(run, config.eval, name) for name in ("teacher", "teacher_closed")}
         setup = eval_setup(config, config.eval)
+        students = []  # (value, rollouts summary, [(seed, folder, student config, store)]) per value
         for value in values:
             workdir = out / _slug(value)
             store, rollouts = _rollouts_for(config, field, value, workdir, run_is_base, log)
@@ -289,14 +293,26 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
                 t.eval_every = t.eval_every if n % t.eval_every == 0 else n
                 t.ckpt_every = t.ckpt_every if n % t.ckpt_every == 0 else n
             own_seed = int(cfg.train.seed)
-            by_seed = {}
+            jobs = []
             for seed in seeds or (own_seed,):
                 # the student's own seed trains in the value's folder (where a sweep without seeds put it)
                 wd = workdir if seed == own_seed else workdir / f"seed{seed}"
                 cfg_s = copy.deepcopy(cfg)
                 cfg_s.train.seed = seed
                 log(f"sweep {field}={value}" + (f", seed {seed}" if seeds else "") + f": training in {wd}")
-                summary = _train_stage(cfg_s, store, wd / "student", log)
+                jobs.append((seed, wd, cfg_s, store))
+            students.append((value, rollouts, jobs))
+        trained = train_stages(
+            [(cfg_s, store, wd / "student") for _, _, jobs in students for _, wd, cfg_s, store in jobs],
+            bool(config.sweep.get("multi_model", True)),
+            int(config.sweep.get("max_models", 8)),
+            log,
+        )
+        summaries = iter(trained)
+        for value, rollouts, jobs in students:
+            by_seed = {}
+            for seed, wd, cfg_s, _ in jobs:
+                summary = next(summaries)
                 rule, sampler = (
                     DecisionRule.from_config(cfg_s.eval.rule),
                     Sampler.from_config(cfg_s.eval.sampler),
