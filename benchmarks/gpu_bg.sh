@@ -3,7 +3,7 @@
 # call runs at most 10 minutes; the pipeline takes ~15-20). On the GPU machine, from the repo root, after
 # benchmarks/gpu_checks.sh (or gpu_env.sh's install_wheels) installed the carried wheels into /tmp/site:
 #   bash benchmarks/gpu_bg.sh start [extra --config.* overrides]   # starts it in its own session, returns
-#   bash benchmarks/gpu_bg.sh wait SECONDS                         # waits until it ends or SECONDS pass
+#   bash benchmarks/gpu_bg.sh wait SECONDS                         # until it ends, SECONDS pass or $UNTIL exists
 #   bash benchmarks/gpu_bg.sh stop                                 # ends it (its finished stages stay)
 # Each `wait` copies what exists so far into $OUT: the log, report and metrics, and the whole run folder
 # but its weights (checkpoints' best/ and latest/; a DP-size one cannot come back) as run.tgz.part-*

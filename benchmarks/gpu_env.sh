@@ -10,11 +10,12 @@ install_wheels() {
   done
 }
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
-# `wait_job SECONDS WHAT`: waits until the caller's `running` is false or SECONDS pass, calling the caller's
-# `collect` every minute too (a call cut off by the lease still brings back what was done), then says which
+# `wait_job SECONDS WHAT`: waits until the caller's `running` is false, SECONDS pass or the file $UNTIL (if
+# set) exists, calling the caller's `collect` every minute too (a call cut off by the lease still brings
+# back what was done), then says which
 wait_job() {
   local limit=$1 what=$2 t0=$SECONDS
-  while running && [ $(( SECONDS - t0 )) -lt "$limit" ]; do
+  while running && [ $(( SECONDS - t0 )) -lt "$limit" ] && { [ -z "${UNTIL:-}" ] || [ ! -e "$UNTIL" ]; }; do
     sleep 5
     [ $(( (SECONDS - t0) % 60 )) -lt 5 ] && collect
   done
