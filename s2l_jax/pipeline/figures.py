@@ -79,8 +79,12 @@ def _student_rule(student: ml_collections.ConfigDict) -> tuple[DecisionRule, Sam
 
 def run_figure(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
     """Builds the figure of `config.figure` from runs in `config.run_dir`; writes
-    `figures/<name>/figure.json` and `figure.png` there."""
+    `figures/<name>/figure.json` and `figure.png` there; a scaling figure (fig2a) is `scaling`'s."""
     fig = config.figure
+    if fig.get("kind", "") == "scaling":
+        from s2l_jax.pipeline.scaling import run_scaling_figure  # (it builds on this module)
+
+        return run_scaling_figure(config, log)
     cells: list[dict[str, Any]] = []  # one per (setting, policy, eval), before pooling over seeds
     for t_seed in fig.teacher_seeds:
         run = _run_config(config, int(t_seed))
