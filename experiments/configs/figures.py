@@ -9,6 +9,9 @@ command writes `figures/NAME/figure.json` (rows, verdicts) and `figure.png` ther
 share one folder, so fig2b reuses fig4_pusht's runs and the sweeps share teacher seed 0's.
 
 Figures:
+  fig2a       the scaling analysis: policies trained directly on 200 and 1000 expert demos, l = c + h = 16
+              with c ∈ {0, 4, 8}, each evaluated with k ∈ {1, 3, 8, 15, 100} refinement steps (see
+              `scaling_config`). On gpu: ~35-45 min on one H100 (an estimate, not yet run).
   fig4_pusht  teacher (open loop, closed loop) and student, static and under `bid` 1: 2 teacher seeds × 3
               student seeds. On gpu: two `:gpu` pipelines plus 4 more students, ~90 min on one H100.
   fig2b       the env-noise sweep: the same policies under `bid` {0, 0.5, 1, 1.5, 2} and `bid_step` 1.
@@ -20,6 +23,8 @@ How the results are read, decided before running (SPEC §5, the S2L-study issue)
   stochastic win student − teacher(open) > 0 (CI above 0) under `bid` 1, reported beside student −
                  teacher(closed): "reproduced" only if the student also beats the closed-loop teacher,
                  else "reproduced only against the open-loop teacher", else "not reproduced".
+  fig2a          as demos grow from 200 to 1000, the best (c, k) moves toward longer c and fewer k; read
+                 from the rows as seen, with CIs; no verdict is forced.
   fig2b / 3a / 3b are read as curves: the paper's shape (student above the open-loop teacher as noise
                  grows; a best σ near 0.2; d = 0.5 at or near the best) is stated as seen, with the CIs.
 """
@@ -27,6 +32,7 @@ How the results are read, decided before running (SPEC §5, the S2L-study issue)
 import ml_collections
 
 from experiments.configs import pusht_s2l
+from experiments.configs.common import eval_fields
 
 READING = (
     "static match: paired student - teacher(open) 95% CI includes 0 and its lower end >= -0.03; "
@@ -40,13 +46,22 @@ FIGURES = {
     "fig3a": ((0,), (0,), "policy.context_noise", (0.0, 0.1, 0.2, 0.3, 0.4), (0.0, 1.0), ()),
     "fig3b": ((0,), (0,), "collect.rule.mode_coef", (-0.5, 0.0, 0.5, 1.0), (0.0, 1.0), ()),
 }
+# the scaling figure (policies on expert demos, no teacher): name: (demo counts, context lengths c,
+# refinement steps k), at a total modeling length l = c + h of the teacher's horizon
+SCALING = {"fig2a": ((200, 1000), (0, 4, 8), (1, 3, 8, 15, 100))}
+SCALING_READING = (
+    "as demos grow from 200 to 1000, the best (c, k) moves toward longer c and fewer k; read from the rows "
+    "as seen, with CIs; no verdict is forced"
+)
 
 
 def get_config(arg: str = "fig4_pusht") -> ml_collections.ConfigDict:
     name, _, variant = arg.partition(",")
-    if name not in FIGURES:
-        raise ValueError(f"unknown figure {name!r}; valid: {tuple(FIGURES)}")
+    if name not in (*FIGURES, *SCALING):
+        raise ValueError(f"unknown figure {name!r}; valid: {(*SCALING, *FIGURES)}")
     variant = variant or "gpu"
+    if name in SCALING:
+        return scaling_config(name, variant)
     c = pusht_s2l.get_config(variant)
     t_seeds, s_seeds, field, grid, levels, extra = FIGURES[name]
     if variant == "smoke":  # one teacher, two students, two grid values: every code path in seconds
@@ -66,4 +81,74 @@ def get_config(arg: str = "fig4_pusht") -> ml_collections.ConfigDict:
             "reading": READING,
         }
     )
+    return c
+
+
+def scaling_config(name: str, variant: str) -> ml_collections.ConfigDict:
+    """Fig. 2a (paper §2, "Scaling Analysis"): diffusion policies trained directly on the expert demos (no
+    teacher, no distillation), one per (demo count, context length c), each evaluated with k steps.
+
+    Each cell trains the variant's teacher config (`demos_policy`: pusht_teacher.py at this variant, its
+    model, optimizer and step count; every cell the same number of steps, whatever its data) on the first
+    n episodes (`data.max_episodes`) of one store of expert demos on seeds 0..max(n)−1, so the 200-demo
+    cells train on the first 200 of the 1000. The modeling length l = c + h stays the teacher's horizon 16
+    (c = 0: h = 16, c = 4: h = 12, c = 8: h = 8; DP's U-Net needs horizons that are multiples of 4, so the
+    paper's c ∈ {0, 2, 4, 6, 8} is reduced to {0, 4, 8}). Where the paper is silent this figure reads:
+      c = 0   DP's chunk policy, as the teacher: 2 obs steps, 16 actions predicted from slot n_obs − 1,
+              8 executed per decision;
+      c > 0   conditioned on the c previous commanded actions as the student is (FiLM, context noise
+              σ = 0.2 in training: the paper's context design), predicting h = 16 − c actions from the
+              current step and executing 1 per decision;
+      k       100 is the trained 100-step DDPM sampler, k < 100 DDIM with k steps (as the pipeline's
+              `student_ddim_steps`).
+    Evaluation: static env, the variant's test seeds (`eval.num_episodes`: 500 on gpu/paper, 3 on smoke),
+    one draw per decision; each row is a cell's mean score with its 95% CI and its success rate with the
+    Wilson interval. The smoke grid is demos (4, 6) × c (0, 8) × k (1, 100) on the smoke teacher's MLP.
+
+    Pre-registered reading, stated before any result: as demos grow from 200 to 1000, the best (c, k) moves
+    toward longer c and fewer k; read from the rows as seen, with CIs; no verdict is forced.
+
+        python -m experiments figure --config experiments/configs/figures.py:fig2a         # gpu
+        python -m experiments figure --config experiments/configs/figures.py:fig2a,smoke   # ~1 min on CPU
+
+    Cost on gpu (an estimate, not yet run): 1000 demos ~3 min on 8 workers; 6 cells × 30k steps at DP's
+    ~5 ms per U-Net step (batch 256) ≈ 2.5 min each, plus 6 validations of 50 episodes (~1 min for the
+    c > 0 cells, which decide every step); 5 evaluations of 500 episodes per cell, ~1-2 min each at k = 100
+    for c > 0, less for the rest: ~35-45 min on one H100 over several ≤10-minute calls (every training
+    and evaluation is cached in `runs/pusht_figures_<variant>/fig2a/`).
+    """
+    demos, contexts, ks = SCALING[name]
+    s2l = pusht_s2l.get_config(variant)
+    if variant == "smoke":  # both policy kinds and both samplers in ~1 min: tiny stores, a tiny MLP
+        demos, contexts, ks = (4, 6), (0, 8), (1, 100)
+    c = ml_collections.ConfigDict()
+    c.task = s2l.task
+    c.run_dir = f"runs/pusht_figures_{variant}"
+    c.demos = s2l.demos
+    c.demos.num_episodes = max(demos)  # seeds 0..max − 1; fewer demos are the store's first episodes
+    c.env = s2l.env
+    c.demos_policy = s2l.teacher
+    c.eval = eval_fields("none", (0.0,))  # the static env only
+    c.eval.num_episodes = 500 if variant in ("gpu", "paper") else s2l.eval.num_episodes
+    length = int(c.demos_policy.policy.horizon)
+    c.figure = ml_collections.ConfigDict(
+        {
+            "name": name,
+            "kind": "scaling",
+            "demos": demos,
+            "contexts": contexts,
+            "length": length,  # l = c + h
+            "ks": ks,
+            "context_noise": 0.2,
+            "reading": SCALING_READING,
+        }
+    )
+    teacher = tuple(dict(d, field=f"demos_policy.{d['field']}") for d in c.demos_policy.deviations)
+    c.deviations = (
+        *teacher,
+        {"field": "figure.contexts", "paper": "(0, 2, 4, 6, 8)", "here": repr(contexts), "kind": "scale",
+         "reason": "h = 16 - c must be a multiple of 4 for DP's U-Net"},
+        {"field": "figure.demos", "paper": "1x to 10x the ~200 human demos", "here": repr(demos),
+         "kind": "scale", "reason": "two data scales of scripted expert demos"},
+    )  # fmt: skip
     return c
