@@ -13,7 +13,10 @@ Figures:
               with c ∈ {0, 4, 8}, each evaluated with k ∈ {1, 3, 8, 15, 100} refinement steps (see
               `scaling_config`). On gpu: ~35-45 min on one H100 (an estimate, not yet run).
   fig4_pusht  teacher (open loop, closed loop) and student, static and under `bid` 1: 2 teacher seeds × 3
-              student seeds. On gpu: two `:gpu` pipelines plus 4 more students, ~90 min on one H100.
+              student seeds, 500 test seeds. On gpu, per teacher seed, one device session trains, evaluates
+              and collects from the teacher (estimated ~12 min: 30k steps ≈ 5 min, evaluations, 500
+              rollouts); its folder comes home without weights (benchmarks/gpu_bg.sh) and a later session
+              trains the 300-epoch students from its rollouts and evaluates them. Not yet run.
   fig2b       the env-noise sweep: the same policies under `bid` {0, 0.5, 1, 1.5, 2} and `bid_step` 1.
   fig3a       the student's context noise σ ∈ {0, 0.1, 0.2, 0.3, 0.4} (one teacher seed).
   fig3b       the collection's mode coefficient d ∈ {−0.5, 0, 0.5, 1} (each d collects its own rollouts).
