@@ -143,7 +143,7 @@ def test_stages_made_with_other_settings_are_refused(smoke, tmp_path):
     )
     with pytest.raises(ValueError, match=refused):
         run_pipeline(changed, log=QUIET)
-    assert load_replay(tmp_path / "run3" / "rollouts" / "rollouts.zarr").num_episodes == 4  # recollected
+    assert not (tmp_path / "run3" / "rollouts").exists()  # refused before it collected anything
 
 
 def test_a_given_teacher_checkpoint_replaces_teacher_training(smoke, tmp_path):
