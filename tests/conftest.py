@@ -8,7 +8,10 @@ set by the caller is used (and kept) instead.
 
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
+from pathlib import Path
 
 _OWN_CACHE = "JAX_COMPILATION_CACHE_DIR" not in os.environ
 if _OWN_CACHE:
@@ -24,6 +27,18 @@ from s2l_jax.data.replay_store import ReplayWriter  # noqa: E402
 from s2l_jax.envs.pusht import PushTEnv  # noqa: E402
 
 assert jax.config.jax_compilation_cache_dir == os.environ["JAX_COMPILATION_CACHE_DIR"]
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_cli(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
+    """`python -m experiments ARGS` from the repo root on the CPU, as a user types it (no S2L_TRACEBACK)."""
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    env.pop("S2L_TRACEBACK", None)
+    return subprocess.run(
+        [sys.executable, "-m", "experiments", *args], cwd=ROOT, env=env, capture_output=True, text=True,
+        timeout=timeout,
+    )  # fmt: skip
 
 
 def pytest_unconfigure(config):

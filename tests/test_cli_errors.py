@@ -1,33 +1,16 @@
 """Bad input ends in one line that names the problem: damaged checkpoints, unknown tasks and backends."""
 
 import json
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import run_cli
 
 from experiments.configs import pusht_s2l, pusht_teacher
 from s2l_jax.pipeline.main_job import check_pipeline_config
 from s2l_jax.train.checkpoint import load_policy, restore_policy, saved_step
 from s2l_jax.train.loop import train_and_evaluate
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _cli(*args: str) -> subprocess.CompletedProcess:
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    env.pop("S2L_TRACEBACK", None)
-    return subprocess.run(
-        [sys.executable, "-m", "experiments", *args],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
 
 
 @pytest.fixture(scope="module")
@@ -85,18 +68,18 @@ def test_damaged_checkpoints_name_the_problem(checkpoint, tmp_path):
         load_policy(garbled, which="latest")
 
     # the command line prints such errors as one line, without a traceback
-    out = _cli("eval", "--checkpoint", str(as_list))
+    out = run_cli("eval", "--checkpoint", str(as_list))
     assert out.returncode == 1 and "Traceback" not in out.stderr
     assert out.stderr.strip().splitlines()[-1].startswith("error: corrupt checkpoint recipe")
     # nor do the abandoned reads of a failed restore print theirs ("Event loop is closed")
-    out = _cli("eval", "--checkpoint", str(garbled))
+    out = run_cli("eval", "--checkpoint", str(garbled))
     assert out.returncode == 1 and "Traceback" not in out.stderr and "Event loop" not in out.stderr
     (line,) = [x for x in out.stderr.splitlines() if x.startswith("error:")]
     assert line.startswith(f"error: cannot restore {garbled}/latest/20: ") and "tensorstore_spec" not in line
 
 
 def test_overrides_without_a_config_file_are_named():
-    out = _cli("eval", "--checkpoint", "somewhere", "--config.eval.num_episodes=3")
+    out = run_cli("eval", "--checkpoint", "somewhere", "--config.eval.num_episodes=3")
     assert out.returncode == 1 and "Traceback" not in out.stderr
     assert out.stderr.strip() == (
         "error: --config.eval.num_episodes overrides a field of a --config file, and none was given; add one, "
@@ -105,7 +88,7 @@ def test_overrides_without_a_config_file_are_named():
 
 
 def test_unknown_command_is_named():
-    out = _cli("evaluate")
+    out = run_cli("evaluate")
     assert (
         out.returncode == 1
         and "error: unknown command 'evaluate'" in out.stderr
@@ -180,7 +163,7 @@ def test_pipeline_config_is_checked_before_any_stage():
     ],
 )
 def test_bad_config_flags_are_one_line(config_args, line):
-    out = _cli("train", *config_args, "--out", "/nonexistent/never_written")
+    out = run_cli("train", *config_args, "--out", "/nonexistent/never_written")
     assert out.returncode == 1 and "Traceback" not in out.stderr
     assert out.stderr.strip().splitlines()[-1] == line
 
@@ -221,7 +204,7 @@ def test_asyncio_filter_drops_only_unretrieved_tensorstore_reads():
 def test_render_and_gifs_refuse_tasks_they_cannot_draw():
     from s2l_jax.eval.run import EvalSetup, evaluate_policy
 
-    out = _cli("render", "--config", "experiments/configs/lift.py:smoke")
+    out = run_cli("render", "--config", "experiments/configs/lift.py:smoke")
     assert (
         out.returncode == 1
         and out.stderr.strip() == "error: render draws Push-T only; the config's task is 'lift'"
@@ -231,7 +214,7 @@ def test_render_and_gifs_refuse_tasks_they_cannot_draw():
 
 
 def test_help_lists_the_flags():
-    out = _cli("--help")
+    out = run_cli("--help")
     text = out.stdout + out.stderr
     assert "pipeline       the S2L main job" in text  # (absl exits 1 after --help)
     assert all(f"--{name}:" in text for name in ("config", "checkpoint", "out"))
@@ -256,7 +239,7 @@ def test_out_on_a_file_is_refused_before_any_work(command, tmp_path):
         (afile, f"error: --out {afile} is a file; pass a folder"),
         (afile / "sub", f"error: --out {afile / 'sub'} lies under {afile}, which is a file; pass a folder"),
     ):
-        done = _cli(*args, "--out", str(out))
+        done = run_cli(*args, "--out", str(out))
         assert done.returncode == 1 and "Traceback" not in done.stderr
         assert done.stderr.strip().splitlines()[-1] == line
     assert afile.read_text() == "kept"

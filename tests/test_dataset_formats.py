@@ -9,7 +9,8 @@ from s2l_jax.data.dataset_formats import load_training_replay, normalizer_family
 from s2l_jax.data.normalizer_rules import fit_family_normalizers, robomimic_normalizers
 from s2l_jax.data.robomimic_hdf5 import write_robomimic_hdf5
 from s2l_jax.train.checkpoint import load_policy
-from s2l_jax.train.loop import load_demos, train_and_evaluate
+from s2l_jax.train.data import load_demos
+from s2l_jax.train.loop import train_and_evaluate
 
 ENV_ARGS = {"env_name": "Lift", "type": 1, "env_kwargs": {"control_freq": 20}}
 

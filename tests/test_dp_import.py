@@ -26,6 +26,18 @@ from s2l_jax.train.checkpoint import load_policy  # noqa: E402
 BASE = pytest.importorskip("experiments.configs.pusht_teacher").get_config("gpu")  # what the CLI passes
 
 LOWDIM = "diffusion_policy.policy.diffusion_unet_lowdim_policy.DiffusionUnetLowdimPolicy"
+
+# DP's lowdim noise scheduler (its configs' defaults)
+DP_DDPM_SCHEDULER = {
+    "_target_": "diffusers.schedulers.scheduling_ddpm.DDPMScheduler",
+    "num_train_timesteps": 100,
+    "beta_start": 0.0001,
+    "beta_end": 0.02,
+    "beta_schedule": "squaredcos_cap_v2",
+    "variance_type": "fixed_small",
+    "clip_sample": True,
+    "prediction_type": "epsilon",
+}
 SMALL = (32, 64, 128)
 
 
@@ -204,16 +216,7 @@ def make_cfg(
                 "n_groups": 8,
                 "cond_predict_scale": True,
             },
-            "noise_scheduler": {
-                "_target_": "diffusers.schedulers.scheduling_ddpm.DDPMScheduler",
-                "num_train_timesteps": 100,
-                "beta_start": 0.0001,
-                "beta_end": 0.02,
-                "beta_schedule": "squaredcos_cap_v2",
-                "variance_type": "fixed_small",
-                "clip_sample": True,
-                "prediction_type": "epsilon",
-            },
+            "noise_scheduler": dict(DP_DDPM_SCHEDULER),
             "horizon": "${horizon}",
             "obs_dim": "${obs_dim}",
             "action_dim": "${action_dim}",
@@ -592,16 +595,7 @@ def _dp_workspace_cfg(obs_dim=20, action_dim=2, down_dims=(16, 32)):
                 "n_groups": 8,
                 "cond_predict_scale": True,
             },
-            "noise_scheduler": {
-                "_target_": "diffusers.schedulers.scheduling_ddpm.DDPMScheduler",
-                "num_train_timesteps": 100,
-                "beta_start": 0.0001,
-                "beta_end": 0.02,
-                "beta_schedule": "squaredcos_cap_v2",
-                "variance_type": "fixed_small",
-                "clip_sample": True,
-                "prediction_type": "epsilon",
-            },
+            "noise_scheduler": dict(DP_DDPM_SCHEDULER),
             "horizon": "${horizon}",
             "obs_dim": "${obs_dim}",
             "action_dim": "${action_dim}",

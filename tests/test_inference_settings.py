@@ -131,3 +131,24 @@ def test_pick_settings_are_checked_and_recorded():
         "pick": "farthest",
     }
     assert DecisionRule().info() is None and DecisionRule.from_config({"num_candidates": 0}).info() is None
+
+
+def test_act_functions_of_new_params_reuse_one_compilation():
+    from s2l_jax.policies import decision
+
+    policy, params = _tiny(student=True)
+    rng = np.random.default_rng(6)
+    obs = rng.uniform(0, 512, (3, 2, 20)).astype(np.float32)
+    ctx = rng.uniform(0, 512, (3, 8, 2)).astype(np.float32)
+    mask = np.ones((3, 8), bool)
+    key = jax.random.key(7)
+    rule = DecisionRule()  # one draw: what validations of a student decide by
+    other = jax.tree.map(lambda p: 1.1 * p, params)  # a later checkpoint of the same run, say
+    first = make_act_fn(policy, params, rule)(obs, ctx, mask, key)[0]
+    compiled = decision._decide._cache_size()
+    later = make_act_fn(policy, other, rule)(obs, ctx, mask, key)[0]
+    assert decision._decide._cache_size() == compiled  # no new program for new weights
+    assert np.abs(later - first).max() > 1e-3  # and the new weights are the ones used
+    # the same decision as the policy's params baked into the program
+    baked = jax.jit(make_decide(policy, other, rule))(obs, ctx, mask, key)[0]
+    np.testing.assert_allclose(later, np.asarray(baked), atol=1e-3)

@@ -7,31 +7,16 @@ import shutil
 import socket
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
-from conftest import write_circle_demos
+from conftest import run_cli, write_circle_demos
 
 from experiments import commands
 from experiments.configs import pusht_teacher
 from s2l_jax.io.lock import LOCK_FILE
 from s2l_jax.train.loop import train_and_evaluate
 
-ROOT = Path(__file__).resolve().parents[1]
 SMOKE = "--config=experiments/configs/pusht_teacher.py:smoke"
-
-
-def _cli(*args: str) -> subprocess.CompletedProcess:
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    env.pop("S2L_TRACEBACK", None)
-    return subprocess.run(
-        [sys.executable, "-m", "experiments", *args],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=180,
-    )
 
 
 def _error_line(out: subprocess.CompletedProcess) -> str:
@@ -52,7 +37,7 @@ def run(tmp_path_factory):
 
 
 def test_a_misspelled_field_is_named_with_its_flag_and_the_likely_one():
-    out = _cli("train", SMOKE, "--config.train.lrr=0.1")
+    out = run_cli("train", SMOKE, "--config.train.lrr=0.1")
     assert (
         _error_line(out) == "error: the config has no field 'lrr' (in --config.train.lrr); did you mean 'lr'?"
     )
@@ -64,7 +49,7 @@ def test_train_on_a_folder_in_use_names_the_holder(run, tmp_path):
     shutil.copytree(original, folder)
     holder = {"pid": os.getppid(), "host": socket.gethostname(), "started": "2026-01-01T00:00:00+00:00"}
     (folder / LOCK_FILE).write_text(json.dumps({**holder, "command": "pipeline"}))
-    out = _cli(
+    out = run_cli(
         "train", SMOKE, f"--config.data.path={data}", "--config.eval.val_episodes=0", "--out", str(folder)
     )
     assert _error_line(out).startswith(
@@ -86,7 +71,7 @@ def test_resuming_a_damaged_latest_state_is_one_line(run, tmp_path):
         "--out",
         str(folder),
     )
-    line = _error_line(_cli(*args))  # nor the abandoned reads' asyncio reports
+    line = _error_line(run_cli(*args))  # nor the abandoned reads' asyncio reports
     assert (
         line.startswith(f"error: cannot resume from {folder}/ckpt/latest/10: ") and "pass --new_run" in line
     )
@@ -94,7 +79,7 @@ def test_resuming_a_damaged_latest_state_is_one_line(run, tmp_path):
 
 def test_debug_shows_the_traceback_of_a_user_error(tmp_path):
     # (the same error's one line: test_a_train_config_is_checked_against_its_data_and_folder, error_line)
-    debug = _cli("train", SMOKE, "--config.train.lr=-1", "--out", str(tmp_path / "out"), "--debug")
+    debug = run_cli("train", SMOKE, "--config.train.lr=-1", "--out", str(tmp_path / "out"), "--debug")
     assert debug.returncode == 1 and "Traceback" in debug.stderr and "train.lr must be > 0" in debug.stderr
     assert not any(line.startswith("error:") for line in debug.stderr.splitlines())
 

@@ -7,7 +7,7 @@ import pytest
 from experiments.configs import pusht_teacher
 from s2l_jax.data.replay_store import ReplayWriter
 from s2l_jax.data.sequences import still_steps
-from s2l_jax.train.loop import drop_still_windows, load_demos
+from s2l_jax.train.data import drop_still_windows, load_demos
 
 
 def _store(path, lengths, stalled):

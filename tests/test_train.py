@@ -228,7 +228,7 @@ def test_relative_actions_train_and_predict_around_the_agent(circle_demos, tmp_p
     np.testing.assert_allclose(np.asarray(chunk), np.asarray(denoised + o[:, -1:, 18:20]), rtol=1e-6)
     # the action normalizer is the one fitted on the relative windows of the demos
     from s2l_jax.data.training_set import fit_normalizers
-    from s2l_jax.train.loop import load_demos
+    from s2l_jax.train.data import load_demos
 
     d_obs, d_act, ends = load_demos(c)
     rel_all = relative_to_origin(chunk_training_set(d_obs, d_act, ends, 2, 16, 8), (18, 19))

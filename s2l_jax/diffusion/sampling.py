@@ -66,6 +66,21 @@ def _draw_noise(
     return init_scale * z[0], z[1:]
 
 
+def _denoise_loop(denoise_fn, cond, key, shape, ts, ab_t, coefs, update, clip, unroll, init_scale):
+    """The denoising scan both samplers share: per step ε̂ = denoise_fn(x, t), x̂_0 from it (clipped), then
+    x = update(x, x̂_0, ε̂, *that step's coefs, z) with z the step's drawn noise."""
+    x_init, step_noise = _draw_noise(key, shape, len(ts), init_scale)
+    batch = shape[0]
+
+    def step(x, inputs):
+        t, a_t, *c, z = inputs
+        eps = denoise_fn(x, jnp.full((batch,), t, jnp.int32), cond).astype(jnp.float32)
+        return update(x, _predict_x0(x, eps, a_t, clip), eps, *c, z), None
+
+    x, _ = jax.lax.scan(step, x_init, (ts, ab_t, *coefs, step_noise), unroll=unroll)
+    return x
+
+
 def ddpm_sample(
     denoise_fn: DenoiseFn,
     cond: jax.Array,
@@ -106,17 +121,11 @@ def ddpm_sample(
     std = jnp.sqrt(jnp.maximum((1.0 - ab_prev) / beta_prod_t * current_beta, MIN_VARIANCE))
     std = jnp.where(ts > 0, std, 0.0)
 
-    x_init, step_noise = _draw_noise(key, shape, num_steps, init_scale)
-    batch = shape[0]
+    def update(x, x0, eps, c0, ct, s, z):
+        return c0 * x0 + ct * x + s * z
 
-    def step(x, inputs):
-        t, a_t, c0, ct, s, z = inputs
-        eps = denoise_fn(x, jnp.full((batch,), t, jnp.int32), cond).astype(jnp.float32)
-        x0 = _predict_x0(x, eps, a_t, clip)
-        return c0 * x0 + ct * x + s * z, None
-
-    x, _ = jax.lax.scan(step, x_init, (ts, ab_t, coef_x0, coef_xt, std, step_noise), unroll=unroll)
-    return x
+    coefs = (coef_x0, coef_xt, std)
+    return _denoise_loop(denoise_fn, cond, key, shape, ts, ab_t, coefs, update, clip, unroll, init_scale)
 
 
 def ddim_sample(
@@ -148,17 +157,11 @@ def ddim_sample(
     # Rounding can push 1 − ᾱ_prev − σ² a hair below 0 when ᾱ_prev = 1; clamp before the sqrt.
     dir_coef = jnp.sqrt(jnp.maximum(1.0 - ab_prev - sigma**2, 0.0))
 
-    x_init, step_noise = _draw_noise(key, shape, num_steps, init_scale)
-    batch = shape[0]
+    def update(x, x0, eps, a_prev, d, s, z):
+        return jnp.sqrt(a_prev) * x0 + d * eps + s * z
 
-    def step(x, inputs):
-        t, a_t, a_prev, d, s, z = inputs
-        eps = denoise_fn(x, jnp.full((batch,), t, jnp.int32), cond).astype(jnp.float32)
-        x0 = _predict_x0(x, eps, a_t, clip)
-        return jnp.sqrt(a_prev) * x0 + d * eps + s * z, None
-
-    x, _ = jax.lax.scan(step, x_init, (ts, ab_t, ab_prev, dir_coef, sigma, step_noise), unroll=unroll)
-    return x
+    coefs = (ab_prev, dir_coef, sigma)
+    return _denoise_loop(denoise_fn, cond, key, shape, ts, ab_t, coefs, update, clip, unroll, init_scale)
 
 
 def sample(

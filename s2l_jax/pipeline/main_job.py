@@ -111,20 +111,17 @@ def eval_in_every_noise(
     setup: EvalSetup,
     out: Path,
     log,
-    rule: DecisionRule = DecisionRule(),
-    sampler: Sampler = Sampler(),
     levels: tuple[float, ...] | None = None,
-    n_action_steps: int = 0,
+    **how: Any,
 ) -> list[dict]:
     """`_eval_stage` at the eval's levels of `ev.noise_kind` (or `levels`), then in each further env noise
-    (kind, level) of `ev.extra_noise` (a figure's `bid_step` 1, say)."""
-    results = _eval_stage(name, ckpt, ev, setup, out, log, rule, sampler, levels, n_action_steps)
+    (kind, level) of `ev.extra_noise` (a figure's `bid_step` 1, say); `how` (the stage's `rule`, `sampler`
+    and `n_action_steps`) is the same in each."""
+    results = _eval_stage(name, ckpt, ev, setup, out, log, levels=levels, **how)
     for kind, level in ev.get("extra_noise", ()) or ():
         other = ml_collections.ConfigDict(ev.to_dict())
         other.noise_kind = str(kind)
-        results += _eval_stage(
-            name, ckpt, other, setup, out, log, rule, sampler, (float(level),), n_action_steps
-        )
+        results += _eval_stage(name, ckpt, other, setup, out, log, levels=(float(level),), **how)
     return results
 
 
@@ -179,7 +176,7 @@ def _run_stages(config: ml_collections.ConfigDict, run: Path, log) -> dict[str, 
     rule, sampler = DecisionRule.from_config(sev.rule), Sampler.from_config(sev.sampler)
     with clock("eval"):
         evals["student"] = eval_in_every_noise(
-            "student", student_ckpt, config.eval, setup, run / "eval", log, rule, sampler
+            "student", student_ckpt, config.eval, setup, run / "eval", log, rule=rule, sampler=sampler
         )
     report["eval"] = evals
     write_report(report, clock, run, config, previous)  # written now so a job cut short still leaves it

@@ -64,7 +64,8 @@ def checkpoint_lineage(ckpt: Path) -> dict[str, Any]:
 def make_validator(config: ml_collections.ConfigDict) -> Validator | None:
     """The closed-loop validation of a training config: `eval.val_episodes` episodes from
     `eval.val_seed_start` in the static env, deciding as the policy is evaluated (`eval.rule`,
-    `eval.sampler`); None without validation episodes."""
+    `eval.sampler`); None without validation episodes. It returns the mean score, the success rate and
+    the per-episode scores."""
     ev = config.eval
     if not ev.val_episodes:
         return None
@@ -76,7 +77,12 @@ def make_validator(config: ml_collections.ConfigDict) -> Validator | None:
         act = make_act_fn(policy, params, rule, sampler, agent_dims)
         with make_batched_env(config.task, len(seeds), NoiseConfig(), env_workers(config)) as env:
             raw = unroll(env, act, policy.spec, seeds, key)
-        return {"mean_score": float(np.mean(raw["scores"])), "success_rate": float(np.mean(raw["successes"]))}
+        scores = np.asarray(raw["scores"], np.float64)
+        return {
+            "mean_score": float(scores.mean()),
+            "success_rate": float(np.mean(raw["successes"])),
+            "scores": scores,
+        }
 
     return validate
 

@@ -9,6 +9,7 @@ scan, and `make_act_fn` jits it for host rollouts.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -167,6 +168,26 @@ def make_act_fn(
     sampler: Sampler = Sampler(),
     agent_dims: tuple[int, ...] = (),
 ) -> ActFn:
-    """`make_decide`, jitted, on NumPy arrays: one call per decision for all host envs."""
-    act = jax.jit(make_decide(policy, params, rule, sampler, agent_dims))
-    return lambda obs, ctx, mask, key: jax.device_get(act(obs, ctx, mask, key))
+    """`make_decide`, jitted, on NumPy arrays: one call per decision for all host envs. The policy and its
+    params are arguments of the compiled program, not constants in it, so every act function of one
+    policy structure and settings (each validation during training, say) reuses one compilation."""
+    rule.check(policy.spec.action_dim, agent_dims)
+    settings = {"rule": rule, "sampler": sampler, "agent_dims": tuple(agent_dims)}
+    return lambda obs, ctx, mask, key: jax.device_get(
+        _decide(policy, params, obs, ctx, mask, key, **settings)
+    )
+
+
+@functools.partial(jax.jit, static_argnames=("rule", "sampler", "agent_dims"))
+def _decide(
+    policy: DiffusionPolicy,
+    params: Any,
+    obs: jax.Array,
+    ctx: jax.Array,
+    mask: jax.Array,
+    key: jax.Array,
+    rule: DecisionRule,
+    sampler: Sampler,
+    agent_dims: tuple[int, ...],
+) -> tuple[jax.Array, dict[str, jax.Array]]:
+    return make_decide(policy, params, rule, sampler, agent_dims)(obs, ctx, mask, key)
