@@ -314,18 +314,20 @@ def sweep(env: mp.MJXPushT, seeds: np.ndarray, actions: np.ndarray, ref) -> list
     return sorted(rows, key=lambda r: r["one_step"]["keypoint_error_mean_px"])
 
 
-def closed_loop(checkpoint: str, episodes: int, seed: int, env: mp.MJXPushT | None = None) -> dict[str, Any]:
-    """The policy's score on the same test seeds in both backends."""
-    from s2l_jax.eval.mjx_eval import evaluate_policy_mjx
-    from s2l_jax.eval.run import evaluate_policy
+def closed_loop(checkpoint: str, episodes: int, seed: int, physics: str = "") -> dict[str, Any]:
+    """The policy's score on the same test seeds, key and decisions (its own sampler, one draw) on pymunk
+    and on the twin with PhysicsParams overrides `physics`."""
+    from s2l_jax.eval.run import EvalSetup, evaluate_policy
     from s2l_jax.train.checkpoint import load_policy
 
     policy, params, config = load_policy(checkpoint)
     out: dict[str, Any] = {"checkpoint": checkpoint, "context": policy.spec.context}
-    for name, fn in (("pymunk", evaluate_policy), ("mjx", evaluate_policy_mjx)):
+    for name, setup in (
+        ("pymunk", EvalSetup(config.task, episodes, seed=seed)),
+        ("mjx", EvalSetup(config.task, episodes, seed=seed, backend="mjx", physics=physics)),
+    ):
         t0 = time.time()
-        extra = {"env": env} if name == "mjx" and env is not None else {}
-        res = fn(policy, params, config.task, episodes, NoiseConfig(), seed=seed, **extra)
+        res = evaluate_policy(policy, params, setup, NoiseConfig())
         res["seconds"] = time.time() - t0
         out[name] = res
     a, b = np.array(out["pymunk"]["scores"]), np.array(out["mjx"]["scores"])
@@ -445,7 +447,9 @@ def main() -> None:
     if args.sweep:
         res["sweep"] = sweep(env, seeds, actions, ref)
     if args.checkpoint:
-        res["closed_loop"] = closed_loop(args.checkpoint, args.episodes, args.seed, env)
+        if args.semi_implicit or args.solref:
+            raise SystemExit("error: the closed-loop check takes --physics overrides only")
+        res["closed_loop"] = closed_loop(args.checkpoint, args.episodes, args.seed, args.physics)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=1))

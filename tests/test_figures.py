@@ -67,7 +67,7 @@ def test_verdicts_follow_the_preregistered_reading():
     assert verdicts(figure_rows([cells[0], *worse]))["static_match"]["verdict"] == "not reproduced"
 
 
-@pytest.mark.slow
+# the figure commands' smoke runs are part of CI (about 2 minutes on 2 cores)
 def test_every_figure_runs_at_smoke_size(tmp_path):
     for name in ("fig4_pusht", "fig2b", "fig3a", "fig3b"):
         config = figure_configs.get_config(f"{name},smoke")

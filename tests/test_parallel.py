@@ -58,6 +58,7 @@ def test_sharded_train_step_matches_one_device(four_devices):
     assert r["data_shard_rows"] == [16]
 
 
+@pytest.mark.slow  # the 4-device checks share one ~50 s subprocess; test_one_device_mesh stays in CI
 def test_sharded_sampling_and_selection_match_unsharded(four_devices):
     r = four_devices["sampling"]
     assert r["cands_shape"] == [8, 16, 16, 2] and r["cands_shard_shape"] == [2, 16, 16, 2]
@@ -67,6 +68,7 @@ def test_sharded_sampling_and_selection_match_unsharded(four_devices):
     assert r["z_max_diff"] < 1e-6
 
 
+@pytest.mark.slow
 def test_collection_on_four_device_mesh_matches_one_device(four_devices):
     r = four_devices["collect"]
     assert r["seeds"][0] == r["seeds"][1] == list(range(10_000, 10_008))
@@ -79,11 +81,13 @@ def test_collection_on_four_device_mesh_matches_one_device(four_devices):
     assert r["padded_finite"]
 
 
+@pytest.mark.slow
 def test_global_rows_from_process_local_data(four_devices):
     r = four_devices["global_rows"]
     assert r["equal"] and r["shard_shapes"] == [[3, 3]] and r["spec"] == "P('data',)"
 
 
+@pytest.mark.slow
 def test_train_loop_on_four_device_mesh(four_devices):
     r = four_devices["loop"]
     assert r["num_devices"] == [1, 4] and r["steps"] == [10, 10]  # mesh off, then on (replicated data)

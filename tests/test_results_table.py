@@ -20,6 +20,8 @@ from s2l_jax.pipeline.results_table import (
     nest_headings,
     note_fields,
     pipeline_rows,
+    ranking_lines,
+    ranking_summary,
     render,
     render_headline,
     report_summary,
@@ -27,6 +29,7 @@ from s2l_jax.pipeline.results_table import (
     unet_summary,
     update_headline,
     update_results_doc,
+    wall_lines,
 )
 from s2l_jax.pipeline.sweep import seed_means
 
@@ -319,3 +322,33 @@ def test_note_fields_keep_repeated_keys(tmp_path):
 def test_nest_headings_keeps_order_caps_at_h6_and_skips_code():
     text = "# a\n#### b\n##### c\n```\n# a shell comment\n```\nnot#heading"
     assert nest_headings(text) == "### a\n###### b\n###### c\n```\n# a shell comment\n```\nnot#heading"
+
+
+def test_ranking_and_wall_lines_carry_their_numbers(tmp_path):
+    rank = {
+        "run": "runs/r", "stage": "student", "device": "TFRT_CPU_0", "cheap_episodes": 20, "full_episodes": 100,
+        "val_seed_start": 200000, "steps": [10, 20, 30], "spearman": 0.5, "cheap_pick_step": 30,
+        "full_pick_step": 20, "pick_gap": {"mean": -0.012, "ci95": [-0.04, 0.016]},
+        "points": [{"cheap": 0.1, "full": 0.2}, {"cheap": 0.2, "full": 0.31}, {"cheap": 0.3, "full": 0.298}],
+    }  # fmt: skip
+    assert ranking_summary(rank) == (
+        "3 validation points of the student: Spearman 0.50 between 20- and 100-episode scores; the cheap pick "
+        "(step 30) scores 0.298 in full, the full pick (step 20) 0.310; paired gap -0.012 [-0.040, +0.016]"
+    )
+    assert ranking_lines(tmp_path / "validation_ranking.json", rank)[-2] == "| 30 | 0.300 | 0.298 |"
+    q = lambda m, n: {"median": m, "p90": 2 * m, "max": 3 * m, "n": n}
+    twin = lambda m: {
+        "one_step_keypoint_px": {"contact": q(m, 40), "wall_contact": q(10 * m, 4), "across_wall": q(m, 0)},
+        "open_loop_keypoint_px": {"10": {"mean": m}, "50": {"mean": 2 * m}, "100": {"mean": 3 * m}},
+    }
+    walls = {"device": "cpu", "variants": {"old": {}, "new": {}},
+             "kinds": {"random": {"episodes": 16, "steps": 120, "old": twin(1.0), "new": twin(0.5)}}}  # fmt: skip
+    lines = wall_lines(tmp_path / "mjx_walls.json", walls)
+    assert (
+        lines[4]
+        == "| random, 16 × 120 | `old` | 1.00 / 2.00 (n 40) | 10.00 / 20.00 (n 4) | - | 1.00 / 2.00 / 3.00 |"
+    )
+    assert (
+        lines[5]
+        == "| random, 16 × 120 | `new` | 0.50 / 1.00 (n 40) | 5.00 / 10.00 (n 4) | - | 0.50 / 1.00 / 1.50 |"
+    )

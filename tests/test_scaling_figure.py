@@ -95,7 +95,6 @@ def test_rows_pool_training_seeds_and_plot(tmp_path):
     assert plot_scaling(fig, tmp_path / "figure.png").stat().st_size > 0
 
 
-@pytest.mark.slow
 def test_fig2a_runs_at_smoke_size_and_reuses_its_cells(tmp_path):
     config = figure_configs.get_config("fig2a,smoke")
     config.run_dir = str(tmp_path)

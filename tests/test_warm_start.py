@@ -39,7 +39,7 @@ def _smoke_student_of(teacher_cfg):
     return s
 
 
-@pytest.mark.parametrize("horizon", [pytest.param(16, marks=pytest.mark.slow), 4])
+@pytest.mark.parametrize("horizon", [pytest.param(h, marks=pytest.mark.slow) for h in (16, 4)])  # ~30 s each
 def test_grafted_unet_student_computes_the_teachers_noise_prediction(horizon):
     tc = _tiny_unet_teacher()
     teacher = make_policy(tc, OBS_NORM, ACT_NORM)

@@ -40,6 +40,7 @@ CLAIMS: tuple[Claim, ...] = (
     Claim("pusht_s2l_cpu", "Push-T S2L as published, at CPU scale", "`pusht_s2l.py:cpu`", "2 CPU cores"),
     Claim("pusht_s2l_cpu_plus", "Push-T S2L plus method deviations", "`pusht_s2l.py:cpu_plus`", "2 CPU cores", "bid_step"),
     Claim("pusht_s2l_gpu_bid_step", "Push-T S2L at GPU scale", "`pusht_s2l.py:gpu`", "1× H100", "bid_step"),
+    Claim("validation_ranking_cpu", "Cheap validation picks checkpoints as a full evaluation does", "`benchmarks/validation_ranking.py`", "2 CPU cores"),
     Claim("figures/fig2a", "Fig. 2a: with more data, context replaces chunks", "`figures.py:fig2a`", "GPU"),
     Claim("figures/fig2b", "Fig. 2b: student beats teacher as env noise grows", "`figures.py:fig2b`", "GPU"),
     Claim("figures/fig3a", "Fig. 3a: context noise σ ≤ 0.2 helps", "`figures.py:fig3a`", "GPU"),
@@ -374,6 +375,55 @@ def unet_summary(b1: list[dict[str, Any]], prof: list[dict[str, Any]]) -> str:
     return "; ".join(parts)
 
 
+def ranking_summary(rank: dict[str, Any]) -> str:
+    """The headline cell of `validation_ranking.py`: rank agreement, both picks and their paired gap."""
+    full = dict(zip(rank["steps"], (p["full"] for p in rank["points"])))
+    gap = rank["pick_gap"]
+    return (
+        f"{len(rank['points'])} validation points of the {rank['stage']}: Spearman {rank['spearman']:.2f} between "
+        f"{rank['cheap_episodes']}- and {rank['full_episodes']}-episode scores; the cheap pick (step "
+        f"{rank['cheap_pick_step']}) scores {full[rank['cheap_pick_step']]:.3f} in full, the full pick (step "
+        f"{rank['full_pick_step']}) {full[rank['full_pick_step']]:.3f}; paired gap {gap['mean']:+.3f} "
+        f"[{gap['ci95'][0]:+.3f}, {gap['ci95'][1]:+.3f}]"
+    )
+
+
+def ranking_lines(path: Path, rank: dict[str, Any]) -> list[str]:
+    """Both validations' scores at every validation point of `validation_ranking.py`."""
+    out = [
+        f"`{path.name}` ({rank['device']}): the {rank['stage']} of `{rank['run']}` retrained, validation seeds "
+        f"from {rank['val_seed_start']}.",
+        "",
+        f"| step | {rank['cheap_episodes']} episodes | {rank['full_episodes']} episodes |",
+        "|---|---|---|",
+    ]
+    out += [f"| {s} | {p['cheap']:.3f} | {p['full']:.3f} |" for s, p in zip(rank["steps"], rank["points"])]
+    return [*out, ""]
+
+
+def wall_lines(path: Path, walls: dict[str, Any]) -> list[str]:
+    """The twin's wall models on pymunk replays that reach the walls (`mjx_fidelity.py --walls`)."""
+    names = list(walls["variants"])
+    out = [
+        f"`{path.name}` ({walls['device']}): the twins {', '.join(f'`{n}`' for n in names)} on pymunk replays. "
+        "Keypoint error in px, one step from pymunk's state over the steps where the block moved (median / p90), "
+        "and replayed open loop (mean at steps 10 / 50 / 100).",
+        "",
+        "| replays | twin | one step, contact | one step, wall contact | one step, across a wall | open loop |",
+        "|---|---|---|---|---|---|",
+    ]
+    for kind, row in walls["kinds"].items():
+        for n in names:
+            one = row[n]["one_step_keypoint_px"]
+            q = lambda x: f"{x['median']:.2f} / {x['p90']:.2f} (n {x['n']})" if x["n"] else "-"
+            open_loop = " / ".join(f"{v['mean']:.2f}" for v in row[n]["open_loop_keypoint_px"].values())
+            out.append(
+                f"| {kind}, {row['episodes']} × {row['steps']} | `{n}` | {q(one['contact'])} | "
+                f"{q(one['wall_contact'])} | {q(one['across_wall'])} | {open_loop} |"
+            )
+    return [*out, ""]
+
+
 def _files(folder: Path, pattern: str) -> list[tuple[Path, dict[str, Any]]]:
     return [(p, _load(p)) for p in sorted(folder.glob(pattern))]
 
@@ -388,13 +438,16 @@ def folder_summary(folder: Path, claim: Claim) -> str:
         return mjx_speed_summary([b for _, b in bench])
     if lat := _files(folder, "bench_latency*.json"):
         return latency_summary(lat)
+    if rank := _files(folder, "validation_ranking*.json"):
+        return ranking_summary(rank[0][1])
     b1, prof = _files(folder, "bench_unet_b1*.json"), _files(folder, "profile_unet*.json")
     if b1 or prof:
         return unet_summary([b for _, b in b1], [p for _, p in prof])
     if (folder / "figure.png").exists():
         return f"[figure.png]({FIGURE.format(folder.name)})"
     raise ValueError(
-        f"{folder}: no result file the table knows (report.json, mjx_fidelity*, bench_*, figure.png)"
+        f"{folder}: no result file the table knows (report.json, mjx_fidelity*, bench_*, validation_ranking*, "
+        "figure.png)"
     )
 
 
@@ -413,6 +466,10 @@ def folder_details(folder: Path, claim: Claim) -> list[str]:
         ]
     for path, fid in _files(folder, "mjx_fidelity*.json"):
         out += fidelity_lines(path, fid)
+    for path, walls in _files(folder, "mjx_walls*.json"):
+        out += wall_lines(path, walls)
+    for path, rank in _files(folder, "validation_ranking*.json"):
+        out += ranking_lines(path, rank)
     for path, bench in _files(folder, "bench_mjx_env*.json"):
         out += mjx_bench_lines(path, bench)
     for path, lat in _files(folder, "bench_latency*.json"):
