@@ -28,7 +28,15 @@ EXTRAS = {
     # torch is the CPU build that `torch==2.13.0` installs from this project's machines; the DP-import
     # equivalence tests need it (they skip without it)
     # tensorboardX (a 0.1 MB wheel) lets the TensorBoard writer's test run; W&B's test skips without wandb
-    "test": ["pytest>=8", "pytest-xdist>=3.5", "ruff>=0.6", "torch==2.13.0", "dill>=0.3.8", "omegaconf>=2.3", "tensorboardX>=2.6"],
+    "test": [
+        "pytest>=8",
+        "pytest-xdist>=3.5",
+        "ruff>=0.6",
+        "torch==2.13.0",
+        "dill>=0.3.8",
+        "omegaconf>=2.3",
+        "tensorboardX>=2.6",
+    ],
     "import": ["torch==2.13.0", "dill>=0.3.8", "omegaconf>=2.3"],
     # metric writers beside metrics.jsonl (train.writers): TensorBoard event files and W&B (offline unless
     # WANDB_MODE / WANDB_API_KEY say otherwise)
