@@ -112,3 +112,49 @@ def test_backend_and_physics_settings_are_checked():
     policy, params = _tiny_policy()
     with pytest.raises(ValueError, match="host backends only"):
         evaluate_policy(policy, params, EvalSetup("pusht", 1, backend="mjx"), act_fn=lambda *a: None)
+
+
+def test_every_level_of_a_noise_kind_shares_one_compiled_unroll(env):
+    policy, params = _tiny_policy()
+
+    def run(level):
+        loop, init, draws = twin_episodes(SEEDS, NoiseConfig(kind="bid", level=level, seed=2), env)
+        final, _ = policy_unroll(loop, policy, params, init, draws, jax.random.key(4), sampler=FAST)
+        return np.asarray(final.env.obs)
+
+    low = run(0.5)
+    compiled = policy_unroll._cache_size()
+    high = run(2.0)
+    assert policy_unroll._cache_size() == compiled  # no new program for another level
+    assert np.abs(high - low).max() > 1.0  # px: and the level is the one given
+
+
+def test_a_batch_of_mixed_levels_is_noised_as_each_level_alone():
+    """Envs of different levels in one batch: the level is per-env data, so each env's executed actions
+    are those of a batch of its own level (the physics then steps each env on its own actions)."""
+    import jax.numpy as jnp
+
+    from s2l_jax.envs import noise_jax as nj
+
+    actions = jnp.asarray(np.random.default_rng(0).uniform(100, 400, (6, len(SEEDS), 2)), jnp.float32)
+    rng = jnp.asarray(RANGE, jnp.float32)
+    step = jax.jit(jax.vmap(nj.apply_action_noise, in_axes=(None, 0, 0, 0, None)), static_argnums=0)
+
+    def executed(cfg, draws, reps):
+        state = jax.vmap(lambda _: nj.init_state(2))(jnp.arange(len(SEEDS) * reps))
+        out = []
+        for a in actions:
+            e, state = step(cfg, draws, state, jnp.tile(a, (reps, 1)), rng)
+            out.append(np.asarray(e))
+        return np.stack(out)
+
+    for kind, level in (("gaussian", 0.1), ("bid_step", 1.0)):
+        configs = [NoiseConfig(kind, 0.0, seed=2), NoiseConfig(kind, level, seed=2)]
+        draws = [nj.host_draws(c, SEEDS, len(actions), 2) for c in configs]
+        alone = [executed(c, d, 1) for c, d in zip(configs, draws)]
+        mixed = executed(configs[1], jax.tree.map(lambda a, b: jnp.concatenate([a, b]), *draws), 2)
+        n = len(SEEDS)
+        np.testing.assert_array_equal(mixed[:, :n], np.asarray(actions))  # level 0: the commanded actions
+        np.testing.assert_array_equal(mixed[:, :n], alone[0])
+        np.testing.assert_array_equal(mixed[:, n:], alone[1])
+        assert np.abs(mixed[:, n:] - mixed[:, :n]).max() > 1.0  # px: the other level is noised

@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any
 
@@ -48,7 +49,8 @@ class LoopState:
 
 @struct.dataclass
 class TwinLoop:
-    """The twin `env` under env noise `noise` (action range in env units per action dim)."""
+    """The twin `env` under env noise `noise` (action range in env units per action dim). The noise's
+    level is read from the draws (`NoiseDraws.level`), not from `noise`."""
 
     env: mp.MJXPushT
     noise: NoiseConfig = struct.field(pytree_node=False, default=NoiseConfig())
@@ -86,7 +88,7 @@ class TwinLoop:
         before = {"obs": s.env.obs, "state": dp_state(s.env), "active": ~s.env.done}
         env = mp.batch_step(self.env, s.env, executed)
         hit, delta = jax.vmap(nj.push_displacement, in_axes=(None, 0, 0))(self.noise, s.draws, t)
-        if self.noise.kind == "push" and self.noise.level > 0:
+        if self.noise.kind == "push":
             env = mp.reset_where(hit & ~env.done, env, jax.vmap(mp.displace_block)(env, delta))
         trace = {
             **before,
@@ -133,4 +135,10 @@ def twin_episodes(
     init = jnp.asarray(mp.initial_states(seeds), jnp.float32)
     # The chunked scan may take up to n_action_steps − 1 steps past the limit; draw a margin of 16.
     draws = nj.host_draws(noise, seeds, env.max_steps + 16, ACTION_DIM)
-    return TwinLoop(env, noise, PUSHT_ACTION_RANGE), init, draws
+    return TwinLoop(env, static_noise(noise), PUSHT_ACTION_RANGE), init, draws
+
+
+def static_noise(noise: NoiseConfig) -> NoiseConfig:
+    """`noise` as a compiled program sees it: its level lives in the draws, so it is set to a fixed value
+    here (0 for "none", 1 otherwise) and every level of a kind shares one compilation."""
+    return dataclasses.replace(noise, level=0.0 if noise.kind == "none" else 1.0)

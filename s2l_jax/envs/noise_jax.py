@@ -6,7 +6,8 @@ same draw order), which makes a jitted rollout see the same noise as the host on
 pure-JAX alternative for large batches. `begin_decision` (once per decision, `bid` only) and
 `apply_action_noise` (once per step) then run the same recursions as `NoisyEnv.begin_decision` / `step`,
 and `push_displacement` decides `push` noise's teleport of the block. The state of a kind that is not
-used is empty, so it costs nothing in a scan.
+used is empty, so it costs nothing in a scan. The level is read from the draws (`NoiseDraws.level`), not
+from the config, so the config's level does not enter a compiled program.
 """
 
 from __future__ import annotations
@@ -27,6 +28,9 @@ class NoiseDraws:
     eps: jax.Array  # (T, A): standard normals for `gaussian`
     push: jax.Array  # (T, 3): (hit ~ U[0,1), direction ~ U[0,2π), turn ~ U[-1,1)) for `push`
     bid_seed: jax.Array  # (n_decisions, A): `bid`'s seed vectors, one per decision (at most T decisions)
+    # (): the noise level σ (per env when batched). Data, not a static setting: one compiled rollout
+    # serves every level of a kind, and envs of different levels can share a batch.
+    level: jax.Array
 
 
 @struct.dataclass
@@ -89,7 +93,7 @@ def host_draws(cfg: NoiseConfig, env_seeds: np.ndarray, num_steps: int, action_d
             for t in range(num_steps):
                 push[i, t] = (rng.random(), rng.random() * 2 * np.pi, rng.uniform(-1, 1))
     f32 = lambda x: jnp.asarray(x, jnp.float32)
-    return NoiseDraws(f32(sign), f32(eps), f32(push), f32(seed))
+    return NoiseDraws(f32(sign), f32(eps), f32(push), f32(seed), f32(np.full(b, cfg.level)))
 
 
 def key_draws(cfg: NoiseConfig, key: jax.Array, batch: int, num_steps: int, action_dim: int) -> NoiseDraws:
@@ -104,7 +108,7 @@ def key_draws(cfg: NoiseConfig, key: jax.Array, batch: int, num_steps: int, acti
     k_du, k_ds = jax.random.split(jax.random.fold_in(key, 4))
     du = jax.random.uniform(k_du, (batch, num_steps if cfg.kind == "bid" else 0, action_dim))
     seed = (du + 0.5) * jnp.where(jax.random.uniform(k_ds, du.shape) < 0.5, -1.0, 1.0)
-    return NoiseDraws(sign, eps, push, seed)
+    return NoiseDraws(sign, eps, push, seed, jnp.full((batch,), cfg.level, jnp.float32))
 
 
 def init_state(action_dim: int, window: int = 0) -> NoiseState:
@@ -144,7 +148,7 @@ def begin_decision(
         prev = jnp.where(state.t == 0, p[0], prev)
         p = jnp.concatenate([prev[None], p])
     seed = draws.bid_seed[state.d]
-    step = seed * (p[1:] - p[:-1]) * cfg.level
+    step = seed * (p[1:] - p[:-1]) * draws.level
     e = jnp.where(state.d == 0, step, 0.9 * state.e + 0.1 * step)
     return state.replace(e=e, cum=jnp.cumsum(e, axis=0), k=jnp.zeros((), jnp.int32), d=state.d + 1)
 
@@ -171,7 +175,7 @@ def apply_action_noise(
         sign = draws.bid_sign[t // cfg.window]
         total = jnp.where(start, 0.0, total)
         prev = jnp.where(t == 0, a, state.prev)
-        n = 0.9 * n + 0.1 * (sign * (a - prev) * cfg.level)
+        n = 0.9 * n + 0.1 * (sign * (a - prev) * draws.level)
         total = total + n
         executed = a + total
     elif cfg.kind == "gaussian":
@@ -180,17 +184,16 @@ def apply_action_noise(
             keep = 1.0 - cfg.ou_theta
             ou = keep * ou + np.sqrt(1.0 - keep**2) * eps
             eps = ou
-        executed = a + eps * cfg.level * action_range_A
-    if cfg.level == 0:
-        executed = a  # level 0 is the identity, bit for bit
+        executed = a + eps * draws.level * action_range_A
+    executed = jnp.where(draws.level == 0, a, executed)  # level 0 is the identity, bit for bit
     return executed, state.replace(t=t + 1, prev=a, n=n, total=total, ou=ou, k=k)
 
 
 def push_displacement(cfg: NoiseConfig, draws: NoiseDraws, t: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(whether the block is pushed at step t, (dx, dy, dθ)) for `push` noise; no push for other kinds."""
-    if cfg.kind != "push" or cfg.level == 0:
+    if cfg.kind != "push":
         return jnp.zeros((), bool), jnp.zeros(3, jnp.float32)
     hit, direction, turn = draws.push[t]
     d = cfg.push_distance
     delta = jnp.stack([d * jnp.cos(direction), d * jnp.sin(direction), turn * cfg.push_angle])
-    return hit < cfg.level, delta
+    return hit < draws.level, delta  # never at level 0 (hit >= 0)
