@@ -45,6 +45,14 @@ def _tiny(student: bool):
     return policy, params
 
 
+def _inputs(seed: int, batch: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Random (obs, context, all-true mask) in env units for a batch of `batch` student decisions."""
+    rng = np.random.default_rng(seed)
+    obs = rng.uniform(0, 512, (batch, 2, 20)).astype(np.float32)
+    ctx = rng.uniform(0, 512, (batch, 8, 2)).astype(np.float32)
+    return obs, ctx, np.ones((batch, 8), bool)
+
+
 def test_settings_parse_and_reject_unknown_keys():
     assert ti.parse_setting("nact=4,masked_context=1") == {"nact": 4, "masked_context": 1}
     with pytest.raises(ValueError, match="bad setting 'context=0'"):
@@ -93,10 +101,7 @@ def test_masked_context_needs_a_student():
 
 def test_farthest_pick_executes_the_candidate_farthest_from_the_agent():
     policy, params = _tiny(student=True)
-    rng = np.random.default_rng(3)
-    obs = rng.uniform(0, 512, (5, 2, 20)).astype(np.float32)
-    ctx = rng.uniform(0, 512, (5, 8, 2)).astype(np.float32)
-    mask = np.ones((5, 8), bool)
+    obs, ctx, mask = _inputs(3, 5)
     key = jax.random.key(4)
     rule = DecisionRule(num_candidates=6, mode_coef=0.0, pick="farthest")
     decide = jax.jit(make_decide(policy, params, rule, agent_dims=(18, 19)))
@@ -137,10 +142,7 @@ def test_act_functions_of_new_params_reuse_one_compilation():
     from s2l_jax.policies import decision
 
     policy, params = _tiny(student=True)
-    rng = np.random.default_rng(6)
-    obs = rng.uniform(0, 512, (3, 2, 20)).astype(np.float32)
-    ctx = rng.uniform(0, 512, (3, 8, 2)).astype(np.float32)
-    mask = np.ones((3, 8), bool)
+    obs, ctx, mask = _inputs(6, 3)
     key = jax.random.key(7)
     rule = DecisionRule()  # one draw: what validations of a student decide by
     other = jax.tree.map(lambda p: 1.1 * p, params)  # a later checkpoint of the same run, say
