@@ -89,6 +89,10 @@ def main() -> None:
         return c
 
     workdir = Path(args.workdir or run / f"validation_ranking_{args.stage}")
+    if (workdir / "metrics.jsonl").exists():
+        raise SystemExit(
+            f"error: {workdir} already holds a training run; delete it or pass another --workdir"
+        )
     summary = train_and_evaluate(config, workdir, validate=both)
     steps = [
         r["step"]
@@ -116,7 +120,7 @@ def main() -> None:
         "regret": float(full_s[best] - full_s[pick]),
         "pick_gap": gap,
         "fit": bool(gap["ci95"][0] <= 0.0 <= gap["ci95"][1]) or pick == best,
-        "train_seconds": summary.get("seconds"),
+        "seconds": summary["train_seconds_this_call"],
     }
     Path(args.out).write_text(json.dumps(out, indent=1))
     print(f"{'step':>7} {'cheap':>7} {'full':>7}")
