@@ -229,7 +229,6 @@ def _eval_stage(
     policy, config = policy_from_recipe(ckpt)
     policy = with_policy_fields(policy, config, n_action_steps=n_action_steps)
     params = restored = None
-    loaded = False
     sampler_rec, selection = sampler.info(policy), rule.info()
     inputs = {
         "policy": checkpoint_lineage(ckpt),
@@ -257,9 +256,8 @@ def _eval_stage(
                 log(f"{path.name}: cached {stale}, evaluating again")
                 res = None
             if res is None:
-                if not loaded:  # restored: the train state evaluated, its step
+                if restored is None:  # restored: the train state evaluated, its step
                     _, params, _, restored = restore_policy(ckpt)
-                    loaded = True
                 noise = NoiseConfig(kind=ev.noise_kind if level else "none", level=float(level))
                 t0 = time.time()
                 res = evaluate_policy(policy, params, setup, noise, rule, sampler, context_source=source)

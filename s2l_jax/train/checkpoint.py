@@ -152,22 +152,11 @@ class CheckpointStore:
             ),
         )
 
-    # A step already saved is kept as it is: a run resumed from an earlier latest state (one interrupted
-    # between its best and latest saves, say) reaches it again with the same state, training being exact.
-
     def save_latest(self, state: TrainState) -> None:
-        step = int(state.step)
-        if step in self.latest.all_steps():
-            return
-        self.latest.save(step, args=ocp.args.StandardSave(state), force=True)
-        self.latest.wait_until_finished()
+        _save_once(self.latest, state)
 
     def save_best(self, state: TrainState, score: float) -> None:
-        step = int(state.step)
-        if step in self.best.all_steps():
-            return
-        self.best.save(step, args=ocp.args.StandardSave(state), metrics={"score": float(score)}, force=True)
-        self.best.wait_until_finished()
+        _save_once(self.best, state, metrics={"score": float(score)})
 
     def restore_latest(self, like: TrainState) -> TrainState | None:
         """The latest saved train state (None if there is none); a damaged one is a ValueError naming its
@@ -183,6 +172,17 @@ class CheckpointStore:
             return self.latest.restore(step, args=ocp.args.StandardRestore(like))
         except Exception as e:  # unreadable or truncated array files, mismatched tree
             raise ValueError(f"cannot resume from {folder}: {_root_cause(e)}{hint}") from e
+
+
+def _save_once(mngr: ocp.CheckpointManager, state: TrainState, **kw: Any) -> None:
+    """Saves `state` at its step and waits, unless that step is saved already: a run resumed from an earlier
+    latest state (one interrupted between its best and latest saves, say) reaches it again with the same
+    state, training being exact, so the saved one is kept as it is."""
+    step = int(state.step)
+    if step in mngr.all_steps():
+        return
+    mngr.save(step, args=ocp.args.StandardSave(state), force=True, **kw)
+    mngr.wait_until_finished()
 
 
 class RestoredPolicy(NamedTuple):
