@@ -12,7 +12,8 @@ Variants (the base is the paper's, SPEC §1; each lists its departures in `devia
   paper     every setting as published (fp32 DP U-Nets, 100 DDPM steps everywhere). Hours on one GPU.
   gpu       scale deviations only (bf16, 30k teacher steps, 300-epoch student). Not yet run in this form.
   cpu       scale deviations only: 1/8-width U-Nets, 150 rollouts, DDIM samplers for collection and the
-            student, fewer steps: teacher 0.643, student 0.215 static (results/pusht_s2l_cpu; 2,530 CPU-s).
+            student, fewer steps: teacher 0.641, student 0.232 static (results/pusht_s2l_cpu; 25 min,
+            2,459 CPU-s on 2 cores).
   cpu_plus  `cpu` plus method deviations beyond the paper (warm start from the teacher, the expert demos
             and a score filter in the student's data, the farthest-of-4 decision rule).
   smoke     seconds-long run of every stage, for tests.
