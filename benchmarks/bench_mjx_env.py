@@ -124,12 +124,14 @@ def bench_eval(
     variant: str = "smoke",
     physics: str = "",
     sampler: str = "",
+    workers: int = 0,
 ) -> list[dict[str, Any]]:
     """Wall time of evaluating a student on `episodes` test seeds × 300 steps in each backend.
 
     `physics`: ";"-separated PhysicsParams overrides of the twin, one entry each ("" = the default
     twin); pymunk is timed once for all. `sampler`: "METHOD:STEPS" (e.g. "ddim:1") instead of the
-    policy's own sampler, in both backends.
+    policy's own sampler, in both backends. `workers` > 0: pymunk's envs are stepped in that many processes
+    (`EvalSetup.workers`), as the `:gpu` pipeline does on the GPU host's cores.
     """
     from s2l_jax.eval.run import EvalSetup, evaluate_policy
     from s2l_jax.policies.decision import Sampler, make_act_fn
@@ -142,13 +144,14 @@ def bench_eval(
         "episodes": episodes,
         "context": policy.spec.context,
         "sampler": sampler or "policy's own",
+        "pymunk_workers": workers,
     }
     # pymunk too is timed twice with one decision function, so that neither backend's number includes
     # compilation (the first pymunk call compiles the policy for the batch of envs)
     act_fn = make_act_fn(policy, params, sampler=sampling)
     for run in ("first_call", "second_call"):
         t0 = time.perf_counter()
-        res = evaluate_policy(policy, params, EvalSetup("pusht", episodes), act_fn=act_fn)
+        res = evaluate_policy(policy, params, EvalSetup("pusht", episodes, workers=workers), act_fn=act_fn)
         base[f"pymunk_{run}"] = {"wall_s": time.perf_counter() - t0, "mean_score": res["mean_score"]}
     outs = []
     for phys in physics.split(";"):
@@ -177,6 +180,7 @@ def main() -> None:
         help="comma-separated pusht_s2l variants timed untrained (no --checkpoint)",
     )
     ap.add_argument("--skip-eval", action="store_true")
+    ap.add_argument("--eval-workers", type=int, default=0, help="pymunk worker processes in the evaluation")
     ap.add_argument(
         "--eval-physics",
         default="",
@@ -246,7 +250,9 @@ def main() -> None:
         samplers = args.eval_samplers.split(",") if args.eval_samplers else [""]
         for v in variants:
             for sm in samplers:
-                res["eval"] += bench_eval(args.checkpoint, episodes, v or "smoke", args.eval_physics, sm)
+                res["eval"] += bench_eval(
+                    args.checkpoint, episodes, v or "smoke", args.eval_physics, sm, args.eval_workers
+                )
                 out.write_text(json.dumps(res, indent=1))  # after each one: a run cut short keeps its numbers
     out.write_text(json.dumps(res, indent=1))
 
