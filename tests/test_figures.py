@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from experiments.configs import figures as figure_configs
-from s2l_jax.pipeline.figures import figure_rows, run_figure, verdicts
+from s2l_jax.pipeline.figures import figure_rows, run_figure, verdicts, work_devices
 
 
 def _eval(kind, level, scores, seeds=(1, 2, 3), source="commanded"):
@@ -65,6 +65,17 @@ def test_verdicts_follow_the_preregistered_reading():
     assert v["stochastic_win"]["verdict"] == "reproduced only against the open-loop teacher"
     worse = [_cell("student", _eval("none", 0.0, [x - 0.2 for x in level], seeds=(1, 2, 3, 4))), *cells[2:]]
     assert verdicts(figure_rows([cells[0], *worse]))["static_match"]["verdict"] == "not reproduced"
+
+
+def test_figure_device_is_the_one_that_computed_the_cells(tmp_path):
+    # the GPU ran every stage; a later CPU invocation only found them cached and assembled the figure
+    gpu = {"started": "a", "seconds": {"teacher": 260.0, "student": 560.0}, "machine": {"devices": ["H200"]}}
+    cpu = {"started": "b", "seconds": {"teacher": 0.1, "student": 0.2}, "machine": {"devices": ["cpu"]}}
+    sweep = tmp_path / "sweep_train_seed" / "1" / "student"
+    sweep.mkdir(parents=True)
+    (sweep / "train_summary.json").write_text(json.dumps({"device": "H100"}))
+    assert work_devices({"invocations": [gpu, cpu]}, tmp_path) == {"H200", "H100"}
+    assert work_devices({"invocations": [cpu]}, tmp_path / "none") == {"cpu"}
 
 
 # the figure commands' smoke runs are part of CI (about 2 minutes on 2 cores)

@@ -14,6 +14,7 @@ from s2l_jax.pipeline.results_table import (
     RESULTS_DOC,
     START,
     Claim,
+    figure_lines,
     folder_summary,
     latency_summary,
     mjx_speed_summary,
@@ -352,3 +353,32 @@ def test_ranking_and_wall_lines_carry_their_numbers(tmp_path):
         lines[5]
         == "| random, 16 × 120 | `new` | 0.50 / 1.00 (n 40) | 5.00 / 10.00 (n 4) | - | 0.50 / 1.00 / 1.50 |"
     )
+
+
+def test_figure_summary_and_rows_carry_the_verdict_gaps(tmp_path):
+    from s2l_jax.pipeline.figures import figure_rows, verdicts
+
+    def cell(policy, kind, level, scores):
+        ev = {"noise": {"kind": kind, "level": level}, "context_source": "commanded", "scores": scores,
+              "successes": [x > 0.95 for x in scores], "seeds": [1, 2]}  # fmt: skip
+        return {"setting": {}, "policy": policy, "eval": ev, "teacher_seed": 0, "student_seed": 0}
+
+    rows = figure_rows([
+        cell("teacher", "none", 0.0, [1.0, 0.8]), cell("student", "none", 0.0, [0.9, 0.7]),
+        cell("teacher", "bid", 1.0, [0.5, 0.3]), cell("teacher_closed", "bid", 1.0, [1.0, 0.9]),
+        cell("student", "bid", 1.0, [0.8, 0.6]),
+    ])  # fmt: skip
+    fig = {"rows": rows, "verdicts": verdicts(rows), "teacher_seeds": [0], "student_seeds": [0],
+           "device": "H200", "commit": "abc1234"}  # fmt: skip
+    (tmp_path / "figure.json").write_text(json.dumps(fig))
+    summary = folder_summary(tmp_path, Claim("figures/fig4_pusht", "-", "-", "-"))
+    # both gaps are exact: the student is 0.1 below the teacher on each seed static, 0.3 above under bid 1
+    assert summary.startswith(
+        "static: student − teacher -0.100 ± 0.000; bid 1: +0.300 ± 0.000 (vs closed loop -0.250 ± 0.098); "
+        "1 teacher × 1 student seeds, ≤ 2 episodes; [figure.png]"
+    )
+    lines = figure_lines(tmp_path / "figure.json", fig)
+    assert (
+        "| - | student | bid 1 | commanded | 0.700 ± 0.196 | 0.00 [0.00, 0.66] | 2 | +0.300 ± 0.000 "
+        "| -0.250 ± 0.098 |"
+    ) in lines

@@ -71,6 +71,7 @@ def get_config(arg: str = "fig4_pusht") -> ml_collections.ConfigDict:
         t_seeds, s_seeds, grid = t_seeds[:1], s_seeds[:2], grid[:2]
     c.run_dir = f"runs/pusht_figures_{variant}"  # shared: the figures reuse each other's runs
     c.eval.noise_levels = levels
+    c.eval.student_ddim_steps = ()  # the pipeline's few-step extras: no figure row reads them
     if variant in ("gpu", "paper"):
         c.eval.num_episodes = 500  # 500 test seeds (SPEC's default is 100): paired CIs of about ±0.03
     c.figure = ml_collections.ConfigDict(

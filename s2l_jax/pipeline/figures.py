@@ -11,6 +11,7 @@ with its Wilson interval, and, for students, the paired differences to the open-
 from __future__ import annotations
 
 import copy
+import json
 import subprocess
 from collections import defaultdict
 from pathlib import Path
@@ -86,6 +87,7 @@ def run_figure(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
 
         return run_scaling_figure(config, log)
     cells: list[dict[str, Any]] = []  # one per (setting, policy, eval), before pooling over seeds
+    devices: set[str] = set()
     for t_seed in fig.teacher_seeds:
         run = _run_config(config, int(t_seed))
         report = run_pipeline(run, log)  # every policy also in the figure's extra noises (eval.extra_noise)
@@ -94,6 +96,7 @@ def run_figure(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
             for r in report["eval"].get(name, []):
                 cells.append({"setting": {}, "policy": name, "eval": r, **base, "student_seed": 0})
         cells += _sweep_cells(run, fig, base, log)
+        devices |= work_devices(report, Path(run.run_dir))
     rows = figure_rows(cells)
     out = {
         "name": fig.name,
@@ -101,7 +104,7 @@ def run_figure(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
         "verdicts": verdicts(rows),
         "rows": rows,
         "commit": _commit(),
-        "device": jax.devices()[0].device_kind,
+        "device": ", ".join(sorted(devices)) or jax.devices()[0].device_kind,
         "teacher_seeds": list(fig.teacher_seeds),
         "student_seeds": list(fig.student_seeds),
     }
@@ -109,6 +112,21 @@ def run_figure(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
     write_json_atomic(folder / "figure.json", out)
     plot_figure(out, folder / "figure.png")
     log(f"wrote {folder / 'figure.json'} and {folder / 'figure.png'} ({len(rows)} rows)")
+    return out
+
+
+def work_devices(report: dict[str, Any], run_dir: Path) -> set[str]:
+    """The devices that computed a run folder's results, not the one that assembles the figure from its
+    cache: per pipeline stage, the machine of the invocation that spent the longest on it, and the
+    device of every training (`train_summary.json`) under `run_dir`, the sweep's students included."""
+    out: set[str] = set()
+    runs = report.get("invocations", [])
+    for stage in {s for r in runs for s in r.get("seconds", {})}:
+        main = max(runs, key=lambda r: r.get("seconds", {}).get(stage, 0.0))
+        out.update(main.get("machine", {}).get("devices", []))
+    for summary in run_dir.glob("**/train_summary.json"):
+        if device := json.loads(summary.read_text()).get("device"):
+            out.add(device)
     return out
 
 
@@ -300,7 +318,8 @@ def plot_figure(fig: dict[str, Any], path: Path) -> Path:
     )
     ax.set_ylabel("mean score")
     ax.set_ylim(0, 1.02)
-    ax.set_title(f"{fig['name']} ({fig['device']}, {fig['commit']})", fontsize=8)
+    seeds = f"{len(fig['teacher_seeds'])} teacher × {len(fig['student_seeds'])} student seeds"
+    ax.set_title(f"{fig['name']}: {seeds} ({fig['device']}, {fig['commit']})", fontsize=8)
     ax.legend(fontsize=7)
     f.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -443,12 +443,53 @@ def folder_summary(folder: Path, claim: Claim) -> str:
     b1, prof = _files(folder, "bench_unet_b1*.json"), _files(folder, "profile_unet*.json")
     if b1 or prof:
         return unet_summary([b for _, b in b1], [p for _, p in prof])
+    if (folder / "figure.json").exists():
+        return figure_summary(_load(folder / "figure.json"), folder.name)
     if (folder / "figure.png").exists():
         return f"[figure.png]({FIGURE.format(folder.name)})"
     raise ValueError(
         f"{folder}: no result file the table knows (report.json, mjx_fidelity*, bench_*, validation_ranking*, "
         "figure.png)"
     )
+
+
+def _gap(g: dict[str, Any] | None) -> str:
+    return "-" if g is None else format_mean_ci(g["mean"], g["ci95"], signed=True)
+
+
+def figure_summary(fig: dict[str, Any], name: str) -> str:
+    """A figure's headline cell: its pre-registered verdicts' paired gaps, its seeds and test episodes."""
+    v, parts = fig.get("verdicts", {}), []
+    if "static_match" in v:
+        parts.append(f"static: student − teacher {_gap(v['static_match']['minus_teacher'])}")
+    if "stochastic_win" in v:
+        w = v["stochastic_win"]
+        parts.append(
+            f"bid 1: {_gap(w['minus_teacher'])} (vs closed loop {_gap(w.get('minus_teacher_closed'))})"
+        )
+    n = max((r["n_episodes"] for r in fig["rows"]), default=0)
+    seeds = f"{len(fig['teacher_seeds'])} teacher × {len(fig['student_seeds'])} student seeds, ≤ {n} episodes"
+    return "; ".join([*parts, seeds, f"[figure.png]({FIGURE.format(name)})"])
+
+
+FIGURE_HEADER = [
+    "| setting | policy | noise | context | mean score (95% CI) | success [95% CI] | n | − teacher | − teacher (closed) |",
+    "|---|---|---|---|---|---|---|---|---|",
+]
+
+
+def figure_lines(path: Path, fig: dict[str, Any]) -> list[str]:
+    """A figure's rows as a table: every cell pooled over its seeds, students with both paired gaps."""
+    out = [f"`{path.name}` ({fig['device']}, commit `{fig['commit']}`):", "", *FIGURE_HEADER]
+    for r in fig["rows"]:
+        setting = ", ".join(f"{k}={v}" for k, v in r["setting"].items()) or "-"
+        lo, hi = r["success_ci95"]
+        out.append(
+            f"| {setting} | {r['policy']} | {r['noise']['kind']} {r['noise']['level']:g} | {r['context_source']} "
+            f"| {format_mean_ci(r['mean'], r['ci95'])} | {r['success']:.2f} [{lo:.2f}, {hi:.2f}] "
+            f"| {r['n_episodes']} | {_gap(r.get('minus_teacher'))} | {_gap(r.get('minus_teacher_closed'))} |"
+        )
+    return [*out, ""]
 
 
 def folder_details(folder: Path, claim: Claim) -> list[str]:
@@ -464,6 +505,8 @@ def folder_details(folder: Path, claim: Claim) -> list[str]:
             *sweep_table(sweep, claim.bid_means),
             "",
         ]
+    for path, fig in _files(folder, "figure.json"):
+        out += figure_lines(path, fig)
     for path, fid in _files(folder, "mjx_fidelity*.json"):
         out += fidelity_lines(path, fid)
     for path, walls in _files(folder, "mjx_walls*.json"):
