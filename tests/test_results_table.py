@@ -227,12 +227,20 @@ def test_benchmark_summaries_carry_their_numbers(tmp_path):
         "train step 4.87 ms (16 fused per call; DP 23 ms); batch-1 100-step sample 24.45–24.93 ms (DP 470 ms)"
     )
     row = {"batch": 4096, "steps_per_s": 926_890.4, "compile_s": 8.4}
-    bench = {"mjx_physics_variants": {"default": [row], "fast": [dict(row, steps_per_s=2_246_461.9)]}}
-    ev = {"episodes": 100, "pymunk_second_call": {"wall_s": 13.8}, "mjx_second_call": {"wall_s": 0.56}}
-    assert mjx_speed_summary(
-        [bench, {"mjx": [dict(row, batch=64)], "eval": [dict(ev, mjx_physics="fast")]}]
-    ) == (
-        "B=4096: 926,890 steps/s `default`, 2,246,462 steps/s `fast`; 100-episode evaluation vs pymunk: 24.6× `fast`"
+    bench = {
+        "mjx_physics_variants": {"default": [row], "fast": [dict(row, steps_per_s=2_246_461.9)]},
+        "device_kind": "NVIDIA H100 80GB HBM3",
+    }
+    ev = {"episodes": 100, "pymunk_second_call": {"wall_s": 13.8}, "mjx_second_call": {"wall_s": 0.56},
+          "policy": "untrained smoke student (mlp, ddim 1)"}  # fmt: skip
+    other = {
+        "mjx": [dict(row, batch=64)],
+        "eval": [dict(ev, mjx_physics="fast")],
+        "device_kind": "NVIDIA H200",
+    }
+    assert mjx_speed_summary([bench, other]) == (
+        "B=4096: 926,890 steps/s `default` (H100), 2,246,462 steps/s `fast` (H100); 100-episode evaluation "
+        "vs pymunk: 24.6× `fast` (untrained smoke student, H200)"
     )
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="no result file the table knows"):

@@ -47,7 +47,7 @@ CLAIMS: tuple[Claim, ...] = (
     Claim("figures/fig3b", "Fig. 3b: more mode seeking (larger d) helps", "`figures.py:fig3b`", "GPU"),
     Claim("figures/fig4_pusht", "Fig. 4 (Push-T): student ≈ teacher static, better stochastic", "`figures.py:fig4_pusht`", "GPU"),
     Claim("mjx_twin_fidelity", "MJX twin scores as pymunk Push-T does", "`benchmarks/mjx_fidelity.py`", "2 CPU cores"),
-    Claim("mjx_twin_speed", "MJX twin: ≥ 1M env steps/s, evaluation ≥ 20× faster", "`benchmarks/bench_mjx_env.py`", "1× H100"),
+    Claim("mjx_twin_speed", "MJX twin: ≥ 1M env steps/s, evaluation ≥ 20× faster", "`benchmarks/bench_mjx_env.py`", "1× H100 / H200"),
     Claim("decision_latency_cpu", "Student decides faster than the teacher", "`benchmarks/bench_latency.py`", "2 CPU cores"),
     Claim("decision_latency_h100", "Student decides faster than the teacher", "`benchmarks/bench_latency.py`", "1× H100"),
     Claim("unet_speed_h100", "DP's U-Net in JAX beats DP's PyTorch", "`benchmarks/bench_unet_b1.py`", "1× H100"),
@@ -254,6 +254,11 @@ def _physics_rows(bench: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
     return bench.get("mjx_physics_variants") or {"default": bench["mjx"]}
 
 
+def _in_workers(e: dict[str, Any]) -> str:
+    n = e.get("pymunk_workers", 0)
+    return f" (in {n} processes)" if n else ""
+
+
 def mjx_bench_lines(path: Path, bench: dict[str, Any]) -> list[str]:
     """The MJX-vs-pymunk throughput table and the evaluation wall times of `bench_mjx_env.py`."""
     out = [
@@ -277,28 +282,38 @@ def mjx_bench_lines(path: Path, bench: dict[str, Any]) -> list[str]:
         out += [
             "",
             f"Evaluation of the {e['policy']}, {e['episodes']} episodes × 300 steps, twin physics "
-            f"`{e.get('mjx_physics', 'default')}`: pymunk {pymunk_s:.1f} s, twin {e['mjx_first_call']['wall_s']:.1f} s "
+            f"`{e.get('mjx_physics', 'default')}`: pymunk {pymunk_s:.1f} s{_in_workers(e)}, twin {e['mjx_first_call']['wall_s']:.1f} s "
             f"(first call, with compilation) / {e['mjx_second_call']['wall_s']:.1f} s (second call): "
             f"{pymunk_s / e['mjx_second_call']['wall_s']:.1f}× faster.",
         ]
     return [*out, ""]
 
 
+def _short_device(bench: dict[str, Any]) -> str:
+    return bench.get("device_kind", "?").replace("NVIDIA ", "").split(" ")[0]
+
+
 def mjx_speed_summary(benches: list[dict[str, Any]]) -> str:
-    """The twin's steps/s at the largest batch measured, per physics, and each evaluation's speed-up."""
-    rows = [(name, r) for b in benches for name, rs in _physics_rows(b).items() for r in rs]
-    top = max(r["batch"] for _, r in rows)
+    """The twin's steps/s at the largest batch measured, per physics and device, and each evaluation's
+    speed-up with the policy it timed."""
+    rows = [(name, r, b) for b in benches for name, rs in _physics_rows(b).items() for r in rs]
+    top = max(r["batch"] for _, r, _ in rows)
     parts = [
         f"B={top}: "
-        + ", ".join(f"{r['steps_per_s']:,.0f} steps/s `{name}`" for name, r in rows if r["batch"] == top)
+        + ", ".join(
+            f"{r['steps_per_s']:,.0f} steps/s `{name}` ({_short_device(b)})"
+            for name, r, b in rows
+            if r["batch"] == top
+        )
     ]
-    evals = [e for b in benches for e in b.get("eval", [])]
+    evals = [(e, b) for b in benches for e in b.get("eval", [])]
     if evals:
         speedups = ", ".join(
             f"{e['pymunk_second_call']['wall_s'] / e['mjx_second_call']['wall_s']:.1f}× `{e.get('mjx_physics', 'default')}`"
-            for e in evals
+            f" ({e.get('policy', 'policy').split(' (')[0]}, {_short_device(b)})"
+            for e, b in evals
         )
-        parts.append(f"{evals[0]['episodes']}-episode evaluation vs pymunk: {speedups}")
+        parts.append(f"{evals[0][0]['episodes']}-episode evaluation vs pymunk: {speedups}")
     return "; ".join(parts)
 
 
