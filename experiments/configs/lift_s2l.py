@@ -5,7 +5,8 @@
 Stages as in pusht_s2l.py: scripted-expert demos (7-D delta actions) → chunk teacher → its evaluation,
 open and closed loop → mode-seeking collection (N=16, 3 modes, d=0.5) → context student (c=8, h=1,
 σ=0.2) → evaluation on the 100 test seeds, static and under i.i.d. `gaussian` noise on the position part
-of the action (std 0.2 × the action range). Lift's score is its success (0/1). `can_s2l.py` and
+of the action (std 0.2 × the action range); `gpu` also under BID's `bid` 1 on the whole action vector.
+Lift's score is its success (0/1). `can_s2l.py` and
 `square_s2l.py` are built by the same `robomimic_s2l_config`.
 
 Early stopping in collection watches the env's `progress` (−(eef-to-object + object-to-goal distance), m):
@@ -63,6 +64,7 @@ def robomimic_s2l_config(task: str, arg: str) -> ml_collections.ConfigDict:
         deviate(c, "student.policy.horizon", 4, "scale",
                 "DP's U-Net needs a multiple of 4; it still executes 1 action per decision (h=1)")  # fmt: skip
         c.eval.student_ddim_steps = (1, 3, 8, 15)
+        c.eval.extra_noise = (("bid", 1.0),)  # BID's runner noise on the whole action vector, every policy
     elif arg == "cpu":
         deviate(c, "demos.num_episodes", 100, "scale", "CPU time")
         deviate(c, "teacher.train.num_steps", CPU_TEACHER_STEPS[task], "scale", "CPU time")
