@@ -83,6 +83,8 @@ def test_every_figure_runs_at_smoke_size(tmp_path):
     for name in ("fig4_pusht", "fig2b", "fig3a", "fig3b"):
         config = figure_configs.get_config(f"{name},smoke")
         config.run_dir = str(tmp_path)
+        if name == "fig3a":  # the run's own σ (0.2) is the pipeline's student, not trained again
+            config.figure.sweep_grid = (0.0, 0.2)
         out = run_figure(config, log=lambda *_: None)
         saved = json.loads((tmp_path / "figures" / name / "figure.json").read_text())
         assert saved["rows"] == json.loads(json.dumps(out["rows"]))
@@ -96,3 +98,12 @@ def test_every_figure_runs_at_smoke_size(tmp_path):
             }
         if name in ("fig3a", "fig3b"):
             assert any(r["setting"] for r in saved["rows"])
+        if name == "fig3a":
+            settings = {r["setting"].get("policy.context_noise") for r in saved["rows"] if r["setting"]}
+            assert settings == {0.0, 0.2}
+            swept = {p.name for p in (tmp_path / "teacher_seed0" / "sweep_policy.context_noise").iterdir()}
+            assert "0.2" not in swept and "0.0" in swept
+            own = next(r for r in saved["rows"] if r["setting"] == {"policy.context_noise": 0.2})
+            pipeline = next(r for r in saved["rows"] if not r["setting"] and r["policy"] == "student"
+                            and r["noise"] == own["noise"] and r["context_source"] == own["context_source"])  # fmt: skip
+            assert own["mean"] == pipeline["mean"]

@@ -13,13 +13,17 @@ Figures:
               with c ∈ {0, 4, 8}, each evaluated with k ∈ {1, 3, 8, 15, 100} refinement steps (see
               `scaling_config`). On gpu: ~35-45 min on one H100 (an estimate, not yet run).
   fig4_pusht  teacher (open loop, closed loop) and student, static and under `bid` 1: 2 teacher seeds × 3
-              student seeds, 500 test seeds. On gpu, per teacher seed, one device session trains, evaluates
-              and collects from the teacher (estimated ~12 min: 30k steps ≈ 5 min, evaluations, 500
-              rollouts); its folder comes home without weights (benchmarks/gpu_bg.sh) and a later session
-              trains the 300-epoch students from its rollouts and evaluates them. Not yet run.
+              student seeds, 500 test seeds. On gpu, a teacher seed's pipeline (its student seed 0
+              included) took 20:29 on one H200: demos 25 s, teacher 267 s, evaluations 240 s, collection
+              136 s, student 561 s (300 epochs). Its folder comes home without weights
+              (benchmarks/gpu_bg.sh); carried back, the seed's other students train from its rollouts, as
+              one vmapped step. Teacher seed 0, student seed 0 (results/figures/fig4_pusht): teacher 0.947
+              open / 0.980 closed static, 0.613 / 0.957 at bid 1; student 0.912 static, 0.882 at bid 1.
   fig2b       the env-noise sweep: the same policies under `bid` {0, 0.5, 1, 1.5, 2} and `bid_step` 1.
-  fig3a       the student's context noise σ ∈ {0, 0.1, 0.2, 0.3, 0.4} (one teacher seed).
-  fig3b       the collection's mode coefficient d ∈ {−0.5, 0, 0.5, 1} (each d collects its own rollouts).
+  fig3a       the student's context noise σ ∈ {0, 0.1, 0.2, 0.3, 0.4} (one teacher seed; σ = 0.2 is the
+              pipeline's own student, the other four train as one vmapped step).
+  fig3b       the collection's mode coefficient d ∈ {−0.5, 0, 0.5, 1} (each d collects its own rollouts;
+              d = 0.5 is the pipeline's own collection and student).
 
 How the results are read, decided before running (SPEC §5, the S2L-study issue):
   static match   the paired student − teacher(open) 95% CI includes 0 and its lower end is ≥ −0.03;

@@ -10,7 +10,8 @@ variant's deviations from the paper. Evaluation: 100 test seeds, static and unde
 
 Variants (the base is the paper's, SPEC §1; each lists its departures in `deviations`):
   paper     every setting as published (fp32 DP U-Nets, 100 DDPM steps everywhere). Hours on one GPU.
-  gpu       scale deviations only (bf16, 30k teacher steps, 300-epoch student). Not yet run in this form.
+  gpu       scale deviations only (bf16, 30k teacher steps, 300-epoch student). ~20 min on one H200 (as
+            figures.py:fig4_pusht's teacher seed 0, 500 test seeds: teacher 0.947, student 0.912 static).
   cpu       scale deviations only: 1/8-width U-Nets, 150 rollouts, DDIM samplers for collection and the
             student, fewer steps: teacher 0.641, student 0.232 static (results/pusht_s2l_cpu; 25 min,
             2,459 CPU-s on 2 cores).

@@ -27,6 +27,7 @@ from s2l_jax.pipeline.checkpoint_eval import eval_setup
 from s2l_jax.pipeline.main_job import run_pipeline
 from s2l_jax.pipeline.stages import _eval_stage
 from s2l_jax.pipeline.sweep import _slug, run_student_sweep
+from s2l_jax.pipeline.sweep_fields import collection_field, field_parent
 from s2l_jax.policies.decision import DecisionRule, Sampler
 
 TEACHERS = ("teacher", "teacher_closed")
@@ -95,7 +96,7 @@ def run_figure(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
         for name in (*TEACHERS, "student"):
             for r in report["eval"].get(name, []):
                 cells.append({"setting": {}, "policy": name, "eval": r, **base, "student_seed": 0})
-        cells += _sweep_cells(run, fig, base, log)
+        cells += _sweep_cells(run, fig, base, report, log)
         devices |= work_devices(report, Path(run.run_dir))
     rows = figure_rows(cells)
     out = {
@@ -130,22 +131,33 @@ def work_devices(report: dict[str, Any], run_dir: Path) -> set[str]:
     return out
 
 
-def _sweep_cells(run: ml_collections.ConfigDict, fig, base: dict[str, int], log) -> list[dict[str, Any]]:
+def _sweep_cells(
+    run: ml_collections.ConfigDict, fig, base: dict[str, int], report: dict[str, Any], log
+) -> list[dict[str, Any]]:
     """The students of the figure's sweep (a field over a grid, or more training seeds of the run's own
-    student), evaluated as the pipeline's student is; [] when the figure sweeps nothing."""
+    student), evaluated as the pipeline's student is; [] when the figure sweeps nothing. A grid value
+    that is the run's own setting, trained with the run's own seed only, is the pipeline's student
+    (`report`): it is not trained again."""
     field, grid = fig.sweep_field, tuple(fig.sweep_grid)
     seeds = tuple(int(s) for s in fig.student_seeds)
     if not field:
         if len(seeds) <= 1:
             return []
         field, grid, seeds = "train.seed", tuple(s for s in seeds if s != run.student.train.seed), ()
+    cells = []
+    own = own_value(run, field)
+    if field != "train.seed" and own in grid and set(seeds) <= {int(run.student.train.seed)}:
+        grid = tuple(v for v in grid if v != own)
+        for e in report["eval"].get("student", []):
+            cells.append({"setting": {field: own}, "policy": "student", "eval": e, **base, "student_seed": 0})
+        if not grid:
+            return cells
     sweep_cfg = copy.deepcopy(run)
     with sweep_cfg.unlocked():
         sweep_cfg.sweep = ml_collections.ConfigDict(
             {"field": field, "grid": grid, "num_steps": 0, "seeds": seeds}
         )
     results = run_student_sweep(sweep_cfg, log)
-    cells = []
     for value, entry in results["runs"].items():
         per_seed = entry.get("seeds") or {str(entry["seed"]): entry}
         setting = {} if field == "train.seed" else {field: entry_value(results, value)}
@@ -157,6 +169,17 @@ def _sweep_cells(run: ml_collections.ConfigDict, fig, base: dict[str, int], log)
                 )
         cells += _sweep_extra(run, fig, field, value, per_seed, setting, base, log)
     return cells
+
+
+def own_value(run: ml_collections.ConfigDict, field: str) -> Any:
+    """The run's own setting of a sweep field (its student's, or its collection's for `collect.*`); None
+    for a "+"-joined field."""
+    if "+" in field:
+        return None
+    inner = collection_field(field)
+    node, leaf = field_parent(run.collect if inner else run.student, inner or field)
+    value = node[leaf]
+    return tuple(value) if isinstance(value, (list, tuple)) else value
 
 
 def entry_value(results: dict[str, Any], key: str) -> Any:
