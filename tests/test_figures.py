@@ -85,7 +85,13 @@ def test_every_figure_runs_at_smoke_size(tmp_path):
         config.run_dir = str(tmp_path)
         if name == "fig3a":  # the run's own σ (0.2) is the pipeline's student, not trained again
             config.figure.sweep_grid = (0.0, 0.2)
-        out = run_figure(config, log=lambda *_: None)
+        lines: list[str] = []
+        out = run_figure(config, log=lambda *a, lines=lines: lines.append(" ".join(map(str, a))))
+        if name == "fig4_pusht":  # student seed 1 trains with the pipeline's, then the sweep finds it
+            assert "sweep: 2 students train as one vmapped step" in lines
+            assert lines.index("student: cached (40 steps)") > lines.index(
+                "sweep: 2 students train as one vmapped step"
+            )
         saved = json.loads((tmp_path / "figures" / name / "figure.json").read_text())
         assert saved["rows"] == json.loads(json.dumps(out["rows"]))
         assert (tmp_path / "figures" / name / "figure.png").stat().st_size > 0

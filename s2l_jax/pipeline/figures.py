@@ -3,7 +3,8 @@
 A figure config is a pipeline config plus `figure` (experiments/configs/figures.py): teacher training
 seeds (one run folder each), student seeds, an optional swept student or collection field, and extra env
 noises every policy is also evaluated in. Every stage is the pipeline's or the sweep's, cached in the
-figure's folder, so a figure builds over several calls. `figure.json` holds one row per (setting, policy,
+figure's folder, so a figure builds over several calls. Where they can, the sweep's students train with
+the pipeline's student as one vmapped step (`pipeline_companions`). `figure.json` holds one row per (setting, policy,
 noise, context source): the mean score over all training seeds' episodes with its 95% CI, the success rate
 with its Wilson interval, and, for students, the paired differences to the open- and closed-loop teacher.
 """
@@ -26,7 +27,7 @@ from s2l_jax.io import write_json_atomic
 from s2l_jax.pipeline.checkpoint_eval import eval_setup
 from s2l_jax.pipeline.main_job import run_pipeline
 from s2l_jax.pipeline.stages import _eval_stage
-from s2l_jax.pipeline.sweep import _slug, run_student_sweep
+from s2l_jax.pipeline.sweep import _slug, run_student_sweep, sweep_training_jobs
 from s2l_jax.pipeline.sweep_fields import collection_field, field_parent
 from s2l_jax.policies.decision import DecisionRule, Sampler
 
@@ -91,7 +92,9 @@ def run_figure(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
     devices: set[str] = set()
     for t_seed in fig.teacher_seeds:
         run = _run_config(config, int(t_seed))
-        report = run_pipeline(run, log)  # every policy also in the figure's extra noises (eval.extra_noise)
+        # every policy also in the figure's extra noises (eval.extra_noise); the figure's other students
+        # train with the pipeline's
+        report = run_pipeline(run, log, companions=pipeline_companions(run, fig, log))
         base = {"teacher_seed": int(t_seed)}
         for name in (*TEACHERS, "student"):
             for r in report["eval"].get(name, []):
@@ -131,32 +134,62 @@ def work_devices(report: dict[str, Any], run_dir: Path) -> set[str]:
     return out
 
 
+_NOT_REUSED = object()
+
+
+def sweep_config(run: ml_collections.ConfigDict, fig) -> tuple[ml_collections.ConfigDict | None, Any]:
+    """(the sweep config of the figure's students beyond the pipeline's, or None when there are none;
+    the grid value the pipeline's student stands for, or `_NOT_REUSED`). The figure sweeps a field over
+    a grid, or more training seeds of the run's own student. A grid value that is the run's own setting,
+    trained with the run's own seed only, is the pipeline's student: it is not trained again."""
+    field, grid = fig.sweep_field, tuple(fig.sweep_grid)
+    seeds = tuple(int(s) for s in fig.student_seeds)
+    reused: Any = _NOT_REUSED
+    if not field:
+        if len(seeds) <= 1:
+            return None, reused
+        field, grid, seeds = "train.seed", tuple(s for s in seeds if s != run.student.train.seed), ()
+    elif (own := own_value(run, field)) in grid and set(seeds) <= {int(run.student.train.seed)}:
+        reused, grid = own, tuple(v for v in grid if v != own)
+    if not grid:
+        return None, reused
+    cfg = copy.deepcopy(run)
+    with cfg.unlocked():
+        cfg.sweep = ml_collections.ConfigDict({"field": field, "grid": grid, "num_steps": 0, "seeds": seeds})
+    return cfg, reused
+
+
+def pipeline_companions(run: ml_collections.ConfigDict, fig, log):
+    """The figure's further students as `run_pipeline`'s companions (they train with the run's student
+    as one vmapped step, and the sweep finds them cached); None for a collection sweep, whose students
+    need their own rollouts first."""
+    cfg, _ = sweep_config(run, fig)
+    if cfg is None or collection_field(cfg.sweep.field) is not None:
+        return None
+    return lambda: sweep_training_jobs(cfg, log)
+
+
 def _sweep_cells(
     run: ml_collections.ConfigDict, fig, base: dict[str, int], report: dict[str, Any], log
 ) -> list[dict[str, Any]]:
-    """The students of the figure's sweep (a field over a grid, or more training seeds of the run's own
-    student), evaluated as the pipeline's student is; [] when the figure sweeps nothing. A grid value
-    that is the run's own setting, trained with the run's own seed only, is the pipeline's student
-    (`report`): it is not trained again."""
-    field, grid = fig.sweep_field, tuple(fig.sweep_grid)
-    seeds = tuple(int(s) for s in fig.student_seeds)
-    if not field:
-        if len(seeds) <= 1:
-            return []
-        field, grid, seeds = "train.seed", tuple(s for s in seeds if s != run.student.train.seed), ()
+    """The cells of the figure's students beyond the pipeline's (`sweep_config`), evaluated as the
+    pipeline's student is; a grid value the pipeline's student stands for takes its evaluations."""
+    sweep_cfg, reused = sweep_config(run, fig)
     cells = []
-    own = own_value(run, field)
-    if field != "train.seed" and own in grid and set(seeds) <= {int(run.student.train.seed)}:
-        grid = tuple(v for v in grid if v != own)
+    if reused is not _NOT_REUSED:
         for e in report["eval"].get("student", []):
-            cells.append({"setting": {field: own}, "policy": "student", "eval": e, **base, "student_seed": 0})
-        if not grid:
-            return cells
-    sweep_cfg = copy.deepcopy(run)
-    with sweep_cfg.unlocked():
-        sweep_cfg.sweep = ml_collections.ConfigDict(
-            {"field": field, "grid": grid, "num_steps": 0, "seeds": seeds}
-        )
+            cells.append(
+                {
+                    "setting": {fig.sweep_field: reused},
+                    "policy": "student",
+                    "eval": e,
+                    **base,
+                    "student_seed": 0,
+                }
+            )
+    if sweep_cfg is None:
+        return cells
+    field = sweep_cfg.sweep.field
     results = run_student_sweep(sweep_cfg, log)
     for value, entry in results["runs"].items():
         per_seed = entry.get("seeds") or {str(entry["seed"]): entry}

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +30,7 @@ from s2l_jax.pipeline.stages import (
     env_backend,
     link_student_inputs,
     teacher_checkpoint,
+    train_stages,
 )
 from s2l_jax.pipeline.validate import raise_problems, validate_pipeline_config
 from s2l_jax.policies.decision import DecisionRule, Sampler
@@ -125,21 +127,28 @@ def eval_in_every_noise(
     return results
 
 
-def run_pipeline(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
+def run_pipeline(
+    config: ml_collections.ConfigDict,
+    log=print,
+    companions: Callable[[], list[tuple[ml_collections.ConfigDict, Path, Path]]] | None = None,
+) -> dict[str, Any]:
     """Runs every stage of `config` in `config.run_dir` and writes report.json, report.md and report.png.
 
     Before any work: the whole config is validated (`check_pipeline_config`), the run folder is locked
     against a second pipeline (`io.lock.FolderLock`), and every stage's refusal check runs on the records
-    the stages would write (`preflight.check_before_writes`), so a refused re-run changes nothing."""
+    the stages would write (`preflight.check_before_writes`), so a refused re-run changes nothing.
+    `companions` (called once the rollouts exist) gives further (student config, store, workdir) jobs,
+    a figure's other students, say, that train with the run's student as one vmapped step where they
+    can (`stages.train_stages`); each ends as it would alone, to float rounding."""
     check_pipeline_config(config)  # before any stage, so a typo does not surface after 25 minutes
     run = Path(config.run_dir)
     with FolderLock(run, "pipeline", log=log):
         check_orphaned_stages(config, run)
         check_before_writes(config)
-        return _run_stages(config, run, log)
+        return _run_stages(config, run, log, companions)
 
 
-def _run_stages(config: ml_collections.ConfigDict, run: Path, log) -> dict[str, Any]:
+def _run_stages(config: ml_collections.ConfigDict, run: Path, log, companions=None) -> dict[str, Any]:
     clock = StageClock()  # the evaluation stage's time counts the teacher's evaluation and the student's
     previous = previous_report(run)  # earlier invocations' stage times, read before this one writes
 
@@ -164,7 +173,11 @@ def _run_stages(config: ml_collections.ConfigDict, run: Path, log) -> dict[str, 
 
     with clock("student"):
         link_student_inputs(config.student, config)
-        _train_stage(config.student, run / "rollouts" / "rollouts.zarr", run / "student", log)
+        own = (config.student, run / "rollouts" / "rollouts.zarr", run / "student")
+        if companions is None:
+            _train_stage(*own, log)
+        else:
+            train_stages([own, *companions()], multi_model=True, max_models=8, log=log)
 
     report: dict[str, Any] = {
         "config": json.loads(config.to_json_best_effort()),

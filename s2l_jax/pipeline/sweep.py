@@ -244,6 +244,50 @@ def seed_means(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def _sweep_students(config: ml_collections.ConfigDict, out: Path, run_is_base: bool, log) -> list[tuple]:
+    """(value, rollouts summary, [(seed, folder, student config, store)]) per value of the sweep in
+    `config` (its rollouts collected first where the field is the collection's)."""
+    field, inner, seeds = config.sweep.field, collection_field(config.sweep.field), training_seeds(config)
+    students = []
+    for value in tuple(config.sweep.grid):
+        workdir = out / _slug(value)
+        store, rollouts = _rollouts_for(config, field, value, workdir, run_is_base, log)
+        cfg = derived_student(config, inner, value)
+        if inner is None:
+            apply_sweep_value(cfg, field, value)
+        link_student_inputs(cfg, config)
+        if config.sweep.get("num_steps", 0):
+            n = int(config.sweep.num_steps)
+            t = cfg.train
+            t.num_steps, t.steps_per_call = n, math.gcd(n, t.steps_per_call)
+            t.eval_every = t.eval_every if n % t.eval_every == 0 else n
+            t.ckpt_every = t.ckpt_every if n % t.ckpt_every == 0 else n
+        own_seed = int(cfg.train.seed)
+        jobs = []
+        for seed in seeds or (own_seed,):
+            # the student's own seed trains in the value's folder (where a sweep without seeds put it)
+            wd = workdir if seed == own_seed else workdir / f"seed{seed}"
+            cfg_s = copy.deepcopy(cfg)
+            cfg_s.train.seed = seed
+            log(f"sweep {field}={value}" + (f", seed {seed}" if seeds else "") + f": training in {wd}")
+            jobs.append((seed, wd, cfg_s, store))
+        students.append((value, rollouts, jobs))
+    return students
+
+
+def sweep_training_jobs(config: ml_collections.ConfigDict, log=print) -> list[tuple]:
+    """The (student config, store, workdir) of every student `run_student_sweep(config)` trains, built as
+    it builds them, so a pipeline can train its own student in one vmapped step with them and the sweep
+    then finds them cached. Only for student fields: a collection field's rollouts need collecting."""
+    if collection_field(config.sweep.field) is not None:
+        raise ValueError(
+            f"sweep field {config.sweep.field!r} is a collection field: its students need rollouts"
+        )
+    out = Path(config.run_dir) / f"sweep_{_slug(config.sweep.field)}"
+    students = _sweep_students(config, out, False, log)
+    return [(cfg_s, store, wd / "student") for _, _, jobs in students for _, wd, cfg_s, store in jobs]
+
+
 def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
     """Trains and evaluates one student per value of ``config.sweep.field``.
 
@@ -278,30 +322,7 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
         seeds = training_seeds(config)
         teachers = {name: _teacher_evals(run, config.eval, name) for name in ("teacher", "teacher_closed")}
         setup = eval_setup(config, config.eval)
-        students = []  # (value, rollouts summary, [(seed, folder, student config, store)]) per value
-        for value in values:
-            workdir = out / _slug(value)
-            store, rollouts = _rollouts_for(config, field, value, workdir, run_is_base, log)
-            cfg = derived_student(config, inner, value)
-            if inner is None:
-                apply_sweep_value(cfg, field, value)
-            link_student_inputs(cfg, config)
-            if config.sweep.get("num_steps", 0):
-                n = int(config.sweep.num_steps)
-                t = cfg.train
-                t.num_steps, t.steps_per_call = n, math.gcd(n, t.steps_per_call)
-                t.eval_every = t.eval_every if n % t.eval_every == 0 else n
-                t.ckpt_every = t.ckpt_every if n % t.ckpt_every == 0 else n
-            own_seed = int(cfg.train.seed)
-            jobs = []
-            for seed in seeds or (own_seed,):
-                # the student's own seed trains in the value's folder (where a sweep without seeds put it)
-                wd = workdir if seed == own_seed else workdir / f"seed{seed}"
-                cfg_s = copy.deepcopy(cfg)
-                cfg_s.train.seed = seed
-                log(f"sweep {field}={value}" + (f", seed {seed}" if seeds else "") + f": training in {wd}")
-                jobs.append((seed, wd, cfg_s, store))
-            students.append((value, rollouts, jobs))
+        students = _sweep_students(config, out, run_is_base, log)
         trained = train_stages(
             [(cfg_s, store, wd / "student") for _, _, jobs in students for _, wd, cfg_s, store in jobs],
             bool(config.sweep.get("multi_model", True)),
