@@ -92,6 +92,12 @@ def test_every_figure_runs_at_smoke_size(tmp_path):
             assert lines.index("student: cached (40 steps)") > lines.index(
                 "sweep: 2 students train as one vmapped step"
             )
+            curves = out[
+                "validation"
+            ]  # every training's validation, by epoch (the smoke student's: 2 points)
+            assert [p["step"] for p in curves["teacher_seed0/student"]] == [20, 40]
+            assert "teacher_seed0/sweep_train.seed/1/student" in curves
+            assert (tmp_path / "figures" / name / "validation.png").stat().st_size > 0
         saved = json.loads((tmp_path / "figures" / name / "figure.json").read_text())
         assert saved["rows"] == json.loads(json.dumps(out["rows"]))
         assert (tmp_path / "figures" / name / "figure.png").stat().st_size > 0

@@ -23,6 +23,7 @@ import ml_collections
 import numpy as np
 
 from s2l_jax.eval.metrics import mean_ci, wilson_ci
+from s2l_jax.eval.plots import plot_score_curves
 from s2l_jax.io import write_json_atomic
 from s2l_jax.pipeline.checkpoint_eval import eval_setup
 from s2l_jax.pipeline.main_job import run_pipeline
@@ -102,6 +103,11 @@ def run_figure(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
         cells += _sweep_cells(run, fig, base, report, log)
         devices |= work_devices(report, Path(run.run_dir))
     rows = figure_rows(cells)
+    curves = {
+        name: points
+        for t_seed in fig.teacher_seeds
+        for name, points in validation_curves(Path(config.run_dir), f"teacher_seed{int(t_seed)}").items()
+    }
     out = {
         "name": fig.name,
         "reading": fig.reading,
@@ -111,11 +117,38 @@ def run_figure(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
         "device": ", ".join(sorted(devices)) or jax.devices()[0].device_kind,
         "teacher_seeds": list(fig.teacher_seeds),
         "student_seeds": list(fig.student_seeds),
+        "validation": curves,
     }
     folder = Path(config.run_dir) / "figures" / fig.name
     write_json_atomic(folder / "figure.json", out)
     plot_figure(out, folder / "figure.png")
+    if curves:
+        plot_score_curves(
+            curves, folder / "validation.png", f"{fig.name}: validation score of each training", "epoch",
+            lambda r: r["epoch"],
+        )  # fmt: skip
     log(f"wrote {folder / 'figure.json'} and {folder / 'figure.png'} ({len(rows)} rows)")
+    return out
+
+
+def validation_curves(root: Path, under: str) -> dict[str, list[dict[str, float]]]:
+    """The validation points of every training below `root / under` (teacher, students, the sweeps'):
+    {its folder relative to `root`: [{step, epoch, mean_score}]}, epochs from its `train_summary.json`."""
+    out = {}
+    for metrics in sorted((root / under).glob("**/metrics.jsonl")):
+        summary = metrics.parent / "train_summary.json"
+        per_step = 0.0
+        if summary.exists():
+            s = json.loads(summary.read_text())
+            per_step = s["epochs"] / s["num_steps"] if s.get("num_steps") else 0.0
+        records = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
+        points = [
+            {"step": r["step"], "epoch": r["step"] * per_step, "mean_score": r["val_score"]}
+            for r in records
+            if "val_score" in r
+        ]
+        if points:
+            out[metrics.parent.relative_to(root).as_posix()] = points
     return out
 
 
