@@ -11,9 +11,7 @@ import pytest
 from s2l_jax.data.training_set import build_training_set, fit_normalizers
 from s2l_jax.envs.toy import expert_demos
 from s2l_jax.policies.diffusion_policy import make_policy
-from s2l_jax.train.checkpoint import CheckpointStore
 from s2l_jax.train.multi import (
-    PerModelBest,
     init_states,
     make_multi_train_steps,
     model_slice,
@@ -139,7 +137,7 @@ def _toy_loss(params, batch, key):
     return loss, {"loss": loss}
 
 
-def test_shared_data_plain_loss_and_frozen_inactive_models_and_best_bookkeeping(tmp_path):
+def test_shared_data_plain_loss_and_frozen_inactive_models():
     tx = optax.sgd(0.1)
     init_params = lambda key: {"w": jax.random.normal(key, (2,))}
     init_keys_K = jax.random.split(jax.random.key(3), K)
@@ -155,19 +153,3 @@ def test_shared_data_plain_loss_and_frozen_inactive_models_and_best_bookkeeping(
         _assert_states_close(
             model_slice(state_K, k), make_train_steps(_toy_loss, tx, data, 4, 2)(states[k], keys_K[k])[0]
         )
-
-    stores = [CheckpointStore(tmp_path / f"model{k}") for k in range(K)]
-    best = PerModelBest(K, patience=2, stores=stores)
-    np.testing.assert_array_equal(best.update(state_K, [0.5, 0.2, 0.1]), [True, True, True])
-    state_K = state_K.replace(step=state_K.step + 10)
-    np.testing.assert_array_equal(best.update(state_K, [0.4, 0.3, 0.1]), [False, True, False])
-    np.testing.assert_array_equal(best.update(state_K, [0.6, 0.3, 0.0]), [True, False, False])
-    assert best.to_dict() == {
-        "best_score": [0.6, 0.3, 0.1], "best_step": [12, 10, 2], "stopped": [False, False, True],
-    }  # fmt: skip
-    np.testing.assert_array_equal(best.update(state_K, [0.1, 0.1, 0.9]), [False, False, False])
-    assert best.to_dict()["stopped"] == [False, True, True] and not best.all_stopped
-    assert [s.best.best_step() for s in stores] == [12, 10, 2]
-    best.save_latest(state_K)
-    restored = stores[1].restore_latest(model_slice(state_K, 1))
-    np.testing.assert_array_equal(np.asarray(restored.params["w"]), np.asarray(state_K.params["w"][1]))

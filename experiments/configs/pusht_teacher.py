@@ -90,6 +90,7 @@ def base_config() -> ml_collections.ConfigDict:
             "steps_per_call": 100,
             "eval_every": 25_000,
             "ckpt_every": 5000,
+            "patience": 0,  # early stopping: validations without a new best before it stops (0 = never)
             "trainable": "all",  # or "new": only what a warm start (init_from) added
             # metric writers: metrics.jsonl always, plus "tensorboard" and/or "wandb" (the [loggers] extra)
             "writers": ("jsonl",),

@@ -262,6 +262,8 @@ def _train_problems(
         c.number(t, "train.grad_clip", 0)
         c.number(t, "train.eval_every", 0, integer=True)
         c.number(t, "train.ckpt_every", 0, integer=True)
+        if "patience" in t:
+            c.number(t, "train.patience", 0, integer=True)
         trainable = t.get("trainable", "all")
         if trainable not in TRAINABLE:
             c.add(f"{c.name('train.trainable')}={trainable!r}; valid: {TRAINABLE}")

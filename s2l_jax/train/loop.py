@@ -113,6 +113,8 @@ def train_and_evaluate(
     `stop_at` ends this call after that many total steps (as an interruption would), keeping checkpoints.
     `validate` scores the EMA params every `train.eval_every` steps; the best score's state is kept as
     the `best` checkpoint (without it, `best` is not written and evaluation reads `latest`).
+    With `train.patience` > 0 (and `validate`) training stops early, `patience` validations after the best
+    without a better score (`stopped_early`; the summary counts it as finished).
     A run saved in `workdir` with other settings or on other data (`checkpoint.resume_changes`) is
     refused, naming what differs; `new_run` instead moves it to `workdir/replaced/<its id>` and starts a
     new run (a new id) there. `workdir` is locked for the call (`io.lock.FolderLock`): a second run on it
@@ -272,7 +274,8 @@ def record_call(
 ) -> dict[str, Any]:
     """What follows one call of the train step for `run` at `state`: the NaN guard, the validation that
     keeps the best state (every `eval_every` steps and at the last), the latest checkpoint (every
-    `ckpt_every` steps and at `end`) and the metrics record, which it writes and returns."""
+    `ckpt_every` steps, at `end` and at an early stop) and the metrics record, which it writes and
+    returns."""
     step = int(state.step)
     m = {k: float(v) for k, v in jax.device_get(metrics).items()}
     _check_finite(m, step, f"{run.workdir}: ")
@@ -282,21 +285,34 @@ def record_call(
         record["val_score"] = val["mean_score"]
         record["val_success"] = val["success_rate"]
         run.store.save_best(state, val["mean_score"])
-    if step % run.ckpt_every == 0 or step == end:
+    if step % run.ckpt_every == 0 or step == end or stopped_early(run, step):
         run.store.save_latest(state)
     writers.write({k: v for k, v in record.items() if k != "step"}, step)
     return record
 
 
+def stopped_early(run: PreparedRun, step: int) -> bool:
+    """Early stopping (`train.patience` > 0): `patience` validations of `run` since its best checkpoint
+    without a better score. Read from the saved best, so a resumed run stops where it would have."""
+    patience = int(run.config.train.get("patience", 0))
+    if patience <= 0 or step >= run.num_steps:
+        return False
+    best = run.store.best.best_step()
+    return best is not None and step - best >= patience * run.eval_every
+
+
 def run_summary(
     run: PreparedRun, state: TrainState, start_step: int, seconds: float, num_devices: int = 1
 ) -> dict[str, Any]:
-    """The train summary of `run` ended at `state` (written to `workdir/train_summary.json`)."""
+    """The train summary of `run` ended at `state` (written to `workdir/train_summary.json`); an early
+    stop (`stopped_early`) counts as finished."""
     tcfg = run.config.train
     trainable = tcfg.trainable
+    early = stopped_early(run, int(state.step))
     return {
         "steps": int(state.step),
-        "finished": int(state.step) >= run.num_steps,
+        "finished": int(state.step) >= run.num_steps or early,
+        **({"stopped_early": True} if early else {}),
         "num_steps": run.num_steps,
         "epochs": run.num_steps * tcfg.batch_size / run.num_windows,
         "train_seconds_this_call": seconds,
@@ -320,6 +336,8 @@ def _train(
 ) -> dict[str, Any]:
     run = prepare_run(config, workdir, new_run)
     tcfg = config.train
+    if tcfg.get("patience", 0) and validate is None:
+        raise ValueError("train.patience (early stopping) needs validation: set eval.val_episodes > 0")
     state, update_mask = run.state, run.update_mask
     data = jax.tree.map(jnp.asarray, run.data_np)
     # Data parallelism (config.mesh): replicated state, each batch split over the mesh's `data` axis.
@@ -347,7 +365,7 @@ def _train(
     quiet = {} if primary else {"disable": True}  # (an explicit disable=False would override TQDM_DISABLE)
     bar = tqdm(total=num_steps, initial=start_step, desc="train", unit="step", **quiet)
     with open_run_writers(run, start_step) as writers:
-        while int(state.step) < end:
+        while int(state.step) < end and not stopped_early(run, int(state.step)):
             state, metrics = train_steps(state, run.key_train)
             record = record_call(run, state, metrics, end, validate, writers, time.time() - t0)
             bar.update(k)

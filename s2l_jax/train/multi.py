@@ -15,7 +15,6 @@ from s2l_jax.train.state import LossFn, TrainState, init_train_state, make_scan_
 
 if TYPE_CHECKING:
     from s2l_jax.policies.diffusion_policy import DiffusionPolicy
-    from s2l_jax.train.checkpoint import CheckpointStore
 
 # (state_K, keys_K[, active_K]) -> (state_K, metrics_K): every leaf gains a leading model axis K
 MultiTrainSteps = Callable[..., tuple[TrainState, dict[str, jax.Array]]]
@@ -125,59 +124,3 @@ def make_multi_train_steps(
         return scan_models(state_K, keys_K, data, update_mask, num_rows_K, per_model, lr_scale_K, active_K)
 
     return train_steps
-
-
-class PerModelBest:
-    """Host bookkeeping of K models' validation: each one's best score and the step it came from, and
-    early stopping after `patience` validations without improvement (0 = never stop).
-
-    With `stores` (one `CheckpointStore` per model), `update` saves each improved model's slice as its
-    `best` and `save_latest` each model's slice as its `latest`.
-    """
-
-    def __init__(self, num_models: int, patience: int = 0, stores: Sequence[CheckpointStore] | None = None):
-        if stores is not None and len(stores) != num_models:
-            raise ValueError(f"{len(stores)} checkpoint stores for {num_models} models")
-        self.patience, self.stores = patience, stores
-        self.best_score_K = np.full(num_models, -np.inf)
-        self.best_step_K = np.full(num_models, -1, np.int64)
-        self.stale_K = np.zeros(num_models, np.int64)  # validations since the last improvement
-
-    @property
-    def active_K(self) -> np.ndarray:
-        """(K,) bools: the models still training (pass to the step as `active_K`)."""
-        if self.patience <= 0:
-            return np.ones_like(self.stale_K, bool)
-        return self.stale_K < self.patience
-
-    @property
-    def all_stopped(self) -> bool:
-        return not self.active_K.any()
-
-    def update(self, state_K: TrainState, scores_K: Sequence[float]) -> np.ndarray:
-        """Records one validation of every model; returns (K,) bools, the models that improved (strictly).
-        Stopped models are not counted (their state is frozen, so their score is a repeat)."""
-        scores_K = np.asarray(scores_K, np.float64)
-        active_K = self.active_K
-        improved_K = active_K & (scores_K > self.best_score_K)
-        steps_K = np.asarray(jax.device_get(state_K.step)).astype(np.int64)
-        self.best_score_K = np.where(improved_K, scores_K, self.best_score_K)
-        self.best_step_K = np.where(improved_K, steps_K, self.best_step_K)
-        self.stale_K = np.where(improved_K, 0, self.stale_K + active_K)
-        if self.stores is not None:
-            for k in np.flatnonzero(improved_K):
-                self.stores[k].save_best(model_slice(state_K, int(k)), float(scores_K[k]))
-        return improved_K
-
-    def save_latest(self, state_K: TrainState) -> None:
-        if self.stores is None:
-            raise ValueError("PerModelBest was made without checkpoint stores")
-        for k, store in enumerate(self.stores):
-            store.save_latest(model_slice(state_K, k))
-
-    def to_dict(self) -> dict[str, list]:
-        return {
-            "best_score": self.best_score_K.tolist(),
-            "best_step": self.best_step_K.tolist(),
-            "stopped": (~self.active_K).tolist(),
-        }

@@ -27,6 +27,7 @@ from s2l_jax.train.loop import (
     prepare_run,
     record_call,
     run_summary,
+    stopped_early,
 )
 from s2l_jax.train.multi import make_multi_train_steps, model_slice, stack_states, with_context_noise
 
@@ -79,6 +80,9 @@ def train_and_evaluate_many(
     validators = list(validators) if validators is not None else [None] * len(configs)
     if not len(configs) == len(workdirs) == len(validators):
         raise ValueError(f"{len(configs)} configs, {len(workdirs)} workdirs, {len(validators)} validators")
+    for c, v in zip(configs, validators):
+        if c.train.get("patience", 0) and v is None:
+            raise ValueError("train.patience (early stopping) needs validation: set eval.val_episodes > 0")
     why = why_not_one_step(configs)
     if why:
         raise ValueError(f"these runs cannot train as one vmapped step: {why}")
@@ -148,6 +152,7 @@ def _train_group(
     keys_K = jnp.stack([r.key_train for r in runs])
     start_K = np.array([int(r.state.step) for r in runs])
     end_K = np.array([r.num_steps if stop_at is None else min(stop_at, r.num_steps) for r in runs])
+    end_K = np.where([stopped_early(r, int(s)) for r, s in zip(runs, start_K)], start_K, end_K)
     steps_K = start_K.copy()
     t0 = time.time()
     bar = tqdm(
@@ -168,6 +173,8 @@ def _train_group(
                 record_call(
                     runs[k], state, metrics, int(end_K[k]), validators[k], writers[k], time.time() - t0
                 )
+                if stopped_early(runs[k], int(steps_K[k])):  # frozen from here, the others go on
+                    end_K[k] = steps_K[k]
             bar.update(int(active_K.sum()) * tcfg.steps_per_call)
     bar.close()
     seconds = time.time() - t0
