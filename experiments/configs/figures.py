@@ -8,6 +8,18 @@ the figure's folder (`--out`), so a figure builds over several ≤10-minute devi
 command writes `figures/NAME/figure.json` (rows, verdicts) and `figure.png` there. All figures of a variant
 share one folder, so fig2b reuses fig4_pusht's runs and the sweeps share teacher seed 0's.
 
+On a GPU machine whose sessions end (benchmarks/gpu_bg.sh runs the command in the background across
+device calls and returns the folder without weights), teacher seed 0's finished stages come from the
+results, and its other students train from its rollouts; `teacher_seeds` picks the seeds of one session:
+
+    tar xzf results/figures/fig4_pusht/teacher_seed0_weightless.tgz -C runs/pusht_figures_gpu
+    CMD=figure CONFIG=experiments/configs/figures.py:fig4_pusht RUN=runs/pusht_figures_gpu \
+        bash benchmarks/gpu_bg.sh start --config.figure.teacher_seeds='(0,)'
+
+A stage that needs a policy whose weights did not come back (fig2b's extra noises on teacher seed 0,
+say) cannot run from such a folder: run those figures where the weights are, in the session that
+trains them.
+
 Figures:
   fig2a       the scaling analysis: policies trained directly on 200 and 1000 expert demos, l = c + h = 16
               with c ∈ {0, 4, 8}, each evaluated with k ∈ {1, 3, 8, 15, 100} refinement steps (see
