@@ -7,20 +7,27 @@ its own data (random windows: values do not change timings), key and context-noi
 round, as K runs sharing a device would. The JSON records the device, each K's ms per call of
 `--steps-per-call` updates for both ways, and the speed-up.
 
+`--trace` also records a profiler trace of a few vmapped calls per K and sums the device time per kernel
+(`profile_unet._device_time_by_kernel`): "busy" near 1 means the kernels themselves take the time, well
+below 1 that the device waits on launches, which is what more models per step can fill.
+
 Usage (GPU; --tiny runs a small fp32 U-Net for a few iterations, to check the script on a CPU):
   python benchmarks/bench_multi_model.py --out bench_multi_model.json
+  python benchmarks/bench_multi_model.py --ks 1,4 --trace --out bench_multi_model_trace.json
   python benchmarks/bench_multi_model.py --tiny --out /tmp/bench_multi_model_tiny.json
 """
 
 import argparse
 import json
 import statistics
+import tempfile
 
 import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
 from bench_denoisers import _timed, run_header
+from profile_unet import _device_time_by_kernel
 
 from experiments.configs.common import unet
 from s2l_jax.data.normalizer import identity
@@ -64,6 +71,15 @@ def random_state(policy: DiffusionPolicy, tx, rng: np.random.Generator) -> Train
     return init_train_state(params, tx)
 
 
+def trace_calls(call, n: int, top: int) -> dict:
+    """The device time per kernel of `n` calls of `call` (compiled already), from a profiler trace."""
+    with tempfile.TemporaryDirectory() as folder:
+        with jax.profiler.trace(folder):
+            for _ in range(n):
+                jax.block_until_ready(call())
+        return {"calls": n, "lines": _device_time_by_kernel(folder, top)}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ks", default="", help="model counts K to time (default 1,2,4,8; 1,2 with --tiny)")
@@ -74,6 +90,10 @@ def main() -> None:
     )
     parser.add_argument("--iters", type=int, default=0, help="timed calls per way (0: 10; 2 with --tiny)")
     parser.add_argument("--tiny", action="store_true", help="small fp32 U-Net, few iterations (CPU check)")
+    parser.add_argument(
+        "--trace", action="store_true", help="device time per kernel of each K's vmapped call"
+    )
+    parser.add_argument("--top", type=int, default=10, help="kernels listed per trace line (--trace)")
     parser.add_argument("--out", default="bench_multi_model.json")
     args = parser.parse_args()
     ks = [int(k) for k in (args.ks or ("1,2" if args.tiny else "1,2,4,8")).split(",")]
@@ -136,6 +156,8 @@ def main() -> None:
             "separate_ms_all": [round(t, 3) for t in sep_ms],
             "losses_finite": bool(np.isfinite(loss_K).all()),
         }
+        if args.trace:
+            row["trace"] = trace_calls(lambda f=multi, s=state_K, k=k: f(s, keys[:k]), 3, args.top)
         report["results"].append(row)
         with open(args.out, "w") as f:
             json.dump(report, f, indent=2)
