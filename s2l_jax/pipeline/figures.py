@@ -15,6 +15,7 @@ import copy
 import json
 import subprocess
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -192,7 +193,7 @@ def sweep_config(run: ml_collections.ConfigDict, fig) -> tuple[ml_collections.Co
     return cfg, reused
 
 
-def pipeline_companions(run: ml_collections.ConfigDict, fig, log):
+def pipeline_companions(run: ml_collections.ConfigDict, fig, log) -> Callable[[], list[tuple]] | None:
     """The figure's further students as `run_pipeline`'s companions (they train with the run's student
     as one vmapped step, and the sweep finds them cached); None for a collection sweep, whose students
     need their own rollouts first."""
