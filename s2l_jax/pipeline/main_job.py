@@ -148,7 +148,9 @@ def run_pipeline(
         return _run_stages(config, run, log, companions)
 
 
-def _run_stages(config: ml_collections.ConfigDict, run: Path, log, companions=None) -> dict[str, Any]:
+def _run_stages(
+    config: ml_collections.ConfigDict, run: Path, log, companions: Callable[[], list[tuple]] | None = None
+) -> dict[str, Any]:
     clock = StageClock()  # the evaluation stage's time counts the teacher's evaluation and the student's
     previous = previous_report(run)  # earlier invocations' stage times, read before this one writes
 
@@ -174,10 +176,7 @@ def _run_stages(config: ml_collections.ConfigDict, run: Path, log, companions=No
     with clock("student"):
         link_student_inputs(config.student, config)
         own = (config.student, run / "rollouts" / "rollouts.zarr", run / "student")
-        if companions is None:
-            _train_stage(*own, log)
-        else:
-            train_stages([own, *companions()], multi_model=True, max_models=8, log=log)
+        train_stages([own, *(companions() if companions else [])], multi_model=True, max_models=8, log=log)
 
     report: dict[str, Any] = {
         "config": json.loads(config.to_json_best_effort()),

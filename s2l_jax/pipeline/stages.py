@@ -144,8 +144,9 @@ def train_stages(
         if why:
             if len(chunk) > 1:
                 log(f"sweep: {len(chunk)} students train one after another ({why})")
-            for i in chunk:
-                summaries[i] = _train_stage(*jobs[i], log)
+            for i in chunk:  # (their caches were checked above, and their configs pointed at their data)
+                cfg, _, wd = jobs[i]
+                summaries[i] = train_and_evaluate(cfg, wd, validate=make_validator(cfg))
             continue
         log(f"sweep: {len(chunk)} students train as one vmapped step")
         validators = [make_validator(c) for c in configs]

@@ -291,6 +291,12 @@ def record_call(
     return record
 
 
+def check_patience(config: ml_collections.ConfigDict, validate: Validator | None) -> None:
+    """Early stopping (`train.patience` > 0) reads validations: a ValueError without a validator."""
+    if config.train.get("patience", 0) and validate is None:
+        raise ValueError("train.patience (early stopping) needs validation: set eval.val_episodes > 0")
+
+
 def stopped_early(run: PreparedRun, step: int) -> bool:
     """Early stopping (`train.patience` > 0): `patience` validations of `run` since its best checkpoint
     without a better score. Read from the saved best, so a resumed run stops where it would have."""
@@ -336,8 +342,7 @@ def _train(
 ) -> dict[str, Any]:
     run = prepare_run(config, workdir, new_run)
     tcfg = config.train
-    if tcfg.get("patience", 0) and validate is None:
-        raise ValueError("train.patience (early stopping) needs validation: set eval.val_episodes > 0")
+    check_patience(config, validate)
     state, update_mask = run.state, run.update_mask
     data = jax.tree.map(jnp.asarray, run.data_np)
     # Data parallelism (config.mesh): replicated state, each batch split over the mesh's `data` axis.

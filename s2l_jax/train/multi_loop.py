@@ -23,6 +23,7 @@ from s2l_jax.parallel import mesh_from_config
 from s2l_jax.train.loop import (
     PreparedRun,
     Validator,
+    check_patience,
     open_run_writers,
     prepare_run,
     record_call,
@@ -81,8 +82,7 @@ def train_and_evaluate_many(
     if not len(configs) == len(workdirs) == len(validators):
         raise ValueError(f"{len(configs)} configs, {len(workdirs)} workdirs, {len(validators)} validators")
     for c, v in zip(configs, validators):
-        if c.train.get("patience", 0) and v is None:
-            raise ValueError("train.patience (early stopping) needs validation: set eval.val_episodes > 0")
+        check_patience(c, v)
     why = why_not_one_step(configs)
     if why:
         raise ValueError(f"these runs cannot train as one vmapped step: {why}")
