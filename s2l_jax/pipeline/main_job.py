@@ -176,7 +176,10 @@ def _run_stages(
     with clock("student"):
         link_student_inputs(config.student, config)
         own = (config.student, run / "rollouts" / "rollouts.zarr", run / "student")
-        train_stages([own, *(companions() if companions else [])], multi_model=True, max_models=8, log=log)
+        if companions is None:
+            _train_stage(*own, log)
+        else:
+            train_stages([own, *companions()], multi_model=True, max_models=8, log=log)
 
     report: dict[str, Any] = {
         "config": json.loads(config.to_json_best_effort()),
