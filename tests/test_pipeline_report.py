@@ -155,4 +155,4 @@ def test_a_sweeps_gap_column_is_the_open_loop_teachers():
                               "gap_ci95": 0.05}  # fmt: skip
     run = {"seed": 0, "eval": [ev], "paired": [pair("teacher", -0.04), pair("teacher_closed", 0.2)]}
     rows = sweep_table({"field": "policy.context_noise", "runs": {"0.2": run}})
-    assert rows[2] == "| 0.2 | 0 | none 0 | commanded | 0.600 ± 0.100 | 0.50 | -0.040 ± 0.050 |"
+    assert rows[2] == "| 0.2 | 0 | none 0 | commanded | 0.600 ± 0.100 | 0.50 | -0.040 ± 0.050 | - |"

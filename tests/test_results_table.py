@@ -144,12 +144,15 @@ def test_sweep_rows_give_each_seed_its_gap_and_their_mean():
         "runs": {"0.4": {**runs[0], "seeds": {"0": runs[0], "1": runs[1]}, "seed_mean": mean}},
     }
     rows = sweep_table(sweep)
-    assert rows[2] == "| 0.4 | 0 | none 0 | commanded | 0.600 ± 0.100 | 0.25 | -0.040 ± 0.080 |"
-    assert rows[3] == "| 0.4 | 1 | none 0 | commanded | 0.500 ± 0.100 | 0.25 | -0.140 ± 0.080 |"
-    assert rows[4] == "| 0.4 | mean of 2 | none 0 | commanded | 0.550 (seeds 0.500–0.600) | - | -0.090 |"
+    assert rows[2] == "| 0.4 | 0 | none 0 | commanded | 0.600 ± 0.100 | 0.25 | -0.040 ± 0.080 | - |"
+    assert rows[3] == "| 0.4 | 1 | none 0 | commanded | 0.500 ± 0.100 | 0.25 | -0.140 ± 0.080 | - |"
+    assert rows[4] == "| 0.4 | mean of 2 | none 0 | commanded | 0.550 (seeds 0.500–0.600) | - | -0.090 | - |"
+    # a seed's gap to the run's own student fills the last column
+    runs[1]["minus_run_student"] = [{**runs[1]["paired"][0], "gap": 0.017, "gap_ci95": 0.02}]
+    assert sweep_table(sweep)[3].endswith("| -0.140 ± 0.080 | +0.017 ± 0.020 |")
     # a sweep recorded before seeds and pairing (no "seed", no "paired") keeps its rows, with "-" for both
     old = {"field": "policy.context", "runs": {"8": {"train": {}, "eval": [static]}}}
-    assert sweep_table(old)[2] == "| 8 | - | none 0 | commanded | 0.500 ± 0.100 | 0.25 | - |"
+    assert sweep_table(old)[2] == "| 8 | - | none 0 | commanded | 0.500 ± 0.100 | 0.25 | - | - |"
 
 
 def test_pipeline_rows_name_the_recorded_sampler_rule_data_and_checkpoint():

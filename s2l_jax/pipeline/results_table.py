@@ -175,13 +175,17 @@ def report_summary(report: dict[str, Any], bid_means: str = "bid") -> str:
 def sweep_table(sweep: dict[str, Any], bid_means: str = "bid") -> list[str]:
     """Markdown rows of a student sweep (`pipeline.sweep`): per value, the teacher rollouts it trained on
     (collection sweeps), its score at each env-noise level and context source with its paired gap to the
-    run's teacher (where the sweep recorded one), and, where it trained several seeds, each seed's row and
-    their mean."""
+    run's teacher and to the run's own student (where the sweep recorded them), and, where it trained
+    several seeds, each seed's row and their mean."""
     field = sweep["field"]
     rows = [
-        f"| {field} | seed | noise | context | mean score (95% CI) | success | − teacher, paired (95% CI) |",
-        "|---|---|---|---|---|---|---|",
+        f"| {field} | seed | noise | context | mean score (95% CI) | success | − teacher, paired (95% CI) "
+        "| − run's student, paired (95% CI) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
+
+    def gap_cell(g: dict[str, Any] | None) -> str:
+        return format_mean_ci(g["gap"], g["gap_ci95"], signed=True) if g else "-"
 
     def where(e: dict[str, Any]) -> str:
         return f"{noise_label(e['noise']['kind'], bid_means)} {e['noise']['level']:g} | {e.get('context_source', '-')}"
@@ -190,25 +194,24 @@ def sweep_table(sweep: dict[str, Any], bid_means: str = "bid") -> list[str]:
         if "rollouts" in r:
             ro = r["rollouts"]
             rows.append(
-                f"| {value} | - | teacher rollouts | - | {ro['mean_score']:.3f} | {ro['success_rate']:.2f} | - |"
+                f"| {value} | - | teacher rollouts | - | {ro['mean_score']:.3f} | {ro['success_rate']:.2f} | - | - |"
             )
         per_seed = r.get("seeds") or {str(r.get("seed", "-")): r}
         for seed, s in per_seed.items():
             # the column is the open-loop teacher's gap (the closed-loop one's pairs share their keys)
             gaps = {where(g): g for g in s.get("paired", []) if g.get("baseline", "teacher") == "teacher"}
+            own = {where(g): g for g in s.get("minus_run_student", [])}
             for e in s["eval"]:
-                g = gaps.get(where(e))
-                gap = format_mean_ci(g["gap"], g["gap_ci95"], signed=True) if g else "-"
                 rows.append(
                     f"| {value} | {seed} | {where(e)} | {format_mean_ci(e['mean_score'], e['mean_score_ci95'])} | "
-                    f"{e['success_rate']:.2f} | {gap} |"
+                    f"{e['success_rate']:.2f} | {gap_cell(gaps.get(where(e)))} | {gap_cell(own.get(where(e)))} |"
                 )
         for m in r.get("seed_mean", []):
             spread = f"{min(m['seed_scores']):.3f}–{max(m['seed_scores']):.3f}"
             gap = f"{m['gap']:+.3f}" if "gap" in m else "-"
             rows.append(
                 f"| {value} | mean of {len(m['seed_scores'])} | {where(m)} | {m['mean_score']:.3f} "
-                f"(seeds {spread}) | - | {gap} |"
+                f"(seeds {spread}) | - | {gap} | - |"
             )
     return rows
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from s2l_jax.data.replay_store import load_replay
 from s2l_jax.distill.collect import rollout_summary
-from s2l_jax.eval.metrics import paired_gaps
+from s2l_jax.eval.metrics import paired_gap, paired_gaps
 from s2l_jax.eval.plots import plot_noise_curve, plot_score_curves
 from s2l_jax.io import write_json_atomic
 from s2l_jax.io.lock import FolderLock
@@ -198,11 +198,11 @@ def training_seeds(config: ml_collections.ConfigDict) -> tuple[int, ...]:
     return seeds
 
 
-def _teacher_evals(run: Path, ev: ml_collections.ConfigDict, name: str = "teacher") -> list[dict[str, Any]]:
-    """The run's teacher evaluations `name` ("teacher" open loop, "teacher_closed") in the sweep's noise
-    kind and on its seeds (``run/eval/<name>_*.json``, as the pipeline writes them, named by the eval
+def _run_evals(run: Path, ev: ml_collections.ConfigDict, name: str = "teacher") -> list[dict[str, Any]]:
+    """The run's evaluations of policy `name` ("teacher" open loop, "teacher_closed", "student") in the
+    sweep's noise kind and on its seeds (``run/eval/<name>_*.json``, as the pipeline writes them, named by the eval
     config's kind at every level and by a seed_start other than the test seeds'), which each student is
-    paired with by seed; [] where the run has none."""
+    paired with by seed (commanded context); [] where the run has none."""
     suffix = eval_seed_start(ev)[1]
     found = []
     for path in sorted((run / "eval").glob(f"{name}_{ev.noise_kind}*_commanded{suffix}.json")):
@@ -210,6 +210,23 @@ def _teacher_evals(run: Path, ev: ml_collections.ConfigDict, name: str = "teache
         if "seeds" in r:
             found.append(r)
     return found
+
+
+def minus_run_student(evals: list[dict[str, Any]], own: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each evaluation in `evals` minus the run's own student's (`own`) at the same env noise and context
+    source, paired by seed (`paired_gap`): how far a swept value moves the student from the run's."""
+    key = lambda r: (r["noise"]["kind"], r["noise"]["level"], r.get("context_source", "-"))
+    by_key = {key(r): r for r in own if "seeds" in r}
+    out = []
+    for e in evals:
+        base = by_key.get(key(e))
+        gap = paired_gap(e, base) if base is not None and "seeds" in e else None
+        if gap is not None:
+            out.append(
+                {"noise": e["noise"], "context_source": e.get("context_source", "-"), "gap": gap[0],
+                 "gap_ci95": gap[1], "n": gap[2]}
+            )  # fmt: skip
+    return out
 
 
 def seed_means(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -320,7 +337,8 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
         results: dict[str, Any] = {"field": field, "values": list(values), "runs": {}}
         curves = {}
         seeds = training_seeds(config)
-        teachers = {name: _teacher_evals(run, config.eval, name) for name in ("teacher", "teacher_closed")}
+        teachers = {name: _run_evals(run, config.eval, name) for name in ("teacher", "teacher_closed")}
+        own_student = _run_evals(run, config.eval, "student")
         setup = eval_setup(config, config.eval)
         students = _sweep_students(config, out, run_is_base, log)
         trained = train_stages(
@@ -342,7 +360,13 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
                     "student", wd / "student" / "ckpt", config.eval, setup, wd / "eval", log, rule, sampler
                 )
                 paired = paired_gaps({"eval": {**teachers, "student": evals}})
-                by_seed[seed] = {"seed": seed, "train": summary, "eval": evals, "paired": paired}
+                by_seed[seed] = {
+                    "seed": seed,
+                    "train": summary,
+                    "eval": evals,
+                    "paired": paired,
+                    "minus_run_student": minus_run_student(evals, own_student),
+                }
             entry = dict(next(iter(by_seed.values())))
             if seeds:
                 entry["seeds"] = {str(s): r for s, r in by_seed.items()}
