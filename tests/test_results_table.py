@@ -18,6 +18,8 @@ from s2l_jax.pipeline.results_table import (
     folder_summary,
     latency_summary,
     mjx_speed_summary,
+    multi_model_lines,
+    multi_model_summary,
     nest_headings,
     note_fields,
     pipeline_rows,
@@ -26,6 +28,7 @@ from s2l_jax.pipeline.results_table import (
     render,
     render_headline,
     report_summary,
+    sweep_summary,
     sweep_table,
     unet_summary,
     update_headline,
@@ -248,6 +251,35 @@ def test_benchmark_summaries_carry_their_numbers(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="no result file the table knows"):
         folder_summary(tmp_path / "empty", Claim("empty", "-", "-", "-"))
+
+
+def test_a_sweep_folder_shows_each_values_gaps_to_the_teacher_and_the_runs_student(tmp_path):
+    noise = {"kind": "none", "level": 0.0}
+    ev = {"noise": noise, "context_source": "commanded", "mean_score": 0.895, "mean_score_ci95": 0.02,
+          "success_rate": 0.69}  # fmt: skip
+    gap = lambda g, ci, **k: {"noise": noise, "context_source": "commanded", "gap": g, "gap_ci95": ci, **k}
+    run = {"seed": 0, "eval": [ev, dict(ev, context_source="executed")],
+           "paired": [gap(-0.052, 0.023, baseline="teacher"), gap(-0.085, 0.019, baseline="teacher_closed")],
+           "minus_run_student": [gap(-0.017, 0.02)]}  # fmt: skip
+    sweep = {"field": "train.num_epochs", "runs": {"83": run}}
+    want = "train.num_epochs=83, noise 0: student 0.895 (− teacher -0.052 ± 0.023; − run's student -0.017 ± 0.020)"
+    assert sweep_summary(sweep) == want  # the executed context is not the headline's
+    folder = _claim_folder(tmp_path / "results", "epochs")
+    (folder / "sweep.json").write_text(json.dumps(sweep))
+    assert folder_summary(folder, Claim("epochs", "-", "-", "-")) == want
+
+
+def test_multi_model_rows_divide_by_one_models_time(tmp_path):
+    row = lambda k, multi, sep: {"K": k, "multi_ms_per_call": multi, "separate_ms_per_call": sep,
+                                 "speedup": sep / multi}  # fmt: skip
+    bench = {"device_kind": "NVIDIA H200", "jax_version": "0.0", "num_params": 66_127_362, "batch_size": 256,
+             "steps_per_call": 20, "iters": 3, "results": [row(1, 75.0, 75.6), row(4, 138.0, 290.0)]}  # fmt: skip
+    assert multi_model_summary([bench]) == (
+        "K=4: 138.0 ms per 20 steps, 1.84× one model (75.0 ms), 2.10× faster than 4 separate (H200)"
+    )
+    lines = multi_model_lines(Path("b.json"), bench)
+    assert lines[0].startswith("`b.json` (NVIDIA H200, jax 0.0, 66,127,362 parameters, batch 256")
+    assert lines[4:6] == ["| 1 | 75.0 | 75.6 | 1.01× |", "| 4 | 138.0 | 290.0 | 2.10× |"]
 
 
 def test_mjx_benchmark_and_fidelity_lines(tmp_path):

@@ -51,6 +51,8 @@ CLAIMS: tuple[Claim, ...] = (
     Claim("decision_latency_cpu", "Student decides faster than the teacher", "`benchmarks/bench_latency.py`", "2 CPU cores"),
     Claim("decision_latency_h100", "Student decides faster than the teacher", "`benchmarks/bench_latency.py`", "1× H100"),
     Claim("unet_speed_h100", "DP's U-Net in JAX beats DP's PyTorch", "`benchmarks/bench_unet_b1.py`", "1× H100"),
+    Claim("pusht_gpu_student_epochs", "The `:gpu` student: 300 epochs against 83", "`pusht_sweep.py:train_steps,gpu`", "1× H200"),
+    Claim("multi_model_speed", "K students in one vmapped step: K = 4 ≤ 1.6× one", "`benchmarks/bench_multi_model.py`", "1× H200"),
 )
 # fmt: on
 
@@ -393,6 +395,61 @@ def unet_summary(b1: list[dict[str, Any]], prof: list[dict[str, Any]]) -> str:
     return "; ".join(parts)
 
 
+def sweep_summary(sweep: dict[str, Any]) -> str:
+    """A sweep's headline cell: per value, its student's score at each env noise (commanded context) with
+    its paired gaps to the run's teacher and to the run's own student."""
+    parts = []
+    for value, r in sweep["runs"].items():
+        gaps = {(g["noise"]["level"], g["context_source"]): g for g in r.get("paired", [])
+                if g.get("baseline", "teacher") == "teacher"}  # fmt: skip
+        own = {(g["noise"]["level"], g["context_source"]): g for g in r.get("minus_run_student", [])}
+        for e in r["eval"]:
+            if e.get("context_source", "commanded") != "commanded":
+                continue
+            k = (e["noise"]["level"], e.get("context_source", "-"))
+            text = f"{sweep['field']}={value}, noise {e['noise']['level']:g}: student {e['mean_score']:.3f}"
+            text += f" (− teacher {_sweep_gap(gaps.get(k))}; − run's student {_sweep_gap(own.get(k))})"
+            parts.append(text)
+    return "; ".join(parts)
+
+
+def _sweep_gap(g: dict[str, Any] | None) -> str:
+    return "-" if g is None else format_mean_ci(g["gap"], g["gap_ci95"], signed=True)
+
+
+def multi_model_summary(benches: list[dict[str, Any]]) -> str:
+    """K vmapped models' time per call against one model's and K separate models', per K measured."""
+    parts = []
+    for b in benches:
+        one = next((r for r in b["results"] if r["K"] == 1), None)
+        for r in b["results"]:
+            if r["K"] == 1 or one is None:
+                continue
+            parts.append(
+                f"K={r['K']}: {r['multi_ms_per_call']:.1f} ms per {b['steps_per_call']} steps, "
+                f"{r['multi_ms_per_call'] / one['multi_ms_per_call']:.2f}× one model "
+                f"({one['multi_ms_per_call']:.1f} ms), {r['speedup']:.2f}× faster than {r['K']} separate "
+                f"({_short_device(b)})"
+            )
+    return "; ".join(parts)
+
+
+def multi_model_lines(path: Path, bench: dict[str, Any]) -> list[str]:
+    """Every K of `bench_multi_model.py`: both ways' ms per call and the speed-up."""
+    out = [
+        f"`{path.name}` ({bench['device_kind']}, jax {bench['jax_version']}, {bench['num_params']:,} parameters, "
+        f"batch {bench['batch_size']}, {bench['steps_per_call']} steps per call, median of {bench['iters']}):",
+        "",
+        "| K | vmapped ms | separate ms | speed-up |",
+        "|---|---|---|---|",
+    ]
+    out += [
+        f"| {r['K']} | {r['multi_ms_per_call']:.1f} | {r['separate_ms_per_call']:.1f} | {r['speedup']:.2f}× |"
+        for r in bench["results"]
+    ]
+    return [*out, ""]
+
+
 def ranking_summary(rank: dict[str, Any]) -> str:
     """The headline cell of `validation_ranking.py`: rank agreement, both picks and their paired gap."""
     full = dict(zip(rank["steps"], (p["full"] for p in rank["points"])))
@@ -458,6 +515,10 @@ def folder_summary(folder: Path, claim: Claim) -> str:
         return latency_summary(lat)
     if rank := _files(folder, "validation_ranking*.json"):
         return ranking_summary(rank[0][1])
+    if multi := _files(folder, "bench_multi_model*.json"):
+        return multi_model_summary([b for _, b in multi])
+    if sweeps := _files(folder, "*sweep*.json"):
+        return sweep_summary(sweeps[0][1])
     b1, prof = _files(folder, "bench_unet_b1*.json"), _files(folder, "profile_unet*.json")
     if b1 or prof:
         return unet_summary([b for _, b in b1], [p for _, p in prof])
@@ -467,7 +528,7 @@ def folder_summary(folder: Path, claim: Claim) -> str:
         return f"[figure.png]({FIGURE.format(folder.name)})"
     raise ValueError(
         f"{folder}: no result file the table knows (report.json, mjx_fidelity*, bench_*, validation_ranking*, "
-        "figure.png)"
+        "*sweep*.json, figure.png)"
     )
 
 
@@ -535,6 +596,8 @@ def folder_details(folder: Path, claim: Claim) -> list[str]:
         out += mjx_bench_lines(path, bench)
     for path, lat in _files(folder, "bench_latency*.json"):
         out += latency_lines(path, lat)
+    for path, bench in _files(folder, "bench_multi_model*.json"):
+        out += multi_model_lines(path, bench)
     out += unet_lines(_files(folder, "bench_unet_b1*.json"), _files(folder, "profile_unet*.json"))
     # plots, linked relative to docs/
     out += [f"![{p.name}](../results/{claim.folder}/{p.name})" for p in sorted(folder.glob("*.png"))]
