@@ -7,7 +7,7 @@
 The argument is `SWEEP[,VARIANT]`: the swept field and the pipeline variant (default cpu) whose run folder
 (`--out`) holds `rollouts/rollouts.zarr`. Each value trains a fresh student (a `collect.*` field first
 collects its own rollouts) and evaluates it as the pipeline does, paired by seed with the run's teacher,
-open and closed loop. `--config.sweep.seeds='(0,1,2)'` trains every value with each seed and reports
+open and closed loop, and with the run's own student. `--config.sweep.seeds='(0,1,2)'` trains every value with each seed and reports
 their mean; `--config.sweep.num_steps=N` shortens training. On the cpu variant one value takes ~5 min.
 Students that differ only in seed or σ (the seed and context_noise sweeps, and `sweep.seeds`) train as one
 vmapped step, `sweep.max_models` (8) at a time, each into its own folder as if alone; so do students on

@@ -186,9 +186,6 @@ def sweep_table(sweep: dict[str, Any], bid_means: str = "bid") -> list[str]:
         "|---|---|---|---|---|---|---|---|",
     ]
 
-    def gap_cell(g: dict[str, Any] | None) -> str:
-        return format_mean_ci(g["gap"], g["gap_ci95"], signed=True) if g else "-"
-
     def where(e: dict[str, Any]) -> str:
         return f"{noise_label(e['noise']['kind'], bid_means)} {e['noise']['level']:g} | {e.get('context_source', '-')}"
 
@@ -206,7 +203,7 @@ def sweep_table(sweep: dict[str, Any], bid_means: str = "bid") -> list[str]:
             for e in s["eval"]:
                 rows.append(
                     f"| {value} | {seed} | {where(e)} | {format_mean_ci(e['mean_score'], e['mean_score_ci95'])} | "
-                    f"{e['success_rate']:.2f} | {gap_cell(gaps.get(where(e)))} | {gap_cell(own.get(where(e)))} |"
+                    f"{e['success_rate']:.2f} | {_sweep_gap(gaps.get(where(e)))} | {_sweep_gap(own.get(where(e)))} |"
                 )
         for m in r.get("seed_mean", []):
             spread = f"{min(m['seed_scores']):.3f}–{max(m['seed_scores']):.3f}"

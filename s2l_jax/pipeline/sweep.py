@@ -317,8 +317,9 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     collection (``data.stall_tail_steps`` from ``collect.stall_patience``) follow a collection value
     (`derived_student`). ``sweep.seeds`` (optional) trains each value with every seed listed (the
     student's own in the value's folder, another in ``value/seed<S>``) and reports the mean over them;
-    each student is paired by episode seed with the run's teacher evaluation at the same env noise, where
-    the run folder holds one on the same seeds (``run/eval``); ``eval.seed_start`` > 0 evaluates on those
+    each student is paired by episode seed with the run's teacher evaluations and with the run's own
+    student's (``minus_run_student``) at the same env noise, where the run folder holds them on the same
+    seeds (``run/eval``); ``eval.seed_start`` > 0 evaluates on those
     seeds (e.g. the validation seeds) and writes ``sweep_from<seed_start>.*`` beside the test seeds' files.
     Every value's rollouts come first, then the students train, then they are evaluated: with
     ``sweep.multi_model`` (default True) those that differ only in seed, σ or data train as one vmapped
