@@ -265,27 +265,31 @@ def open_run_writers(run: PreparedRun, start_step: int) -> Writers:
 
 def record_call(
     run: PreparedRun,
-    state: TrainState,
-    metrics: dict[str, jax.Array],
+    step: int,
+    state_at: Callable[[], TrainState],
+    metrics: dict[str, Any],
     end: int,
     validate: Validator | None,
     writers: Writers,
     elapsed: float,
 ) -> dict[str, Any]:
-    """What follows one call of the train step for `run` at `state`: the NaN guard, the validation that
-    keeps the best state (every `eval_every` steps and at the last), the latest checkpoint (every
+    """What follows one call of the train step for `run`, now at `step`: the NaN guard, the validation
+    that keeps the best state (every `eval_every` steps and at the last), the latest checkpoint (every
     `ckpt_every` steps, at `end` and at an early stop) and the metrics record, which it writes and
-    returns."""
-    step = int(state.step)
+    returns. `state_at()` gives the train state; it is called only when a validation or a checkpoint
+    needs it (taking one model out of a vmapped state costs a copy of it)."""
     m = {k: float(v) for k, v in jax.device_get(metrics).items()}
     _check_finite(m, step, f"{run.workdir}: ")
     record: dict[str, Any] = {"step": step, "time": elapsed, **m}
-    if validate is not None and (step % run.eval_every == 0 or step == run.num_steps):
+    validating = validate is not None and (step % run.eval_every == 0 or step == run.num_steps)
+    saving = step % run.ckpt_every == 0 or step == end or stopped_early(run, step)
+    state = state_at() if validating or saving else None
+    if validating:
         val = validate(run.policy, state.ema_params, jax.random.fold_in(run.key_val, step))
         record["val_score"] = val["mean_score"]
         record["val_success"] = val["success_rate"]
         run.store.save_best(state, val["mean_score"])
-    if step % run.ckpt_every == 0 or step == end or stopped_early(run, step):
+    if saving:
         run.store.save_latest(state)
     writers.write({k: v for k, v in record.items() if k != "step"}, step)
     return record
@@ -372,7 +376,9 @@ def _train(
     with open_run_writers(run, start_step) as writers:
         while int(state.step) < end and not stopped_early(run, int(state.step)):
             state, metrics = train_steps(state, run.key_train)
-            record = record_call(run, state, metrics, end, validate, writers, time.time() - t0)
+            record = record_call(
+                run, int(state.step), lambda s=state: s, metrics, end, validate, writers, time.time() - t0
+            )
             bar.update(k)
             bar.set_postfix(
                 loss=f"{record['loss']:.4f}",

@@ -25,9 +25,15 @@ def stack_states(states: Sequence[TrainState]) -> TrainState:
     return jax.tree.map(lambda *x_K: jnp.stack(x_K), *states)
 
 
-def model_slice(tree_K: Any, k: int) -> Any:
-    """Model k's part of a stacked pytree (a TrainState, params or metrics)."""
+@jax.jit
+def _take(tree_K: Any, k: jax.Array) -> Any:
     return jax.tree.map(lambda x_K: x_K[k], tree_K)
+
+
+def model_slice(tree_K: Any, k: int) -> Any:
+    """Model k's part of a stacked pytree (a TrainState, params or metrics), as one compiled program for
+    every k (slicing leaf by leaf dispatches one op a leaf: ~600 for a DP U-Net's train state)."""
+    return _take(tree_K, jnp.asarray(k, jnp.int32))
 
 
 def unstack_state(state_K: TrainState) -> list[TrainState]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import json
 import time
 from collections.abc import Sequence
@@ -169,10 +170,13 @@ def _train_group(
             steps_K = np.asarray(jax.device_get(state_K.step))
             metrics_K = jax.device_get(metrics_K)
             for k in np.flatnonzero(active_K):
-                state, metrics = model_slice(state_K, int(k)), model_slice(metrics_K, int(k))
+                # the state is taken out only for a validation or a checkpoint: a copy of the model
+                state_at = functools.partial(model_slice, state_K, int(k))
+                metrics = jax.tree.map(lambda m_K, k=k: m_K[k], metrics_K)
                 record_call(
-                    runs[k], state, metrics, int(end_K[k]), validators[k], writers[k], time.time() - t0
-                )
+                    runs[k], int(steps_K[k]), state_at, metrics, int(end_K[k]), validators[k],
+                    writers[k], time.time() - t0,
+                )  # fmt: skip
                 if stopped_early(runs[k], int(steps_K[k])):  # frozen from here, the others go on
                     end_K[k] = steps_K[k]
             bar.update(int(active_K.sum()) * tcfg.steps_per_call)
