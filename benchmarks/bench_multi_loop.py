@@ -1,5 +1,6 @@
 """The training loops end to end: K student runs as one vmapped state (`train_and_evaluate_many`) against
-one run alone (`train_and_evaluate`), in one process.
+one run alone (`train_and_evaluate`), and K models' validation in one unroll against K validations, in
+one process.
 
 `bench_multi_model.py` times the compiled step only. This times what a sweep or figure pays per call of
 it: the step plus the loop's host work (metrics to the host, the NaN guard, the metric writers, taking
@@ -10,7 +11,9 @@ The runs are Push-T's `:gpu` student (DP U-Net, bf16, batch 256, 100 steps a cal
 student's 1/8-width U-Net, batch 32, 2 steps a call), trained on a few scripted-expert demos written to a
 temporary folder. The JSON records the device and, per K, the median ms per call from each run's metrics
 log (the first call, which compiles, and the last, which checkpoints, left out), per model-step, and
-against one run alone.
+against one run alone; and the seconds of K validations of the student's size (`:gpu`: 20 episodes, as
+the sweeps validate) one after another and as one unroll (`ClosedLoopValidator.many`), for K untrained
+models (they never finish early, so every episode runs the task's full length, as early in training).
 
 Usage:
   python benchmarks/bench_multi_loop.py --ks 1,2,4 --out bench_multi_loop.json            # GPU
@@ -22,6 +25,7 @@ import itertools
 import json
 import statistics
 import tempfile
+import time
 from pathlib import Path
 
 import jax
@@ -30,7 +34,9 @@ from bench_denoisers import run_header
 
 from experiments.configs import pusht_s2l
 from s2l_jax.pipeline.demos import collect_expert_demos
-from s2l_jax.train.loop import train_and_evaluate
+from s2l_jax.pipeline.validation import make_validator
+from s2l_jax.train.loop import prepare_run, train_and_evaluate
+from s2l_jax.train.multi import stack_states
 from s2l_jax.train.multi_loop import train_and_evaluate_many
 
 
@@ -53,11 +59,36 @@ def ms_per_call(workdir: Path) -> list[float]:
     return [1e3 * (b - a) for a, b in itertools.pairwise(times)]
 
 
+def validation_seconds(configs: list[ml_collections.ConfigDict], root: Path) -> dict[str, float]:
+    """Seconds of the K configs' validations one after another and as one unroll (each timed once more
+    after a first, compiling, call)."""
+    runs = [prepare_run(c, root / str(k)) for k, c in enumerate(configs)]
+    validate = make_validator(configs[0])
+    keys = jax.random.split(jax.random.key(0), len(runs))
+    params_K = stack_states([r.state for r in runs]).params
+
+    def timed(call) -> float:
+        call()
+        t = time.perf_counter()
+        call()
+        return time.perf_counter() - t
+
+    out = {
+        "val_episodes": len(validate.seeds),
+        "val_alone_s": timed(lambda: [validate(r.policy, r.state.params, k) for r, k in zip(runs, keys)]),
+    }
+    if len(runs) > 1:
+        out["val_together_s"] = timed(lambda: validate.many([r.policy for r in runs], params_K, keys))
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ks", default="1,2,4", help="model counts K of the vmapped loop")
     parser.add_argument("--calls", type=int, default=0, help="calls of the step per run (0: 30; 8 tiny)")
     parser.add_argument("--steps-per-call", type=int, default=0, help="0: the config's (2 with --tiny)")
+    parser.add_argument("--val-episodes", type=int, default=0, help="0: the config's (2 with --tiny)")
+    parser.add_argument("--val-steps", type=int, default=0, help="episode length (0: the task's; 20 tiny)")
     parser.add_argument("--tiny", action="store_true", help="the :cpu student, few calls (CPU check)")
     parser.add_argument("--out", default="bench_multi_loop.json")
     args = parser.parse_args()
@@ -70,6 +101,8 @@ def main() -> None:
         demos.num_episodes, demos.workers = 4, 2
         collect_expert_demos(demos, root / "demos")
         base = student_config(args.tiny, str(root / "demos/demos.zarr"), calls, args.steps_per_call)
+        base.eval.val_episodes = args.val_episodes or (2 if args.tiny else base.eval.val_episodes)
+        base.eval.max_steps = args.val_steps or (20 if args.tiny else 0)
         report: dict = {
             **run_header(args.tiny),
             "device": str(jax.devices()[0]),
@@ -99,13 +132,19 @@ def main() -> None:
                     "ms_all": [round(t, 2) for t in ms_per_call(workdirs[0])],
                 }
             )
+            report["results"][-1].update(validation_seconds(configs, root / f"val{k}"))
             Path(args.out).write_text(json.dumps(report, indent=2))
 
     print(f"{report['device_kind']}: batch {report['batch_size']}, {report['steps_per_call']} steps per call")
     print(f"one run alone: {alone_ms:.1f} ms per call")
-    print(f"{'K':>3} {'ms per call':>12} {'x alone':>8} {'ms per model-step':>18}")
+    print(
+        f"{'K':>3} {'ms per call':>12} {'x alone':>8} {'ms per model-step':>18} {'K validations s (apart / together)':>36}"
+    )
     for r in report["results"]:
-        print(f"{r['K']:>3} {r['ms_per_call']:>12.1f} {r['vs_alone']:>8.2f} {r['ms_per_model_step']:>18.3f}")
+        val = f"{r['val_alone_s']:.1f} / {r.get('val_together_s', r['val_alone_s']):.1f}"
+        print(
+            f"{r['K']:>3} {r['ms_per_call']:>12.1f} {r['vs_alone']:>8.2f} {r['ms_per_model_step']:>18.3f} {val:>36}"
+        )
     print(f"wrote {args.out}")
 
 

@@ -169,10 +169,10 @@ def test_checkpoint_restore_and_eval(circle_demos, tmp_path, monkeypatch):
         )
 
     # validation decides as config.eval.rule / eval.sampler say (the policy is evaluated so): one draw by default
-    import s2l_jax.pipeline.stages as stages
+    import s2l_jax.pipeline.validation as validation
 
     calls = []
-    monkeypatch.setattr(stages, "make_act_fn", lambda *a, **kw: calls.append(a[2:4]) or real(*a, **kw))
+    monkeypatch.setattr(validation, "make_act_fn", lambda *a, **kw: calls.append(a[2:4]) or real(*a, **kw))
     policy, params, _ = load_policy(tmp_path / "run" / "ckpt")
     key = jax.random.key(0)
     c.eval.val_episodes = 1  # seed 200000

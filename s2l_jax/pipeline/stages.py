@@ -8,19 +8,18 @@ from pathlib import Path
 from typing import Any
 
 import ml_collections
-import numpy as np
 
 from s2l_jax.distill.collect import collect_teacher_rollouts, finished_summary, missing_seeds
-from s2l_jax.envs import NoiseConfig, make_batched_env, task_spec
+from s2l_jax.envs import NoiseConfig
 from s2l_jax.eval.metrics import format_mean_ci
 from s2l_jax.eval.run import EvalSetup, evaluate_policy
 from s2l_jax.io import write_json_atomic
 from s2l_jax.pipeline.checkpoint_eval import env_workers, with_policy_fields, write_eval_metrics
 from s2l_jax.pipeline.lineage import check_inputs, config_changes, read_inputs, warn_fewer, without
-from s2l_jax.policies.decision import DecisionRule, Sampler, make_act_fn
-from s2l_jax.policies.unroll import unroll
+from s2l_jax.pipeline.validation import make_validator
+from s2l_jax.policies.decision import DecisionRule, Sampler
 from s2l_jax.train.checkpoint import POLICY_FILE, RERUN_FREE, load_policy, policy_from_recipe, restore_policy
-from s2l_jax.train.loop import Validator, train_and_evaluate
+from s2l_jax.train.loop import train_and_evaluate
 from s2l_jax.train.multi_loop import program_config, train_and_evaluate_many, why_not_one_step
 
 
@@ -59,32 +58,6 @@ def checkpoint_lineage(ckpt: Path) -> dict[str, Any]:
     if recipe.get("id"):
         out["id"] = recipe["id"]
     return out
-
-
-def make_validator(config: ml_collections.ConfigDict) -> Validator | None:
-    """The closed-loop validation of a training config: `eval.val_episodes` episodes from
-    `eval.val_seed_start` in the static env, deciding as the policy is evaluated (`eval.rule`,
-    `eval.sampler`); None without validation episodes. It returns the mean score, the success rate and
-    the per-episode scores."""
-    ev = config.eval
-    if not ev.val_episodes:
-        return None
-    seeds = ev.val_seed_start + np.arange(ev.val_episodes)
-    rule, sampler = DecisionRule.from_config(ev.rule), Sampler.from_config(ev.sampler)
-    agent_dims = task_spec(config.task).agent_obs_dims
-
-    def validate(policy, params, key):
-        act = make_act_fn(policy, params, rule, sampler, agent_dims)
-        with make_batched_env(config.task, len(seeds), NoiseConfig(), env_workers(config)) as env:
-            raw = unroll(env, act, policy.spec, seeds, key)
-        scores = np.asarray(raw["scores"], np.float64)
-        return {
-            "mean_score": float(scores.mean()),
-            "success_rate": float(np.mean(raw["successes"])),
-            "scores": scores,
-        }
-
-    return validate
 
 
 def _cached_training(

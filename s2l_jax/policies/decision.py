@@ -3,7 +3,8 @@
 `DecisionRule` (one draw, or N candidates picked by mode seeking) and `Sampler` (which diffusion sampler and
 how many steps) are small frozen types with one config name each; `make_decide` turns them into one pure,
 jit- and vmap-able function `(obs, ctx, mask, key) -> (actions, aux)` shared by the host loop and the MJX
-scan, and `make_act_fn` jits it for host rollouts.
+scan, and `make_act_fn` jits it for host rollouts (`make_act_fn_many`: K policies of one structure at
+once, each on its own envs).
 """
 
 from __future__ import annotations
@@ -191,3 +192,40 @@ def _decide(
     agent_dims: tuple[int, ...],
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     return make_decide(policy, params, rule, sampler, agent_dims)(obs, ctx, mask, key)
+
+
+def make_act_fn_many(
+    policy_K: DiffusionPolicy,
+    params_K: Any,
+    rule: DecisionRule = DecisionRule(),
+    sampler: Sampler = Sampler(),
+    agent_dims: tuple[int, ...] = (),
+) -> ActFn:
+    """`make_act_fn` for K policies of one structure at once (`policy_K`, `params_K`: stacked pytrees,
+    leading axis K), as one vmapped program: each call takes the obs, context and mask of K·E host envs
+    (model k's at rows k·E to (k+1)·E) and K keys, and model k decides for its E envs with key k, as it
+    would alone (`unroll` splits a (K,) key array model by model)."""
+    rule.check(policy_K.spec.action_dim, agent_dims)
+    settings = {"rule": rule, "sampler": sampler, "agent_dims": tuple(agent_dims)}
+    return lambda obs, ctx, mask, keys_K: jax.device_get(
+        _decide_many(policy_K, params_K, obs, ctx, mask, keys_K, **settings)
+    )
+
+
+@functools.partial(jax.jit, static_argnames=("rule", "sampler", "agent_dims"))
+def _decide_many(
+    policy_K: DiffusionPolicy,
+    params_K: Any,
+    obs: jax.Array,
+    ctx: jax.Array,
+    mask: jax.Array,
+    keys_K: jax.Array,
+    rule: DecisionRule,
+    sampler: Sampler,
+    agent_dims: tuple[int, ...],
+) -> tuple[jax.Array, dict[str, jax.Array]]:
+    k = keys_K.shape[0]
+    per_model = lambda x: x.reshape(k, x.shape[0] // k, *x.shape[1:])
+    decide = lambda p, w, o, c, m, key: make_decide(p, w, rule, sampler, agent_dims)(o, c, m, key)
+    out = jax.vmap(decide)(policy_K, params_K, per_model(obs), per_model(ctx), per_model(mask), keys_K)
+    return jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), out)

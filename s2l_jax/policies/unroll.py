@@ -160,6 +160,17 @@ def env_progress(info: dict[str, np.ndarray]) -> np.ndarray:
     raise KeyError(f"no progress measure among the env's info keys {sorted(info)}")
 
 
+def split_key(key: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(the next key, this decision's key) of one key; of a (K,) array of keys, each model's pair, as
+    `jax.random.split` gives it for that model's key alone."""
+    raw = not jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key)  # a uint32 (2,) key per model
+    if key.ndim == (1 if raw else 0):
+        nxt, sub = jax.random.split(key)
+        return nxt, sub
+    both = jax.vmap(jax.random.split)(key)
+    return both[:, 0], both[:, 1]
+
+
 def unroll(
     env: Any,
     act_fn: ActFn,
@@ -179,7 +190,8 @@ def unroll(
     the context holds the policy's own last `context` commanded actions (`context_source="commanded"`)
     or the actions after the env's noise (`"executed"`), masked until the episode has produced them.
     Before a decision's steps the env sees the policy's predicted window (`begin_decision`), which
-    BID's noise reads. `max_steps` 0 = the env's own limit.
+    BID's noise reads. `max_steps` 0 = the env's own limit. `key` is one key, or for an act function of
+    K models (`decision.make_act_fn_many`) a (K,) array of keys, split model by model (`split_key`).
     """
     if context_source not in CONTEXT_SOURCES:
         raise ValueError(f"context_source must be one of {CONTEXT_SOURCES}, got {context_source!r}")
@@ -193,7 +205,7 @@ def unroll(
     t = 0
     bar = tqdm(total=max_steps, desc="rollout", leave=False, disable=not progress)
     while t < max_steps and not np.all(env.done):
-        key, sub = jax.random.split(key)
+        key, sub = split_key(key)
         actions, aux = act_fn(hist, ctx, mask, sub)
         was_active = ~env.done
         for r in recorders:

@@ -281,7 +281,7 @@ def record_call(
     m = {k: float(v) for k, v in jax.device_get(metrics).items()}
     _check_finite(m, step, f"{run.workdir}: ")
     record: dict[str, Any] = {"step": step, "time": elapsed, **m}
-    validating = validate is not None and (step % run.eval_every == 0 or step == run.num_steps)
+    validating = validate is not None and validation_due(run, step)
     saving = step % run.ckpt_every == 0 or step == end or stopped_early(run, step)
     state = state_at() if validating or saving else None
     if validating:
@@ -293,6 +293,11 @@ def record_call(
         run.store.save_latest(state)
     writers.write({k: v for k, v in record.items() if k != "step"}, step)
     return record
+
+
+def validation_due(run: PreparedRun, step: int) -> bool:
+    """Whether `run` validates at `step` (with a validator): every `eval_every` steps and at the last."""
+    return step % run.eval_every == 0 or step == run.num_steps
 
 
 def check_patience(config: ml_collections.ConfigDict, validate: Validator | None) -> None:

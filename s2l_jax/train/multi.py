@@ -36,6 +36,16 @@ def model_slice(tree_K: Any, k: int) -> Any:
     return _take(tree_K, jnp.asarray(k, jnp.int32))
 
 
+@jax.jit
+def _take_many(tree_K: Any, ks: jax.Array) -> Any:
+    return jax.tree.map(lambda x_K: x_K[ks], tree_K)
+
+
+def models_subset(tree_K: Any, ks: Sequence[int]) -> Any:
+    """Models `ks`' parts of a stacked pytree, stacked in that order, as one compiled program."""
+    return _take_many(tree_K, jnp.asarray(ks, jnp.int32))
+
+
 def unstack_state(state_K: TrainState) -> list[TrainState]:
     """The inverse of `stack_states`."""
     return [model_slice(state_K, k) for k in range(int(state_K.step.shape[0]))]

@@ -30,8 +30,15 @@ from s2l_jax.train.loop import (
     record_call,
     run_summary,
     stopped_early,
+    validation_due,
 )
-from s2l_jax.train.multi import make_multi_train_steps, model_slice, stack_states, with_context_noise
+from s2l_jax.train.multi import (
+    make_multi_train_steps,
+    model_slice,
+    models_subset,
+    stack_states,
+    with_context_noise,
+)
 
 # Config fields in which the runs of one vmapped step may differ: the seed (init and batch keys), the
 # context-noise σ (a traced per-model value), the data (per-model windows of one shape), and what the
@@ -169,12 +176,16 @@ def _train_group(
             state_K, metrics_K = train_steps(state_K, keys_K, jnp.asarray(active_K))
             steps_K = np.asarray(jax.device_get(state_K.step))
             metrics_K = jax.device_get(metrics_K)
+            validated = _validate_together(runs, validators, state_K, steps_K, active_K)
             for k in np.flatnonzero(active_K):
                 # the state is taken out only for a validation or a checkpoint: a copy of the model
                 state_at = functools.partial(model_slice, state_K, int(k))
                 metrics = jax.tree.map(lambda m_K, k=k: m_K[k], metrics_K)
+                validate = validators[k]
+                if k in validated:  # already run, with the models that validate alike
+                    validate = functools.partial(_validated, validated[k])
                 record_call(
-                    runs[k], int(steps_K[k]), state_at, metrics, int(end_K[k]), validators[k],
+                    runs[k], int(steps_K[k]), state_at, metrics, int(end_K[k]), validate,
                     writers[k], time.time() - t0,
                 )  # fmt: skip
                 if stopped_early(runs[k], int(steps_K[k])):  # frozen from here, the others go on
@@ -191,3 +202,34 @@ def _train_group(
         write_json_atomic(run.workdir / "train_summary.json", summary)
         summaries.append(summary)
     return summaries
+
+
+def _validated(result: dict[str, Any], policy, params, key) -> dict[str, Any]:
+    """A validator that returns the result of a validation run with other models (`_validate_together`)."""
+    return result
+
+
+def _validate_together(
+    runs: Sequence[PreparedRun],
+    validators: Sequence[Validator | None],
+    state_K: Any,
+    steps_K: np.ndarray,
+    active_K: np.ndarray,
+) -> dict[int, dict[str, Any]]:
+    """The validations due after this call (`validation_due`) of the models whose validators are equal
+    and can validate several models at once (a `many(policies, params_K, keys_K)` method, as
+    `pipeline.validation.ClosedLoopValidator` has), each such set as one unroll; {model: result}. Each
+    model keeps the key it validates with alone. The others validate one by one in `record_call`."""
+    together: dict[Any, list[int]] = {}
+    for k in np.flatnonzero(active_K):
+        v = validators[k]
+        if v is not None and hasattr(v, "many") and validation_due(runs[k], int(steps_K[k])):
+            together.setdefault(v, []).append(int(k))
+    out: dict[int, dict[str, Any]] = {}
+    for v, ks in together.items():
+        if len(ks) < 2:
+            continue
+        keys = jnp.stack([jax.random.fold_in(runs[k].key_val, int(steps_K[k])) for k in ks])
+        params = models_subset(state_K.ema_params, ks)
+        out.update(zip(ks, v.many([runs[k].policy for k in ks], params, keys)))
+    return out
