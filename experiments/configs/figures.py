@@ -29,14 +29,16 @@ Figures:
               included) took 20:29 on one H200: demos 25 s, teacher 267 s, evaluations 240 s, collection
               136 s, student 561 s (300 epochs). Its folder comes home without weights
               (benchmarks/gpu_bg.sh); carried back, the seed's other students train from its rollouts, as
-              one vmapped step (seeds 1 and 2: ~15 min on one H200, an estimate from the same parts).
+              one vmapped step (seeds 1 and 2: ~16 min on one H200, an estimate: 114,300 steps at
+              ~4.5 ms for the two, 10 validations of both together ~20 s each, 6 evaluations ~35 s each).
               Teacher seed 0, student seed 0 (results/figures/fig4_pusht): teacher 0.947
               open / 0.980 closed static, 0.613 / 0.957 at bid 1; student 0.912 static, 0.882 at bid 1.
   fig2b       the env-noise sweep: the same policies under `bid` {0, 0.5, 1, 1.5, 2} and `bid_step` 1.
   fig3a       the student's context noise σ ∈ {0, 0.1, 0.2, 0.3, 0.4} (one teacher seed; σ = 0.2 is the
               pipeline's own student, the other four train as one vmapped step). On gpu from teacher seed
-              0's folder: ~25 min on one H200 (an estimate from measured parts: 4 models in a step cost
-              1.84× one, results/multi_model_speed; each model's 10 validations ~150 s; 8 evaluations).
+              0's folder: ~20 min on one H200 (an estimate from measured parts: 4 models in a step cost
+              1.84× one, results/multi_model_speed; 10 validations of the four together; 8 evaluations
+              of ~35 s).
   fig3b       the collection's mode coefficient d ∈ {−0.5, 0, 0.5, 1} (each d collects its own rollouts;
               d = 0.5 is the pipeline's own collection and student).
 
