@@ -107,7 +107,7 @@ def pipeline(config, checkpoint, out, cli) -> None:
     if out:
         with config.unlocked():
             config.run_dir = out
-    report = run_pipeline(config)
+    report = run_pipeline(config, overrides=cli)
     print(report["table"])
     print(format_timing(report))
     print(f"report: {config.run_dir}/report.json, plot: {config.run_dir}/report.png")
@@ -132,7 +132,7 @@ def figure(config, checkpoint, out, cli) -> None:
     if out:
         with config.unlocked():
             config.run_dir = out
-    fig = run_figure(config)
+    fig = run_figure(config, overrides=cli)
     for claim, v in fig["verdicts"].items():
         print(f"{claim}: {v['verdict']}")
 

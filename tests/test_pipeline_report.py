@@ -1,13 +1,14 @@
 """The main job's report, with its stages replaced by fakes: which evaluations it runs and how, its
 declared deviations, and the paired gaps against both teacher baselines (pipeline.main_job, .report)."""
 
+import importlib
 import json
 
 import numpy as np
 import pytest
 
 import s2l_jax.pipeline.main_job as main_job
-from experiments.configs import pusht_s2l
+from experiments.configs import lift_s2l, pusht_s2l
 from s2l_jax.eval.metrics import summarize
 from s2l_jax.pipeline.report import format_deviations, format_gaps, format_table
 from s2l_jax.pipeline.results_table import sweep_table
@@ -42,12 +43,15 @@ def _fake_eval_stage(calls):
     return stage
 
 
-def _run(tmp_path, monkeypatch, variant="cpu_plus", **eval_overrides):
-    """`run_pipeline` of `variant` in tmp_path/run with every stage faked; returns (report, eval calls)."""
+def _run(tmp_path, monkeypatch, variant="cpu_plus", edit=None, overrides=None, **eval_overrides):
+    """`run_pipeline` of `variant` in tmp_path/run with every stage faked (`edit(config)` first, as a
+    command-line override would); returns (report, eval calls, config)."""
     c = pusht_s2l.get_config(variant)
     c.run_dir = str(tmp_path / "run")
     c.eval.num_episodes = 2
     c.eval.update(eval_overrides)
+    if edit is not None:
+        edit(c)
     calls = []
     monkeypatch.setattr(
         main_job, "collect_expert_demos", lambda *a, **k: {"num_episodes": 4, "success_rate": 1.0}
@@ -55,7 +59,7 @@ def _run(tmp_path, monkeypatch, variant="cpu_plus", **eval_overrides):
     monkeypatch.setattr(main_job, "_train_stage", lambda *a: {"finished": True})
     monkeypatch.setattr(main_job, "collect_stage", lambda *a: {"num_episodes": 4, "mean_score": 0.25})
     monkeypatch.setattr(main_job, "_eval_stage", _fake_eval_stage(calls))
-    return main_job.run_pipeline(c, log=lambda *_: None), calls, c
+    return main_job.run_pipeline(c, log=lambda *_: None, overrides=overrides), calls, c
 
 
 def test_the_report_evaluates_both_teachers_and_the_student_as_configured(tmp_path, monkeypatch):
@@ -98,6 +102,25 @@ def test_the_report_declares_the_configs_deviations(tmp_path, monkeypatch):
     assert report["table"] == "\n\n".join(
         (format_table(report), format_gaps(report["paired"]), format_deviations(report["deviations"]))
     )
+
+
+def test_deviations_report_the_values_the_run_uses_and_the_command_lines_overrides(tmp_path, monkeypatch):
+    def edit(c):  # as --config.collect.num_episodes=40 --config.student.train.num_epochs=300 ... set them
+        c.collect.num_episodes, c.student.train.num_epochs, c.teacher.train.warmup_steps = 40, 300, 100
+
+    cli = {"collect.num_episodes": 40, "student.train.num_epochs": 300, "teacher.train.warmup_steps": 100}
+    report, _, _ = _run(tmp_path, monkeypatch, variant="cpu", edit=edit, overrides=cli)
+    by_field = {d["field"]: d for d in report["deviations"]}
+    # declared 150 episodes, run with 40: the table says 40, and why it differs from the declaration
+    episodes = by_field["collect.num_episodes"]
+    assert (episodes["paper"], episodes["here"], episodes["kind"]) == ("500", "40", "scale")
+    assert episodes["reason"] == "CPU time (declared 150, overridden)"
+    assert "student.train.num_epochs" not in by_field  # set back to the paper's 300: no departure
+    assert report["overrides"] == {k: repr(v) for k, v in cli.items()}
+    md = (tmp_path / "run" / "report.md").read_text()
+    assert "| collect.num_episodes | 500 | 40 | scale | CPU time (declared 150, overridden) |" in md
+    assert "Set on the command line: `collect.num_episodes=40`, `student.train.num_epochs=300`, " in md
+    assert "`teacher.train.warmup_steps=100`" in md  # undeclared, but listed
 
 
 def test_a_config_without_deviations_reports_none_and_no_table_of_them(tmp_path, monkeypatch):
@@ -156,3 +179,12 @@ def test_a_sweeps_gap_column_is_the_open_loop_teachers():
     run = {"seed": 0, "eval": [ev], "paired": [pair("teacher", -0.04), pair("teacher_closed", 0.2)]}
     rows = sweep_table({"field": "policy.context_noise", "runs": {"0.2": run}})
     assert rows[2] == "| 0.2 | 0 | none 0 | commanded | 0.600 ± 0.100 | 0.50 | -0.040 ± 0.050 | - |"
+
+
+@pytest.mark.parametrize("module", ["pusht_s2l", "lift_s2l", "can_s2l", "square_s2l"])
+def test_every_variant_declares_the_values_it_runs_with(module):
+    configs = importlib.import_module(f"experiments.configs.{module}")
+    for variant in pusht_s2l.VARIANTS if module == "pusht_s2l" else lift_s2l.VARIANTS:
+        c = configs.get_config(variant)
+        declared = [dict(d) for d in c.get("deviations", ())]
+        assert main_job.check_deviations(declared, c) == declared, f"{module}:{variant}"

@@ -156,7 +156,10 @@ def _beyond_the_paper(c: ml_collections.ConfigDict) -> None:
     deviate(c, "student.policy.horizon", 16, "method", "the teacher's window, so every weight carries over")
     c.student.policy.action_offset = 1
     c.student.train.num_epochs, c.student.train.lr = 0, 1e-4
-    c.deviations = tuple(d for d in c.deviations if d["field"] != "student.train.lr")
+    # its length is the fine-tune's step count (declared below), not epochs; its lr the paper's
+    c.deviations = tuple(
+        d for d in c.deviations if d["field"] not in ("student.train.lr", "student.train.num_epochs")
+    )
     deviate(c, "student.train.num_steps", 1000, "method", "a fine-tune of the warm-started student")
     c.student.train.eval_every, c.student.train.ckpt_every = 500, 1000
     deviate(c, "student.data.add_run_demos", True, "method", "the expert demos join the rollouts")

@@ -82,9 +82,12 @@ def _student_rule(student: ml_collections.ConfigDict) -> tuple[DecisionRule, Sam
     return DecisionRule.from_config(student.eval.rule), Sampler.from_config(student.eval.sampler)
 
 
-def run_figure(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
+def run_figure(
+    config: ml_collections.ConfigDict, log=print, overrides: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """Builds the figure of `config.figure` from runs in `config.run_dir`; writes
-    `figures/<name>/figure.json` and `figure.png` there; a scaling figure (fig2a) is `scaling`'s."""
+    `figures/<name>/figure.json` and `figure.png` there; a scaling figure (fig2a) is `scaling`'s.
+    `overrides` (the command line's `--config.*` values) go into each pipeline's report."""
     fig = config.figure
     if fig.get("kind", "") == "scaling":
         from s2l_jax.pipeline.scaling import run_scaling_figure  # (it builds on this module)
@@ -96,7 +99,7 @@ def run_figure(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
         run = _run_config(config, int(t_seed))
         # every policy also in the figure's extra noises (eval.extra_noise); the figure's other students
         # train with the pipeline's
-        report = run_pipeline(run, log, companions=pipeline_companions(run, fig, log))
+        report = run_pipeline(run, log, companions=pipeline_companions(run, fig, log), overrides=overrides)
         base = {"teacher_seed": int(t_seed)}
         for name in (*TEACHERS, "student"):
             for r in report["eval"].get(name, []):

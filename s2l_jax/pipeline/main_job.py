@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -71,9 +71,15 @@ def check_orphaned_stages(config: ml_collections.ConfigDict, run: Path) -> None:
         )
 
 
-def check_deviations(deviations: Any) -> list[dict[str, Any]]:
+def check_deviations(
+    deviations: Any, config: ml_collections.ConfigDict | None = None
+) -> list[dict[str, Any]]:
     """A config's departures from the paper (SPEC §1), as the report records them: one
-    {field, paper, here, kind, reason} each, kind "scale" (forced by the machine) or "method"."""
+    {field, paper, here, kind, reason} each, kind "scale" (forced by the machine) or "method".
+
+    With `config`, each `here` is the value the run uses, read from `config` (a command-line override
+    may have changed a declared field after the variant declared it: its reason then says so), and a
+    field set back to the paper's value is no departure, so it is left out."""
     out = []
     for d in deviations or ():
         d = dict(d)
@@ -82,8 +88,32 @@ def check_deviations(deviations: Any) -> list[dict[str, Any]]:
             raise ValueError(f"deviation {d} lacks {sorted(missing)}")
         if d["kind"] not in DEVIATION_KINDS:
             raise ValueError(f"deviation {d['field']}: kind {d['kind']!r} is not one of {DEVIATION_KINDS}")
+        if config is not None:
+            here = value_text(field_value(config, d["field"]))
+            if here == d["paper"]:
+                continue
+            if here != d["here"]:
+                d["here"], d["reason"] = (
+                    here,
+                    f"{d['reason']} (declared {d['here']}, overridden)",
+                )
         out.append(d)
     return out
+
+
+def field_value(config: ml_collections.ConfigDict, field: str) -> Any:
+    """The value at a dotted `field` of `config` (KeyError naming the field where it has none)."""
+    node: Any = config
+    for part in field.split("."):
+        if part not in node:
+            raise KeyError(f"deviation field {field!r}: the config has no {part!r} there")
+        node = node[part]
+    return node
+
+
+def value_text(v: Any) -> str:
+    """A config value as deviations write it (`experiments.configs.common.deviate`)."""
+    return str(v.to_dict()) if isinstance(v, ml_collections.ConfigDict) else repr(v)
 
 
 def _evaluations(config: ml_collections.ConfigDict, setup: EvalSetup, run: Path, clock, log) -> dict:
@@ -131,6 +161,7 @@ def run_pipeline(
     config: ml_collections.ConfigDict,
     log=print,
     companions: Callable[[], list[tuple[ml_collections.ConfigDict, Path, Path]]] | None = None,
+    overrides: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Runs every stage of `config` in `config.run_dir` and writes report.json, report.md and report.png.
 
@@ -139,17 +170,22 @@ def run_pipeline(
     the stages would write (`preflight.check_before_writes`), so a refused re-run changes nothing.
     `companions` (called once the rollouts exist) gives further (student config, store, workdir) jobs,
     a figure's other students, say, that train with the run's student as one vmapped step where they
-    can (`stages.train_stages`); each ends as it would alone, to float rounding."""
+    can (`stages.train_stages`); each ends as it would alone, to float rounding. `overrides`, the
+    command line's `--config.*` values, are recorded in the report beside the deviations."""
     check_pipeline_config(config)  # before any stage, so a typo does not surface after 25 minutes
     run = Path(config.run_dir)
     with FolderLock(run, "pipeline", log=log):
         check_orphaned_stages(config, run)
         check_before_writes(config)
-        return _run_stages(config, run, log, companions)
+        return _run_stages(config, run, log, companions, overrides)
 
 
 def _run_stages(
-    config: ml_collections.ConfigDict, run: Path, log, companions: Callable[[], list[tuple]] | None = None
+    config: ml_collections.ConfigDict,
+    run: Path,
+    log,
+    companions: Callable[[], list[tuple]] | None = None,
+    overrides: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     clock = StageClock()  # the evaluation stage's time counts the teacher's evaluation and the student's
     previous = previous_report(run)  # earlier invocations' stage times, read before this one writes
@@ -183,7 +219,8 @@ def _run_stages(
 
     report: dict[str, Any] = {
         "config": json.loads(config.to_json_best_effort()),
-        "deviations": check_deviations(config.get("deviations", ())),
+        "deviations": check_deviations(config.get("deviations", ()), config),
+        **({"overrides": {k: repr(v) for k, v in overrides.items()}} if overrides else {}),
         "demos": demos,
         "rollouts": rollouts,
     }

@@ -122,7 +122,7 @@ def write_report(
     tables = (
         format_table(report),
         format_gaps(report["paired"]),
-        format_deviations(report.get("deviations", [])),
+        format_deviations(report.get("deviations", []), report.get("overrides", {})),
     )
     report["table"] = "\n\n".join(t for t in tables if t)
     write_json_atomic(run / "report.json", report)
@@ -139,12 +139,15 @@ def write_report(
     )
 
 
-def format_deviations(deviations: list[dict[str, Any]]) -> str:
-    """Markdown table of a config's departures from the paper; empty without any."""
-    if not deviations:
-        return ""
-    rows = ["| deviation | paper | here | kind | why |", "|---|---|---|---|---|"]
-    rows += [
-        f"| {d['field']} | {d['paper']} | {d['here']} | {d['kind']} | {d['reason']} |" for d in deviations
-    ]
-    return "\n".join(rows)
+def format_deviations(deviations: list[dict[str, Any]], overrides: dict[str, str] | None = None) -> str:
+    """Markdown table of a config's departures from the paper, then the command line's overrides (which
+    may add departures of their own); empty without either."""
+    rows = []
+    if deviations:
+        rows = ["| deviation | paper | here | kind | why |", "|---|---|---|---|---|"]
+        rows += [
+            f"| {d['field']} | {d['paper']} | {d['here']} | {d['kind']} | {d['reason']} |" for d in deviations
+        ]
+    if overrides:
+        rows += ["", "Set on the command line: " + ", ".join(f"`{k}={v}`" for k, v in overrides.items())]
+    return "\n".join(rows).strip()
