@@ -13,7 +13,13 @@ Early stopping in collection watches the env's `progress` (−(eef-to-object + o
 it must rise by 5 mm within the patience (decisions; `STALL`).
 
 Variants:
-  gpu    DP's U-Nets for teacher and student, as pusht_s2l.py:gpu (scale deviations only).
+  gpu    DP's U-Nets for teacher and student, as pusht_s2l.py:gpu (scale deviations only). Not yet run;
+         ~15-20 min on one H100/H200 (an estimate from the Push-T run's parts: 200 demos on 8 workers,
+         30k teacher steps, ~50-step episodes, 300 student epochs of ~30k windows). On the GPU machine,
+         robosuite comes from `python benchmarks/build_robosuite_bundle.py --out bundle` (22.5 MiB),
+         carried with the wheels: `install_wheels .whl .whl_mjx bundle` (benchmarks/gpu_env.sh), then
+         `CMD=pipeline CONFIG=experiments/configs/lift_s2l.py:gpu RUN=runs/lift_s2l_gpu
+         bash benchmarks/gpu_bg.sh start`.
   cpu    residual-MLP teacher and student (SPEC §3), 100 demos, 150 rollouts, fewer steps. Not yet run in this
          form (the former variant: ~40 min on 2 cores, teacher success ~0.9 static).
   smoke  every stage at toy size (2 demos, tiny MLPs, 2 test seeds) for tests (~80 s on 2 cores).
