@@ -4,6 +4,9 @@ from typing import Any
 
 import ml_collections
 
+from s2l_jax.io.records import value_text
+from s2l_jax.pipeline.sweep_fields import field_parent
+
 # SPEC §1 / the paper's Tables 1-2: what a variant departs from must be declared with `deviate`
 DEVIATION_KINDS = ("scale", "method")
 
@@ -79,31 +82,23 @@ def eval_fields(
     )
 
 
-def _parent(c: ml_collections.ConfigDict, dotted: str) -> tuple[ml_collections.ConfigDict, str]:
-    *path, leaf = dotted.split(".")
-    node = c
-    for part in path:
-        node = node[part]
-    if leaf not in node:
-        raise KeyError(f"deviation of an unknown field {dotted!r}")
-    return node, leaf
-
-
 def deviate(c: ml_collections.ConfigDict, field: str, value: Any, kind: str, reason: str) -> None:
     """Sets `field` (dotted, from the config's root) to `value` and records the departure in
     `c.deviations`, which the report carries as {field, paper, here, kind, reason}."""
     if kind not in DEVIATION_KINDS:
         raise ValueError(f"deviation kind {kind!r}; valid: {DEVIATION_KINDS}")
-    node, leaf = _parent(c, field)
+    node, leaf = field_parent(c, field)
     paper = node[leaf]
     with node.unlocked():
         node[leaf] = value
-    entry = {"field": field, "paper": _text(paper), "here": _text(value), "kind": kind, "reason": reason}
+    entry = {
+        "field": field,
+        "paper": value_text(paper),
+        "here": value_text(value),
+        "kind": kind,
+        "reason": reason,
+    }
     earlier = [d for d in c.get("deviations", ()) if d["field"] == field]
     if earlier:  # a variant built on another: the paper's value is the first one's
         entry["paper"] = earlier[0]["paper"]
     c.deviations = (*(d for d in c.get("deviations", ()) if d["field"] != field), entry)
-
-
-def _text(v: Any) -> str:
-    return str(v.to_dict()) if isinstance(v, ml_collections.ConfigDict) else repr(v)

@@ -51,3 +51,8 @@ def without(d: dict[str, Any], fields: tuple[str, ...]) -> dict[str, Any]:
         if node is not None:
             node.pop(leaf, None)
     return out
+
+
+def value_text(v: Any) -> str:
+    """A config value as a deviation record writes it: a ConfigDict as its dict, anything else as repr."""
+    return str(v.to_dict()) if hasattr(v, "to_dict") else repr(v)

@@ -18,6 +18,7 @@ import ml_collections
 from s2l_jax.eval.run import EvalSetup
 from s2l_jax.io.lock import FolderLock
 from s2l_jax.io.machine import StageClock
+from s2l_jax.io.records import value_text
 from s2l_jax.pipeline.checkpoint_eval import eval_setup
 from s2l_jax.pipeline.demos import collect_expert_demos
 from s2l_jax.pipeline.lineage import read_inputs
@@ -32,6 +33,7 @@ from s2l_jax.pipeline.stages import (
     teacher_checkpoint,
     train_stages,
 )
+from s2l_jax.pipeline.sweep_fields import field_parent
 from s2l_jax.pipeline.validate import raise_problems, validate_pipeline_config
 from s2l_jax.policies.decision import DecisionRule, Sampler
 from s2l_jax.train.checkpoint import POLICY_FILE
@@ -89,7 +91,8 @@ def check_deviations(
         if d["kind"] not in DEVIATION_KINDS:
             raise ValueError(f"deviation {d['field']}: kind {d['kind']!r} is not one of {DEVIATION_KINDS}")
         if config is not None:
-            here = value_text(field_value(config, d["field"]))
+            node, leaf = field_parent(config, d["field"])
+            here = value_text(node[leaf])
             if here == d["paper"]:
                 continue
             if here != d["here"]:
@@ -99,21 +102,6 @@ def check_deviations(
                 )
         out.append(d)
     return out
-
-
-def field_value(config: ml_collections.ConfigDict, field: str) -> Any:
-    """The value at a dotted `field` of `config` (KeyError naming the field where it has none)."""
-    node: Any = config
-    for part in field.split("."):
-        if part not in node:
-            raise KeyError(f"deviation field {field!r}: the config has no {part!r} there")
-        node = node[part]
-    return node
-
-
-def value_text(v: Any) -> str:
-    """A config value as deviations write it (`experiments.configs.common.deviate`)."""
-    return str(v.to_dict()) if isinstance(v, ml_collections.ConfigDict) else repr(v)
 
 
 def _evaluations(config: ml_collections.ConfigDict, setup: EvalSetup, run: Path, clock, log) -> dict:

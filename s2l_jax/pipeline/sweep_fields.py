@@ -24,8 +24,8 @@ def field_parent(cfg: ml_collections.ConfigDict, dotted: str) -> tuple[ml_collec
     node = cfg
     for name in parents:
         if name not in node:
-            raise KeyError(f"sweep field {dotted!r}: the config has no {name!r}")
+            raise KeyError(f"field {dotted!r}: the config has no {name!r}")
         node = node[name]
     if leaf not in node:
-        raise KeyError(f"sweep field {dotted!r}: the config has no {leaf!r} under {'.'.join(parents)}")
+        raise KeyError(f"field {dotted!r}: the config has no {leaf!r} under {'.'.join(parents)}")
     return node, leaf

@@ -26,8 +26,8 @@ def stack_states(states: Sequence[TrainState]) -> TrainState:
 
 
 @jax.jit
-def _take(tree_K: Any, k: jax.Array) -> Any:
-    return jax.tree.map(lambda x_K: x_K[k], tree_K)
+def _take(tree_K: Any, index: jax.Array) -> Any:
+    return jax.tree.map(lambda x_K: x_K[index], tree_K)
 
 
 def model_slice(tree_K: Any, k: int) -> Any:
@@ -36,14 +36,9 @@ def model_slice(tree_K: Any, k: int) -> Any:
     return _take(tree_K, jnp.asarray(k, jnp.int32))
 
 
-@jax.jit
-def _take_many(tree_K: Any, ks: jax.Array) -> Any:
-    return jax.tree.map(lambda x_K: x_K[ks], tree_K)
-
-
 def models_subset(tree_K: Any, ks: Sequence[int]) -> Any:
     """Models `ks`' parts of a stacked pytree, stacked in that order, as one compiled program."""
-    return _take_many(tree_K, jnp.asarray(ks, jnp.int32))
+    return _take(tree_K, jnp.asarray(ks, jnp.int32))
 
 
 def unstack_state(state_K: TrainState) -> list[TrainState]:
