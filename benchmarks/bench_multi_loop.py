@@ -101,7 +101,7 @@ def main() -> None:
         demos.num_episodes, demos.workers = 4, 2
         collect_expert_demos(demos, root / "demos")
         base = student_config(args.tiny, str(root / "demos/demos.zarr"), calls, args.steps_per_call)
-        base.eval.val_episodes = args.val_episodes or (2 if args.tiny else base.eval.val_episodes)
+        val_episodes = args.val_episodes or (2 if args.tiny else 20)  # the sweeps validate on 20
         base.eval.max_steps = args.val_steps or (20 if args.tiny else 0)
         report: dict = {
             **run_header(args.tiny),
@@ -132,6 +132,8 @@ def main() -> None:
                     "ms_all": [round(t, 2) for t in ms_per_call(workdirs[0])],
                 }
             )
+            for c in configs:
+                c.eval.val_episodes = val_episodes
             report["results"][-1].update(validation_seconds(configs, root / f"val{k}"))
             Path(args.out).write_text(json.dumps(report, indent=2))
 

@@ -51,6 +51,24 @@ def _adamw(flat: bool) -> optax.GradientTransformation:
     return optax.flatten(tx) if flat else tx
 
 
+def _kernel_kind(name: str) -> str:
+    """A kernel's kind from its name: XLA's fusion kinds (gemm, reduce, concatenate, convert, other loop
+    fusions), cuBLAS/cuDNN matmuls and convs, copies and memsets."""
+    low = name.lower()
+    if low.startswith("memcpy") or low.startswith("memset"):
+        return "copy"
+    if (
+        "gemm" in low
+        or low.startswith(("nvjet", "cutlass", "sm80_", "sm90_", "void cutlass"))
+        or "xmma" in low
+    ):
+        return "matmul"
+    for kind in ("reduce", "concatenate", "convert", "transpose", "scatter", "gather"):
+        if kind in low:
+            return kind
+    return "elementwise" if "fusion" in low else "other"
+
+
 def _device_time_by_kernel(trace_dir: str, top: int) -> dict:
     """Per trace line of the GPU planes: event count, summed duration, span and the top kernels."""
     from jax.profiler import ProfileData
@@ -74,11 +92,19 @@ def _device_time_by_kernel(trace_dir: str, top: int) -> dict:
             total = sum(v[1] for v in by_name.values())
             span = max(e.end_ns for e in events) - min(e.start_ns for e in events)
             ranked = sorted(by_name.items(), key=lambda kv: -kv[1][1])[:top]
+            kinds = collections.defaultdict(lambda: [0, 0.0])
+            for name, (count, ns) in by_name.items():
+                kinds[_kernel_kind(name)][0] += count
+                kinds[_kernel_kind(name)][1] += ns
             out[f"{plane.name} | {line.name}"] = {
                 "events": len(events),
                 "sum_ms": total / 1e6,
                 "span_ms": span / 1e6,
                 "busy": total / span if span else None,
+                "kinds": {
+                    k: {"count": c, "ms": d / 1e6}
+                    for k, (c, d) in sorted(kinds.items(), key=lambda kv: -kv[1][1])
+                },
                 "top": [{"name": n[:160], "count": c, "ms": d / 1e6} for n, (c, d) in ranked],
             }
     if not out:
@@ -98,6 +124,7 @@ def main() -> None:
     parser.add_argument(
         "--resample-impl", default="xla", help="unet.Downsample1d/Upsample1d impl: xla | matmul"
     )
+    parser.add_argument("--norm-impl", default="flax", help="unet GroupNorm impl: flax | vjp")
     parser.add_argument("--unroll", type=int, default=1, help="denoising steps per loop iteration (sample)")
     args = parser.parse_args()
     parts = args.only.split(",")
@@ -116,6 +143,7 @@ def main() -> None:
                 "dtype": dtype,
                 "conv_impl": args.conv_impl,
                 "resample_impl": args.resample_impl,
+                "norm_impl": args.norm_impl,
                 **unet,
             }
         )
@@ -131,6 +159,7 @@ def main() -> None:
         "dtype": dtype,
         "conv_impl": args.conv_impl,
         "resample_impl": args.resample_impl,
+        "norm_impl": args.norm_impl,
         "sample_unroll": args.unroll,
         "ms": {},
     }

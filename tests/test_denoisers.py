@@ -3,6 +3,7 @@
 import math
 import re
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import ml_collections
@@ -18,7 +19,7 @@ from s2l_jax.models import (
     sinusoidal_embedding,
 )
 from s2l_jax.models.mlp import FiLMResidualBlock
-from s2l_jax.models.unet import Conv1d, Downsample1d, Upsample1d
+from s2l_jax.models.unet import Conv1d, Downsample1d, GroupNorm1d, Upsample1d
 
 TINY_UNET = dict(down_dims=(16, 32), kernel_size=3, diffusion_step_embed_dim=32)
 # One jitted apply shared by the tests, so the tiny U-Net compiles once per input shape.
@@ -106,6 +107,66 @@ def test_resampling_impls_match_torch_style_loops():
             got_up = Upsample1d(impl).apply({"params": {"conv": {"kernel": w4, "bias": b}}}, jnp.asarray(x))
         np.testing.assert_allclose(got_down, down, rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(got_up, up, rtol=1e-5, atol=1e-5)
+
+
+def _group_norm_reference(x, scale, bias, groups, eps=1e-5):
+    """torch's GroupNorm on (B, T, C) in float64: statistics over (T, C/groups) per sample and group."""
+    b, t, c = x.shape
+    grouped = x.reshape(b, t, groups, c // groups)
+    mean = grouped.mean(axis=(1, 3), keepdims=True)
+    var = grouped.var(axis=(1, 3), keepdims=True)
+    return ((grouped - mean) / np.sqrt(var + eps)).reshape(b, t, c) * scale + bias
+
+
+@pytest.mark.parametrize("shape,groups", [((3, 8, 16), 8), ((2, 4, 12), 3), ((1, 1, 8), 2)])
+def test_group_norm_vjp_matches_float64_torch_style_and_flax(shape, groups):
+    rng = np.random.RandomState(2)
+    x = rng.randn(*shape) * 3 + 1
+    scale, bias = rng.randn(shape[-1]), rng.randn(shape[-1])
+    probe = rng.randn(*shape)  # loss = Σ probe ⊙ y, so dL/dy = probe
+    params = {"params": {"scale": jnp.asarray(scale, jnp.float32), "bias": jnp.asarray(bias, jnp.float32)}}
+
+    def loss(module):
+        return lambda p, xx: jnp.sum(jnp.asarray(probe, jnp.float32) * module.apply(p, xx))
+
+    xj = jnp.asarray(x, jnp.float32)
+    ours, flax_gn = GroupNorm1d(groups), nn.GroupNorm(num_groups=groups, epsilon=1e-5)
+    np.testing.assert_allclose(
+        ours.apply(params, xj), _group_norm_reference(x, scale, bias, groups), atol=2e-5
+    )
+    np.testing.assert_array_equal(ours.apply(params, xj), flax_gn.apply(params, xj))  # the same forward ops
+    grads = jax.grad(loss(ours), argnums=(0, 1))(params, xj)
+    flax_grads = jax.grad(loss(flax_gn), argnums=(0, 1))(params, xj)
+    # float64 reference gradients by central differences of the reference (the loss is quadratic-free in
+    # bias and linear in scale, so those are exact; x's are accurate to ~1e-6 at this step)
+    ref = lambda xx: float(np.sum(probe * _group_norm_reference(xx, scale, bias, groups)))
+    dx_ref = np.zeros_like(x)
+    for i in np.ndindex(x.shape):
+        step = np.zeros_like(x)
+        step[i] = 1e-5
+        dx_ref[i] = (ref(x + step) - ref(x - step)) / 2e-5
+    xhat = _group_norm_reference(x, np.ones_like(scale), np.zeros_like(bias), groups)
+    np.testing.assert_allclose(grads[1], dx_ref, atol=5e-4)
+    np.testing.assert_allclose(grads[0]["params"]["bias"], probe.sum((0, 1)), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(grads[0]["params"]["scale"], (probe * xhat).sum((0, 1)), rtol=1e-4, atol=1e-4)
+    for got, want in zip(jax.tree.leaves(grads), jax.tree.leaves(flax_grads)):
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+
+
+def test_unet_norm_impls_agree():
+    x, t, c = _inputs()
+    flax_unet, vjp_unet = ConditionalUnet1D(**TINY_UNET), ConditionalUnet1D(**TINY_UNET, norm_impl="vjp")
+    params = _numpy_params(flax_unet, x, t, c)
+    loss = lambda m: lambda p: jnp.sum(jnp.sin(m.apply({"params": p}, x, t, c)))
+    np.testing.assert_allclose(  # jitted vs eager: float rounding only
+        vjp_unet.apply({"params": params}, x, t, c), _TINY_APPLY({"params": params}, x, t, c), atol=1e-6
+    )
+    for got, want in zip(
+        jax.tree.leaves(jax.grad(loss(vjp_unet))(params)), jax.tree.leaves(jax.grad(loss(flax_unet))(params))
+    ):
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5 * float(np.abs(want).max()) + 1e-7)
+    with pytest.raises(ValueError, match="norm impl"):
+        ConditionalUnet1D(**TINY_UNET, norm_impl="fused").init(jax.random.key(0), x, t, c)
 
 
 def test_dp_pusht_unet_has_exact_parameter_count():

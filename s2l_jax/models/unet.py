@@ -1,5 +1,6 @@
 """DP's ConditionalUnet1D in flax.linen, laid out so a DP PyTorch state_dict maps onto it one-to-one."""
 
+import functools
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -47,6 +48,7 @@ _torch_like_init = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "unifor
 
 
 CONV_IMPLS = ("matmul", "shift", "xla")
+NORM_IMPLS = ("flax", "vjp")
 RESAMPLE_IMPLS = ("xla", "matmul")
 
 
@@ -107,6 +109,64 @@ class Conv1d(nn.Module):
         return y + bias
 
 
+def _per_channel(v_BxG: jax.Array, channels: int) -> jax.Array:
+    """(B, G) group values repeated over each group's channels, as (B, 1, C)."""
+    return jnp.repeat(v_BxG, channels // v_BxG.shape[-1], axis=-1)[:, None, :]
+
+
+def _group_norm_fwd(x, scale, bias, groups, epsilon):
+    """nn.GroupNorm's forward pass, op for op (float32 statistics by E[x²] − E[x]² clipped at 0, output
+    in x's dtype), and the residuals of `_group_norm_bwd`."""
+    batch, length, channels = x.shape
+    grouped = x.astype(jnp.float32).reshape(batch, length, groups, -1)
+    mean = grouped.mean((1, 3))
+    var = jnp.maximum(0.0, jnp.square(grouped).mean((1, 3)) - jnp.square(mean))
+    rstd = jax.lax.rsqrt(var + epsilon)
+    y = (x.astype(jnp.float32) - _per_channel(mean, channels)) * (_per_channel(rstd, channels) * scale) + bias
+    return y.astype(x.dtype), (x, scale, mean, rstd)
+
+
+def _group_norm_bwd(groups, epsilon, residuals, dy):
+    """The input, scale and bias gradients, every sum taken over T per (sample, channel) first, then
+    over the batch or each group's channels: no array is transposed (autodiff of the grouped view
+    transposes it inside slow column reductions; see benchmarks/profile_unet.py)."""
+    del epsilon
+    x, scale, mean, rstd = residuals
+    batch, length, channels = x.shape
+    n = length * (channels // groups)
+    rstd_c = _per_channel(rstd, channels)
+    xhat = (x.astype(jnp.float32) - _per_channel(mean, channels)) * rstd_c
+    dy32 = dy.astype(jnp.float32)
+    sum_dy, sum_dy_xhat = dy32.sum(1), (dy32 * xhat).sum(1)  # (B, C)
+    group_mean = lambda v: _per_channel((v * scale).reshape(batch, groups, -1).sum(-1) / n, channels)
+    dx = rstd_c * (dy32 * scale - group_mean(sum_dy) - xhat * group_mean(sum_dy_xhat))
+    return dx.astype(x.dtype), sum_dy_xhat.sum(0), sum_dy.sum(0)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4))
+def group_norm(x: jax.Array, scale: jax.Array, bias: jax.Array, groups: int, epsilon: float) -> jax.Array:
+    """GroupNorm of (B, T, C) over (T, C/groups): nn.GroupNorm's numbers, with a hand-written backward."""
+    return _group_norm_fwd(x, scale, bias, groups, epsilon)[0]
+
+
+group_norm.defvjp(_group_norm_fwd, _group_norm_bwd)
+
+
+class GroupNorm1d(nn.Module):
+    """nn.GroupNorm(num_groups, epsilon) on (B, T, C), same params (``scale``, ``bias``) and forward
+    pass, with `group_norm`'s backward."""
+
+    num_groups: int
+    epsilon: float = 1e-5
+
+    @nn.compact
+    def __call__(self, x_BxTxC: jax.Array) -> jax.Array:
+        channels = x_BxTxC.shape[-1]
+        scale = self.param("scale", nn.initializers.ones, (channels,), jnp.float32)
+        bias = self.param("bias", nn.initializers.zeros, (channels,), jnp.float32)
+        return group_norm(x_BxTxC, scale, bias, self.num_groups, self.epsilon)
+
+
 class Conv1dBlock(nn.Module):
     """Conv1d(k, padding k//2) → GroupNorm → Mish on (B, T, C) inputs (DP's Conv1dBlock)."""
 
@@ -115,12 +175,18 @@ class Conv1dBlock(nn.Module):
     n_groups: int = 8
     conv_impl: str = "matmul"
     dtype: Dtype = jnp.float32
+    norm_impl: str = "flax"
 
     @nn.compact
     def __call__(self, x_BxTxC: jax.Array) -> jax.Array:
         h = Conv1d(self.features, self.kernel_size, self.conv_impl, self.dtype, name="block_0")(x_BxTxC)
         # flax GroupNorm reduces over all non-batch axes per group, like torch's over (C/G, T).
-        h = nn.GroupNorm(num_groups=self.n_groups, epsilon=1e-5, dtype=self.dtype, name="block_1")(h)
+        if self.norm_impl == "flax":
+            h = nn.GroupNorm(num_groups=self.n_groups, epsilon=1e-5, dtype=self.dtype, name="block_1")(h)
+        elif self.norm_impl == "vjp":
+            h = GroupNorm1d(self.n_groups, 1e-5, name="block_1")(h.astype(self.dtype))
+        else:
+            raise ValueError(f"unknown norm impl {self.norm_impl!r}; valid: {', '.join(NORM_IMPLS)}")
         return jax.nn.mish(h)
 
 
@@ -132,13 +198,20 @@ class ConditionalResidualBlock1D(nn.Module):
     n_groups: int = 8
     conv_impl: str = "matmul"
     dtype: Dtype = jnp.float32
+    norm_impl: str = "flax"
 
     @nn.compact
     def __call__(
         self, x_BxTxC: jax.Array, cond_BxD: jax.Array | None, film_Bx2C: jax.Array | None = None
     ) -> jax.Array:
         conv_block = lambda name: Conv1dBlock(
-            self.features, self.kernel_size, self.n_groups, self.conv_impl, self.dtype, name=name
+            self.features,
+            self.kernel_size,
+            self.n_groups,
+            self.conv_impl,
+            self.dtype,
+            self.norm_impl,
+            name=name,
         )
         out = conv_block("blocks_0")(x_BxTxC)
         if film_Bx2C is None:
@@ -280,6 +353,7 @@ class ConditionalUnet1D(nn.Module):
     conv_impl: str = "matmul"
     resample_impl: str = "xla"
     dtype: Dtype = jnp.float32
+    norm_impl: str = "flax"
 
     @nn.compact
     def __call__(
@@ -310,7 +384,13 @@ class ConditionalUnet1D(nn.Module):
 
         def res_block(features: int, name: str):
             block = ConditionalResidualBlock1D(
-                features, self.kernel_size, self.n_groups, self.conv_impl, self.dtype, name=name
+                features,
+                self.kernel_size,
+                self.n_groups,
+                self.conv_impl,
+                self.dtype,
+                self.norm_impl,
+                name=name,
             )
             return lambda x, g: block(x, g, None if film is None else film[name])
 
@@ -339,6 +419,7 @@ class ConditionalUnet1D(nn.Module):
             self.n_groups,
             self.conv_impl,
             self.dtype,
+            self.norm_impl,
             name="final_conv_0",
         )(x)
         x = Conv1d(action_dim, 1, self.conv_impl, self.dtype, name="final_conv_1")(x)
