@@ -29,8 +29,9 @@ Figures:
               included) took 20:29 on one H200: demos 25 s, teacher 267 s, evaluations 240 s, collection
               136 s, student 561 s (300 epochs). Its folder comes home without weights
               (benchmarks/gpu_bg.sh); carried back, the seed's other students train from its rollouts, as
-              one vmapped step (seeds 1 and 2: ~16 min on one H200, an estimate: 114,300 steps at
-              ~4.5 ms for the two, 10 validations of both together ~20 s each, 6 evaluations ~35 s each).
+              one vmapped step (seeds 1 and 2: ~19 min on one H100. Measured: 52 s to the first step,
+              then 58,000 of the 114,300 steps in 453 s, 4.8 ms per step for the two and ~30 s for each
+              validation of both together; the 6 evaluations, ~35 s each, are estimated).
               Teacher seed 0, student seed 0 (results/figures/fig4_pusht): teacher 0.947
               open / 0.980 closed static, 0.613 / 0.957 at bid 1; student 0.912 static, 0.882 at bid 1.
   fig2b       the env-noise sweep: the same policies under `bid` {0, 0.5, 1, 1.5, 2} and `bid_step` 1.
