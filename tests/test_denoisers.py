@@ -155,18 +155,23 @@ def test_group_norm_vjp_matches_float64_torch_style_and_flax(shape, groups):
 
 def test_unet_norm_impls_agree():
     x, t, c = _inputs()
-    flax_unet, vjp_unet = ConditionalUnet1D(**TINY_UNET), ConditionalUnet1D(**TINY_UNET, norm_impl="vjp")
-    params = _numpy_params(flax_unet, x, t, c)
-    loss = lambda m: lambda p: jnp.sum(jnp.sin(m.apply({"params": p}, x, t, c)))
-    np.testing.assert_allclose(  # jitted vs eager: float rounding only
-        vjp_unet.apply({"params": params}, x, t, c), _TINY_APPLY({"params": params}, x, t, c), atol=1e-6
+    vjp_unet = ConditionalUnet1D(**TINY_UNET, norm_impl="vjp")
+    params = _numpy_params(vjp_unet, x, t, c)
+    np.testing.assert_allclose(  # the same forward ops, compiled apart: float rounding only
+        jax.jit(vjp_unet.apply)({"params": params}, x, t, c),
+        _TINY_APPLY({"params": params}, x, t, c),
+        atol=1e-6,
     )
-    for got, want in zip(
-        jax.tree.leaves(jax.grad(loss(vjp_unet))(params)), jax.tree.leaves(jax.grad(loss(flax_unet))(params))
-    ):
-        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5 * float(np.abs(want).max()) + 1e-7)
+    # every GroupNorm of the U-Net runs the hand-written backward (checked against flax's above)
+    norms = [
+        p for p in jax.tree_util.tree_flatten_with_path(params)[0] if "scale" in jax.tree_util.keystr(p[0])
+    ]
+    jaxpr = str(jax.make_jaxpr(lambda p: vjp_unet.apply({"params": p}, x, t, c))(params))
+    assert len(norms) == jaxpr.count("custom_vjp_call") == 17  # 8 residual blocks × 2, and the final conv
     with pytest.raises(ValueError, match="norm impl"):
-        ConditionalUnet1D(**TINY_UNET, norm_impl="fused").init(jax.random.key(0), x, t, c)
+        jax.eval_shape(
+            lambda: ConditionalUnet1D(**TINY_UNET, norm_impl="fused").init(jax.random.key(0), x, t, c)
+        )
 
 
 def test_dp_pusht_unet_has_exact_parameter_count():
