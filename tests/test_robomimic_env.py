@@ -1,5 +1,8 @@
 """RoboMimic envs on robosuite: dims, both action modes, seeded resets, worker batching, noise, errors."""
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -134,3 +137,18 @@ def test_noise_perturbs_only_the_position_and_push_moves_the_object():
     moved = np.linalg.norm(after[0, :2] - reference[0, :2])
     assert 0.015 < moved < 0.025  # push_distance is in mm for robomimic: 20 mm
     assert abs(after[0, 2] - reference[0, 2]) < 0.003  # in the table plane
+
+
+def test_robosuite_imports_without_its_start_up_warnings():
+    # robosuite warns while it imports (no private macro file, optional robots and IK missing); a fresh
+    # process building an env shows none of it, and robosuite's errors still get through
+    code = (
+        "import logging\n"
+        "from s2l_jax.envs.robomimic import RobomimicEnv\n"
+        "RobomimicEnv('lift').reset(0)\n"
+        "logging.getLogger('robosuite_logs').error('an error shows')\n"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert "WARNING" not in run.stdout + run.stderr
+    assert "an error shows" in run.stdout + run.stderr

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from s2l_jax.geometry.rotation6d import matrix_to_rot6d
+from s2l_jax.io.quiet import import_robosuite
 
 ARM_ACTION_DIM = 7  # pos 3, axis-angle 3, gripper 1
 _NO_RENDER = {"has_renderer": False, "has_offscreen_renderer": False, "use_camera_obs": False}
@@ -45,8 +46,7 @@ def make_robosuite_env(
 
     ``arm_overrides`` update every arm's OSC config (e.g. ``{"input_type": "absolute"}``).
     """
-    import robosuite
-
+    robosuite = import_robosuite()
     kwargs = copy.deepcopy(dict(env_meta["env_kwargs"]))
     kwargs.pop("env_name", None)
     robots = kwargs.get("robots", "Panda")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import logging
 import random
 from collections.abc import Iterator
 from typing import Any
@@ -14,13 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from s2l_jax.envs import robomimic_tasks as rt
 from s2l_jax.geometry.rotation6d import matrix_to_rot6d, rot6d_to_matrix
-
-
-def _quiet_robosuite() -> None:
-    logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
-    for name in list(logging.root.manager.loggerDict):
-        if name.startswith("robosuite"):
-            logging.getLogger(name).setLevel(logging.ERROR)
+from s2l_jax.io.quiet import import_robosuite
 
 
 def controller_config(action_mode: str) -> dict[str, Any]:
@@ -59,9 +52,7 @@ class RobomimicEnv:
     """
 
     def __init__(self, task: str, action_mode: str = "delta", max_steps: int = rt.MAX_STEPS):
-        import robosuite
-
-        _quiet_robosuite()
+        robosuite = import_robosuite()
         self.task = rt.robomimic_task(task)
         self.action_mode = action_mode
         self.action_dim = rt.action_dim(action_mode)
