@@ -88,7 +88,6 @@ def main() -> None:
     parser.add_argument("--calls", type=int, default=0, help="calls of the step per run (0: 30; 8 tiny)")
     parser.add_argument("--steps-per-call", type=int, default=0, help="0: the config's (2 with --tiny)")
     parser.add_argument("--val-episodes", type=int, default=0, help="0: the config's (2 with --tiny)")
-    parser.add_argument("--val-steps", type=int, default=0, help="episode length (0: the task's; 20 tiny)")
     parser.add_argument("--tiny", action="store_true", help="the :cpu student, few calls (CPU check)")
     parser.add_argument("--out", default="bench_multi_loop.json")
     args = parser.parse_args()
@@ -102,7 +101,6 @@ def main() -> None:
         collect_expert_demos(demos, root / "demos")
         base = student_config(args.tiny, str(root / "demos/demos.zarr"), calls, args.steps_per_call)
         val_episodes = args.val_episodes or (2 if args.tiny else 20)  # the sweeps validate on 20
-        base.eval.max_steps = args.val_steps or (20 if args.tiny else 0)
         report: dict = {
             **run_header(args.tiny),
             "device": str(jax.devices()[0]),
