@@ -71,7 +71,9 @@ def test_graft_names_a_parameter_it_cannot_carry():
         graft_params(student.init_params(jax.random.key(0)), teacher.init_params(jax.random.key(1)))
     unet = make_policy(_tiny_unet_teacher(), OBS_NORM, ACT_NORM)
     with pytest.raises(ValueError, match="has no parameters"):
-        graft_params(jax.eval_shape(unet.init_params, jax.random.key(0)), teacher.init_params(jax.random.key(1)))
+        graft_params(
+            jax.eval_shape(unet.init_params, jax.random.key(0)), teacher.init_params(jax.random.key(1))
+        )
 
 
 @pytest.fixture(scope="module")
