@@ -37,9 +37,9 @@ Figures:
   fig2b       the env-noise sweep: the same policies under `bid` {0, 0.5, 1, 1.5, 2} and `bid_step` 1.
   fig3a       the student's context noise σ ∈ {0, 0.1, 0.2, 0.3, 0.4} (one teacher seed; σ = 0.2 is the
               pipeline's own student, the other four train as one vmapped step). On gpu from teacher seed
-              0's folder: ~20 min on one H200 (an estimate from measured parts: 4 models in a step cost
-              1.84× one, results/multi_model_speed; 10 validations of the four together; 8 evaluations
-              of ~35 s).
+              0's folder: ~25 min on one H100, an estimate from measured parts: 4 models in a step cost
+              1.84× one (results/multi_model_speed, H200), ~11 min for 114,300 steps; 10 validations of
+              the four together, ~45 s each (two together took ~30 s); 8 evaluations of ~35 s.
   fig3b       the collection's mode coefficient d ∈ {−0.5, 0, 0.5, 1} (each d collects its own rollouts;
               d = 0.5 is the pipeline's own collection and student).
 
