@@ -137,8 +137,8 @@ def test_group_norm_vjp_matches_float64_torch_style_and_flax(shape, groups):
     np.testing.assert_array_equal(ours.apply(params, xj), flax_gn.apply(params, xj))  # the same forward ops
     grads = jax.grad(loss(ours), argnums=(0, 1))(params, xj)
     flax_grads = jax.grad(loss(flax_gn), argnums=(0, 1))(params, xj)
-    # float64 reference gradients by central differences of the reference (the loss is quadratic-free in
-    # bias and linear in scale, so those are exact; x's are accurate to ~1e-6 at this step)
+    # float64 references: x's gradient by central differences of the reference (accurate to ~1e-6 at
+    # this step); bias's and scale's in closed form, Σ probe and Σ probe · x̂ over batch and time
     ref = lambda xx: float(np.sum(probe * _group_norm_reference(xx, scale, bias, groups)))
     dx_ref = np.zeros_like(x)
     for i in np.ndindex(x.shape):
@@ -151,6 +151,28 @@ def test_group_norm_vjp_matches_float64_torch_style_and_flax(shape, groups):
     np.testing.assert_allclose(grads[0]["params"]["scale"], (probe * xhat).sum((0, 1)), rtol=1e-4, atol=1e-4)
     for got, want in zip(jax.tree.leaves(grads), jax.tree.leaves(flax_grads)):
         np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+
+
+def test_group_norm_vjp_under_jit_vmap_and_bf16_matches_flax():
+    # training vmaps the jitted step over K models' stacked params; the :gpu U-Net computes in bf16
+    rng = np.random.RandomState(3)
+    x = jnp.asarray(rng.randn(2, 4, 8, 16), jnp.float32)  # (K, B, T, C)
+    params = {"params": {"scale": jnp.asarray(1 + rng.randn(2, 16), jnp.float32),
+                         "bias": jnp.asarray(rng.randn(2, 16), jnp.float32)}}  # fmt: skip
+    probe = jnp.asarray(rng.randn(4, 8, 16), jnp.float32)
+
+    def grads(module, dtype):
+        loss = lambda p, xx: jnp.sum(probe * module.apply(p, xx.astype(dtype)).astype(jnp.float32))
+        return jax.jit(jax.vmap(jax.grad(loss, argnums=(0, 1))))(params, x)
+
+    # bf16 keeps 8 bits: the two backward passes, summing in other orders, round a few % apart
+    for dtype, tol in ((jnp.float32, 1e-5), (jnp.bfloat16, 5e-2)):
+        got = grads(GroupNorm1d(4), dtype)
+        want = grads(nn.GroupNorm(num_groups=4, epsilon=1e-5, dtype=dtype), dtype)
+        for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+            assert g.dtype == w.dtype
+            scale = float(jnp.abs(w.astype(jnp.float32)).max())
+            np.testing.assert_allclose(np.asarray(g, np.float32), np.asarray(w, np.float32), atol=tol * scale)
 
 
 def test_unet_norm_impls_agree():

@@ -115,8 +115,10 @@ def _per_channel(v_BxG: jax.Array, channels: int) -> jax.Array:
 
 
 def _group_norm_fwd(x, scale, bias, groups, epsilon):
-    """nn.GroupNorm's forward pass, op for op (float32 statistics by E[x²] − E[x]² clipped at 0, output
-    in x's dtype), and the residuals of `_group_norm_bwd`."""
+    """nn.GroupNorm(dtype=x.dtype)'s forward pass, the same ops in the same order (float32 statistics by
+    E[x²] − E[x]² clipped at 0, output in x's dtype; in bf16 XLA's fusions may round them differently, as
+    they do flax's own), and the residuals of `_group_norm_bwd`. Where the clip binds, flax passes no
+    gradient through the variance and `_group_norm_bwd` does; both outputs are meaningless there."""
     batch, length, channels = x.shape
     grouped = x.astype(jnp.float32).reshape(batch, length, groups, -1)
     mean = grouped.mean((1, 3))
@@ -153,8 +155,8 @@ group_norm.defvjp(_group_norm_fwd, _group_norm_bwd)
 
 
 class GroupNorm1d(nn.Module):
-    """nn.GroupNorm(num_groups, epsilon) on (B, T, C), same params (``scale``, ``bias``) and forward
-    pass, with `group_norm`'s backward."""
+    """nn.GroupNorm(num_groups, epsilon, dtype=x.dtype) on (B, T, C): the same params (``scale``,
+    ``bias``, float32) and forward pass, with `group_norm`'s backward (reverse mode only: custom_vjp)."""
 
     num_groups: int
     epsilon: float = 1e-5
