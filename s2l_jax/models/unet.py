@@ -169,6 +169,12 @@ class GroupNorm1d(nn.Module):
         return group_norm(x_BxTxC, scale, bias, self.num_groups, self.epsilon)
 
 
+def _block_settings(module: nn.Module) -> dict[str, Any]:
+    """The conv-block settings a U-Net module passes down to the blocks it builds."""
+    names = ("kernel_size", "n_groups", "conv_impl", "dtype", "norm_impl")
+    return {name: getattr(module, name) for name in names}
+
+
 class Conv1dBlock(nn.Module):
     """Conv1d(k, padding k//2) → GroupNorm → Mish on (B, T, C) inputs (DP's Conv1dBlock)."""
 
@@ -186,7 +192,7 @@ class Conv1dBlock(nn.Module):
         if self.norm_impl == "flax":
             h = nn.GroupNorm(num_groups=self.n_groups, epsilon=1e-5, dtype=self.dtype, name="block_1")(h)
         elif self.norm_impl == "vjp":
-            h = GroupNorm1d(self.n_groups, 1e-5, name="block_1")(h.astype(self.dtype))
+            h = GroupNorm1d(self.n_groups, 1e-5, name="block_1")(h)  # h is in the compute dtype
         else:
             raise ValueError(f"unknown norm impl {self.norm_impl!r}; valid: {', '.join(NORM_IMPLS)}")
         return jax.nn.mish(h)
@@ -206,15 +212,7 @@ class ConditionalResidualBlock1D(nn.Module):
     def __call__(
         self, x_BxTxC: jax.Array, cond_BxD: jax.Array | None, film_Bx2C: jax.Array | None = None
     ) -> jax.Array:
-        conv_block = lambda name: Conv1dBlock(
-            self.features,
-            self.kernel_size,
-            self.n_groups,
-            self.conv_impl,
-            self.dtype,
-            self.norm_impl,
-            name=name,
-        )
+        conv_block = lambda name: Conv1dBlock(self.features, **_block_settings(self), name=name)
         out = conv_block("blocks_0")(x_BxTxC)
         if film_Bx2C is None:
             embed = nn.Dense(
@@ -385,15 +383,7 @@ class ConditionalUnet1D(nn.Module):
             global_feature = jnp.concatenate([emb, cond_BxC.astype(emb.dtype)], axis=-1)
 
         def res_block(features: int, name: str):
-            block = ConditionalResidualBlock1D(
-                features,
-                self.kernel_size,
-                self.n_groups,
-                self.conv_impl,
-                self.dtype,
-                self.norm_impl,
-                name=name,
-            )
+            block = ConditionalResidualBlock1D(features, **_block_settings(self), name=name)
             return lambda x, g: block(x, g, None if film is None else film[name])
 
         x = x_BxHxA.astype(self.dtype)
@@ -415,15 +405,7 @@ class ConditionalUnet1D(nn.Module):
             x = res_block(dim_in, f"up_modules_{j}_1")(x, global_feature)
             x = Upsample1d(self.resample_impl, self.dtype, name=f"up_modules_{j}_2")(x)
 
-        x = Conv1dBlock(
-            self.down_dims[0],
-            self.kernel_size,
-            self.n_groups,
-            self.conv_impl,
-            self.dtype,
-            self.norm_impl,
-            name="final_conv_0",
-        )(x)
+        x = Conv1dBlock(self.down_dims[0], **_block_settings(self), name="final_conv_0")(x)
         x = Conv1d(action_dim, 1, self.conv_impl, self.dtype, name="final_conv_1")(x)
         return x.astype(x_BxHxA.dtype)
 
