@@ -12,7 +12,7 @@ On a GPU machine whose sessions end (benchmarks/gpu_bg.sh runs the command in th
 device calls and returns the folder without weights), teacher seed 0's finished stages come from the
 results, and its other students train from its rollouts; `teacher_seeds` picks the seeds of one session:
 
-    tar xzf results/figures/fig4_pusht/teacher_seed0_weightless.tgz -C runs/pusht_figures_gpu
+    for t in results/figures/fig4_pusht/*.tgz; do tar xzf $t -C runs/pusht_figures_gpu; done
     CMD=figure CONFIG=experiments/configs/figures.py:fig4_pusht RUN=runs/pusht_figures_gpu \
         bash benchmarks/gpu_bg.sh start --config.figure.teacher_seeds='(0,)'
 
@@ -29,11 +29,10 @@ Figures:
               included) took 20:29 on one H200: demos 25 s, teacher 267 s, evaluations 240 s, collection
               136 s, student 561 s (300 epochs). Its folder comes home without weights
               (benchmarks/gpu_bg.sh); carried back, the seed's other students train from its rollouts, as
-              one vmapped step (seeds 1 and 2: ~19 min on one H100. Measured: 52 s to the first step,
-              then 58,000 of the 114,300 steps in 453 s, 4.8 ms per step for the two and ~30 s for each
-              validation of both together; the 6 evaluations, ~35 s each, are estimated).
-              Teacher seed 0, student seed 0 (results/figures/fig4_pusht): teacher 0.947
-              open / 0.980 closed static, 0.613 / 0.957 at bid 1; student 0.912 static, 0.882 at bid 1.
+              one vmapped step (seeds 1 and 2: 21 min on one H100, start to figure: 114,300 steps each
+              in 908 s with their validations, then 6 evaluations of ~35 s).
+              Teacher seed 0 and its 3 students (results/figures/fig4_pusht): teacher 0.947 open / 0.980
+              closed static, 0.613 / 0.957 at bid 1; students 0.912-0.928 static, 0.882-0.904 at bid 1.
   fig2b       the env-noise sweep: the same policies under `bid` {0, 0.5, 1, 1.5, 2} and `bid_step` 1.
   fig3a       the student's context noise σ ∈ {0, 0.1, 0.2, 0.3, 0.4} (one teacher seed; σ = 0.2 is the
               pipeline's own student, the other four train as one vmapped step). On gpu from teacher seed

@@ -412,7 +412,7 @@ def plot_figure(fig: dict[str, Any], path: Path) -> Path:
     ax.set_ylabel("mean score")
     ax.set_ylim(0, 1.02)
     seeds = f"{len(fig['teacher_seeds'])} teacher × {len(fig['student_seeds'])} student seeds"
-    ax.set_title(f"{fig['name']}: {seeds} ({fig['device']}, {fig['commit']})", fontsize=8)
+    ax.set_title(f"{fig['name']}: {seeds}\n{fig['device']}, {fig['commit']}", fontsize=8)
     ax.legend(fontsize=7)
     f.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -202,7 +202,7 @@ def plot_scaling(fig: dict[str, Any], path: Path) -> Path:
         ax.legend(fontsize=7)
     np.atleast_1d(axes)[0].set_ylabel("mean score")
     np.atleast_1d(axes)[0].set_ylim(0, 1.02)
-    f.suptitle(f"{fig['name']} ({fig['device']}, {fig['commit']})", fontsize=8)
+    f.suptitle(f"{fig['name']}\n{fig['device']}, {fig['commit']}", fontsize=8)
     f.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     f.savefig(path, dpi=120)
