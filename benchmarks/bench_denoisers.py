@@ -41,14 +41,6 @@ VARIANTS = {
     "unet_bf16_film_shift": {"kind": "unet", "dtype": "bfloat16", "film": True, "conv_impl": "shift"},
     # the stride-2 down/up-sampling convs as matmuls too (unet.Downsample1d / Upsample1d)
     "unet_bf16_film_mm": {"kind": "unet", "dtype": "bfloat16", "film": True, "resample_impl": "matmul"},
-    # ... with GroupNorm's hand-written backward pass (unet.GroupNorm1d)
-    "unet_bf16_film_mm_gn_vjp": {
-        "kind": "unet",
-        "dtype": "bfloat16",
-        "film": True,
-        "resample_impl": "matmul",
-        "norm_impl": "vjp",
-    },
     # the CPU configs' U-Net (pusht_teacher.py:cpu, 1/8 of DP's widths), with either resampling
     "unet_cpu": {
         "kind": "unet",

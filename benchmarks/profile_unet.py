@@ -124,7 +124,6 @@ def main() -> None:
     parser.add_argument(
         "--resample-impl", default="xla", help="unet.Downsample1d/Upsample1d impl: xla | matmul"
     )
-    parser.add_argument("--norm-impl", default="flax", help="unet GroupNorm impl: flax | vjp")
     parser.add_argument("--unroll", type=int, default=1, help="denoising steps per loop iteration (sample)")
     args = parser.parse_args()
     parts = args.only.split(",")
@@ -143,7 +142,6 @@ def main() -> None:
                 "dtype": dtype,
                 "conv_impl": args.conv_impl,
                 "resample_impl": args.resample_impl,
-                "norm_impl": args.norm_impl,
                 **unet,
             }
         )
@@ -159,7 +157,6 @@ def main() -> None:
         "dtype": dtype,
         "conv_impl": args.conv_impl,
         "resample_impl": args.resample_impl,
-        "norm_impl": args.norm_impl,
         "sample_unroll": args.unroll,
         "ms": {},
     }

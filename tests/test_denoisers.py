@@ -18,6 +18,7 @@ from s2l_jax.models import (
     params_from_dp_state_dict,
     sinusoidal_embedding,
 )
+from s2l_jax.models import unet as unet_module
 from s2l_jax.models.mlp import FiLMResidualBlock
 from s2l_jax.models.unet import Conv1d, Downsample1d, GroupNorm1d, Upsample1d
 
@@ -175,25 +176,26 @@ def test_group_norm_vjp_under_jit_vmap_and_bf16_matches_flax():
             np.testing.assert_allclose(np.asarray(g, np.float32), np.asarray(w, np.float32), atol=tol * scale)
 
 
-def test_unet_norm_impls_agree():
+def test_unet_group_norms_run_the_hand_written_backward_with_flax_numbers(monkeypatch):
     x, t, c = _inputs()
-    vjp_unet = ConditionalUnet1D(**TINY_UNET, norm_impl="vjp")
-    params = _numpy_params(vjp_unet, x, t, c)
-    np.testing.assert_allclose(  # the same forward ops, compiled apart: float rounding only
-        jax.jit(vjp_unet.apply)({"params": params}, x, t, c),
-        _TINY_APPLY({"params": params}, x, t, c),
-        atol=1e-6,
-    )
-    # every GroupNorm of the U-Net runs the hand-written backward (checked against flax's above)
+    model = ConditionalUnet1D(**TINY_UNET)
+    params = _numpy_params(model, x, t, c)
     norms = [
         p for p in jax.tree_util.tree_flatten_with_path(params)[0] if "scale" in jax.tree_util.keystr(p[0])
     ]
-    jaxpr = str(jax.make_jaxpr(lambda p: vjp_unet.apply({"params": p}, x, t, c))(params))
+    jaxpr = str(jax.make_jaxpr(lambda p: model.apply({"params": p}, x, t, c))(params))
     assert len(norms) == jaxpr.count("custom_vjp_call") == 17  # 8 residual blocks × 2, and the final conv
-    with pytest.raises(ValueError, match="norm impl"):
-        jax.eval_shape(
-            lambda: ConditionalUnet1D(**TINY_UNET, norm_impl="fused").init(jax.random.key(0), x, t, c)
-        )
+    loss = lambda p: jnp.sum(jnp.sin(model.apply({"params": p}, x, t, c)))
+    ours = jax.jit(jax.value_and_grad(loss))(params)
+    # the same U-Net with flax's GroupNorm in every block (same params): same loss and gradients
+    flax_norm = lambda groups, eps, name: nn.GroupNorm(num_groups=groups, epsilon=eps, name=name)
+    monkeypatch.setattr(unet_module, "GroupNorm1d", flax_norm)
+    flax_jaxpr = str(jax.make_jaxpr(lambda p: model.apply({"params": p}, x, t, c))(params))
+    assert "custom_vjp_call" not in flax_jaxpr
+    theirs = jax.jit(jax.value_and_grad(loss))(params)
+    np.testing.assert_allclose(ours[0], theirs[0], rtol=1e-6)
+    for got, want in zip(jax.tree.leaves(ours[1]), jax.tree.leaves(theirs[1])):
+        np.testing.assert_allclose(got, want, rtol=1e-3, atol=1e-5 * float(np.abs(want).max()))
 
 
 def test_dp_pusht_unet_has_exact_parameter_count():

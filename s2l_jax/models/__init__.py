@@ -29,8 +29,8 @@ def make_denoiser(config: ml_collections.ConfigDict) -> nn.Module:
         (DP's Push-T U-Net; the action dim and cond dim are taken from the inputs), conv_impl="matmul"
         ("matmul" | "shift" | "xla": how stride-1 convs run; same params and numerics, see unet.Conv1d),
         resample_impl="xla" ("xla" | "matmul": how the stride-2 down- and up-sampling convs run, see
-        unet.Downsample1d / unet.Upsample1d), norm_impl="flax" ("flax" | "vjp": nn.GroupNorm, or the
-        same forward pass with a hand-written backward, see unet.GroupNorm1d).
+        unet.Downsample1d / unet.Upsample1d). Its GroupNorms are unet.GroupNorm1d: nn.GroupNorm's
+        forward pass with a hand-written backward.
       mlp: width=512, num_blocks=3, step_embed_dim=128, encode_cond=False (True: an MLP encoder of the
         condition whose output also joins the input layer; see ResidualMLPDenoiser).
     """
@@ -44,7 +44,6 @@ def make_denoiser(config: ml_collections.ConfigDict) -> nn.Module:
             diffusion_step_embed_dim=config.get("diffusion_step_embed_dim", 256),
             conv_impl=config.get("conv_impl", "matmul"),
             resample_impl=config.get("resample_impl", "xla"),
-            norm_impl=config.get("norm_impl", "flax"),
             dtype=dtype,
         )
     if kind == "mlp":

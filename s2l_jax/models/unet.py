@@ -48,7 +48,6 @@ _torch_like_init = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "unifor
 
 
 CONV_IMPLS = ("matmul", "shift", "xla")
-NORM_IMPLS = ("flax", "vjp")
 RESAMPLE_IMPLS = ("xla", "matmul")
 
 
@@ -171,7 +170,7 @@ class GroupNorm1d(nn.Module):
 
 def _block_settings(module: nn.Module) -> dict[str, Any]:
     """The conv-block settings a U-Net module passes down to the blocks it builds."""
-    names = ("kernel_size", "n_groups", "conv_impl", "dtype", "norm_impl")
+    names = ("kernel_size", "n_groups", "conv_impl", "dtype")
     return {name: getattr(module, name) for name in names}
 
 
@@ -183,18 +182,12 @@ class Conv1dBlock(nn.Module):
     n_groups: int = 8
     conv_impl: str = "matmul"
     dtype: Dtype = jnp.float32
-    norm_impl: str = "flax"
 
     @nn.compact
     def __call__(self, x_BxTxC: jax.Array) -> jax.Array:
         h = Conv1d(self.features, self.kernel_size, self.conv_impl, self.dtype, name="block_0")(x_BxTxC)
-        # flax GroupNorm reduces over all non-batch axes per group, like torch's over (C/G, T).
-        if self.norm_impl == "flax":
-            h = nn.GroupNorm(num_groups=self.n_groups, epsilon=1e-5, dtype=self.dtype, name="block_1")(h)
-        elif self.norm_impl == "vjp":
-            h = GroupNorm1d(self.n_groups, 1e-5, name="block_1")(h)  # h is in the compute dtype
-        else:
-            raise ValueError(f"unknown norm impl {self.norm_impl!r}; valid: {', '.join(NORM_IMPLS)}")
+        # GroupNorm over (T, C/G) per sample and group, like torch's; h is in the compute dtype
+        h = GroupNorm1d(self.n_groups, 1e-5, name="block_1")(h)
         return jax.nn.mish(h)
 
 
@@ -206,7 +199,6 @@ class ConditionalResidualBlock1D(nn.Module):
     n_groups: int = 8
     conv_impl: str = "matmul"
     dtype: Dtype = jnp.float32
-    norm_impl: str = "flax"
 
     @nn.compact
     def __call__(
@@ -353,7 +345,6 @@ class ConditionalUnet1D(nn.Module):
     conv_impl: str = "matmul"
     resample_impl: str = "xla"
     dtype: Dtype = jnp.float32
-    norm_impl: str = "flax"
 
     @nn.compact
     def __call__(
