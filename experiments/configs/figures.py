@@ -33,6 +33,8 @@ Figures:
               in 908 s with their validations, then 6 evaluations of ~35 s).
               Teacher seed 0 and its 3 students (results/figures/fig4_pusht): teacher 0.947 open / 0.980
               closed static, 0.613 / 0.957 at bid 1; students 0.912-0.928 static, 0.882-0.904 at bid 1.
+              Teacher seed 1 and its student 0 (22 min on one H100): teacher 0.941 / 0.977 static, 0.625 /
+              0.966 at bid 1; student 0.943 static, 0.906 at bid 1.
   fig2b       the env-noise sweep: the same policies under `bid` {0, 0.5, 1, 1.5, 2} and `bid_step` 1.
   fig3a       the student's context noise σ ∈ {0, 0.1, 0.2, 0.3, 0.4} (one teacher seed; σ = 0.2 is the
               pipeline's own student, the other four train as one vmapped step). On gpu from teacher seed
