@@ -17,6 +17,7 @@ models (they never finish early, so every episode runs the task's full length, a
 
 Usage:
   python benchmarks/bench_multi_loop.py --ks 1,2,4 --out bench_multi_loop.json            # GPU
+  python benchmarks/bench_multi_loop.py --ks 1,2,4 --calls 10 --no-validation  # GPU, ~5 min: loops only
   python benchmarks/bench_multi_loop.py --tiny --out /tmp/bench_multi_loop_tiny.json      # CPU check
 """
 
@@ -89,6 +90,7 @@ def main() -> None:
     parser.add_argument("--steps-per-call", type=int, default=0, help="0: the config's (2 with --tiny)")
     parser.add_argument("--val-episodes", type=int, default=0, help="0: the config's (2 with --tiny)")
     parser.add_argument("--tiny", action="store_true", help="the :cpu student, few calls (CPU check)")
+    parser.add_argument("--no-validation", action="store_true", help="time the training loops only")
     parser.add_argument("--out", default="bench_multi_loop.json")
     args = parser.parse_args()
     ks = [int(k) for k in args.ks.split(",")]
@@ -130,9 +132,10 @@ def main() -> None:
                     "ms_all": [round(t, 2) for t in ms_per_call(workdirs[0])],
                 }
             )
-            for c in configs:
-                c.eval.val_episodes = val_episodes
-            report["results"][-1].update(validation_seconds(configs, root / f"val{k}"))
+            if not args.no_validation:
+                for c in configs:
+                    c.eval.val_episodes = val_episodes
+                report["results"][-1].update(validation_seconds(configs, root / f"val{k}"))
             Path(args.out).write_text(json.dumps(report, indent=2))
 
     print(f"{report['device_kind']}: batch {report['batch_size']}, {report['steps_per_call']} steps per call")
@@ -141,7 +144,9 @@ def main() -> None:
         f"{'K':>3} {'ms per call':>12} {'x alone':>8} {'ms per model-step':>18} {'K validations s (apart / together)':>36}"
     )
     for r in report["results"]:
-        val = f"{r['val_alone_s']:.1f} / {r.get('val_together_s', r['val_alone_s']):.1f}"
+        val = "-"
+        if "val_alone_s" in r:
+            val = f"{r['val_alone_s']:.1f} / {r.get('val_together_s', r['val_alone_s']):.1f}"
         print(
             f"{r['K']:>3} {r['ms_per_call']:>12.1f} {r['vs_alone']:>8.2f} {r['ms_per_model_step']:>18.3f} {val:>36}"
         )

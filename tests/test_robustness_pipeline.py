@@ -136,7 +136,7 @@ def test_every_config_problem_is_listed_at_once_before_any_work(faked, tmp_path)
     c.eval.num_episodes = -1
     c.student.policy.n_action_steps = 2  # its horizon is 1
     c.student.policy.context_noise = -0.2  # negative σ
-    c.student.policy.context = 400  # Push-T episodes end at 300 steps
+    c.student.policy.context = 400  # the smoke collection's episodes end at 100 steps
     with pytest.raises(ValueError) as e:
         main_job.run_pipeline(c, log=QUIET)
     msg = str(e.value)
@@ -149,7 +149,7 @@ def test_every_config_problem_is_listed_at_once_before_any_work(faked, tmp_path)
         "eval.num_episodes must be >= 1, got -1",
         "student.policy: action_offset 0 + n_action_steps 2 exceeds horizon 1",
         "student.policy.context_noise must be >= 0, got -0.2",
-        "student.policy.context=400 is longer than any episode (at most 300 steps)",
+        "student.policy.context=400 is longer than any episode (at most 100 steps)",
     ):
         assert part in msg
     assert not run.exists()

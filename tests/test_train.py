@@ -93,16 +93,17 @@ def test_nan_guard_names_the_step():
 
 def test_checkpoint_restore_and_eval(circle_demos, tmp_path, monkeypatch):
     c = _smoke_config(circle_demos)
-    c.eval.val_episodes = 2
+    c.eval.val_episodes, c.eval.max_steps = 2, 50  # short episodes: these check code paths, not scores
     train_and_evaluate(c, tmp_path / "run", validate=make_validator(c))
     report = evaluate_checkpoint(
         tmp_path / "run" / "ckpt",
         tmp_path / "eval",
-        {"eval": {"num_episodes": 2, "noise_levels": (0.0, 1.0)}},
+        {"eval": {"num_episodes": 2, "noise_levels": (0.0, 1.0), "max_steps": 40}},
     )
     assert [r["noise"]["level"] for r in report["results"]] == [0.0, 1.0]
     for r in report["results"]:
         assert r["n_episodes"] == 2 and 0.0 <= r["mean_score"] <= 1.0
+        assert max(r["lengths"]) <= 40  # the command line's episode limit
     assert (tmp_path / "eval" / "eval.json").exists() and (tmp_path / "eval" / "eval.png").exists()
     assert report["sampler"] == {"method": "ddpm", "num_steps": c.diffusion.num_inference_steps}
 

@@ -69,6 +69,7 @@ def eval_fields(
             "noise_levels": noise_levels,
             "seed_start": 0,  # the first test seed (0 = the task's own; 200000.. are the validation seeds)
             "max_envs": 0,  # host envs at once (0 = all episodes); a robosuite env holds ~120 MB
+            "max_steps": 0,  # steps per episode at most (0 = the task's limit); shorter: quick checks only
             "rule": decision_rule(),
             "sampler": sampler(),
             "val_episodes": 20,  # closed-loop validation episodes that pick the best checkpoint (0 = none)

@@ -157,6 +157,7 @@ def scaling_config(name: str, variant: str) -> ml_collections.ConfigDict:
     c.demos_policy = s2l.teacher
     c.eval = eval_fields("none", (0.0,))  # the static env only
     c.eval.num_episodes = 500 if variant in ("gpu", "paper") else s2l.eval.num_episodes
+    c.eval.max_steps = s2l.eval.max_steps  # the task's limit (smoke: shorter)
     length = int(c.demos_policy.policy.horizon)
     c.figure = ml_collections.ConfigDict(
         {

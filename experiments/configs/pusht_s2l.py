@@ -124,6 +124,10 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.student.train.num_epochs, c.student.train.num_steps = 0, 40
         c.student.train.eval_every = c.student.train.ckpt_every = 20
         c.student.eval.val_episodes = 2
+        # 100-step episodes (the task's are 300): every stage's code path, a third of the env steps
+        for ev in (c.eval, c.teacher.eval, c.student.eval):
+            ev.max_steps = 100
+        c.collect.max_steps = 100
     return c
 
 

@@ -27,12 +27,17 @@ def evaluate_on_twin(
     seed: int = 0,
     seed_start: int = 0,
     physics: str = "",
+    max_steps: int = 0,
 ) -> dict[str, np.ndarray]:
     """The twin's counterpart of the host unroll's output (per-episode arrays plus hovering counts) on
-    the first `num_episodes` Push-T test seeds from `seed_start` (0 = the task's own)."""
+    the first `num_episodes` Push-T test seeds from `seed_start` (0 = the task's own), each at most
+    `max_steps` steps long (0 = the task's limit)."""
     seeds = eval_seeds("pusht", num_episodes, seed_start)
     spec = task_spec("pusht")
-    loop, init, draws = twin_episodes(seeds, noise, twin(physics))
+    env = twin(physics)
+    if max_steps:
+        env = env.replace(max_steps=min(max_steps, env.max_steps))
+    loop, init, draws = twin_episodes(seeds, noise, env)
     final, traces = policy_unroll(
         loop, policy, params, init, draws, jax.random.key(seed),
         rule=rule, sampler=sampler, agent_dims=spec.agent_obs_dims, context_source=context_source,

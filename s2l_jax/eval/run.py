@@ -26,7 +26,9 @@ class EvalSetup:
     `seed_start` instead when > 0, e.g. the validation seeds), the policy's key `seed`, the env `backend`
     ("mjx": the twin, Push-T only, with PhysicsParams overrides `physics`), and at most `max_envs` host
     envs at once (0 = all; each batch of seeds gets its own key), which bounds memory. `workers` > 0 steps
-    the host envs in that many processes (`envs.make_batched_env`; None = the task's way)."""
+    the host envs in that many processes (`envs.make_batched_env`; None = the task's way). `max_steps`
+    > 0 ends each episode after that many steps, if the task's limit has not (quick checks: such scores
+    are not the task's)."""
 
     task: str
     num_episodes: int = 100
@@ -36,6 +38,7 @@ class EvalSetup:
     physics: str = ""
     max_envs: int = 0
     workers: int | None = None
+    max_steps: int = 0
 
     def __post_init__(self):
         check_env_backend(self.task, self.backend, self.physics)
@@ -45,6 +48,8 @@ class EvalSetup:
             raise ValueError(f"max_envs must be >= 0 (0 = all episodes at once), got {self.max_envs}")
         if self.workers is not None and self.workers < 0:
             raise ValueError(f"env.workers must be >= 0 (0 = the task's way), got {self.workers}")
+        if self.max_steps < 0:
+            raise ValueError(f"eval.max_steps must be >= 0 (0 = the task's limit), got {self.max_steps}")
         if self.seed_start < 0:
             raise ValueError(f"seed_start must be >= 0 (0 = the task's test seeds), got {self.seed_start}")
 
@@ -94,7 +99,7 @@ def evaluate_policy(
 
         raw = evaluate_on_twin(
             policy, params, setup.num_episodes, noise, rule, sampler, context_source,
-            setup.seed, setup.seed_start, setup.physics,
+            setup.seed, setup.seed_start, setup.physics, setup.max_steps,
         )  # fmt: skip
     else:
         if gifs and setup.task != "pusht":
@@ -141,9 +146,11 @@ def _evaluate_on_host(
         key = jax.random.key(setup.seed) if i == 0 else jax.random.fold_in(jax.random.key(setup.seed), i)
         workers = 0 if i == 0 and gifs else setup.workers  # frames are drawn from envs in this process
         with make_batched_env(setup.task, len(part_seeds), noise, workers) as env:
-            parts.append(
-                unroll(env, act_fn, policy.spec, part_seeds, key, context_source, recorders=recorders)
-            )
+            part = unroll(
+                env, act_fn, policy.spec, part_seeds, key, context_source,
+                max_steps=setup.max_steps, recorders=recorders,
+            )  # fmt: skip
+            parts.append(part)
     out = {k: np.concatenate([p[k] for p in parts]) for k in ("seeds", "scores", "successes", "lengths")}
     if all("still_steps" in p for p in parts):
         out["still_steps"] = np.concatenate([p["still_steps"] for p in parts])

@@ -85,6 +85,7 @@ def eval_setup(config: ml_collections.ConfigDict, ev: ml_collections.ConfigDict,
         backend=env_cfg.get("backend", "pymunk") or "pymunk",
         physics=env_cfg.get("physics", "") or "",
         max_envs=int(ev.get("max_envs", 0) or 0),
+        max_steps=int(ev.get("max_steps", 0) or 0),
         workers=env_workers(config),
     )
 

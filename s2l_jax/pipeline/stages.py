@@ -167,6 +167,8 @@ def _stale_eval(
         return "with another sampler or pick"
     if "inputs" not in res:
         return "without a record of its policy and env"
+    if res["inputs"].get("max_steps", 0) != inputs.get("max_steps", 0):
+        return "with another episode limit (eval.max_steps)"
     changed = config_changes(res["inputs"], inputs)
     return f"with other {', '.join(changed[:4])}" if changed else ""
 
@@ -217,6 +219,8 @@ def _eval_stage(
     suffix = f"_from{setup.seed_start}" if setup.seed_start else ""
     if setup.seed_start:
         inputs["seed_start"] = setup.seed_start
+    if setup.max_steps:  # episodes cut short (quick checks), recorded so they never stand for full ones
+        inputs["max_steps"] = setup.max_steps
     results, fresh = [], []
     for level in ev.noise_levels if levels is None else levels:
         sources = ["commanded"]

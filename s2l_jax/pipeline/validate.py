@@ -207,6 +207,7 @@ def _check_eval(
     c.number(ev, "eval.val_episodes", 0, integer=True)
     c.number(ev, "eval.seed_start", 0, integer=True)
     c.number(ev, "eval.max_envs", 0, integer=True)
+    c.number(ev, "eval.max_steps", 0, integer=True)
     c.number(ev, "eval.gif_episodes", 0, integer=True)
     c.number(ev, "eval.init_noise_scale", 0)
     n_act = c.number(ev, "eval.n_action_steps", 0, integer=True)

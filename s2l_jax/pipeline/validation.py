@@ -34,6 +34,7 @@ class ClosedLoopValidator:
     sampler: Sampler
     agent_dims: tuple[int, ...]
     workers: int | None
+    max_steps: int = 0  # steps per episode at most (0 = the task's limit)
 
     def __call__(self, policy: DiffusionPolicy, params: Any, key: jax.Array) -> dict[str, Any]:
         """The mean score, success rate and per-episode scores of one model."""
@@ -58,7 +59,7 @@ class ClosedLoopValidator:
     def _scores(self, act: ActFn, spec: PolicySpec, k: int, key: jax.Array) -> list[dict[str, Any]]:
         seeds = np.tile(np.asarray(self.seeds), k)
         with make_batched_env(self.task, len(seeds), NoiseConfig(), self.workers) as env:
-            raw = unroll(env, act, spec, seeds, key)
+            raw = unroll(env, act, spec, seeds, key, max_steps=self.max_steps)
         scores_K = np.asarray(raw["scores"], np.float64).reshape(k, -1)
         successes_K = np.asarray(raw["successes"]).reshape(k, -1)
         return [
@@ -82,4 +83,5 @@ def make_validator(config: ml_collections.ConfigDict) -> ClosedLoopValidator | N
         sampler=Sampler.from_config(ev.sampler),
         agent_dims=tuple(task_spec(config.task).agent_obs_dims),
         workers=env_workers(config),
+        max_steps=int(ev.get("max_steps", 0) or 0),
     )
