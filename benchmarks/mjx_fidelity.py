@@ -2,6 +2,8 @@
 
     python benchmarks/mjx_fidelity.py --out results/mjx_fidelity.json                 # open loop only
     python benchmarks/mjx_fidelity.py --checkpoint RUN/ckpt --episodes 100 --out F.json  # + closed loop
+    python benchmarks/mjx_fidelity.py --checkpoint RUN/ckpt --episodes 500 --workers 16 --warm --out F.json
+        # + episodes/s of both backends, compiling and compiled (GPU host: pymunk on its 16 cores)
     python benchmarks/mjx_fidelity.py --sweep --seeds 10 --out sweep.json             # contact-parameter grid
     python benchmarks/mjx_fidelity.py --walls T.npz --out walls.json                  # earlier vs current walls
 
@@ -314,22 +316,36 @@ def sweep(env: mp.MJXPushT, seeds: np.ndarray, actions: np.ndarray, ref) -> list
     return sorted(rows, key=lambda r: r["one_step"]["keypoint_error_mean_px"])
 
 
-def closed_loop(checkpoint: str, episodes: int, seed: int, physics: str = "") -> dict[str, Any]:
-    """The policy's score on the same test seeds, key and decisions (its own sampler, one draw) on pymunk
-    and on the twin with PhysicsParams overrides `physics`."""
+def closed_loop(
+    checkpoint: str, episodes: int, seed: int, physics: str = "", workers: int = 0, warm: bool = False
+) -> dict[str, Any]:
+    """The policy's score on the same test seeds, key and decisions (its checkpoint's decision rule and
+    sampler) on pymunk, its envs stepped in `workers` processes (0: this one), and on the twin with
+    PhysicsParams overrides `physics`. Each backend's `seconds` include compiling; with `warm`, the same
+    evaluation runs again and `seconds_warm` times it compiled."""
     from s2l_jax.eval.run import EvalSetup, evaluate_policy
+    from s2l_jax.policies.decision import DecisionRule, Sampler
     from s2l_jax.train.checkpoint import load_policy
 
     policy, params, config = load_policy(checkpoint)
-    out: dict[str, Any] = {"checkpoint": checkpoint, "context": policy.spec.context}
+    rule = DecisionRule.from_config(config.eval.get("rule", {}))
+    sampler = Sampler.from_config(config.eval.get("sampler", {}))
+    out: dict[str, Any] = {"checkpoint": checkpoint, "context": policy.spec.context, "workers": workers}
     for name, setup in (
-        ("pymunk", EvalSetup(config.task, episodes, seed=seed)),
+        ("pymunk", EvalSetup(config.task, episodes, seed=seed, workers=workers or None)),
         ("mjx", EvalSetup(config.task, episodes, seed=seed, backend="mjx", physics=physics)),
     ):
-        t0 = time.time()
-        res = evaluate_policy(policy, params, setup, NoiseConfig())
-        res["seconds"] = time.time() - t0
-        out[name] = res
+        for timing in ("seconds", "seconds_warm") if warm else ("seconds",):
+            t0 = time.time()
+            res = evaluate_policy(policy, params, setup, NoiseConfig(), rule, sampler)
+            seconds = time.time() - t0
+            res = {
+                **out.get(name, {}),
+                **res,
+                timing: seconds,
+                f"episodes_per_s{timing[7:]}": episodes / seconds,
+            }
+            out[name] = res
     a, b = np.array(out["pymunk"]["scores"]), np.array(out["mjx"]["scores"])
     out["score_gap"] = float(b.mean() - a.mean())
     out["per_seed_score_correlation"] = float(np.corrcoef(a, b)[0, 1]) if a.std() and b.std() else None
@@ -399,6 +415,8 @@ def main() -> None:
     ap.add_argument("--checkpoint", default=None, help="a policy checkpoint for the closed-loop check")
     ap.add_argument("--episodes", type=int, default=100, help="closed-loop episodes (test seeds)")
     ap.add_argument("--seed", type=int, default=0, help="policy sampling key")
+    ap.add_argument("--workers", type=int, default=0, help="closed loop: pymunk env processes (0: this one)")
+    ap.add_argument("--warm", action="store_true", help="closed loop: time a second, compiled evaluation too")
     ap.add_argument("--sweep", action="store_true", help="grid over contact parameters (open loop)")
     ap.add_argument(
         "--semi-implicit", action="store_true", help="PhysicsParams.pymunk_order=False (MuJoCo's order)"
@@ -449,7 +467,9 @@ def main() -> None:
     if args.checkpoint:
         if args.semi_implicit or args.solref:
             raise SystemExit("error: the closed-loop check takes --physics overrides only")
-        res["closed_loop"] = closed_loop(args.checkpoint, args.episodes, args.seed, args.physics)
+        res["closed_loop"] = closed_loop(
+            args.checkpoint, args.episodes, args.seed, args.physics, args.workers, args.warm
+        )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=1))
@@ -472,6 +492,7 @@ def main() -> None:
             print(
                 f"closed loop {name:<7}: score {r['mean_score']:.3f} ± {r['mean_score_ci95']:.3f}, "
                 f"success {r['success_rate']:.2f}, n {r['n_episodes']}, {r['seconds']:.1f} s"
+                + (f" ({r['seconds_warm']:.1f} s compiled)" if "seconds_warm" in r else "")
             )
         print(f"score gap (mjx − pymunk): {c['score_gap']:+.3f}")
     print(f"wrote {out} and {out.with_suffix('.png')}")
