@@ -136,4 +136,5 @@ def get_config(arg: str = "cpu") -> ml_collections.ConfigDict:
         c.train.batch_size = 32
         c.diffusion.num_inference_steps = 10
         c.eval.val_episodes = 2
+        c.eval.max_steps = 100  # a third of the task's episode: the code paths, not the scores
     return c
