@@ -221,6 +221,7 @@ def _eval_stage(
         inputs["seed_start"] = setup.seed_start
     if setup.max_steps:  # episodes cut short (quick checks), recorded so they never stand for full ones
         inputs["max_steps"] = setup.max_steps
+        log(f"{name}: episodes end after {setup.max_steps} steps (eval.max_steps), not the task's scores")
     results, fresh = [], []
     for level in ev.noise_levels if levels is None else levels:
         sources = ["commanded"]
