@@ -22,7 +22,7 @@ from s2l_jax.policies.unroll_scan import policy_unroll
 def test_a_host_evaluation_cut_at_max_steps_is_one_on_envs_of_that_limit():
     policy, params = _tiny_policy(context=8)
     res = evaluate_policy(policy, params, EvalSetup("pusht", 2, max_steps=12), sampler=FAST)
-    assert res["lengths"] == [12, 12]
+    assert res["lengths"] == [12, 12] and res["max_steps"] == 12  # the result says it was cut
     seeds = eval_seeds("pusht", 2)
     act = make_act_fn(policy, params, DecisionRule(), FAST, (18, 19))
     with make_batched_env("pusht", 2, max_steps=12) as env:

@@ -103,7 +103,7 @@ def test_checkpoint_restore_and_eval(circle_demos, tmp_path, monkeypatch):
     assert [r["noise"]["level"] for r in report["results"]] == [0.0, 1.0]
     for r in report["results"]:
         assert r["n_episodes"] == 2 and 0.0 <= r["mean_score"] <= 1.0
-        assert max(r["lengths"]) <= 40  # the command line's episode limit
+        assert max(r["lengths"]) <= 40 and r["max_steps"] == 40  # the command line's episode limit
     assert (tmp_path / "eval" / "eval.json").exists() and (tmp_path / "eval" / "eval.png").exists()
     assert report["sampler"] == {"method": "ddpm", "num_steps": c.diffusion.num_inference_steps}
 

@@ -118,6 +118,8 @@ def evaluate_policy(
     out["context_source"] = context_source
     if setup.backend == "mjx":
         out["backend"] = "mjx"
+    if setup.max_steps:  # the episodes were cut at this many steps: not the task's score
+        out["max_steps"] = setup.max_steps
     if rule.info():
         out["selection"] = rule.info()
     return out

@@ -160,6 +160,7 @@ def evaluate_checkpoint(
         "n_action_steps": policy.spec.n_action_steps,
         "init_noise_scale": policy.spec.init_noise_scale,
         "selection": rule.info(),
+        "max_steps": setup.max_steps,  # 0: the task's episode limit
         "results": results,
         "table": noise_table(results),
     }
