@@ -18,7 +18,7 @@ import numpy as np
 from s2l_jax.distill.collect import collect_into_store, collection_rule
 from s2l_jax.envs import NoiseConfig, task_spec
 from s2l_jax.envs import mjx_pusht as mp
-from s2l_jax.envs.mjx_loop import twin_episodes
+from s2l_jax.envs.mjx_loop import default_twin, twin_episodes
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy
 from s2l_jax.policies.unroll import StallRule
 from s2l_jax.policies.unroll_scan import policy_unroll
@@ -34,12 +34,16 @@ def collect_batch_mjx(
     env: mp.MJXPushT | None = None,
 ) -> list[dict[str, Any]]:
     """Rolls the teacher out on `seeds` in one scan and returns one episode dict per seed (as
-    `distill.collect.collect_batch` does on the host). `env` defaults to the tuned 300-step twin."""
+    `distill.collect.collect_batch` does on the host). `env` defaults to the tuned 300-step twin;
+    `cfg.max_steps` > 0 cuts its episodes there, as the host collection does."""
     if cfg.store_candidates:
         raise ValueError("store_candidates is not supported on the MJX backend; collect on pymunk")
     noise = NoiseConfig(kind=cfg.noise_kind, level=cfg.noise_level)
     rule, sampler = collection_rule(cfg)
     stall = StallRule(int(cfg.stall_patience), float(cfg.stall_min_improvement))
+    if cfg.get("max_steps", 0):  # as the host collection's unroll: episodes cut at max_steps
+        env = env or default_twin()
+        env = env.replace(max_steps=min(int(cfg.max_steps), env.max_steps))
     loop, init, draws = twin_episodes(seeds, noise, env)
     final, traces = policy_unroll(
         loop, policy, params, init, draws, key,

@@ -87,6 +87,11 @@ def register(spec: TaskSpec) -> None:
     _TASKS[spec.name] = spec
 
 
+def episode_cut(name: str, max_steps: int) -> int:
+    """`max_steps` where it ends task `name`'s episodes before the task's own limit, else 0 (no cut)."""
+    return int(max_steps) if 0 < int(max_steps) < task_spec(name).max_steps else 0
+
+
 def task_spec(name: str) -> TaskSpec:
     """The spec of task `name`; unknown names raise with the list of known tasks."""
     if name not in _TASKS:

@@ -9,7 +9,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from s2l_jax.envs import NoiseConfig, eval_seeds, make_batched_env, task_spec
+from s2l_jax.envs import NoiseConfig, episode_cut, eval_seeds, make_batched_env, task_spec
 from s2l_jax.envs.pusht import PushTEnv, block_pose
 from s2l_jax.envs.render import render_pusht, save_gif
 from s2l_jax.eval.metrics import still_summary, summarize
@@ -28,7 +28,7 @@ class EvalSetup:
     envs at once (0 = all; each batch of seeds gets its own key), which bounds memory. `workers` > 0 steps
     the host envs in that many processes (`envs.make_batched_env`; None = the task's way). `max_steps`
     > 0 ends each episode after that many steps, if the task's limit has not (quick checks: such scores
-    are not the task's)."""
+    are not the task's); one at or beyond the task's limit is no cut and becomes 0."""
 
     task: str
     num_episodes: int = 100
@@ -50,6 +50,7 @@ class EvalSetup:
             raise ValueError(f"env.workers must be >= 0 (0 = the task's way), got {self.workers}")
         if self.max_steps < 0:
             raise ValueError(f"eval.max_steps must be >= 0 (0 = the task's limit), got {self.max_steps}")
+        object.__setattr__(self, "max_steps", episode_cut(self.task, self.max_steps))  # 0: no cut
         if self.seed_start < 0:
             raise ValueError(f"seed_start must be >= 0 (0 = the task's test seeds), got {self.seed_start}")
 

@@ -198,16 +198,19 @@ def training_seeds(config: ml_collections.ConfigDict) -> tuple[int, ...]:
     return seeds
 
 
-def _run_evals(run: Path, ev: ml_collections.ConfigDict, name: str = "teacher") -> list[dict[str, Any]]:
+def _run_evals(
+    run: Path, ev: ml_collections.ConfigDict, name: str = "teacher", max_steps: int = 0
+) -> list[dict[str, Any]]:
     """The run's evaluations of policy `name` ("teacher" open loop, "teacher_closed", "student") in the
     sweep's noise kind and on its seeds (``run/eval/<name>_*.json``, as the pipeline writes them, named by the eval
     config's kind at every level and by a seed_start other than the test seeds'), which each student is
-    paired with by seed (commanded context); [] where the run has none."""
+    paired with by seed (commanded context), on episodes cut at `max_steps` as the sweep's are (0: the
+    task's whole episodes); [] where the run has none."""
     suffix = eval_seed_start(ev)[1]
     found = []
     for path in sorted((run / "eval").glob(f"{name}_{ev.noise_kind}*_commanded{suffix}.json")):
         r = json.loads(path.read_text())  # (its record names kind "none" at level 0)
-        if "seeds" in r:
+        if "seeds" in r and int(r.get("max_steps", 0) or 0) == max_steps:
             found.append(r)
     return found
 
@@ -338,9 +341,10 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
         results: dict[str, Any] = {"field": field, "values": list(values), "runs": {}}
         curves = {}
         seeds = training_seeds(config)
-        teachers = {name: _run_evals(run, config.eval, name) for name in ("teacher", "teacher_closed")}
-        own_student = _run_evals(run, config.eval, "student")
         setup = eval_setup(config, config.eval)
+        cut = setup.max_steps
+        teachers = {name: _run_evals(run, config.eval, name, cut) for name in ("teacher", "teacher_closed")}
+        own_student = _run_evals(run, config.eval, "student", cut)
         students = _sweep_students(config, out, run_is_base, log)
         trained = train_stages(
             [(cfg_s, store, wd / "student") for _, _, jobs in students for _, wd, cfg_s, store in jobs],

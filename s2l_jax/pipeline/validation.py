@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-from s2l_jax.envs import NoiseConfig, make_batched_env, task_spec
+from s2l_jax.envs import NoiseConfig, episode_cut, make_batched_env, task_spec
 from s2l_jax.pipeline.checkpoint_eval import env_workers
 from s2l_jax.policies.decision import ActFn, DecisionRule, Sampler, make_act_fn, make_act_fn_many
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy, PolicySpec
@@ -83,5 +83,5 @@ def make_validator(config: ml_collections.ConfigDict) -> ClosedLoopValidator | N
         sampler=Sampler.from_config(ev.sampler),
         agent_dims=tuple(task_spec(config.task).agent_obs_dims),
         workers=env_workers(config),
-        max_steps=int(ev.get("max_steps", 0) or 0),
+        max_steps=episode_cut(config.task, int(ev.get("max_steps", 0) or 0)),
     )
