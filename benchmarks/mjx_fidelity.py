@@ -335,17 +335,12 @@ def closed_loop(
         ("pymunk", EvalSetup(config.task, episodes, seed=seed, workers=workers or None)),
         ("mjx", EvalSetup(config.task, episodes, seed=seed, backend="mjx", physics=physics)),
     ):
-        for timing in ("seconds", "seconds_warm") if warm else ("seconds",):
+        for suffix in ("", "_warm") if warm else ("",):  # the first call compiles, a second does not
             t0 = time.time()
             res = evaluate_policy(policy, params, setup, NoiseConfig(), rule, sampler)
             seconds = time.time() - t0
-            res = {
-                **out.get(name, {}),
-                **res,
-                timing: seconds,
-                f"episodes_per_s{timing[7:]}": episodes / seconds,
-            }
-            out[name] = res
+            out[name] = {**out.get(name, {}), **res, f"seconds{suffix}": seconds}
+            out[name][f"episodes_per_s{suffix}"] = episodes / seconds
     a, b = np.array(out["pymunk"]["scores"]), np.array(out["mjx"]["scores"])
     out["score_gap"] = float(b.mean() - a.mean())
     out["per_seed_score_correlation"] = float(np.corrcoef(a, b)[0, 1]) if a.std() and b.std() else None

@@ -18,7 +18,7 @@ import numpy as np
 from s2l_jax.distill.collect import collect_into_store, collection_rule
 from s2l_jax.envs import NoiseConfig, task_spec
 from s2l_jax.envs import mjx_pusht as mp
-from s2l_jax.envs.mjx_loop import default_twin, twin_episodes
+from s2l_jax.envs.mjx_loop import default_twin, twin_episodes, with_episode_limit
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy
 from s2l_jax.policies.unroll import StallRule
 from s2l_jax.policies.unroll_scan import policy_unroll
@@ -41,9 +41,7 @@ def collect_batch_mjx(
     noise = NoiseConfig(kind=cfg.noise_kind, level=cfg.noise_level)
     rule, sampler = collection_rule(cfg)
     stall = StallRule(int(cfg.stall_patience), float(cfg.stall_min_improvement))
-    if cfg.get("max_steps", 0):  # as the host collection's unroll: episodes cut at max_steps
-        env = env or default_twin()
-        env = env.replace(max_steps=min(int(cfg.max_steps), env.max_steps))
+    env = with_episode_limit(env or default_twin(), int(cfg.get("max_steps", 0) or 0))  # as on the host
     loop, init, draws = twin_episodes(seeds, noise, env)
     final, traces = policy_unroll(
         loop, policy, params, init, draws, key,

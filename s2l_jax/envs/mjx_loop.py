@@ -126,6 +126,11 @@ def twin(physics: str = "") -> mp.MJXPushT:
     return default_twin(parse_physics(physics) if physics else None)
 
 
+def with_episode_limit(env: mp.MJXPushT, max_steps: int) -> mp.MJXPushT:
+    """`env` whose episodes end after at most `max_steps` steps (0: its own limit)."""
+    return env.replace(max_steps=min(int(max_steps), env.max_steps)) if max_steps else env
+
+
 def twin_episodes(
     seeds: np.ndarray, noise: NoiseConfig, env: mp.MJXPushT | None = None
 ) -> tuple[TwinLoop, jax.Array, nj.NoiseDraws]:

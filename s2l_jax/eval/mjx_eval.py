@@ -8,7 +8,7 @@ import jax
 import numpy as np
 
 from s2l_jax.envs import eval_seeds, task_spec
-from s2l_jax.envs.mjx_loop import twin, twin_episodes
+from s2l_jax.envs.mjx_loop import twin, twin_episodes, with_episode_limit
 from s2l_jax.envs.noise import NoiseConfig
 from s2l_jax.policies.decision import DecisionRule, Sampler
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy
@@ -34,10 +34,7 @@ def evaluate_on_twin(
     `max_steps` steps long (0 = the task's limit)."""
     seeds = eval_seeds("pusht", num_episodes, seed_start)
     spec = task_spec("pusht")
-    env = twin(physics)
-    if max_steps:
-        env = env.replace(max_steps=min(max_steps, env.max_steps))
-    loop, init, draws = twin_episodes(seeds, noise, env)
+    loop, init, draws = twin_episodes(seeds, noise, with_episode_limit(twin(physics), max_steps))
     final, traces = policy_unroll(
         loop, policy, params, init, draws, jax.random.key(seed),
         rule=rule, sampler=sampler, agent_dims=spec.agent_obs_dims, context_source=context_source,
