@@ -316,6 +316,14 @@ def test_mjx_benchmark_and_fidelity_lines(tmp_path):
     assert folder_summary(run, Claim("twin", "-", "-", "-")) == (
         "100 test seeds; `fast` physics: pymunk 0.800, twin 0.810 (gap +0.010, per-seed r 0.97)"
     )
+    # with --warm, the compiled evaluations' speeds join the cell
+    fid["closed_loop"] |= {"workers": 16}
+    fid["closed_loop"]["pymunk"]["episodes_per_s_warm"] = 10.4
+    fid["closed_loop"]["mjx"]["episodes_per_s_warm"] = 16.4
+    (run / "mjx_fidelity_fast.json").write_text(json.dumps(fid))
+    assert folder_summary(run, Claim("twin", "-", "-", "-")).endswith(
+        "; 16.4 episodes/s on the twin against 10.4 on pymunk (16 processes), compiled"
+    )
 
 
 def test_the_committed_tables_are_current(monkeypatch):

@@ -31,15 +31,15 @@ Figures:
               (benchmarks/gpu_bg.sh); carried back, the seed's other students train from its rollouts, as
               one vmapped step (seeds 1 and 2: 21 min on one H100, start to figure: 114,300 steps each
               in 908 s with their validations, then 6 evaluations of ~35 s).
-              Teacher seed 0 and its 3 students (results/figures/fig4_pusht): teacher 0.947 open / 0.980
-              closed static, 0.613 / 0.957 at bid 1; students 0.912-0.928 static, 0.882-0.904 at bid 1.
-              Teacher seed 1 and its student 0 (22 min on one H100): teacher 0.941 / 0.977 static, 0.625 /
-              0.966 at bid 1; student 0.943 static, 0.906 at bid 1.
+              Result (results/figures/fig4_pusht, 2 × 3 seeds): students 0.932 static against the
+              open-loop teachers' 0.944 (paired −0.012 ± 0.012, a match; teacher seed 0's students
+              −0.025 ± 0.018, seed 1's +0.001 ± 0.017), and 0.902 at bid 1 against 0.619 open and 0.962
+              closed loop (+0.283 ± 0.021 and −0.060 ± 0.013).
   fig2b       the env-noise sweep: the same policies under `bid` {0, 0.5, 1, 1.5, 2} and `bid_step` 1.
   fig3a       the student's context noise σ ∈ {0, 0.1, 0.2, 0.3, 0.4} (one teacher seed; σ = 0.2 is the
               pipeline's own student, the other four train as one vmapped step). On gpu from teacher seed
-              0's folder: ~25 min on one H100, an estimate from measured parts: 4 models in a step cost
-              1.84× one (results/multi_model_speed, H200), ~11 min for 114,300 steps; 10 validations of
+              0's folder: ~25 min on one H100, an estimate from measured parts: 4 models in the training
+              loop cost 2.00× one (results/multi_model_speed, H200), ~12 min for 114,300 steps; 10 validations of
               the four together, ~45 s each (two together took ~30 s); 8 evaluations of ~35 s.
   fig3b       the collection's mode coefficient d ∈ {−0.5, 0, 0.5, 1} (each d collects its own rollouts;
               d = 0.5 is the pipeline's own collection and student).

@@ -47,6 +47,7 @@ CLAIMS: tuple[Claim, ...] = (
     Claim("figures/fig3b", "Fig. 3b: more mode seeking (larger d) helps", "`figures.py:fig3b`", "GPU"),
     Claim("figures/fig4_pusht", "Fig. 4 (Push-T): student ≈ teacher static, better stochastic", "`figures.py:fig4_pusht`", "GPU"),
     Claim("mjx_twin_fidelity", "MJX twin scores as pymunk Push-T does", "`benchmarks/mjx_fidelity.py`", "2 CPU cores"),
+    Claim("mjx_twin_fidelity_gpu_student", "MJX twin scores the `:gpu` student as pymunk does", "`benchmarks/mjx_fidelity.py --checkpoint`", "1× H200"),
     Claim("mjx_twin_speed", "MJX twin: ≥ 1M env steps/s, evaluation ≥ 20× faster", "`benchmarks/bench_mjx_env.py`", "1× H100 / H200"),
     Claim("decision_latency_cpu", "Student decides faster than the teacher", "`benchmarks/bench_latency.py`", "2 CPU cores"),
     Claim("decision_latency_h100", "Student decides faster than the teacher", "`benchmarks/bench_latency.py`", "1× H100"),
@@ -244,10 +245,16 @@ def fidelity_summary(files: list[tuple[Path, dict[str, Any]]]) -> str:
     parts = []
     for path, fid in files:
         c = fid["closed_loop"]
-        parts.append(
+        part = (
             f"`{_physics(path)}` physics: pymunk {c['pymunk']['mean_score']:.3f}, twin {c['mjx']['mean_score']:.3f} "
             f"(gap {c['score_gap']:+.3f}, per-seed r {c['per_seed_score_correlation']:.2f})"
         )
+        if "episodes_per_s_warm" in c["mjx"]:
+            part += (
+                f"; {c['mjx']['episodes_per_s_warm']:.1f} episodes/s on the twin against "
+                f"{c['pymunk']['episodes_per_s_warm']:.1f} on pymunk ({c.get('workers', 0)} processes), compiled"
+            )
+        parts.append(part)
     return f"{files[0][1]['closed_loop']['pymunk']['n_episodes']} test seeds; " + "; ".join(parts)
 
 
