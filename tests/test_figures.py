@@ -110,6 +110,18 @@ def test_every_figure_runs_at_smoke_size(tmp_path):
             }
         if name in ("fig3a", "fig3b"):
             assert any(r["setting"] for r in saved["rows"])
+        if name == "fig3b":  # its collections follow the run's at once; its students train in the run's stage
+            order = [
+                next(i for i, line in enumerate(lines) if line.startswith(prefix))
+                for prefix in (
+                    "teacher rollouts: ",
+                    "sweep collect.rule.mode_coef=-0.5: teacher rollouts in ",
+                    "sweep collect.rule.mode_coef=0.0: teacher rollouts in ",
+                    "sweep: 2 students train as one vmapped step",
+                    "student none 0 (commanded)",
+                )
+            ]
+            assert order == sorted(order)
         if name == "fig3a":
             settings = {r["setting"].get("policy.context_noise") for r in saved["rows"] if r["setting"]}
             assert settings == {0.0, 0.2}

@@ -6,7 +6,8 @@
 The argument is `NAME[,VARIANT]`, VARIANT a pusht_s2l.py variant (default gpu). Every stage is cached in
 the figure's folder (`--out`), so a figure builds over several ≤10-minute device calls and sessions; the
 command writes `figures/NAME/figure.json` (rows, verdicts) and `figure.png` there. All figures of a variant
-share one folder, so fig2b reuses fig4_pusht's runs and the sweeps share teacher seed 0's.
+share one folder (`teacher_seed<S>/` per teacher seed), so fig3a's σ sweep trains from the rollouts of
+fig4_pusht's teacher seed 0.
 
 On a GPU machine whose sessions end (benchmarks/gpu_bg.sh runs the command in the background across
 device calls and returns the folder without weights), teacher seed 0's finished stages come from the
@@ -16,9 +17,13 @@ results, and its other students train from its rollouts; `teacher_seeds` picks t
     CMD=figure CONFIG=experiments/configs/figures.py:fig4_pusht RUN=runs/pusht_figures_gpu \
         bash benchmarks/gpu_bg.sh start --config.figure.teacher_seeds='(0,)'
 
-A stage that needs a policy whose weights did not come back (fig2b's extra noises on teacher seed 0,
-say) cannot run from such a folder: run those figures where the weights are, in the session that
-trains them.
+A stage that needs a policy whose weights did not come back cannot run from such a folder. So fig2b
+(every teacher evaluated at five noise levels) and fig3b (the teacher collects once per d) have teacher
+seeds of their own, whose teachers do that work in the session that trains them: a first session runs
+the pipeline up to its last collection (`UNTIL=` that collection's `summary.json`, or for fig3b the last
+d's `rollouts/collect.json`, then `gpu_bg.sh stop`); a second one, from the returned folder, trains the
+students (the pipeline's and the figure's as one vmapped step) and evaluates them. fig3b's collections
+run right after the pipeline's own, before any student trains.
 
 Figures:
   fig2a       the scaling analysis: policies trained directly on 200 and 1000 expert demos, l = c + h = 16
@@ -35,14 +40,20 @@ Figures:
               open-loop teachers' 0.944 (paired −0.012 ± 0.012, a match; teacher seed 0's students
               −0.025 ± 0.018, seed 1's +0.001 ± 0.017), and 0.902 at bid 1 against 0.619 open and 0.962
               closed loop (+0.283 ± 0.021 and −0.060 ± 0.013).
-  fig2b       the env-noise sweep: the same policies under `bid` {0, 0.5, 1, 1.5, 2} and `bid_step` 1.
+  fig2b       the env-noise sweep: teacher (open, closed loop) and student under `bid` {0, 0.5, 1, 1.5,
+              2} and `bid_step` 1; teacher seeds 2 and 3 × 3 student seeds, 500 test seeds. On gpu, per
+              teacher seed, estimates from fig4's stages: ~20 min up to the collection (12 teacher
+              evaluations of ~60 s), then ~28 min for 3 students as one vmapped step and their 18
+              evaluations.
   fig3a       the student's context noise σ ∈ {0, 0.1, 0.2, 0.3, 0.4} (one teacher seed; σ = 0.2 is the
               pipeline's own student, the other four train as one vmapped step). On gpu from teacher seed
               0's folder: ~25 min on one H100, an estimate from measured parts: 4 models in the training
               loop cost 2.00× one (results/multi_model_speed, H200), ~12 min for 114,300 steps; 10 validations of
               the four together, ~45 s each (two together took ~30 s); 8 evaluations of ~35 s.
   fig3b       the collection's mode coefficient d ∈ {−0.5, 0, 0.5, 1} (each d collects its own rollouts;
-              d = 0.5 is the pipeline's own collection and student).
+              d = 0.5 is the pipeline's own collection and student); teacher seed 4. On gpu, estimates:
+              ~20 min up to the last collection (4 of ~150 s), then ~27 min for the 4 students as one
+              vmapped step and their 12 evaluations.
 
 How the results are read, decided before running (SPEC §5, the S2L-study issue):
   static match   the paired student − teacher(open) 95% CI includes 0 and its lower end is ≥ −0.03;
@@ -68,9 +79,9 @@ READING = (
 FIGURES = {
     # name: (teacher seeds, student seeds, sweep field, grid, eval noise levels, extra noises)
     "fig4_pusht": ((0, 1), (0, 1, 2), "", (), (0.0, 1.0), ()),
-    "fig2b": ((0, 1), (0, 1, 2), "", (), (0.0, 0.5, 1.0, 1.5, 2.0), (("bid_step", 1.0),)),
+    "fig2b": ((2, 3), (0, 1, 2), "", (), (0.0, 0.5, 1.0, 1.5, 2.0), (("bid_step", 1.0),)),
     "fig3a": ((0,), (0,), "policy.context_noise", (0.0, 0.1, 0.2, 0.3, 0.4), (0.0, 1.0), ()),
-    "fig3b": ((0,), (0,), "collect.rule.mode_coef", (-0.5, 0.0, 0.5, 1.0), (0.0, 1.0), ()),
+    "fig3b": ((4,), (0,), "collect.rule.mode_coef", (-0.5, 0.0, 0.5, 1.0), (0.0, 1.0), ()),
 }
 # the scaling figure (policies on expert demos, no teacher): name: (demo counts, context lengths c,
 # refinement steps k), at a total modeling length l = c + h of the teacher's horizon
@@ -90,8 +101,8 @@ def get_config(arg: str = "fig4_pusht") -> ml_collections.ConfigDict:
         return scaling_config(name, variant)
     c = pusht_s2l.get_config(variant)
     t_seeds, s_seeds, field, grid, levels, extra = FIGURES[name]
-    if variant == "smoke":  # one teacher, two students, two grid values: every code path in seconds
-        t_seeds, s_seeds, grid = t_seeds[:1], s_seeds[:2], grid[:2]
+    if variant == "smoke":  # one teacher (seed 0, shared), two students, two grid values: every code path
+        t_seeds, s_seeds, grid = (0,), s_seeds[:2], grid[:2]
     c.run_dir = f"runs/pusht_figures_{variant}"  # shared: the figures reuse each other's runs
     c.eval.noise_levels = levels
     c.eval.student_ddim_steps = ()  # the pipeline's few-step extras: no figure row reads them

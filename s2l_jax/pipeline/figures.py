@@ -197,11 +197,12 @@ def sweep_config(run: ml_collections.ConfigDict, fig) -> tuple[ml_collections.Co
 
 
 def pipeline_companions(run: ml_collections.ConfigDict, fig, log) -> Callable[[], list[tuple]] | None:
-    """The figure's further students as `run_pipeline`'s companions (they train with the run's student
-    as one vmapped step, and the sweep finds them cached); None for a collection sweep, whose students
-    need their own rollouts first."""
+    """The figure's further students as `run_pipeline`'s companions: they train with the run's student
+    as one vmapped step, and the sweep finds them cached. A collection sweep's rollouts are collected
+    when the pipeline asks for them, right after its own collection, so the teacher's work ends before
+    any student trains (a session can stop there and carry the rollouts to the next)."""
     cfg, _ = sweep_config(run, fig)
-    if cfg is None or collection_field(cfg.sweep.field) is not None:
+    if cfg is None:
         return None
     return lambda: sweep_training_jobs(cfg, log)
 

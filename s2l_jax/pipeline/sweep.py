@@ -298,13 +298,17 @@ def _sweep_students(config: ml_collections.ConfigDict, out: Path, run_is_base: b
 def sweep_training_jobs(config: ml_collections.ConfigDict, log=print) -> list[tuple]:
     """The (student config, store, workdir) of every student `run_student_sweep(config)` trains, built as
     it builds them, so a pipeline can train its own student in one vmapped step with them and the sweep
-    then finds them cached. Only for student fields: a collection field's rollouts need collecting."""
-    if collection_field(config.sweep.field) is not None:
-        raise ValueError(
-            f"sweep field {config.sweep.field!r} is a collection field: its students need rollouts"
-        )
-    out = Path(config.run_dir) / f"sweep_{_slug(config.sweep.field)}"
-    students = _sweep_students(config, out, False, log)
+    then finds them cached. A collection field's rollouts are collected here first, as the sweep would
+    collect them: called once the run's own rollouts exist, every collection is done while the teacher's
+    weights are still needed by the run, before any student trains."""
+    run = Path(config.run_dir)
+    out = run / f"sweep_{_slug(config.sweep.field)}"
+    if collection_field(config.sweep.field) is None:
+        students = _sweep_students(config, out, False, log)
+    else:
+        with FolderLock(out, "sweep", log=log):  # as run_student_sweep collects: one at a time
+            run_is_base = _is_run_collection(config, run / "rollouts" / "rollouts.zarr")
+            students = _sweep_students(config, out, run_is_base, log)
     return [(cfg_s, store, wd / "student") for _, _, jobs in students for _, wd, cfg_s, store in jobs]
 
 
