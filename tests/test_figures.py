@@ -122,6 +122,11 @@ def test_every_figure_runs_at_smoke_size(tmp_path):
                 )
             ]
             assert order == sorted(order)
+            # its validation curves: its own trainings, not fig3a's σ sweep run in the same folder before
+            assert (tmp_path / "teacher_seed0" / "sweep_policy.context_noise" / "0.0" / "student").is_dir()
+            assert {k.split("/")[1] for k in saved["validation"]} == {
+                "teacher", "student", "sweep_collect.rule.mode_coef"
+            }  # fmt: skip
         if name == "fig3a":
             settings = {r["setting"].get("policy.context_noise") for r in saved["rows"] if r["setting"]}
             assert settings == {0.0, 0.2}

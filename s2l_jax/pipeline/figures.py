@@ -110,7 +110,9 @@ def run_figure(
     curves = {
         name: points
         for t_seed in fig.teacher_seeds
-        for name, points in validation_curves(Path(config.run_dir), f"teacher_seed{int(t_seed)}").items()
+        for name, points in validation_curves(
+            Path(config.run_dir), f"teacher_seed{int(t_seed)}", figure_trainings(config, fig, int(t_seed))
+        ).items()
     }
     out = {
         "name": fig.name,
@@ -135,11 +137,22 @@ def run_figure(
     return out
 
 
-def validation_curves(root: Path, under: str) -> dict[str, list[dict[str, float]]]:
-    """The validation points of every training below `root / under` (teacher, students, the sweeps'):
-    {its folder relative to `root`: [{step, epoch, mean_score}]}, epochs from its `train_summary.json`."""
+def figure_trainings(config: ml_collections.ConfigDict, fig, t_seed: int) -> tuple[str, ...]:
+    """The folders (relative to the run folder of teacher seed `t_seed`) that hold the figure's trainings:
+    the teacher, the pipeline's student and the figure's sweep, not other sweeps run in the same folder."""
+    cfg, _ = sweep_config(_run_config(config, t_seed), fig)
+    return ("teacher", "student") + ((f"sweep_{_slug(cfg.sweep.field)}",) if cfg is not None else ())
+
+
+def validation_curves(
+    root: Path, under: str, only: tuple[str, ...] | None = None
+) -> dict[str, list[dict[str, float]]]:
+    """The validation points of every training below `root / under` (teacher, students, the sweeps'), or
+    of those below its subfolders `only`: {its folder relative to `root`: [{step, epoch, mean_score}]},
+    epochs from its `train_summary.json`."""
     out = {}
-    for metrics in sorted((root / under).glob("**/metrics.jsonl")):
+    folders = [root / under] if only is None else [root / under / o for o in only]
+    for metrics in sorted(m for f in folders for m in f.glob("**/metrics.jsonl")):
         summary = metrics.parent / "train_summary.json"
         per_step = 0.0
         if summary.exists():
