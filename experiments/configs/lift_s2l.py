@@ -20,8 +20,10 @@ Variants:
          carried with the wheels: `install_wheels .whl .whl_mjx bundle` (benchmarks/gpu_env.sh), then
          `CMD=pipeline CONFIG=experiments/configs/lift_s2l.py:gpu RUN=runs/lift_s2l_gpu
          bash benchmarks/gpu_bg.sh start`.
-  cpu    residual-MLP teacher and student (SPEC §3), 100 demos, 150 rollouts, fewer steps. Not yet run in this
-         form (the former variant: ~40 min on 2 cores, teacher success ~0.9 static).
+  cpu    residual-MLP teacher and student (SPEC §3), 100 demos, 150 rollouts, fewer steps. 67 min on 2
+         cores, 48 of them evaluations (results/lift_s2l_cpu): teacher success 0.92 static, 0.59 at
+         gaussian 0.2; the closed-loop teacher 0.00 and 0.03 (its episodes run to the 400-step limit);
+         student 0.79 and 0.30.
   smoke  every stage at toy size (2 demos, tiny MLPs, 2 test seeds) for tests (~80 s on 2 cores).
 """
 

@@ -38,6 +38,7 @@ FIGURE = "results/figures/{}/figure.png"
 # fmt: off
 CLAIMS: tuple[Claim, ...] = (
     Claim("pusht_s2l_cpu", "Push-T S2L as published, at CPU scale", "`pusht_s2l.py:cpu`", "2 CPU cores"),
+    Claim("lift_s2l_cpu", "Lift S2L as published, at CPU scale", "`lift_s2l.py:cpu`", "2 CPU cores"),
     Claim("pusht_s2l_cpu_plus", "Push-T S2L plus method deviations", "`pusht_s2l.py:cpu_plus`", "2 CPU cores", "bid_step"),
     Claim("pusht_s2l_gpu_bid_step", "Push-T S2L at GPU scale", "`pusht_s2l.py:gpu`", "1× H100", "bid_step"),
     Claim("validation_ranking_cpu", "Cheap validation picks checkpoints as a full evaluation does", "`benchmarks/validation_ranking.py`", "2 CPU cores"),
