@@ -95,6 +95,7 @@ def run_figure(
         return run_scaling_figure(config, log)
     cells: list[dict[str, Any]] = []  # one per (setting, policy, eval), before pooling over seeds
     devices: set[str] = set()
+    curves: dict[str, list[dict[str, float]]] = {}  # the validation points of the figure's trainings
     for t_seed in fig.teacher_seeds:
         run = _run_config(config, int(t_seed))
         # every policy also in the figure's extra noises (eval.extra_noise); the figure's other students
@@ -106,14 +107,10 @@ def run_figure(
                 cells.append({"setting": {}, "policy": name, "eval": r, **base, "student_seed": 0})
         cells += _sweep_cells(run, fig, base, report, log)
         devices |= work_devices(report, Path(run.run_dir))
+        curves |= validation_curves(
+            Path(config.run_dir), f"teacher_seed{int(t_seed)}", figure_trainings(run, fig)
+        )
     rows = figure_rows(cells)
-    curves = {
-        name: points
-        for t_seed in fig.teacher_seeds
-        for name, points in validation_curves(
-            Path(config.run_dir), f"teacher_seed{int(t_seed)}", figure_trainings(config, fig, int(t_seed))
-        ).items()
-    }
     out = {
         "name": fig.name,
         "reading": fig.reading,
@@ -137,10 +134,10 @@ def run_figure(
     return out
 
 
-def figure_trainings(config: ml_collections.ConfigDict, fig, t_seed: int) -> tuple[str, ...]:
-    """The folders (relative to the run folder of teacher seed `t_seed`) that hold the figure's trainings:
+def figure_trainings(run: ml_collections.ConfigDict, fig) -> tuple[str, ...]:
+    """The folders (relative to the teacher seed's folder, `run.run_dir`) that hold the figure's trainings:
     the teacher, the pipeline's student and the figure's sweep, not other sweeps run in the same folder."""
-    cfg, _ = sweep_config(_run_config(config, t_seed), fig)
+    cfg, _ = sweep_config(run, fig)
     return ("teacher", "student") + ((f"sweep_{_slug(cfg.sweep.field)}",) if cfg is not None else ())
 
 

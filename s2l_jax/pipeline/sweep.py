@@ -94,6 +94,13 @@ def _is_run_collection(config: ml_collections.ConfigDict, store: Path) -> bool:
     return not report.exists() or json.loads(report.read_text())["config"]["collect"] == c.to_dict()
 
 
+def _run_is_base(config: ml_collections.ConfigDict) -> bool:
+    """Whether a collection sweep of `config` may start from the run's own rollouts (`_is_run_collection`);
+    False for a student field's sweep, which collects nothing."""
+    own = Path(config.run_dir) / "rollouts" / "rollouts.zarr"
+    return collection_field(config.sweep.field) is not None and _is_run_collection(config, own)
+
+
 COLLECT_RECORD = "collect.json"  # a sweep value's collection settings, written once its store is complete
 
 
@@ -307,8 +314,7 @@ def sweep_training_jobs(config: ml_collections.ConfigDict, log=print) -> list[tu
         students = _sweep_students(config, out, False, log)
     else:
         with FolderLock(out, "sweep", log=log):  # as run_student_sweep collects: one at a time
-            run_is_base = _is_run_collection(config, run / "rollouts" / "rollouts.zarr")
-            students = _sweep_students(config, out, run_is_base, log)
+            students = _sweep_students(config, out, _run_is_base(config), log)
     return [(cfg_s, store, wd / "student") for _, _, jobs in students for _, wd, cfg_s, store in jobs]
 
 
@@ -338,8 +344,7 @@ def run_student_sweep(config: ml_collections.ConfigDict, log=print) -> dict[str,
     if not values:
         raise ValueError("sweep.grid is empty")
     inner = collection_field(field)
-    own = run / "rollouts" / "rollouts.zarr"
-    run_is_base = inner is not None and _is_run_collection(config, own)
+    run_is_base = _run_is_base(config)
     out = run / f"sweep_{_slug(field)}"
     with FolderLock(out, "sweep", log=log):  # one sweep of a field at a time
         results: dict[str, Any] = {"field": field, "values": list(values), "runs": {}}
