@@ -15,8 +15,9 @@ from s2l_jax.train.checkpoint import load_policy, saved_step
 from s2l_jax.train.loop import train_and_evaluate
 from s2l_jax.train.multi_loop import train_and_evaluate_many, why_not_one_step
 
-# (seed, σ, store): the second run has another seed, σ and data (another store, with fewer windows)
-RUNS = ((0, 0.2, "a"), (1, 0.4, "b"))
+# (seed, σ, store, steps): the second run has another seed, σ, data (another store, with fewer windows) and
+# length (its own learning-rate schedule, frozen for the first run's last call)
+RUNS = ((0, 0.2, "a", 40), (1, 0.4, "b", 30))
 TIMING = ("train_seconds_this_call", "models_in_step")
 
 
@@ -29,9 +30,10 @@ def stores(tmp_path_factory):
     }
 
 
-def _config(stores, seed, sigma, store):
-    c = pusht_s2l.get_config("smoke").student  # MLP, c=8, 40 steps of 10 per call, validated every 20
+def _config(stores, seed, sigma, store, steps):
+    c = pusht_s2l.get_config("smoke").student  # MLP, c=8, 10 steps per call, validated every 20
     c.data.path, c.train.seed, c.policy.context_noise = stores[store], seed, sigma
+    c.train.num_steps = steps
     return c
 
 
@@ -60,13 +62,13 @@ def _train_many(stores, folder, stop_at=None):
     return train_and_evaluate_many(configs, workdirs, [_validate] * len(RUNS), stop_at, log=lambda *_: None)
 
 
-def _assert_same_run(a, b, atol):
+def _assert_same_run(a, b, steps, atol):
     for which in ("latest", "best"):
         assert saved_step(a / "ckpt", which) == saved_step(b / "ckpt", which)
         for x, y in zip(*(jax.tree.leaves(load_policy(d / "ckpt", which)[1]) for d in (a, b)), strict=True):
             np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=0, atol=atol)
     ma, mb = _metrics(a), _metrics(b)
-    assert [m["step"] for m in ma] == [m["step"] for m in mb] == [10, 20, 30, 40]
+    assert [m["step"] for m in ma] == [m["step"] for m in mb] == list(range(10, steps + 1, 10))
     for name in ("loss", "grad_norm", "val_score"):
         got, want = [m.get(name, 0.0) for m in ma], [m.get(name, 0.0) for m in mb]
         np.testing.assert_allclose(got, want, rtol=1e-5 if atol else 0, atol=atol)
@@ -92,7 +94,7 @@ def test_k_runs_in_one_step_equal_k_separate_runs(sequential, multi):
             n: v for n, v in alone.items() if n not in TIMING
         }
         assert json.loads((folder / str(k) / "train_summary.json").read_text()) == summary
-        _assert_same_run(folder / str(k), sequential / str(k), atol=1e-6)
+        _assert_same_run(folder / str(k), sequential / str(k), RUNS[k][-1], atol=1e-6)
 
 
 @pytest.mark.slow
@@ -106,11 +108,11 @@ def test_a_resume_from_mixed_steps_equals_the_uninterrupted_runs_bit_for_bit(sto
     assert [s["resumed_from"] for s in rest] == [20] * (len(RUNS) - 1) + [0]
     assert all(s["finished"] for s in rest)
     for k in range(len(RUNS)):
-        _assert_same_run(tmp_path / str(k), multi[0] / str(k), atol=0)
+        _assert_same_run(tmp_path / str(k), multi[0] / str(k), RUNS[k][-1], atol=0)
 
 
 def test_runs_that_differ_in_what_the_step_computes_are_refused(stores, tmp_path):
-    configs = [_config(stores, 0, 0.2, "a") for _ in range(3)]
+    configs = [_config(stores, 0, 0.2, "a", 40) for _ in range(3)]
     configs[1].policy.context, configs[2].train.lr = 4, 1.0
     assert why_not_one_step(configs) == "policy.context, train.lr differ"
     assert why_not_one_step(configs[:1]) == ""

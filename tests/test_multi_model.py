@@ -1,6 +1,8 @@
 """K vmapped models train as K separate `make_train_steps` runs (one model: bit for bit): per-model keys,
 data, σ and lr."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import ml_collections
@@ -19,7 +21,14 @@ from s2l_jax.train.multi import (
     unstack_state,
     with_context_noise,
 )
-from s2l_jax.train.state import TrainState, init_train_state, make_optimizer, make_train_steps
+from s2l_jax.train.state import (
+    TrainState,
+    init_train_state,
+    learning_rate,
+    make_optimizer,
+    make_train_steps,
+    schedule_ratio,
+)
 
 K, BATCH, STEPS_PER_CALL, CALLS = 3, 32, 10, 2
 NUM_STEPS = STEPS_PER_CALL * CALLS
@@ -153,3 +162,59 @@ def test_shared_data_plain_loss_and_frozen_inactive_models():
         _assert_states_close(
             model_slice(state_K, k), make_train_steps(_toy_loss, tx, data, 4, 2)(states[k], keys_K[k])[0]
         )
+
+
+@pytest.mark.parametrize("total", [1, 3, 5, 6, 20, 301])
+def test_learning_rate_is_make_optimizers_schedule(total):
+    train = _config().train
+    warmup = min(train.warmup_steps, max(total - 1, 0))
+    schedule = optax.warmup_cosine_decay_schedule(0.0, train.lr, warmup, max(total, warmup + 1), 0.0)
+    steps = np.arange(total + 3)
+    got = np.asarray(jax.vmap(lambda s: learning_rate(train, total, s))(jnp.asarray(steps)))
+    np.testing.assert_allclose(got, [float(schedule(s)) for s in steps], rtol=1e-5, atol=1e-7 * train.lr)
+    assert got[total - 1] > 0 and np.all(got[total:] == 0)  # the last step still learns, none after
+
+
+def test_models_of_different_lengths_follow_their_own_schedules():
+    """Runs of 20 and 30 steps in one vmapped step with the 30-step run's `tx`: through `schedule_ratio`
+    each ends where `make_train_steps` takes it alone on its own `make_optimizer` schedule (the 20-step
+    run frozen for the last call)."""
+    config = _config()
+    policy, full = _policy_and_data(config)
+    data = jax.tree.map(jnp.asarray, full)
+    lengths = (2 * STEPS_PER_CALL, 3 * STEPS_PER_CALL)
+    tx = make_optimizer(config.train, max(lengths))
+    starts = [_random_start(policy, tx, seed) for seed in range(len(lengths))]
+    keys_K = jax.random.split(jax.random.key(4), len(lengths))
+    ratio = functools.partial(schedule_ratio, config.train, max(lengths))
+    multi = make_multi_train_steps(
+        policy.loss, tx, data, BATCH, STEPS_PER_CALL, shared_data=True, num_steps_K=lengths,
+        lr_ratio=ratio,
+    )  # fmt: skip
+    state_K = stack_states(starts)
+    for call in range(3):
+        state_K, _ = multi(state_K, keys_K, jnp.asarray([call < 2, True]))
+    for k, length in enumerate(lengths):
+        single = make_train_steps(
+            policy.loss, make_optimizer(config.train, length), data, BATCH, STEPS_PER_CALL
+        )
+        state = starts[k]
+        for _ in range(length // STEPS_PER_CALL):
+            state, _ = single(state, keys_K[k])
+        _assert_states_close(model_slice(state_K, k), state, atol=2e-6)
+    # on the longer run's schedule alone, the shorter run would have gone elsewhere
+    longer = make_train_steps(policy.loss, tx, data, BATCH, STEPS_PER_CALL)
+    state = starts[0]
+    for _ in range(2):
+        state, _ = longer(state, keys_K[0])
+    gap = max(
+        float(jnp.max(jnp.abs(a - b)))
+        for a, b in zip(jax.tree.leaves(state.params), jax.tree.leaves(model_slice(state_K, 0).params))
+    )
+    assert gap > 1e-4
+
+
+def test_lengths_need_their_ratio():
+    with pytest.raises(ValueError, match="num_steps_K and lr_ratio go together"):
+        make_multi_train_steps(_toy_loss, optax.sgd(0.1), {"x": jnp.zeros((4, 2))}, 2, 1,
+                               shared_data=True, num_steps_K=(1, 2))  # fmt: skip

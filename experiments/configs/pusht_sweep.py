@@ -11,8 +11,8 @@ open and closed loop, and with the run's own student. `--config.sweep.seeds='(0,
 their mean; `--config.sweep.num_steps=N` shortens training. On the cpu variant one value takes ~5 min.
 Students that differ only in seed or σ (the seed and context_noise sweeps, and `sweep.seeds`) train as one
 vmapped step, `sweep.max_models` (8) at a time, each into its own folder as if alone; so do students on
-other data (mode_coef, episodes, ...) where they train for as many steps (`sweep.num_steps`). The others
-(context, horizon, lr, ...) train one after another, as all do with `--config.sweep.multi_model=False`.
+other data (mode_coef, episodes, ...) and of other lengths (train_steps), each on its own schedule. The
+others (context, horizon, lr, ...) train one after another, as all do with `--config.sweep.multi_model=False`.
 
 Variants: context_noise σ (Fig. 3a), context c (Fig. 2a), context_mode, horizon, diffusion_steps,
 train_timesteps, min_score, train_steps, lr, episodes, mode_coef d (Fig. 3b; each d collects its own

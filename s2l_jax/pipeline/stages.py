@@ -94,12 +94,11 @@ def train_stages(
 ) -> list[dict[str, Any]]:
     """The train summary of each (student config, data store, workdir) of `jobs`, each trained (or found
     cached) as `_train_stage` does: with `multi_model`, the students yet to train whose configs differ
-    only in what one vmapped step keeps per model (`multi_loop.PER_MODEL_FIELDS`: seed, σ, data) train
-    together, up to `max_models` at a time (`train_and_evaluate_many`), each into its own workdir and
-    files as if alone; the others (other context lengths or horizons, say), and all without
+    only in what one vmapped step keeps per model (`multi_loop.PER_MODEL_FIELDS`: seed, σ, data, length)
+    train together, up to `max_models` at a time (`train_and_evaluate_many`), each into its own workdir
+    and files as if alone; the others (other context lengths or horizons, say), and all without
     `multi_model`, train one after another (`train_and_evaluate`). Students on different stores (a
-    collection sweep's) share a step only where they train for as many steps (a `sweep.num_steps`, not
-    `train.num_epochs` of stores of different sizes) on windows of one shape; the others train alone."""
+    collection sweep's: epochs over stores of different sizes) share a step, each on its own schedule."""
     summaries = [_cached_training(cfg, store, wd, log) for cfg, store, wd in jobs]
     groups: dict[str, list[int]] = {}
     for i, (cfg, _, _) in enumerate(jobs):

@@ -91,6 +91,8 @@ def make_multi_train_steps(
     ema_power: float = 0.75,
     ema_max: float = 0.9999,
     update_mask: Any = None,
+    num_steps_K: Sequence[int] | None = None,
+    lr_ratio: Callable[[jax.Array, jax.Array], jax.Array] | None = None,
 ) -> MultiTrainSteps:
     """A jitted `(state_K, keys_K[, active_K]) -> (state_K, metrics_K)`: `state.make_scan_steps` (the step
     `make_train_steps` runs) vmapped over K models, one compiled program; model k ends where
@@ -101,6 +103,8 @@ def make_multi_train_steps(
     only, so datasets of different window counts train together padded to one M. `per_model`: dict of
     (K, ...) values merged into every batch of model k (e.g. `{"context_noise": σ_K}` with
     `with_context_noise`). `lr_scale_K` (K,) multiplies each model's updates (`state.train_step`).
+    `num_steps_K` (K,) with `lr_ratio` (a partial `state.schedule_ratio` of the run `tx` was made for, the
+    longest): model k follows the schedule of a `num_steps_K[k]`-step run (`state.make_scan_steps`).
     `update_mask` is shared by all models. `active_K` (K,) bools, if given, keeps the state of the models
     at False as it was (finished or stopped models ride along, frozen); pass it on every call or on none,
     or it compiles twice. Metrics are each model's means over the call's steps, shape (K,).
@@ -113,13 +117,18 @@ def make_multi_train_steps(
         num_rows_K = jnp.asarray(n_K, jnp.int32)
     per_model = dict(per_model or {})
     lr_scale_K = None if lr_scale_K is None else jnp.asarray(lr_scale_K, jnp.float32)
-    scan_steps = make_scan_steps(loss_fn, tx, batch_size, steps_per_call, ema_power, ema_max)
-    # (state, base_key, data, update_mask, num_rows, extra, lr_scale): the mask is shared
-    in_axes = (0, 0, None if shared_data else 0, None, 0, 0, 0)
+    if (num_steps_K is None) != (lr_ratio is None):
+        raise ValueError("num_steps_K and lr_ratio go together: pass both or neither")
+    num_steps_K = None if num_steps_K is None else jnp.asarray(num_steps_K, jnp.int32)
+    scan_steps = make_scan_steps(
+        loss_fn, tx, batch_size, steps_per_call, ema_power, ema_max, lr_ratio=lr_ratio
+    )
+    # (state, base_key, data, update_mask, num_rows, extra, lr_scale, num_steps): the mask is shared
+    in_axes = (0, 0, None if shared_data else 0, None, 0, 0, 0, 0)
 
     @jax.jit
-    def scan_models(state_K, keys_K, data, mask, num_rows_K, extra_K, lr_scale_K, active_K):
-        args = (state_K, keys_K, data, mask, num_rows_K, extra_K, lr_scale_K)
+    def scan_models(state_K, keys_K, data, mask, num_rows_K, extra_K, lr_scale_K, num_steps_K, active_K):
+        args = (state_K, keys_K, data, mask, num_rows_K, extra_K, lr_scale_K, num_steps_K)
         if keys_K.shape[0] == 1:  # one model: the plain step, bit for bit (vmap picks other kernels)
             one = [a if axis is None else jax.tree.map(lambda x: x[0], a) for a, axis in zip(args, in_axes)]
             new_K, metrics_K = jax.tree.map(lambda x: x[None], scan_steps(*one))
@@ -132,6 +141,8 @@ def make_multi_train_steps(
 
     # data and the per-model values are arguments, not closed-over constants (see make_train_steps)
     def train_steps(state_K: TrainState, keys_K: jax.Array, active_K: jax.Array | None = None):
-        return scan_models(state_K, keys_K, data, update_mask, num_rows_K, per_model, lr_scale_K, active_K)
+        return scan_models(
+            state_K, keys_K, data, update_mask, num_rows_K, per_model, lr_scale_K, num_steps_K, active_K
+        )
 
     return train_steps

@@ -39,11 +39,16 @@ from s2l_jax.train.multi import (
     stack_states,
     with_context_noise,
 )
+from s2l_jax.train.state import schedule_ratio
 
 # Config fields in which the runs of one vmapped step may differ: the seed (init and batch keys), the
-# context-noise σ (a traced per-model value), the data (per-model windows of one shape), and what the
-# step does not read (validation and evaluation settings, paths, metric writers).
-PER_MODEL_FIELDS = ("train.seed", "policy.context_noise", "data", "eval", "run_dir", "train.writers")
+# context-noise σ (a traced per-model value), the data (per-model windows of one shape), the length (each
+# model on its own schedule), and what the step does not read (validation and evaluation settings, paths,
+# metric writers).
+PER_MODEL_FIELDS = (
+    "train.seed", "policy.context_noise", "data", "train.num_steps", "train.num_epochs", "eval",
+    "run_dir", "train.writers",
+)  # fmt: skip
 
 
 def program_config(config: ml_collections.ConfigDict) -> str:
@@ -75,8 +80,10 @@ def train_and_evaluate_many(
     log=print,
 ) -> list[dict[str, Any]]:
     """`train_and_evaluate(configs[k], workdirs[k], stop_at, validators[k])` for every k, the runs that
-    load windows of one shape and train for as many steps taking one vmapped step together
-    (`multi.make_multi_train_steps`); the rest, in groups of their own, one group after another.
+    load windows of one shape taking one vmapped step together (`multi.make_multi_train_steps`); the
+    rest, in groups of their own, one group after another. Runs of different lengths (e.g. epochs over
+    datasets of different sizes) share the step, each on its own learning-rate schedule
+    (`state.schedule_ratio`), and each is frozen at its end while the longer ones go on.
 
     Each run keeps its own files as `train_and_evaluate` writes them: the recipe, latest and best
     checkpoints in `workdirs[k]/ckpt`, the metrics and `train_summary.json` (with `models_in_step`, the
@@ -105,7 +112,8 @@ def train_and_evaluate_many(
         for members in groups.values():
             if len(members) < len(runs):
                 log(
-                    f"training {len(members)} of {len(runs)} runs together (the others train for other step counts or on windows of other shapes)"
+                    f"training {len(members)} of {len(runs)} runs together (the others train on windows "
+                    "of other shapes)"
                 )
             group = [runs[k] for k in members]
             done = _train_group(group, [validators[k] for k in members], stop_at)
@@ -115,11 +123,11 @@ def train_and_evaluate_many(
 
 def _step_shape(run: PreparedRun) -> str:
     """What the vmapped step fixes for every model in it, beyond the config: the policy's spec (σ aside),
-    the steps the schedule runs, the train state's and the windows' shapes and dtypes."""
+    the train state's and the windows' shapes and dtypes."""
     spec = dataclasses.replace(run.policy.spec, context_noise=0.0)
     state = jax.tree.map(lambda x: (x.shape, str(x.dtype)), run.state)
     windows = {k: (v.shape[1:], str(v.dtype)) for k, v in run.data_np.items()}
-    return repr((spec, run.num_steps, jax.tree.structure(state), jax.tree.leaves(state), windows))
+    return repr((spec, jax.tree.structure(state), jax.tree.leaves(state), windows))
 
 
 def _stack_data(
@@ -151,10 +159,15 @@ def _train_group(
             {"context_noise": jnp.asarray(sigma_K, jnp.float32)},
         )
     data, shared, num_rows_K = _stack_data([r.data_np for r in runs])
+    longest = max(runs, key=lambda r: r.num_steps)
+    lengths: dict[str, Any] = {}  # runs of one length: `tx` alone sets their schedule
+    if len({r.num_steps for r in runs}) > 1:
+        ratio = functools.partial(schedule_ratio, tcfg, longest.num_steps)
+        lengths = {"num_steps_K": [r.num_steps for r in runs], "lr_ratio": ratio}
     train_steps = make_multi_train_steps(
-        loss, first.tx, data, tcfg.batch_size, tcfg.steps_per_call, shared_data=shared,
+        loss, longest.tx, data, tcfg.batch_size, tcfg.steps_per_call, shared_data=shared,
         num_rows_K=num_rows_K, per_model=per_model, ema_power=tcfg.ema_power, ema_max=tcfg.ema_max,
-        update_mask=first.update_mask,
+        update_mask=first.update_mask, **lengths,
     )  # fmt: skip
     state_K = stack_states([r.state for r in runs])
     keys_K = jnp.stack([r.key_train for r in runs])

@@ -40,6 +40,28 @@ def make_optimizer(config: ml_collections.ConfigDict, total_steps: int) -> optax
     return tx
 
 
+def learning_rate(config: ml_collections.ConfigDict, total_steps: Any, step: Any) -> jax.Array:
+    """`make_optimizer`'s learning rate at `step` of a `total_steps` run, in jnp: either may be traced."""
+    total, step = jnp.asarray(total_steps, jnp.float32), jnp.asarray(step, jnp.float32)
+    warmup = jnp.minimum(config.warmup_steps, jnp.maximum(total - 1.0, 0.0))
+    decay = jnp.maximum(total, warmup + 1.0) - warmup
+    rising = config.lr * step / jnp.maximum(warmup, 1.0)
+    # 0.5 (1 + cos πx) as sin²(π(1 − x) / 2): exact near the end, where the rate nears 0, and 0 after it
+    left = 1.0 - jnp.clip((step - warmup) / decay, 0.0, 1.0)
+    falling = config.lr * jnp.sin(0.5 * jnp.pi * left) ** 2
+    return jnp.where(step < warmup, rising, falling)
+
+
+def schedule_ratio(
+    config: ml_collections.ConfigDict, ref_steps: int, total_steps: Any, step: Any
+) -> jax.Array:
+    """The learning rate of a `total_steps` run over that of a `ref_steps` one (≥ `total_steps`) at `step`:
+    scaling the updates of `make_optimizer(config, ref_steps)` by it trains on `total_steps`' schedule
+    (AdamW's update, weight decay included, is linear in the rate); 0 where the reference rate is."""
+    ref = learning_rate(config, ref_steps, step)
+    return jnp.where(ref > 0, learning_rate(config, total_steps, step) / jnp.where(ref > 0, ref, 1.0), 0.0)
+
+
 def ema_decay(step: jax.Array, power: float = 0.75, max_decay: float = 0.9999) -> jax.Array:
     """DP's EMA warm-up: decay = 1 − (1 + step)^−power, clamped to [0, max_decay]; step 0 copies."""
     decay = 1.0 - (1.0 + step.astype(jnp.float32)) ** (-power)
@@ -54,7 +76,8 @@ def init_train_state(params: Any, tx: optax.GradientTransformation) -> TrainStat
 
 LossFn = Callable[[Any, dict[str, jax.Array], jax.Array], tuple[jax.Array, dict[str, jax.Array]]]
 
-# (state, base_key, data, update_mask=None, num_rows=None, extra=None, lr_scale=None) -> (state, metrics)
+# (state, base_key, data, update_mask=None, num_rows=None, extra=None, lr_scale=None, num_steps=None)
+# -> (state, metrics)
 ScanSteps = Callable[..., tuple[TrainState, dict[str, jax.Array]]]
 
 
@@ -98,18 +121,24 @@ def make_scan_steps(
     ema_power: float = 0.75,
     ema_max: float = 0.9999,
     batch_sharding: jax.sharding.Sharding | None = None,
+    lr_ratio: Callable[[jax.Array, jax.Array], jax.Array] | None = None,
 ) -> ScanSteps:
     """The pure, unjitted `(state, base_key, data, update_mask=None, num_rows=None, extra=None,
-    lr_scale=None) -> (state, metrics)`: `steps_per_call` `train_step`s in one scan, metrics averaged.
+    lr_scale=None, num_steps=None) -> (state, metrics)`: `steps_per_call` `train_step`s in one scan,
+    metrics averaged.
 
     Each step's key is `fold_in(base_key, step)`, split into the batch draw and the loss's key; the batch
     is drawn uniformly with replacement from the rows of `data` (dict of (M, ...) arrays), or from its
     first `num_rows` only (a traced count: padded per-model data), then `extra` (dict of values the loss
     reads, e.g. a per-model σ) joins it. `make_train_steps` jits this for one model and
-    `multi.make_multi_train_steps` vmaps it over K, so both run the same step.
+    `multi.make_multi_train_steps` vmaps it over K, so both run the same step. With `lr_ratio(num_steps,
+    step)` (e.g. a partial `schedule_ratio`) and a traced `num_steps`, each update is also scaled by it:
+    models of different lengths share one `tx`.
     """
 
-    def one_step(state: TrainState, base_key: jax.Array, data: dict, mask: Any, num_rows, extra, lr_scale):
+    def one_step(
+        state: TrainState, base_key: jax.Array, data: dict, mask, num_rows, extra, lr_scale, num_steps
+    ):
         key_idx, key_loss = jax.random.split(jax.random.fold_in(base_key, state.step))
         rows = next(iter(data.values())).shape[0] if num_rows is None else num_rows
         idx_B = jax.random.randint(key_idx, (batch_size,), 0, rows)
@@ -117,10 +146,15 @@ def make_scan_steps(
         if batch_sharding is not None:
             batch = jax.lax.with_sharding_constraint(batch, batch_sharding)
         batch = {**batch, **(extra or {})}
+        if num_steps is not None:
+            ratio = lr_ratio(num_steps, state.step)
+            lr_scale = ratio if lr_scale is None else lr_scale * ratio
         return train_step(state, batch, key_loss, loss_fn, tx, ema_power, ema_max, mask, lr_scale)
 
-    def scan_steps(state, base_key, data, update_mask=None, num_rows=None, extra=None, lr_scale=None):
-        step = lambda s, _: one_step(s, base_key, data, update_mask, num_rows, extra, lr_scale)
+    def scan_steps(state, base_key, data, update_mask=None, num_rows=None, extra=None, lr_scale=None,
+                   num_steps=None):  # fmt: skip
+        args = (base_key, data, update_mask, num_rows, extra, lr_scale, num_steps)
+        step = lambda s, _: one_step(s, *args)
         state, metrics = jax.lax.scan(step, state, None, length=steps_per_call)
         return state, jax.tree.map(jnp.mean, metrics)
 
