@@ -7,7 +7,15 @@ import numpy as np
 import pytest
 
 from experiments.configs import figures as figure_configs
-from s2l_jax.pipeline.figures import figure_rows, run_figure, verdicts, work_devices
+from s2l_jax.pipeline.figures import (
+    _NOT_REUSED,
+    _run_config,
+    figure_rows,
+    run_figure,
+    sweep_config,
+    verdicts,
+    work_devices,
+)
 
 
 def _eval(kind, level, scores, seeds=(1, 2, 3), source="commanded"):
@@ -136,3 +144,23 @@ def test_every_figure_runs_at_smoke_size(tmp_path):
             pipeline = next(r for r in saved["rows"] if not r["setting"] and r["policy"] == "student"
                             and r["noise"] == own["noise"] and r["context_source"] == own["context_source"])  # fmt: skip
             assert own["mean"] == pipeline["mean"]
+
+
+@pytest.mark.parametrize(
+    "figure, picked, grid, reused",
+    [
+        ("fig4_pusht", {"student_seeds": (0, 1, 2)}, (1, 2), None),
+        ("fig4_pusht", {"student_seeds": (2,)}, (2,), None),  # a session's share of the seeds
+        ("fig4_pusht", {"student_seeds": (0,)}, None, None),  # the pipeline's own student only
+        ("fig3b", {}, (-0.5, 0.0, 1.0), 0.5),
+        ("fig3b", {"sweep_grid": (0.0, 1.0)}, (0.0, 1.0), None),
+        ("fig3b", {"sweep_grid": (-0.5, 0.5)}, (-0.5,), 0.5),
+    ],
+)
+def test_sweep_config_trains_the_students_beyond_the_pipelines(figure, picked, grid, reused):
+    config = figure_configs.get_config(figure)
+    config.figure.update(picked)
+    run = _run_config(config, int(config.figure.teacher_seeds[0]))
+    cfg, own = sweep_config(run, config.figure)
+    assert (None if cfg is None else tuple(cfg.sweep.grid)) == grid
+    assert (None if own is _NOT_REUSED else own) == reused

@@ -21,9 +21,10 @@ A stage that needs a policy whose weights did not come back cannot run from such
 (every teacher evaluated at five noise levels) and fig3b (the teacher collects once per d) have teacher
 seeds of their own, whose teachers do that work in the session that trains them: a first session runs
 the pipeline up to its last collection (`UNTIL=` that collection's `summary.json`, or for fig3b the last
-d's `rollouts/collect.json`, then `gpu_bg.sh stop`); a second one, from the returned folder, trains the
-students (the pipeline's and the figure's as one vmapped step) and evaluates them. fig3b's collections
-run right after the pipeline's own, before any student trains.
+d's `rollouts/collect.json`, then `gpu_bg.sh stop`); the next ones, from the returned folder, train the
+students (the pipeline's and the figure's as one vmapped step) and evaluate them, as many a session as
+fit (`figure.student_seeds` or `figure.sweep_grid` picks them). fig3b's collections run right after the
+pipeline's own, before any student trains.
 
 Figures:
   fig2a       the scaling analysis: policies trained directly on 200 and 1000 expert demos, l = c + h = 16
@@ -43,17 +44,20 @@ Figures:
   fig2b       the env-noise sweep: teacher (open, closed loop) and student under `bid` {0, 0.5, 1, 1.5,
               2} and `bid_step` 1; teacher seeds 2 and 3 × 3 student seeds, 500 test seeds. On gpu, per
               teacher seed, estimates from fig4's stages: ~20 min up to the collection (12 teacher
-              evaluations of ~60 s), then ~28 min for 3 students as one vmapped step and their 18
-              evaluations.
+              evaluations of ~60 s), then ~21 min for students 0 and 1 as one vmapped step and their 12
+              evaluations (`--config.figure.student_seeds='(0,1)'`), and ~14 min for student 2.
   fig3a       the student's context noise σ ∈ {0, 0.1, 0.2, 0.3, 0.4} (one teacher seed; σ = 0.2 is the
-              pipeline's own student, the other four train as one vmapped step). On gpu from teacher seed
-              0's folder: ~25 min on one H100, an estimate from measured parts: 4 models in the training
-              loop cost 2.00× one (results/multi_model_speed, H200), ~12 min for 114,300 steps; 10 validations of
-              the four together, ~45 s each (two together took ~30 s); 8 evaluations of ~35 s.
+              pipeline's own student). On gpu from teacher seed 0's folder, two students a session
+              (`--config.figure.sweep_grid='(0.0,0.1)'`, then `'(0.3,0.4)'`; the figure is assembled at
+              home from the folders): ~17 min each on one H100, an estimate from measured parts: 2 models
+              in the training loop cost 1.43× one (results/multi_model_speed, H100), ~9 min for 114,300
+              steps; 10 validations of the two together, ~30 s each; 4 evaluations of ~35 s.
   fig3b       the collection's mode coefficient d ∈ {−0.5, 0, 0.5, 1} (each d collects its own rollouts;
-              d = 0.5 is the pipeline's own collection and student); teacher seed 4. On gpu, estimates:
-              ~20 min up to the last collection (4 of ~150 s), then ~27 min for the 4 students as one
-              vmapped step and their 12 evaluations.
+              d = 0.5 is the pipeline's own collection and student); teacher seed 4. On gpu, first up to
+              the last collection: 16:47 on one H100 (demos 23 s, teacher 243 s, its 4 evaluations 140 s,
+              4 collections of 135-145 s). Then two students a session (`sweep_grid='(-0.5,0.5)'`, then
+              `'(0.0,1.0)'`), ~19 min each (an estimate): their stores differ in size, so their epochs
+              differ in steps and they validate at different steps, 20 validations of ~22 s.
 
 How the results are read, decided before running (SPEC §5, the S2L-study issue):
   static match   the paired student − teacher(open) 95% CI includes 0 and its lower end is ≥ −0.03;

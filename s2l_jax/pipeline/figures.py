@@ -192,9 +192,7 @@ def sweep_config(run: ml_collections.ConfigDict, fig) -> tuple[ml_collections.Co
     field, grid = fig.sweep_field, tuple(fig.sweep_grid)
     seeds = tuple(int(s) for s in fig.student_seeds)
     reused: Any = _NOT_REUSED
-    if not field:
-        if len(seeds) <= 1:
-            return None, reused
+    if not field:  # the run's own seed is the pipeline's student
         field, grid, seeds = "train.seed", tuple(s for s in seeds if s != run.student.train.seed), ()
     elif (own := own_value(run, field)) in grid and set(seeds) <= {int(run.student.train.seed)}:
         reused, grid = own, tuple(v for v in grid if v != own)
