@@ -13,11 +13,14 @@ Early stopping in collection watches the env's `progress` (−(eef-to-object + o
 it must rise by 5 mm within the patience (decisions; `STALL`).
 
 Variants:
-  gpu    DP's U-Nets for teacher and student, as pusht_s2l.py:gpu (scale deviations only). Not yet run;
-         ~15-20 min on one H100/H200 (an estimate from the Push-T run's parts: 200 demos on 8 workers,
-         30k teacher steps, ~50-step episodes, 300 student epochs of ~30k windows). On the GPU machine,
-         robosuite comes from `python benchmarks/build_robosuite_bundle.py --out bundle` (22.5 MiB),
-         carried with the wheels: `install_wheels .whl .whl_mjx bundle` (benchmarks/gpu_env.sh), then
+  gpu    DP's U-Nets for teacher and student, as pusht_s2l.py:gpu (scale deviations only). Not yet run.
+         Two 30-minute device sessions, estimated from Push-T's stages and robosuite's ~10 ms per step
+         on one core (16 workers): (A) demos (~2 min), teacher (~4 min), its 6 evaluations (~5 min) and
+         the collection (~5 min), with `UNTIL=runs/lift_s2l_gpu/rollouts/summary.json`, then
+         `gpu_bg.sh stop`: the teacher's work is done and its folder comes home without weights; (B) from
+         that folder, the student (300 epochs, 10 validations) and its evaluations (~20 min). On the GPU
+         machine robosuite comes from `python benchmarks/build_robosuite_bundle.py --out bundle`
+         (22.5 MiB), carried with the wheels: `install_wheels .whl .whl_mjx bundle` (benchmarks/gpu_env.sh), then
          `CMD=pipeline CONFIG=experiments/configs/lift_s2l.py:gpu RUN=runs/lift_s2l_gpu
          bash benchmarks/gpu_bg.sh start`.
   cpu    residual-MLP teacher and student (SPEC §3), 100 demos, 150 rollouts, fewer steps. 67 min on 2
