@@ -18,9 +18,9 @@ Variants:
          step on one core (16 workers) and Lift's 52-step demos: (A) demos (77 s on 2 cores; they can
          be collected at home and carried), teacher (~5 min with its validations), its 6 evaluations
          (~2-5 min) and the collection (~2 min), with `UNTIL=runs/lift_s2l_gpu/rollouts/summary.json`;
-         (B) the student (300 epochs, ~35k steps, 10 validations) and its 7 evaluations (3 noise settings, DDIM 1-15 static; ~8 min). A
-         session without time for (B) ends with `gpu_bg.sh stop`: the teacher's work is done, the folder
-         comes home without weights, and (B) runs from it in the next. Can and Square episodes are 3-4x
+         (B) the student (300 epochs, ~35k steps, 10 validations) and its 7 evaluations (3 noise
+         settings, DDIM 1-15 static; ~8 min). A session without time for (B) ends with `gpu_bg.sh stop`:
+         the teacher's work is done, the folder comes home without weights, and (B) runs from it next. Can and Square episodes are 3-4x
          longer. On the GPU machine robosuite comes from `python benchmarks/build_robosuite_bundle.py
          --out bundle` (22.5 MiB), carried with the wheels: `install_wheels .whl .whl_mjx bundle`
          (benchmarks/gpu_env.sh), then `CMD=pipeline CONFIG=experiments/configs/lift_s2l.py:gpu
