@@ -49,15 +49,16 @@ Figures:
   fig3a       the student's context noise σ ∈ {0, 0.1, 0.2, 0.3, 0.4} (one teacher seed; σ = 0.2 is the
               pipeline's own student). On gpu from teacher seed 0's folder, two students a session
               (`--config.figure.sweep_grid='(0.0,0.1)'`, then `'(0.3,0.4)'`; the figure is assembled at
-              home from the folders): ~17 min each on one H100, an estimate from measured parts: 2 models
+              home from the folders): ~18 min each on one H100, an estimate from measured parts: 2 models
               in the training loop cost 1.43× one (results/multi_model_speed, H100), ~9 min for 114,300
-              steps; 10 validations of the two together, ~30 s each; 4 evaluations of ~35 s.
+              steps; 10 validations of the two together, ~37 s each (H200); 4 evaluations of ~35 s.
   fig3b       the collection's mode coefficient d ∈ {−0.5, 0, 0.5, 1} (each d collects its own rollouts;
               d = 0.5 is the pipeline's own collection and student); teacher seed 4. On gpu, first up to
               the last collection: 16:47 on one H100 (demos 23 s, teacher 243 s, its 4 evaluations 140 s,
               4 collections of 135-145 s). Then two students a session (`sweep_grid='(-0.5,0.5)'`, then
-              `'(0.0,1.0)'`), ~19 min each (an estimate): their stores differ in size, so their epochs
-              differ in steps and they validate at different steps, 20 validations of ~22 s.
+              `'(0.0,1.0)'`), ~22 min each (an estimate): their stores differ in size, so their epochs
+              differ in steps and they validate at different steps, 20 validations of ~28 s (two
+              together took ~37 s).
 
 How the results are read, decided before running (SPEC §5, the S2L-study issue):
   static match   the paired student − teacher(open) 95% CI includes 0 and its lower end is ≥ −0.03;
