@@ -59,6 +59,8 @@ Figures:
               `'(0.0,1.0)'`), ~22 min each (an estimate): their stores differ in size, so their epochs
               differ in steps and they validate at different steps, 20 validations of ~28 s (two
               together took ~37 s).
+  fig4        Fig. 4 across tasks: fig4_pusht's rows beside those of the Lift, Can and Square pipelines
+              (`lift_s2l.py:gpu` etc.), each read with the rules below (`merged_config`); no stage runs.
 
 How the results are read, decided before running (SPEC §5, the S2L-study issue):
   static match   the paired student − teacher(open) 95% CI includes 0 and its lower end is ≥ −0.03;
@@ -97,13 +99,19 @@ SCALING_READING = (
 )
 
 
+# a figure merged from other figures and pipeline runs: name: its tasks (Push-T's part is fig4_pusht)
+MERGED = {"fig4": ("pusht", "lift", "can", "square")}
+
+
 def get_config(arg: str = "fig4_pusht") -> ml_collections.ConfigDict:
     name, _, variant = arg.partition(",")
-    if name not in (*FIGURES, *SCALING):
-        raise ValueError(f"unknown figure {name!r}; valid: {(*SCALING, *FIGURES)}")
+    if name not in (*FIGURES, *SCALING, *MERGED):
+        raise ValueError(f"unknown figure {name!r}; valid: {(*SCALING, *FIGURES, *MERGED)}")
     variant = variant or "gpu"
     if name in SCALING:
         return scaling_config(name, variant)
+    if name in MERGED:
+        return merged_config(name, variant)
     c = pusht_s2l.get_config(variant)
     t_seeds, s_seeds, field, grid, levels, extra = FIGURES[name]
     if variant == "smoke":  # one teacher (seed 0, shared), two students, two grid values: every code path
@@ -198,4 +206,26 @@ def scaling_config(name: str, variant: str) -> ml_collections.ConfigDict:
         {"field": "figure.demos", "paper": "1x to 10x the ~200 human demos", "here": repr(demos),
          "kind": "scale", "reason": "two data scales of scripted expert demos"},
     )  # fmt: skip
+    return c
+
+
+def merged_config(name: str, variant: str) -> ml_collections.ConfigDict:
+    """Fig. 4 across tasks (the RoboMimic issue): Push-T's `fig4_pusht` figure beside the Lift, Can and
+    Square pipelines at this variant (`lift_s2l.py` etc., each run with its default `--out`), every part
+    read with the same pre-registered verdicts (`READING`; RoboMimic's score is its success, and its
+    stochastic env is also `gaussian` 0.2). No stage runs here: parts not run yet are listed as missing.
+
+        python -m experiments figure --config experiments/configs/figures.py:fig4   # seconds, on CPU
+
+    `--config.figure.sources.pusht=results/figures/fig4_pusht/figure.json` takes the curated Push-T part.
+    """
+    c = ml_collections.ConfigDict()
+    c.run_dir = f"runs/pusht_figures_{variant}"
+    sources = {
+        t: f"{c.run_dir}/figures/fig4_pusht/figure.json" if t == "pusht" else f"runs/{t}_s2l_{variant}"
+        for t in MERGED[name]
+    }
+    c.figure = ml_collections.ConfigDict(
+        {"name": name, "kind": "merged", "tasks": MERGED[name], "sources": sources, "reading": READING}
+    )
     return c

@@ -86,13 +86,18 @@ def run_figure(
     config: ml_collections.ConfigDict, log=print, overrides: dict[str, Any] | None = None
 ) -> dict[str, Any]:
     """Builds the figure of `config.figure` from runs in `config.run_dir`; writes
-    `figures/<name>/figure.json` and `figure.png` there; a scaling figure (fig2a) is `scaling`'s.
+    `figures/<name>/figure.json` and `figure.png` there; a scaling figure (fig2a) is `scaling`'s, a
+    merged one (fig4 across tasks) `merged_figure`'s.
     `overrides` (the command line's `--config.*` values) go into each pipeline's report."""
     fig = config.figure
     if fig.get("kind", "") == "scaling":
         from s2l_jax.pipeline.scaling import run_scaling_figure  # (it builds on this module)
 
         return run_scaling_figure(config, log)
+    if fig.get("kind", "") == "merged":
+        from s2l_jax.pipeline.merged_figure import run_merged_figure  # (it builds on this module)
+
+        return run_merged_figure(config, log)
     cells: list[dict[str, Any]] = []  # one per (setting, policy, eval), before pooling over seeds
     devices: set[str] = set()
     curves: dict[str, list[dict[str, float]]] = {}  # the validation points of the figure's trainings
@@ -390,41 +395,39 @@ def plot_figure(fig: dict[str, Any], path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [r for r in fig["rows"] if r["context_source"] in ("-", "commanded")]
+    shown = [r for r in fig["rows"] if r["context_source"] in ("-", "commanded")]
+    n_groups = len({(str(r["setting"]), r["noise"]["kind"], r["noise"]["level"]) for r in shown})
+    f, ax = plt.subplots(figsize=(max(5, 0.9 * n_groups + 2), 3.5))
+    plot_rows(ax, fig["rows"])
+    seeds = f"{len(fig['teacher_seeds'])} teacher × {len(fig['student_seeds'])} student seeds"
+    ax.set_title(f"{fig['name']}: {seeds}\n{fig['device']}, {fig['commit']}", fontsize=8)
+    f.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    f.savefig(path, dpi=120)
+    plt.close(f)
+    return path
+
+
+def plot_rows(ax, rows: list[dict[str, Any]]) -> None:
+    """Figure rows as bars on `ax`: one group per setting and noise (the static env first), one bar (±
+    95% CI) per policy; commanded-context students only."""
+    rows = [r for r in rows if r["context_source"] in ("-", "commanded")]
     groups = sorted(  # per setting: the static env first, then each noise kind by level
         {(str(r["setting"]), r["noise"]["kind"], r["noise"]["level"]) for r in rows},
         key=lambda g: (g[0], g[1] != "none", g[1], g[2]),
     )
     policies = sorted({r["policy"] for r in rows})
     width = 0.8 / max(len(policies), 1)
-    f, ax = plt.subplots(figsize=(max(5, 0.9 * len(groups) + 2), 3.5))
+    at = {(r["policy"], str(r["setting"]), r["noise"]["kind"], r["noise"]["level"]): r for r in rows}
     for j, p in enumerate(policies):
-        xs, ys, es = [], [], []
-        for i, g in enumerate(groups):
-            r = next(
-                (
-                    r
-                    for r in rows
-                    if r["policy"] == p and (str(r["setting"]), r["noise"]["kind"], r["noise"]["level"]) == g
-                ),
-                None,
-            )
-            if r is not None:
-                xs.append(i + j * width)
-                ys.append(r["mean"])
-                es.append(0.0 if np.isnan(r["ci95"]) else r["ci95"])
-        ax.bar(xs, ys, width, yerr=es, capsize=2, label=p)
+        cells = [(i, at[(p, *g)]) for i, g in enumerate(groups) if (p, *g) in at]
+        xs = [i + j * width for i, _ in cells]
+        es = [0.0 if np.isnan(r["ci95"]) else r["ci95"] for _, r in cells]
+        ax.bar(xs, [r["mean"] for _, r in cells], width, yerr=es, capsize=2, label=p)
     labels = [f"{s if s != '{}' else ''} {k} {lv:g}".strip() for s, k, lv in groups]
     ax.set_xticks(
         [i + 0.4 - width / 2 for i in range(len(groups))], labels, rotation=30, ha="right", fontsize=7
     )
     ax.set_ylabel("mean score")
     ax.set_ylim(0, 1.02)
-    seeds = f"{len(fig['teacher_seeds'])} teacher × {len(fig['student_seeds'])} student seeds"
-    ax.set_title(f"{fig['name']}: {seeds}\n{fig['device']}, {fig['commit']}", fontsize=8)
     ax.legend(fontsize=7)
-    f.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    f.savefig(path, dpi=120)
-    plt.close(f)
-    return path

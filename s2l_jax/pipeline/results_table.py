@@ -47,6 +47,7 @@ CLAIMS: tuple[Claim, ...] = (
     Claim("figures/fig3a", "Fig. 3a: context noise σ ≤ 0.2 helps", "`figures.py:fig3a`", "GPU"),
     Claim("figures/fig3b", "Fig. 3b: more mode seeking (larger d) helps", "`figures.py:fig3b`", "GPU"),
     Claim("figures/fig4_pusht", "Fig. 4 (Push-T): student ≈ teacher static, better stochastic", "`figures.py:fig4_pusht`", "GPU"),
+    Claim("figures/fig4", "Fig. 4 (Push-T, Lift, Can, Square): the same, per task", "`figures.py:fig4`", "GPU"),
     Claim("mjx_twin_fidelity", "MJX twin scores as pymunk Push-T does", "`benchmarks/mjx_fidelity.py`", "2 CPU cores"),
     Claim("mjx_twin_fidelity_gpu_student", "MJX twin scores the `:gpu` student as pymunk does", "`benchmarks/mjx_fidelity.py --checkpoint`", "1× H200"),
     Claim("mjx_twin_speed", "MJX twin: ≥ 1M env steps/s, evaluation ≥ 20× faster", "`benchmarks/bench_mjx_env.py`", "1× H100 / H200"),
@@ -542,8 +543,21 @@ def _gap(g: dict[str, Any] | None) -> str:
 
 
 def figure_summary(fig: dict[str, Any], name: str) -> str:
-    """A figure's headline cell: its pre-registered verdicts' paired gaps, its seeds and test episodes."""
-    v, parts = fig.get("verdicts", {}), []
+    """A figure's headline cell: its pre-registered verdicts' paired gaps, its seeds and test episodes
+    (a merged figure's: per task, and the tasks not run yet)."""
+    if "tasks" in fig:
+        parts = [f"{t}: {_verdict_gaps(p['verdicts']) or 'no verdict'}" for t, p in fig["tasks"].items()]
+        missing = [f"not yet run: {', '.join(fig['missing'])}"] if fig.get("missing") else []
+        return "; ".join([*parts, *missing, f"[figure.png]({FIGURE.format(name)})"])
+    n = max((r["n_episodes"] for r in fig["rows"]), default=0)
+    seeds = f"{len(fig['teacher_seeds'])} teacher × {len(fig['student_seeds'])} student seeds, ≤ {n} episodes"
+    gaps = [g] if (g := _verdict_gaps(fig.get("verdicts", {}))) else []
+    return "; ".join([*gaps, seeds, f"[figure.png]({FIGURE.format(name)})"])
+
+
+def _verdict_gaps(v: dict[str, Any]) -> str:
+    """The paired gaps of a figure's static-match and stochastic-win verdicts."""
+    parts = []
     if "static_match" in v:
         parts.append(f"static: student − teacher {_gap(v['static_match']['minus_teacher'])}")
     if "stochastic_win" in v:
@@ -551,9 +565,7 @@ def figure_summary(fig: dict[str, Any], name: str) -> str:
         parts.append(
             f"bid 1: {_gap(w['minus_teacher'])} (vs closed loop {_gap(w.get('minus_teacher_closed'))})"
         )
-    n = max((r["n_episodes"] for r in fig["rows"]), default=0)
-    seeds = f"{len(fig['teacher_seeds'])} teacher × {len(fig['student_seeds'])} student seeds, ≤ {n} episodes"
-    return "; ".join([*parts, seeds, f"[figure.png]({FIGURE.format(name)})"])
+    return "; ".join(parts)
 
 
 FIGURE_HEADER = [
