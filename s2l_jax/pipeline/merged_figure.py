@@ -30,8 +30,8 @@ def report_rows(report: dict[str, Any]) -> list[dict[str, Any]]:
     return figure_rows(cells)
 
 
-def load_part(task: str, source: Path) -> dict[str, Any] | None:
-    """The part of `task` from `source` (a figure.json file or a pipeline run folder): its rows,
+def load_part(source: Path) -> dict[str, Any] | None:
+    """A task's part from `source` (a figure.json file or a pipeline run folder): its rows,
     verdicts, seeds, device (and a figure's commit); None when it has not been run yet."""
     if source.suffix == ".json":
         if not source.exists():
@@ -62,13 +62,14 @@ def load_part(task: str, source: Path) -> dict[str, Any] | None:
 
 def run_merged_figure(config: ml_collections.ConfigDict, log=print) -> dict[str, Any]:
     """Writes `<run_dir>/figures/<name>/figure.json` and `figure.png` from `config.figure.sources`
-    ({task: figure.json path or run folder}, in the order of `config.figure.tasks`); `verdicts` holds "<task>: <claim>" for each task's claims."""
+    ({task: figure.json path or run folder}, in the order of `config.figure.tasks`); its `verdicts` are
+    "<task>: <claim>" for each task's claims."""
     fig = config.figure
     tasks: dict[str, dict[str, Any]] = {}
     missing: list[str] = []
     for task in fig.tasks:
         source = fig.sources[task]
-        part = load_part(task, Path(source))
+        part = load_part(Path(source))
         if part is None:
             log(f"{task}: nothing at {source} yet (run its figure or pipeline there first)")
             missing.append(task)
