@@ -53,6 +53,13 @@ def plot_score_curves(
     ax.set_ylim(0, 1.02)
     ax.set_title(title, fontsize=8)
     ax.legend(fontsize=7)
+    return save_figure(fig, path)
+
+
+def save_figure(fig: Any, path: Path) -> Path:
+    """A matplotlib figure laid out, written to `path` (its folder made) at 120 dpi, and closed."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)

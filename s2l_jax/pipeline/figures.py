@@ -24,7 +24,7 @@ import ml_collections
 import numpy as np
 
 from s2l_jax.eval.metrics import mean_ci, wilson_ci
-from s2l_jax.eval.plots import plot_score_curves
+from s2l_jax.eval.plots import plot_score_curves, save_figure
 from s2l_jax.io import write_json_atomic
 from s2l_jax.pipeline.checkpoint_eval import eval_setup
 from s2l_jax.pipeline.main_job import run_pipeline
@@ -401,11 +401,7 @@ def plot_figure(fig: dict[str, Any], path: Path) -> Path:
     plot_rows(ax, fig["rows"])
     seeds = f"{len(fig['teacher_seeds'])} teacher × {len(fig['student_seeds'])} student seeds"
     ax.set_title(f"{fig['name']}: {seeds}\n{fig['device']}, {fig['commit']}", fontsize=8)
-    f.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    f.savefig(path, dpi=120)
-    plt.close(f)
-    return path
+    return save_figure(f, path)
 
 
 def plot_rows(ax, rows: list[dict[str, Any]]) -> None:

@@ -15,6 +15,7 @@ from typing import Any
 
 import ml_collections
 
+from s2l_jax.eval.plots import save_figure
 from s2l_jax.io import write_json_atomic
 from s2l_jax.pipeline.figures import TEACHERS, _commit, figure_rows, plot_rows, verdicts, work_devices
 
@@ -112,8 +113,4 @@ def plot_merged(fig: dict[str, Any], path: Path) -> Path:
         where = ", ".join(x for x in (part["device"], part.get("commit", "")) if x)
         ax.set_title(f"{task}: {seeds}\n{where}", fontsize=8)
     f.suptitle(f"{fig['name']}: the score is Push-T's coverage, RoboMimic's success", fontsize=9)
-    f.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    f.savefig(path, dpi=120)
-    plt.close(f)
-    return path
+    return save_figure(f, path)

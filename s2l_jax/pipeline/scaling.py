@@ -20,6 +20,7 @@ import ml_collections
 import numpy as np
 
 from s2l_jax.eval.metrics import mean_ci, wilson_ci
+from s2l_jax.eval.plots import save_figure
 from s2l_jax.io import write_json_atomic
 from s2l_jax.io.lock import FolderLock
 from s2l_jax.pipeline.checkpoint_eval import eval_setup
@@ -203,8 +204,4 @@ def plot_scaling(fig: dict[str, Any], path: Path) -> Path:
     np.atleast_1d(axes)[0].set_ylabel("mean score")
     np.atleast_1d(axes)[0].set_ylim(0, 1.02)
     f.suptitle(f"{fig['name']}\n{fig['device']}, {fig['commit']}", fontsize=8)
-    f.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    f.savefig(path, dpi=120)
-    plt.close(f)
-    return path
+    return save_figure(f, path)
