@@ -168,8 +168,9 @@ def scaling_config(name: str, variant: str) -> ml_collections.ConfigDict:
     for c > 0, less for the rest: ~35-45 min on one H100 over several ≤10-minute calls (every training
     and evaluation is cached in `runs/pusht_figures_<variant>/fig2a/`). A cell's weights live only in the
     session that trains it, so the figure takes two sessions that end at a cell's boundary: the demos and
-    the 200-demo cells first (`UNTIL=runs/pusht_figures_gpu/fig2a/demos200_c8/eval/
-    demos_policy_k100_none0_commanded.json`, then `gpu_bg.sh stop`), the 1000-demo cells next.
+    the 200-demo cells first (then `gpu_bg.sh stop`), the 1000-demo cells next. The first one waits with
+
+        UNTIL=runs/pusht_figures_gpu/fig2a/demos200_c8/eval/demos_policy_k100_none0_commanded.json
     """
     demos, contexts, ks = SCALING[name]
     s2l = pusht_s2l.get_config(variant)
