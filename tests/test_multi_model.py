@@ -201,7 +201,7 @@ def test_models_of_different_lengths_follow_their_own_schedules():
         state = starts[k]
         for _ in range(length // STEPS_PER_CALL):
             state, _ = single(state, keys_K[k])
-        _assert_states_close(model_slice(state_K, k), state, atol=2e-6)
+        _assert_states_close(model_slice(state_K, k), state)
     # on the longer run's schedule alone, the shorter run would have gone elsewhere
     longer = make_train_steps(policy.loss, tx, data, BATCH, STEPS_PER_CALL)
     state = starts[0]
