@@ -32,7 +32,8 @@ collect() {  # quietly unless asked to print the log's last lines and the files
   done
   [ ${#extra[@]} -gt 0 ] && tar czf "$OUT/pipeline.tgz" -C "$R" "${extra[@]}"
   rm -f "$OUT"/run.tgz.part-*
-  tar --exclude='*/ckpt/best' --exclude='*/ckpt/latest' --exclude=LOCK -czf - -C "$R" . |
+  # a snapshot taken while the job writes is partial anyway (the last one, after it, is whole): no warnings
+  tar --warning=no-file-changed --exclude='*/ckpt/best' --exclude='*/ckpt/latest' --exclude=LOCK -czf - -C "$R" . |
     split -b 15m - "$OUT/run.tgz.part-"
   if [ "${1:-}" = print ]; then
     grep -v -E "it/s\]|step/s|ep/s|s/it\]" "$LOG" | tail -30
