@@ -107,10 +107,7 @@ def run_figure(
         # train with the pipeline's
         report = run_pipeline(run, log, companions=pipeline_companions(run, fig, log), overrides=overrides)
         base = {"teacher_seed": int(t_seed)}
-        for name in (*TEACHERS, "student"):
-            for r in report["eval"].get(name, []):
-                cells.append({"setting": {}, "policy": name, "eval": r, **base, "student_seed": 0})
-        cells += _sweep_cells(run, fig, base, report, log)
+        cells += report_cells(report, int(t_seed)) + _sweep_cells(run, fig, base, report, log)
         devices |= work_devices(report, Path(run.run_dir))
         curves |= validation_curves(
             Path(config.run_dir), f"teacher_seed{int(t_seed)}", figure_trainings(run, fig)
@@ -137,6 +134,16 @@ def run_figure(
         )  # fmt: skip
     log(f"wrote {folder / 'figure.json'} and {folder / 'figure.png'} ({len(rows)} rows)")
     return out
+
+
+def report_cells(report: dict[str, Any], teacher_seed: int) -> list[dict[str, Any]]:
+    """A pipeline report's evaluations of its teacher (open and closed loop) and its student (seed 0) as
+    figure cells."""
+    return [
+        {"setting": {}, "policy": name, "eval": r, "teacher_seed": teacher_seed, "student_seed": 0}
+        for name in (*TEACHERS, "student")
+        for r in report.get("eval", {}).get(name, [])
+    ]
 
 
 def figure_trainings(run: ml_collections.ConfigDict, fig) -> tuple[str, ...]:

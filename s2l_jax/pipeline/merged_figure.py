@@ -17,18 +17,15 @@ import ml_collections
 
 from s2l_jax.eval.plots import save_figure
 from s2l_jax.io import write_json_atomic
-from s2l_jax.pipeline.figures import TEACHERS, _commit, figure_rows, plot_rows, verdicts, work_devices
-
-
-def report_rows(report: dict[str, Any]) -> list[dict[str, Any]]:
-    """A pipeline report's teacher, closed-loop teacher and student evaluations as figure rows (one
-    teacher and one student seed)."""
-    cells = [
-        {"setting": {}, "policy": name, "eval": r, "teacher_seed": 0, "student_seed": 0}
-        for name in (*TEACHERS, "student")
-        for r in report.get("eval", {}).get(name, [])
-    ]
-    return figure_rows(cells)
+from s2l_jax.pipeline.figures import (
+    TEACHERS,
+    _commit,
+    figure_rows,
+    plot_rows,
+    report_cells,
+    verdicts,
+    work_devices,
+)
 
 
 def load_part(source: Path) -> dict[str, Any] | None:
@@ -50,7 +47,7 @@ def load_part(source: Path) -> dict[str, Any] | None:
     if not (source / "report.json").exists():
         return None
     report = json.loads((source / "report.json").read_text())
-    rows = report_rows(report)
+    rows = figure_rows(report_cells(report, 0))
     return {
         "source": str(source),
         "rows": rows,
