@@ -17,6 +17,11 @@ results, and its other students train from its rollouts; `teacher_seeds` picks t
     CMD=figure CONFIG=experiments/configs/figures.py:fig4_pusht RUN=runs/pusht_figures_gpu \
         bash benchmarks/gpu_bg.sh start --config.figure.teacher_seeds='(0,)'
 
+A call carries at most 64 MiB, the tracked files (~22 MiB) included. Push-T needs `.whl` only (not
+`.whl_mjx`), and a returned folder travels best as one archive, since a zarr store is many small files:
+
+    tar czf runs/carry/t4.tgz -C runs/pusht_figures_gpu teacher_seed4   # carry runs/carry; untar there
+
 A stage that needs a policy whose weights did not come back cannot run from such a folder. So fig2b
 (every teacher evaluated at five noise levels) and fig3b (the teacher collects once per d) have teacher
 seeds of their own, whose teachers do that work in the session that trains them: a first session runs
@@ -49,9 +54,9 @@ Figures:
   fig3a       the student's context noise σ ∈ {0, 0.1, 0.2, 0.3, 0.4} (one teacher seed; σ = 0.2 is the
               pipeline's own student). On gpu from teacher seed 0's folder, two students a session
               (`--config.figure.sweep_grid='(0.0,0.1)'`, then `'(0.3,0.4)'`; the figure is assembled at
-              home from the folders): ~18 min each on one H100, an estimate from measured parts: 2 models
-              in the training loop cost 1.43× one (results/multi_model_speed, H100), ~9 min for 114,300
-              steps; 10 validations of the two together, ~37 s each (H200); 4 evaluations of ~35 s.
+              home from the folders): 21 min each on one H100 (σ = 0 and 0.1, measured): 64 s to the
+              first step, 114,300 vmapped steps at 4.83 ms each (9:12), 10 validations of the two together
+              at ~22 s each (the first, compiling, 41 s), then 6 evaluations of ~28 s.
   fig3b       the collection's mode coefficient d ∈ {−0.5, 0, 0.5, 1} (each d collects its own rollouts;
               d = 0.5 is the pipeline's own collection and student); teacher seed 4. On gpu, first up to
               the last collection: 16:47 on one H100 (demos 23 s, teacher 243 s, its 4 evaluations 140 s,
