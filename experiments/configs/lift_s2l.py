@@ -13,18 +13,18 @@ Early stopping in collection watches the env's `progress` (−(eef-to-object + o
 it must rise by 5 mm within the patience (decisions; `STALL`).
 
 Variants:
-  gpu    DP's U-Nets for teacher and student, as pusht_s2l.py:gpu (scale deviations only). Not yet run.
-         One or two 30-minute device sessions, estimated from Push-T's stages, robosuite's ~10 ms per
-         step on one core (16 workers) and Lift's 52-step demos: (A) demos (77 s on 2 cores; they can
-         be collected at home and carried), teacher (~5 min with its validations), its 6 evaluations
-         (~2-5 min) and the collection (~2 min), with `UNTIL=runs/lift_s2l_gpu/rollouts/summary.json`;
-         (B) the student (300 epochs, ~35k steps, 10 validations) and its 7 evaluations (3 noise
-         settings, DDIM 1-15 static; ~8 min). A session without time for (B) ends with `gpu_bg.sh stop`:
-         the teacher's work is done, the folder comes home without weights, and (B) runs from it next. Can and Square episodes are 3-4x
-         longer. On the GPU machine robosuite comes from `python benchmarks/build_robosuite_bundle.py
-         --out bundle` (22.5 MiB), carried with the wheels: `install_wheels .whl .whl_mjx bundle`
-         (benchmarks/gpu_env.sh), then `CMD=pipeline CONFIG=experiments/configs/lift_s2l.py:gpu
-         RUN=runs/lift_s2l_gpu bash benchmarks/gpu_bg.sh start`.
+  gpu    DP's U-Nets for teacher and student, as pusht_s2l.py:gpu (scale deviations only). Not yet run. One or
+         two 30-minute device sessions, estimated from Push-T's stages, robosuite's ~10 ms per step on one
+         core (16 workers) and Lift's 52-step demos: (A) demos (77 s on 2 cores; they can be collected at home
+         and carried), teacher (~5 min with its validations), its 6 evaluations (~2-5 min) and the collection
+         (~2 min), with `UNTIL=runs/lift_s2l_gpu/rollouts/summary.json`; (B) the student (300 epochs, ~35k
+         steps, 10 validations) and its 7 evaluations (3 noise settings, DDIM 1-15 static; ~8 min). A session
+         without time for (B) ends with `gpu_bg.sh stop`: the teacher's work is done, the folder comes home
+         without weights, and (B) runs from it next. Can and Square episodes are 3-4x longer. On the GPU
+         machine robosuite comes from `python benchmarks/build_robosuite_bundle.py --out bundle` (22.5 MiB; it
+         holds mujoco), carried with `.whl` and the run folder (~53 MiB with the tracked files; a call carries
+         64): `install_wheels .whl bundle` (benchmarks/gpu_env.sh), then `CMD=pipeline
+         CONFIG=experiments/configs/lift_s2l.py:gpu RUN=runs/lift_s2l_gpu bash benchmarks/gpu_bg.sh start`.
   cpu    residual-MLP teacher and student (SPEC §3), 100 demos, 150 rollouts, fewer steps. 67 min on 2
          cores, 48 of them evaluations (results/lift_s2l_cpu): teacher success 0.92 static, 0.59 at
          gaussian 0.2; the closed-loop teacher 0.00 and 0.03 (its episodes run to the 400-step limit);
