@@ -117,6 +117,8 @@ def evaluate_policy(
         ]
     out["noise"] = {"kind": noise.kind, "level": noise.level}
     out["context_source"] = context_source
+    if "seconds_split" in raw:  # host envs: where the episodes' wall time went
+        out["seconds_split"] = raw["seconds_split"]
     if setup.backend == "mjx":
         out["backend"] = "mjx"
     if setup.max_steps:  # the episodes were cut at this many steps: not the task's score
@@ -155,6 +157,7 @@ def _evaluate_on_host(
             )  # fmt: skip
             parts.append(part)
     out = {k: np.concatenate([p[k] for p in parts]) for k in ("seeds", "scores", "successes", "lengths")}
+    out["seconds_split"] = {k: sum(p[f"{k}_seconds"] for p in parts) for k in ("policy", "env")}
     if all("still_steps" in p for p in parts):
         out["still_steps"] = np.concatenate([p["still_steps"] for p in parts])
     out["frames"] = parts[0].get("frames", [])

@@ -62,8 +62,15 @@ class ClosedLoopValidator:
             raw = unroll(env, act, spec, seeds, key, max_steps=self.max_steps)
         scores_K = np.asarray(raw["scores"], np.float64).reshape(k, -1)
         successes_K = np.asarray(raw["successes"]).reshape(k, -1)
+        # the K models' episodes ran as one unroll: each reports that unroll's time
+        split = {"policy": raw["policy_seconds"], "env": raw["env_seconds"]}
         return [
-            {"mean_score": float(s.mean()), "success_rate": float(np.mean(w)), "scores": s}
+            {
+                "mean_score": float(s.mean()),
+                "success_rate": float(np.mean(w)),
+                "scores": s,
+                "seconds_split": split,
+            }
             for s, w in zip(scores_K, successes_K)
         ]
 
@@ -72,7 +79,7 @@ def make_validator(config: ml_collections.ConfigDict) -> ClosedLoopValidator | N
     """The closed-loop validation of a training config: `eval.val_episodes` episodes from
     `eval.val_seed_start` in the static env, deciding as the policy is evaluated (`eval.rule`,
     `eval.sampler`); None without validation episodes. It returns the mean score, the success rate and
-    the per-episode scores."""
+    the per-episode scores, and the wall seconds spent deciding and stepping (`seconds_split`)."""
     ev = config.eval
     if not ev.val_episodes:
         return None

@@ -9,6 +9,7 @@ The pieces the MJX scan shares (`shift_in`, `StallRule`) are pure array function
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Callable, Sequence
 from typing import Any, Protocol
 
@@ -184,7 +185,8 @@ def unroll(
     progress: bool = False,
 ) -> dict[str, Any]:
     """Runs one episode per seed in the batched `env` with a policy of shape `spec`; returns per-episode arrays (`scores`, `successes`,
-    `lengths`, `seeds`, `stalled`) plus what the recorders keep.
+    `lengths`, `seeds`, `stalled`), the wall seconds spent deciding (`policy_seconds`, the device's work
+    included) and stepping the envs (`env_seconds`), plus what the recorders keep.
 
     The observation history is padded at reset by repeating the first observation (DP's convention);
     the context holds the policy's own last `context` commanded actions (`context_source="commanded"`)
@@ -203,10 +205,13 @@ def unroll(
     max_steps = min(max_steps or env.max_steps, env.max_steps)
     stall_carry = stall.init(b)
     t = 0
+    seconds = {"policy": 0.0, "env": 0.0}  # wall time deciding (device sync included) and stepping
     bar = tqdm(total=max_steps, desc="rollout", leave=False, disable=not progress)
     while t < max_steps and not np.all(env.done):
+        t0 = time.perf_counter()
         key, sub = split_key(key)
         actions, aux = act_fn(hist, ctx, mask, sub)
+        seconds["policy"] += time.perf_counter() - t0
         was_active = ~env.done
         for r in recorders:
             r.on_decision(was_active, aux)
@@ -216,7 +221,9 @@ def unroll(
                 break
             for r in recorders:
                 r.on_step(env, ~env.done, obs, actions[:, j])
+            t0 = time.perf_counter()
             obs, _, _, info = env.step(actions[:, j])
+            seconds["env"] += time.perf_counter() - t0
             hist = shift_in(hist, obs)
             if context:
                 # an env without a noise wrapper executes what it is commanded (and reports nothing)
@@ -238,6 +245,8 @@ def unroll(
         "successes": env.success.copy(),
         "lengths": env.length.copy(),
         "stalled": np.asarray(stall_carry[2]),
+        "policy_seconds": seconds["policy"],
+        "env_seconds": seconds["env"],
     }
     for r in recorders:
         out.update(r.result(env))

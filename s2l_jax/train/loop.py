@@ -288,6 +288,8 @@ def record_call(
         val = validate(run.policy, state.ema_params, jax.random.fold_in(run.key_val, step))
         record["val_score"] = val["mean_score"]
         record["val_success"] = val["success_rate"]
+        for part, sec in val.get("seconds_split", {}).items():  # where the validation's time went
+            record[f"val_{part}_seconds"] = sec
         run.store.save_best(state, val["mean_score"])
     if saving:
         run.store.save_latest(state)
