@@ -27,6 +27,7 @@ from s2l_jax.eval.metrics import mean_ci, wilson_ci
 from s2l_jax.eval.plots import plot_score_curves, save_figure
 from s2l_jax.io import write_json_atomic
 from s2l_jax.pipeline.checkpoint_eval import eval_setup
+from s2l_jax.pipeline.figure_curves import is_curve_figure, plot_curves
 from s2l_jax.pipeline.main_job import run_pipeline
 from s2l_jax.pipeline.stages import _eval_stage
 from s2l_jax.pipeline.sweep import _slug, run_student_sweep, sweep_training_jobs
@@ -124,6 +125,8 @@ def run_figure(
         "student_seeds": list(fig.student_seeds),
         "validation": curves,
     }
+    if fig.sweep_field:  # the pipeline's own student stands for the run's own value of the field
+        out["sweep"] = {"field": fig.sweep_field, "own_value": own_value(run, fig.sweep_field)}
     folder = Path(config.run_dir) / "figures" / fig.name
     write_json_atomic(folder / "figure.json", out)
     plot_figure(out, folder / "figure.png")
@@ -396,18 +399,22 @@ def verdicts(rows: list[dict[str, Any]], noise_kind: str = "bid") -> dict[str, d
 
 
 def plot_figure(fig: dict[str, Any], path: Path) -> Path:
-    """Mean score (± 95% CI) per cell: one group of bars per setting and noise, one bar per policy."""
+    """Mean score (± 95% CI) per cell. A sweep or noise-sweep figure as curves against the swept value
+    (`figure_curves`); otherwise one group of bars per setting and noise, one bar per policy."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    seeds = f"{len(fig['teacher_seeds'])} teacher × {len(fig['student_seeds'])} student seeds"
+    title = f"{fig['name']}: {seeds}\n{fig['device']}, {fig['commit']}"
+    if is_curve_figure(fig):
+        return plot_curves(fig, path, title)
     shown = [r for r in fig["rows"] if r["context_source"] in ("-", "commanded")]
     n_groups = len({(str(r["setting"]), r["noise"]["kind"], r["noise"]["level"]) for r in shown})
     f, ax = plt.subplots(figsize=(max(5, 0.9 * n_groups + 2), 3.5))
     plot_rows(ax, fig["rows"])
-    seeds = f"{len(fig['teacher_seeds'])} teacher × {len(fig['student_seeds'])} student seeds"
-    ax.set_title(f"{fig['name']}: {seeds}\n{fig['device']}, {fig['commit']}", fontsize=8)
+    ax.set_title(title, fontsize=8)
     return save_figure(f, path)
 
 
