@@ -4,6 +4,7 @@ fig3b), or every policy against the env's noise level (fig2b); fig4's two levels
 import math
 
 from s2l_jax.pipeline.figure_curves import curve_series, is_curve_figure, plot_curves
+from s2l_jax.pipeline.results_table import figure_summary
 
 
 def _row(policy, mean, kind="none", level=0.0, setting=None, ctx=None, ci=0.01):
@@ -73,3 +74,12 @@ def test_a_noise_sweep_is_each_policy_against_the_level_from_the_static_env():
 def test_the_curves_are_drawn(tmp_path):
     path = plot_curves(SWEEP, tmp_path / "figure.png", "fig3a")
     assert path.stat().st_size > 10_000 and path.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_sweep_figures_headline_is_its_curve():
+    fig = {**SWEEP, "teacher_seeds": [0], "student_seeds": [0]}
+    fig["rows"] = [{**r, "n_episodes": 500} for r in fig["rows"]]
+    assert figure_summary(fig, "fig3a") == (
+        "student by policy.context_noise, static / bid 1: 0: 0.900 / 0.850, 0.2: 0.800 / 0.750; "
+        "1 teacher × 1 student seeds, ≤ 500 episodes; [figure.png](results/figures/fig3a/figure.png)"
+    )

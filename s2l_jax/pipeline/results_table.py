@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from s2l_jax.eval.metrics import format_mean_ci, paired_gaps
+from s2l_jax.pipeline.figure_curves import curve_series, sweep_values
 
 START, END = "<!-- results:start -->", "<!-- results:end -->"
 HEADLINE_START, HEADLINE_END = "<!-- headline:start -->", "<!-- headline:end -->"
@@ -551,8 +552,22 @@ def figure_summary(fig: dict[str, Any], name: str) -> str:
         return "; ".join([*parts, *missing, f"[figure.png]({FIGURE.format(name)})"])
     n = max((r["n_episodes"] for r in fig["rows"]), default=0)
     seeds = f"{len(fig['teacher_seeds'])} teacher × {len(fig['student_seeds'])} student seeds, ≤ {n} episodes"
-    gaps = [g] if (g := _verdict_gaps(fig.get("verdicts", {}))) else []
+    if sweep_values(fig) is not None:  # the curve, not the pipeline's student alone
+        gaps = [_sweep_curve(fig)]
+    else:
+        gaps = [g] if (g := _verdict_gaps(fig.get("verdicts", {}))) else []
     return "; ".join([*gaps, seeds, f"[figure.png]({FIGURE.format(name)})"])
+
+
+def _sweep_curve(fig: dict[str, Any]) -> str:
+    """A sweep figure's student scores per swept value, static and under each noise (commanded
+    context), e.g. `policy.context_noise 0: 0.935 / 0.916, 0.1: ...` (static / bid 1)."""
+    field, curves, _ = curve_series(fig)
+    envs = sorted((e for e in curves if not e.endswith("context")), key=lambda e: e != "static")
+    xs = sorted({x for e in envs for x, _, _ in curves[e]})
+    at = {(e, x): m for e in envs for x, m, _ in curves[e]}
+    values = [f"{x:g}: " + " / ".join(f"{at[(e, x)]:.3f}" if (e, x) in at else "-" for e in envs) for x in xs]
+    return f"student by {field}, {' / '.join(envs)}: " + ", ".join(values)
 
 
 def _verdict_gaps(v: dict[str, Any]) -> str:
