@@ -61,9 +61,10 @@ Figures:
               d = 0.5 is the pipeline's own collection and student); teacher seed 4. On gpu, first up to
               the last collection: 16:47 on one H100 (demos 23 s, teacher 243 s, its 4 evaluations 140 s,
               4 collections of 135-145 s). Then two students a session (`sweep_grid='(-0.5,0.5)'`, then
-              `'(0.0,1.0)'`), ~22 min each (an estimate): their stores differ in size, so their epochs
-              differ in steps and they validate at different steps, 20 validations of ~28 s (two
-              together took ~37 s).
+              `'(0.0,1.0)'`), ~20-23 min each on one H100 (an estimate from fig3a's session): their
+              stores differ in size, so their epochs differ in steps (226,100 in all for d = −0.5 and
+              0.5) and they validate apart, 20 validations where fig3a's two took 10 of ~22 s. Carry
+              the folder as one archive with `.whl` (without the d values not trained, ~16 MiB).
   fig4        Fig. 4 across tasks: fig4_pusht's rows beside those of the Lift, Can and Square pipelines
               (`lift_s2l.py:gpu` etc.), each read with the rules below (`merged_config`); no stage runs.
 
