@@ -194,11 +194,17 @@ def test_a_student_sweep_reuses_the_runs_rollouts_and_pairs_each_seed_with_both_
         for key, base in (("gap", "teacher"), ("gap_closed", "teacher_closed")):
             assert mean[key] == pytest.approx((static(s0, base)["gap"] + static(s2, base)["gap"]) / 2)
         # each seed's student is also paired with the run's own student, at every level it has
+        # and context source (the executed context's evaluation with the run's executed one)
         own = s2["minus_run_student"]
-        assert [g["noise"]["level"] for g in own] == [0.0, 1.0] and {g["n"] for g in own} == {3}
-        assert own[0]["gap"] == pytest.approx(
-            metrics.paired_gap(s2["eval"][0], report["eval"]["student"][0])[0]
-        )
+        assert [(g["noise"]["level"], g["context_source"]) for g in own] == [
+            (0.0, "commanded"), (1.0, "commanded"), (1.0, "executed")
+        ] and {g["n"] for g in own} == {3}  # fmt: skip
+        for g, e in zip(own, s2["eval"]):
+            base = next(
+                b for b in report["eval"]["student"]
+                if (b["noise"], b["context_source"]) == (e["noise"], e["context_source"])
+            )  # fmt: skip
+            assert g["gap"] == pytest.approx(metrics.paired_gap(e, base)[0])
     # an evaluation from other seeds (eval.seed_start, e.g. the validation seeds) is its own file
     ev = ml_collections.ConfigDict(sw.eval.to_dict())
     ev.seed_start, ev.noise_levels = 200_000, (0.0,)

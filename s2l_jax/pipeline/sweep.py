@@ -44,6 +44,7 @@ from s2l_jax.pipeline.stages import (
 )
 from s2l_jax.pipeline.sweep_fields import collection_field, field_parent
 from s2l_jax.policies.decision import DecisionRule, Sampler
+from s2l_jax.policies.unroll import CONTEXT_SOURCES
 
 
 def _set_field(cfg: ml_collections.ConfigDict, dotted: str, value: Any) -> None:
@@ -211,14 +212,15 @@ def _run_evals(
     """The run's evaluations of policy `name` ("teacher" open loop, "teacher_closed", "student") in the
     sweep's noise kind and on its seeds (``run/eval/<name>_*.json``, as the pipeline writes them, named by the eval
     config's kind at every level and by a seed_start other than the test seeds'), which each student is
-    paired with by seed (commanded context), on episodes cut at `max_steps` as the sweep's are (0: the
-    task's whole episodes); [] where the run has none."""
+    paired with by seed (each context source the run evaluated: a teacher's is "commanded"), on episodes
+    cut at `max_steps` as the sweep's are (0: the task's whole episodes); [] where the run has none."""
     suffix = eval_seed_start(ev)[1]
     found = []
-    for path in sorted((run / "eval").glob(f"{name}_{ev.noise_kind}*_commanded{suffix}.json")):
-        r = json.loads(path.read_text())  # (its record names kind "none" at level 0)
-        if "seeds" in r and int(r.get("max_steps", 0) or 0) == max_steps:
-            found.append(r)
+    for ctx in CONTEXT_SOURCES:
+        for path in sorted((run / "eval").glob(f"{name}_{ev.noise_kind}*_{ctx}{suffix}.json")):
+            r = json.loads(path.read_text())  # (its record names kind "none" at level 0)
+            if "seeds" in r and int(r.get("max_steps", 0) or 0) == max_steps:
+                found.append(r)
     return found
 
 
