@@ -112,5 +112,9 @@ def test_fig2a_runs_at_smoke_size_and_reuses_its_cells(tmp_path):
     for n in (4, 6):  # the first n episodes of the one 6-episode store
         summary = json.loads((tmp_path / "fig2a" / f"demos{n}_c8" / "train_summary.json").read_text())
         assert summary["num_episodes"] == n
+    for c in (0, 8):  # a context's two demo counts trained as one vmapped step
+        for n in (4, 6):
+            summary = json.loads((tmp_path / "fig2a" / f"demos{n}_c{c}" / "train_summary.json").read_text())
+            assert summary["models_in_step"] == 2
     again = run_figure(config, log=lambda *_: None)  # every cell cached: the same rows
     assert again["rows"] == out["rows"]

@@ -34,7 +34,8 @@ pipeline's own, before any student trains.
 Figures:
   fig2a       the scaling analysis: policies trained directly on 200 and 1000 expert demos, l = c + h = 16
               with c ∈ {0, 4, 8}, each evaluated with k ∈ {1, 3, 8, 15, 100} refinement steps (see
-              `scaling_config`). On gpu: ~35-45 min on one H100 (an estimate, not yet run), in two sessions.
+              `scaling_config`). On gpu: ~22-25 min on one H100 (an estimate, not yet run), one session
+              with the demos carried, else two.
   fig4_pusht  teacher (open loop, closed loop) and student, static and under `bid` 1: 2 teacher seeds × 3
               student seeds, 500 test seeds. On gpu, a teacher seed's pipeline (its student seed 0
               included) took 20:29 on one H200: demos 25 s, teacher 267 s, evaluations 240 s, collection
@@ -168,15 +169,22 @@ def scaling_config(name: str, variant: str) -> ml_collections.ConfigDict:
         python -m experiments figure --config experiments/configs/figures.py:fig2a         # gpu
         python -m experiments figure --config experiments/configs/figures.py:fig2a,smoke   # ~1 min on CPU
 
-    Cost on gpu (an estimate, not yet run): 1000 demos ~3 min on 8 workers; 6 cells × 30k steps at DP's
-    ~5 ms per U-Net step (batch 256) ≈ 2.5 min each, plus 6 validations of 50 episodes (~1 min for the
-    c > 0 cells, which decide every step); 5 evaluations of 500 episodes per cell, ~1-2 min each at k = 100
-    for c > 0, less for the rest: ~35-45 min on one H100 over several ≤10-minute calls (every training
-    and evaluation is cached in `runs/pusht_figures_<variant>/fig2a/`). A cell's weights live only in the
-    session that trains it, so the figure takes two sessions that end at a cell's boundary: the demos and
-    the 200-demo cells first (then `gpu_bg.sh stop`), the 1000-demo cells next. The first one waits with
+    A context's two cells (200 and 1000 demos) share their shapes and step count, so they train as one
+    vmapped step, then both are evaluated, context by context (`figure.multi_model=False` trains them
+    one by one).
 
-        UNTIL=runs/pusht_figures_gpu/fig2a/demos200_c8/eval/demos_policy_k100_none0_commanded.json
+    Cost on gpu (an estimate, not yet run): the 1000 demos ~3 min on 8 workers (or collected at home and
+    carried: `runs/pusht_figures_gpu/fig2a/demos`); per context, 30k vmapped steps at ~5.9 ms (two
+    models cost 1.43× one, results/multi_model_speed) ≈ 3 min, 6 joint validations of 50 episodes (~1 min
+    for c = 0, ~2.5 min for c > 0, which decide every step) and 10 evaluations of 500 episodes (~1.5 min
+    for c = 0, ~2-4 min for c > 0): ~22-25 min on one H100 over several ≤10-minute calls (every training
+    and evaluation is cached in `runs/pusht_figures_<variant>/fig2a/`). A cell's weights live only in the
+    session that trains it, so a session without the time for all three contexts ends at a context's
+    boundary: it waits with
+
+        UNTIL=runs/pusht_figures_gpu/fig2a/demos1000_c4/eval/demos_policy_k100_none0_commanded.json
+
+    then `gpu_bg.sh stop`, and the next session trains and evaluates c = 8.
     """
     demos, contexts, ks = SCALING[name]
     s2l = pusht_s2l.get_config(variant)

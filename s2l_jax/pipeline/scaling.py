@@ -3,7 +3,8 @@
 A scaling config (experiments/configs/figures.py `scaling_config`) names demo counts, context lengths c at
 a fixed modeling length l = c + h, and refinement steps k. One store of expert demos serves every count
 (its first n episodes); each (demos, c) cell trains the config's `demos_policy` with c and h set
-(`cell_config`), and is evaluated in the static env with each k (`sampler_for`). Training and evaluation
+(`cell_config`), and is evaluated in the static env with each k (`sampler_for`); the cells of one c train
+as one vmapped step (`context_groups`). Training and evaluation
 are the pipeline's cached stages, in `<run_dir>/<name>/`, so the figure builds over several calls;
 `figures/<name>/figure.json` holds one row per (demos, c, k) and `figure.png` plots score against k.
 """
@@ -26,7 +27,7 @@ from s2l_jax.io.lock import FolderLock
 from s2l_jax.pipeline.checkpoint_eval import eval_setup
 from s2l_jax.pipeline.demos import collect_expert_demos
 from s2l_jax.pipeline.figures import _commit
-from s2l_jax.pipeline.stages import _eval_stage, _train_stage
+from s2l_jax.pipeline.stages import _eval_stage, train_stages
 from s2l_jax.pipeline.validate import raise_problems, validate_train_config
 from s2l_jax.policies.decision import DecisionRule, Sampler
 
@@ -58,6 +59,18 @@ def cell_config(config: ml_collections.ConfigDict, demos: int, context: int) -> 
                  "action_offset": 0}
             )  # fmt: skip
     return cfg
+
+
+def context_groups(
+    cells: dict[tuple[int, int], ml_collections.ConfigDict],
+) -> dict[int, list[tuple[int, ml_collections.ConfigDict]]]:
+    """The cells of each context length c, in the grid's order: {c: [(demos, config)]}. A context's cells
+    share their shapes and step count and differ only in their data, so they can train as one vmapped
+    step (`stages.train_stages`)."""
+    out: dict[int, list[tuple[int, ml_collections.ConfigDict]]] = defaultdict(list)
+    for (n, c), cfg in cells.items():
+        out[c].append((n, cfg))
+    return dict(sorted(out.items()))
 
 
 def sampler_for(cfg: ml_collections.ConfigDict, k: int) -> Sampler:
@@ -104,14 +117,16 @@ def run_scaling_figure(config: ml_collections.ConfigDict, log=print) -> dict[str
         demos = collect_expert_demos(config.demos, root / "demos", task=config.task)
         log(f"demos: {demos['num_episodes']} episodes, success {demos['success_rate']:.2f}")
         setup = eval_setup(config, config.eval)
-        for (n, c), cfg in cfgs.items():
-            workdir = cell_folder(config, n, c)
-            _train_stage(cfg, root / "demos" / "demos.zarr", workdir, log)
-            for k in fig.ks:
-                res = _eval_stage(
-                    f"{POLICY}_k{k}", workdir / "ckpt", config.eval, setup, workdir / "eval", log,
-                    DecisionRule(), sampler_for(cfg, int(k)), levels=(0.0,),
-                )  # fmt: skip
+        evals: dict[tuple[int, int], list[list[dict[str, Any]]]] = {}
+        for c, members in context_groups(cfgs).items():
+            # a context's cells differ only in their data: one vmapped step, then their evaluations
+            jobs = [(cfg, root / "demos" / "demos.zarr", cell_folder(config, n, c)) for n, cfg in members]
+            train_stages(jobs, bool(fig.get("multi_model", True)), int(fig.get("max_models", 8)), log)
+            for n, cfg in members:
+                workdir = cell_folder(config, n, c)
+                evals[(n, c)] = [_eval_cell(config, setup, workdir, cfg, int(k), log) for k in fig.ks]
+        for (n, c), cfg in cfgs.items():  # rows in the grid's order
+            for k, res in zip(fig.ks, evals[(n, c)]):
                 setting = {"demos": n, "c": c, "k": int(k)}
                 cells += [{"setting": setting, "eval": r, "train_seed": int(cfg.train.seed)} for r in res]
     rows = scaling_rows(cells)
@@ -133,6 +148,14 @@ def run_scaling_figure(config: ml_collections.ConfigDict, log=print) -> dict[str
         log(f"{n} demos: best c={b['c']}, k={b['k']}: {b['mean']:.3f} ± {b['ci95']:.3f}")
     log(f"wrote {folder / 'figure.json'} and {folder / 'figure.png'} ({len(rows)} rows)")
     return out
+
+
+def _eval_cell(config, setup, workdir: Path, cfg, k: int, log) -> list[dict[str, Any]]:
+    """A cell's static-env evaluation with k refinement steps (cached in its `eval/`)."""
+    return _eval_stage(
+        f"{POLICY}_k{k}", workdir / "ckpt", config.eval, setup, workdir / "eval", log, DecisionRule(),
+        sampler_for(cfg, k), levels=(0.0,),
+    )  # fmt: skip
 
 
 def scaling_rows(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
