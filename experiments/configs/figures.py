@@ -174,7 +174,7 @@ def scaling_config(name: str, variant: str) -> ml_collections.ConfigDict:
     one by one).
 
     Cost on gpu (an estimate, not yet run): the 1000 demos ~3 min on 8 workers, or collected at home
-    (171 s on 2 cores) and carried as an archive: `python -m experiments collect_demos --config
+    (~6 min on 2 cores: 500 took 171 s) and carried as an archive: `python -m experiments collect_demos --config
     experiments/configs/pusht.py:default --config.demos.num_episodes=1000 --out
     runs/pusht_figures_gpu/fig2a/demos` (the same store: seeds 0-999); per context, 30k vmapped steps at ~5.9 ms (two
     models cost 1.43× one, results/multi_model_speed) ≈ 3 min, 6 joint validations of 50 episodes (~1 min
