@@ -1,12 +1,12 @@
 """The scaling figure (Fig. 2a): policies trained directly on expert demos over a (demos, c, k) grid.
 
-A scaling config (experiments/configs/figures.py `scaling_config`) names demo counts, context lengths c at
-a fixed modeling length l = c + h, and refinement steps k. One store of expert demos serves every count
-(its first n episodes); each (demos, c) cell trains the config's `demos_policy` with c and h set
-(`cell_config`), and is evaluated in the static env with each k (`sampler_for`); the cells of one c train
-as one vmapped step (`context_groups`). Training and evaluation
-are the pipeline's cached stages, in `<run_dir>/<name>/`, so the figure builds over several calls;
-`figures/<name>/figure.json` holds one row per (demos, c, k) and `figure.png` plots score against k.
+A scaling config (experiments/configs/figures.py `scaling_config`) names demo counts, context lengths c at a
+fixed modeling length l = c + h, and refinement steps k. One store of expert demos serves every count (its
+first n episodes); each (demos, c) cell trains the config's `demos_policy` with c and h set (`cell_config`),
+and is evaluated in the static env with each k (`sampler_for`); the cells of one c train as one vmapped step
+(`context_groups`). Training and evaluation are the pipeline's cached stages, in `<run_dir>/<name>/`, so the
+figure builds over several calls; `figures/<name>/figure.json` holds one row per (demos, c, k) and
+`figure.png` plots score against k.
 """
 
 from __future__ import annotations
