@@ -38,7 +38,7 @@ def curve_series(fig: dict[str, Any]) -> tuple[str, dict[str, list[Point]], dict
     noise level, with the static env as level 0 of every kind it was evaluated in; no references.
     """
     rows = fig["rows"]
-    curves: dict[str, dict[float, Point]] = defaultdict(dict)
+    curves: dict[str, dict[float, Point]] = defaultdict(dict)  # {label: {x: point}}
     refs: dict[str, Point] = {}
     sweep = sweep_values(fig)
     if sweep is not None:
@@ -61,7 +61,7 @@ def curve_series(fig: dict[str, Any]) -> tuple[str, dict[str, list[Point]], dict
             for kind in kinds if r["noise"]["kind"] == "none" else [r["noise"]["kind"]]:
                 curves[f"{r['policy']}, {kind}"][level] = (level, r["mean"], r["ci95"])
         # a policy never evaluated in some noise kind has no curve of it (its static point alone)
-        curves = defaultdict(dict, {k: v for k, v in curves.items() if any(x > 0 for x in v)})
+        curves = {k: v for k, v in curves.items() if any(x > 0 for x in v)}
         xname = "env noise level"
     return xname, {k: [v[x] for x in sorted(v)] for k, v in sorted(curves.items())}, refs
 

@@ -401,15 +401,15 @@ def verdicts(rows: list[dict[str, Any]], noise_kind: str = "bid") -> dict[str, d
 def plot_figure(fig: dict[str, Any], path: Path) -> Path:
     """Mean score (± 95% CI) per cell. A sweep or noise-sweep figure as curves against the swept value
     (`figure_curves`); otherwise one group of bars per setting and noise, one bar per policy."""
+    seeds = f"{len(fig['teacher_seeds'])} teacher × {len(fig['student_seeds'])} student seeds"
+    title = f"{fig['name']}: {seeds}\n{fig['device']}, {fig['commit']}"
+    if is_curve_figure(fig):
+        return plot_curves(fig, path, title)
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    seeds = f"{len(fig['teacher_seeds'])} teacher × {len(fig['student_seeds'])} student seeds"
-    title = f"{fig['name']}: {seeds}\n{fig['device']}, {fig['commit']}"
-    if is_curve_figure(fig):
-        return plot_curves(fig, path, title)
     shown = [r for r in fig["rows"] if r["context_source"] in ("-", "commanded")]
     n_groups = len({(str(r["setting"]), r["noise"]["kind"], r["noise"]["level"]) for r in shown})
     f, ax = plt.subplots(figsize=(max(5, 0.9 * n_groups + 2), 3.5))

@@ -122,8 +122,7 @@ def run_scaling_figure(config: ml_collections.ConfigDict, log=print) -> dict[str
             # a context's cells differ only in their data: one vmapped step, then their evaluations
             jobs = [(cfg, root / "demos" / "demos.zarr", cell_folder(config, n, c)) for n, cfg in members]
             train_stages(jobs, bool(fig.get("multi_model", True)), int(fig.get("max_models", 8)), log)
-            for n, cfg in members:
-                workdir = cell_folder(config, n, c)
+            for (n, _), (cfg, _, workdir) in zip(members, jobs):
                 evals[(n, c)] = [_eval_cell(config, setup, workdir, cfg, int(k), log) for k in fig.ks]
         for (n, c), cfg in cfgs.items():  # rows in the grid's order
             for k, res in zip(fig.ks, evals[(n, c)]):
