@@ -57,7 +57,10 @@ Figures:
               (`--config.figure.sweep_grid='(0.0,0.1)'`, then `'(0.3,0.4)'`; the figure is assembled at
               home from the folders): 21 min each on one H100 (σ = 0 and 0.1, measured): 64 s to the
               first step, 114,300 vmapped steps at 4.83 ms each (9:12), 10 validations of the two together
-              at ~22 s each (the first, compiling, 41 s), then 6 evaluations of ~28 s.
+              at ~22 s each (the first, compiling, 41 s), then 6 evaluations of ~28 s. σ = 0.3 and 0.4:
+              20 min on one H200. Result (results/figures/fig3a): no best σ near 0.2. With the commanded
+              context the curve is flat within seed noise (static 0.912-0.936); with the executed one,
+              σ = 0 is worst under bid 1 (0.847 against 0.878-0.910).
   fig3b       the collection's mode coefficient d ∈ {−0.5, 0, 0.5, 1} (each d collects its own rollouts;
               d = 0.5 is the pipeline's own collection and student); teacher seed 4. On gpu, first up to
               the last collection: 16:47 on one H100 (demos 23 s, teacher 243 s, its 4 evaluations 140 s,
