@@ -34,8 +34,7 @@ pipeline's own, before any student trains.
 Figures:
   fig2a       the scaling analysis: policies trained directly on 200 and 1000 expert demos, l = c + h = 16
               with c ∈ {0, 4, 8}, each evaluated with k ∈ {1, 3, 8, 15, 100} refinement steps (see
-              `scaling_config`). On gpu: ~22-25 min on one H100 (an estimate, not yet run), one session
-              with the demos carried, else two.
+              `scaling_config`). On gpu: ~22-25 min on one H100 (an estimate, not yet run), one session.
   fig4_pusht  teacher (open loop, closed loop) and student, static and under `bid` 1: 2 teacher seeds × 3
               student seeds, 500 test seeds. On gpu, a teacher seed's pipeline (its student seed 0
               included) took 20:29 on one H200: demos 25 s, teacher 267 s, evaluations 240 s, collection
@@ -176,13 +175,13 @@ def scaling_config(name: str, variant: str) -> ml_collections.ConfigDict:
     vmapped step, then both are evaluated, context by context (`figure.multi_model=False` trains them
     one by one).
 
-    Cost on gpu (an estimate, not yet run): the 1000 demos ~3 min on 8 workers, or collected at home (~6 min
-    on 2 cores: 500 took 171 s) and carried as an archive: `python -m experiments collect_demos --config
-    experiments/configs/pusht.py:default --config.demos.num_episodes=1000 --out
-    runs/pusht_figures_gpu/fig2a/demos` (the same store: seeds 0-999); per context, 30k vmapped steps at ~5.9
-    ms (two models cost 1.43× one, results/multi_model_speed) ≈ 3 min, 6 joint validations of 50 episodes (~1
-    min for c = 0, ~2.5 min for c > 0, which decide every step) and 10 evaluations of 500 episodes (~1.5 min
-    for c = 0, ~2-4 min for c > 0): ~22-25 min on one H100 over several ≤10-minute calls (every training and
+    Cost on gpu (an estimate, not yet run): the 1000 demos ~1 min on 8 workers (the pipeline's 500 take 25
+    s there), or collected at home (~6 min on 2 cores: 500 took 171 s) and carried as an archive: `python -m
+    experiments collect_demos --config experiments/configs/pusht.py:default --config.demos.num_episodes=1000
+    --out runs/pusht_figures_gpu/fig2a/demos` (the same store: seeds 0-999); per context, 30k vmapped steps
+    at ~5.9 ms (two models cost 1.43× one, results/multi_model_speed) ≈ 3 min, 6 joint validations of 50
+    episodes (~1 min for c = 0, ~2.5 min for c > 0, which decide every step) and 10 evaluations of 500
+    episodes (~1.5 min for c = 0, ~2-4 min for c > 0): ~22-25 min on one H100 over several ≤10-minute calls (every training and
     evaluation is cached in `runs/pusht_figures_<variant>/fig2a/`). A cell's weights live only in the
     session that trains it, so a session without the time for all three contexts ends at a context's
     boundary: it waits with
