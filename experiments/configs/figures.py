@@ -175,16 +175,16 @@ def scaling_config(name: str, variant: str) -> ml_collections.ConfigDict:
     vmapped step, then both are evaluated, context by context (`figure.multi_model=False` trains them
     one by one).
 
-    Cost on gpu (an estimate, not yet run): the 1000 demos ~1 min on 8 workers (the pipeline's 500 take 25
-    s there), or collected at home (~6 min on 2 cores: 500 took 171 s) and carried as an archive: `python -m
+    Cost on gpu (an estimate, not yet run): the 1000 demos ~1 min on 8 workers (the pipeline's 500 take 25 s
+    there), or collected at home (~6 min on 2 cores: 500 took 171 s) and carried as an archive: `python -m
     experiments collect_demos --config experiments/configs/pusht.py:default --config.demos.num_episodes=1000
-    --out runs/pusht_figures_gpu/fig2a/demos` (the same store: seeds 0-999); per context, 30k vmapped steps
-    at ~5.9 ms (two models cost 1.43× one, results/multi_model_speed) ≈ 3 min, 6 joint validations of 50
-    episodes (~1 min for c = 0, ~2.5 min for c > 0, which decide every step) and 10 evaluations of 500
-    episodes (~1.5 min for c = 0, ~2-4 min for c > 0): ~22-25 min on one H100 over several ≤10-minute calls (every training and
-    evaluation is cached in `runs/pusht_figures_<variant>/fig2a/`). A cell's weights live only in the
-    session that trains it, so a session without the time for all three contexts ends at a context's
-    boundary: it waits with
+    --out runs/pusht_figures_gpu/fig2a/demos` (the same store: seeds 0-999); per context, 30k vmapped steps at
+    ~5.9 ms (two models cost 1.43× one, results/multi_model_speed) ≈ 3 min, 6 joint validations of 50 episodes
+    (~1 min for c = 0, ~2.5 min for c > 0, which decide every step) and 10 evaluations of 500 episodes (~1.5
+    min for c = 0, ~2-4 min for c > 0): ~22-25 min on one H100 over several ≤10-minute calls (every training
+    and evaluation is cached in `runs/pusht_figures_<variant>/fig2a/`). A cell's weights live only in the
+    session that trains it, so a session without the time for all three contexts ends at a context's boundary:
+    it waits with
 
         UNTIL=runs/pusht_figures_gpu/fig2a/demos1000_c4/eval/demos_policy_k100_none0_commanded.json
 
