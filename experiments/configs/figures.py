@@ -29,7 +29,9 @@ the pipeline up to its last collection (`UNTIL=` that collection's `summary.json
 d's `rollouts/collect.json`, then `gpu_bg.sh stop`); the next ones, from the returned folder, train the
 students (the pipeline's and the figure's as one vmapped step) and evaluate them, as many a session as
 fit (`figure.student_seeds` or `figure.sweep_grid` picks them). fig3b's collections run right after the
-pipeline's own, before any student trains.
+pipeline's own, before any student trains. The next session may start on a fresh machine, whose `runs/` is
+empty: so a returned folder that a later session resumes is committed to the figure's results as
+`teacher_seed<S>_weightless.tgz` (as fig4_pusht's two), and travels as a tracked file.
 
 Figures:
   fig2a       the scaling analysis: policies trained directly on 200 and 1000 expert demos, l = c + h = 16
