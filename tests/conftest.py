@@ -4,6 +4,11 @@ The suite shares one XLA compilation cache, in a fresh temporary folder per run 
 as CI does), subprocesses included: many tests jit the same computations through new closures, which the
 in-memory cache misses and the on-disk one, keyed by the compiled program, hits. A JAX_COMPILATION_CACHE_DIR
 set by the caller is used (and kept) instead.
+
+The suite also compiles at XLA's backend optimization level 0 (unless XLA_FLAGS already sets a level): it is
+compile-bound, since most tests run tiny programs once, and level 0 cuts its CPU time by about a quarter.
+Numbers differ from the default level's only in float rounding, and every comparison in the suite is between
+programs compiled the same way or within a tolerance.
 """
 
 import os
@@ -18,6 +23,8 @@ if _OWN_CACHE:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="s2l_jax_tests_xla_cache_")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip()
 
 import jax  # noqa: E402  (after the cache settings above, which jax reads when imported)
 import numpy as np  # noqa: E402

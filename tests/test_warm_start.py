@@ -128,8 +128,9 @@ def test_trainable_new_trains_only_the_grown_rows(smoke_teacher, tmp_path):
     for t_leaf, s_leaf in zip(jax.tree.leaves(t_params), jax.tree.leaves(s_params), strict=True):
         t_leaf, s_leaf = np.asarray(t_leaf), np.asarray(s_leaf)
         n = t_leaf.shape[0]
-        # carried-over weights are frozen exactly (weight decay included) ...
-        np.testing.assert_array_equal(s_leaf[:n], t_leaf)
+        # carried-over weights are frozen (weight decay included: at lr 1e-2 it alone would shrink them by
+        # ~2% in 40 steps); the EMA of a frozen w is decay·w + (1 − decay)·w, w up to float rounding ...
+        np.testing.assert_allclose(s_leaf[:n], t_leaf, rtol=1e-6, atol=0)
         if s_leaf.shape != t_leaf.shape:  # ... while the new context rows leave zero
             moved += int(np.abs(s_leaf[n:]).max() > 1e-4)
     assert moved == summary["warm_start"]["grown"] > 0
