@@ -18,6 +18,7 @@ from s2l_jax.pipeline.scaling import (
     scaling_rows,
 )
 from s2l_jax.policies.decision import Sampler
+from s2l_jax.train.checkpoint import policy_from_recipe
 
 
 def test_grid_maps_onto_cell_configs_and_samplers():
@@ -118,3 +119,35 @@ def test_fig2a_runs_at_smoke_size_and_reuses_its_cells(tmp_path):
             assert summary["models_in_step"] == 2
     again = run_figure(config, log=lambda *_: None)  # every cell cached: the same rows
     assert again["rows"] == out["rows"]
+
+
+@pytest.mark.slow
+def test_fig2a_gpu_cells_run_with_dps_unet_layout(tmp_path):
+    """The gpu variant's cells (DP's U-Net in bf16, horizons 16, 12 and 8) at a tiny width and length: the
+    smoke figure's MLP cannot show that every horizon fits the U-Net's two halvings."""
+    config = figure_configs.get_config("fig2a")
+    config.run_dir = str(tmp_path)
+    config.figure.demos, config.figure.ks = (4, 6), (1, 100)
+    config.demos.num_episodes, config.demos.workers, config.env.workers = 6, 1, 1
+    config.demos_policy.model.update({"down_dims": (8, 16, 32), "diffusion_step_embed_dim": 16})
+    config.demos_policy.train.update(
+        {
+            "num_steps": 4,
+            "batch_size": 8,
+            "steps_per_call": 2,
+            "eval_every": 2,
+            "ckpt_every": 2,
+            "warmup_steps": 1,
+        }
+    )
+    config.demos_policy.eval.update({"val_episodes": 1, "max_steps": 8})
+    config.eval.num_episodes, config.eval.max_steps = 1, 8
+    out = run_figure(config, log=lambda *_: None)
+    assert {tuple(r["setting"].values()) for r in out["rows"]} == set(grid(config.figure))
+    assert all(r["n_episodes"] == 1 for r in out["rows"])
+    for c, horizon in ((0, 16), (4, 12), (8, 8)):
+        summary = json.loads((tmp_path / "fig2a" / f"demos6_c{c}" / "train_summary.json").read_text())
+        assert summary["models_in_step"] == 2 and summary["steps"] == 4
+        _, cell = policy_from_recipe(tmp_path / "fig2a" / f"demos6_c{c}" / "ckpt")
+        assert (cell.policy.context, cell.policy.horizon) == (c, horizon)
+        assert (cell.model.kind, cell.model.dtype, cell.model.resample_impl) == ("unet", "bfloat16", "matmul")
