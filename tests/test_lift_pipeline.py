@@ -123,3 +123,29 @@ def test_lift_smoke_pipeline_end_to_end(tmp_path):
     assert saved["deviations"] == []  # the smoke variant declares none, so the report has no table of them
     assert saved["table"] == format_table(saved) + "\n\n" + format_gaps(saved["paired"])
     assert (tmp_path / "run" / "report.png").exists() and (tmp_path / "run" / "report.md").exists()
+
+
+@pytest.mark.slow  # robosuite and DP-layout U-Nets: ~2.5 min on 2 cores
+def test_lift_gpu_pipeline_runs_with_dps_unet_layout(tmp_path):
+    """The `:gpu` variant (DP's U-Net in bf16 for teacher and student, `bid` on the whole action vector
+    beside `gaussian`, DDIM evaluations of the student) at a tiny width, length and episode count."""
+    pytest.importorskip("robosuite")
+    c = lift_s2l.get_config("gpu")
+    c.run_dir = str(tmp_path / "run")
+    c.demos.num_episodes, c.demos.workers, c.env.workers = 2, 1, 2
+    tiny = {"num_steps": 4, "batch_size": 8, "steps_per_call": 2, "eval_every": 2, "ckpt_every": 2}
+    for stage in (c.teacher, c.student):
+        stage.model.update({"down_dims": (8, 16, 32), "diffusion_step_embed_dim": 16})
+        stage.train.update({**tiny, "warmup_steps": 1})
+        stage.eval.update({"val_episodes": 1, "max_steps": 8})
+    c.student.train.num_epochs = 0
+    c.collect.update({"num_episodes": 2, "num_envs": 2, "max_steps": 8})
+    c.eval.num_episodes, c.eval.max_steps = 2, 8
+    report = run_pipeline(c, log=lambda *_: None)
+    noises = {(r["noise"]["kind"], r["noise"]["level"]) for r in report["eval"]["teacher_closed"]}
+    assert noises == {("none", 0.0), ("gaussian", 0.2), ("bid", 1.0)}
+    ddim = [f"student_ddim{k}" for k in (1, 3, 8, 15)]
+    assert list(report["eval"]) == ["teacher", "teacher_closed", "student", *ddim]
+    assert all(r["n_episodes"] == 2 and max(r["lengths"]) <= 8 for rs in report["eval"].values() for r in rs)
+    assert report["rollouts"]["num_episodes"] == 2
+    assert {d["kind"] for d in report["deviations"]} == {"scale"}
