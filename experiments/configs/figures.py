@@ -17,10 +17,12 @@ results, and its other students train from its rollouts; `teacher_seeds` picks t
     CMD=figure CONFIG=experiments/configs/figures.py:fig4_pusht RUN=runs/pusht_figures_gpu \
         bash benchmarks/gpu_bg.sh start --config.figure.teacher_seeds='(0,)'
 
-A call carries at most 64 MiB, the tracked files (~22 MiB) included. Push-T needs `.whl` only (not
+A call carries at most 64 MiB, the tracked files (~17 MiB) included. Push-T needs `.whl` only (not
 `.whl_mjx`), and a returned folder travels best as one archive, since a zarr store is many small files:
 
-    tar czf runs/carry/t4.tgz -C runs/pusht_figures_gpu teacher_seed4   # carry runs/carry; untar there
+    tar czf runs/carry/t4.tgz -C runs/pusht_figures_gpu --exclude=teacher_seed4/demos teacher_seed4
+
+carried as `runs/carry` and untarred into `runs/pusht_figures_gpu` on the GPU machine.
 
 A stage that needs a policy whose weights did not come back cannot run from such a folder. So fig2b
 (every teacher evaluated at five noise levels) and fig3b (the teacher collects once per d) have teacher
@@ -31,7 +33,11 @@ students (the pipeline's and the figure's as one vmapped step) and evaluate them
 fit (`figure.student_seeds` or `figure.sweep_grid` picks them). fig3b's collections run right after the
 pipeline's own, before any student trains. The next session may start on a fresh machine, whose `runs/` is
 empty: so a returned folder that a later session resumes is committed to the figure's results as
-`teacher_seed<S>_weightless.tgz` (as fig4_pusht's two), and travels as a tracked file.
+`teacher_seed<S>_weightless.tgz` (as fig4_pusht's two), and travels as a tracked file. It leaves out
+`demos/` (`tar czf ... --exclude='teacher_seed<S>/demos'`): stages are cached by their settings, so a
+resumed run collects the same scripted demos again (~25 s on the GPU host) and finds the rest cached. The
+tracked files count toward each call's 64 MiB, so a tarball that no session needs any more leaves the tree
+(git history keeps it): Lift's calls carry ~29 MiB of wheels and bundle beside the tree.
 
 Figures:
   fig2a       the scaling analysis: policies trained directly on 200 and 1000 expert demos, l = c + h = 16
@@ -69,7 +75,7 @@ Figures:
               `'(0.0,1.0)'`), ~20-23 min each on one H100 (an estimate from fig3a's session): their
               stores differ in size, so their epochs differ in steps (226,100 in all for d = −0.5 and
               0.5) and they validate apart, 20 validations where fig3a's two took 10 of ~22 s. Carry
-              the folder as one archive with `.whl` (without the d values not trained, ~16 MiB).
+              the folder as one archive with `.whl` (without `demos/` and the d values not trained, ~13 MiB).
   fig4        Fig. 4 across tasks: fig4_pusht's rows beside those of the Lift, Can and Square pipelines
               (`lift_s2l.py:gpu` etc.), each read with the rules below (`merged_config`); no stage runs.
 

@@ -22,7 +22,7 @@ Variants:
          without time for (B) ends with `gpu_bg.sh stop`: the teacher's work is done, the folder comes home
          without weights, and (B) runs from it next. Can and Square episodes are 3-4x longer. On the GPU
          machine robosuite comes from `python benchmarks/build_robosuite_bundle.py --out bundle` (22.5 MiB; it
-         holds mujoco), carried with `.whl` and the run folder (~53 MiB with the tracked files; a call carries
+         holds mujoco), carried with `.whl` and the run folder (~47 MiB with the tracked files; a call carries
          64): `install_wheels .whl bundle` (benchmarks/gpu_env.sh), then `CMD=pipeline
          CONFIG=experiments/configs/lift_s2l.py:gpu RUN=runs/lift_s2l_gpu bash benchmarks/gpu_bg.sh start`.
   cpu    residual-MLP teacher and student (SPEC §3), 100 demos, 150 rollouts, fewer steps. 67 min on 2
