@@ -72,8 +72,9 @@ def main(argv: list[str]) -> None:
     py_logging.getLogger("asyncio").addFilter(abandoned_read_filter)
     warnings.showwarning = _one_line_warnings
     logging.set_verbosity(logging.WARNING)  # keep orbax's per-checkpoint INFO lines out of the progress bars
-    from s2l_jax.parallel import initialize_from_env
+    from s2l_jax.parallel import initialize_from_env, use_cpu_cores
 
+    use_cpu_cores()  # on the CPU, batches split over the cores (s2l_jax/parallel/host.py)
     initialize_from_env()  # multi-host jobs only (docs/multi_gpu.md); a no-op for a single process
     if FLAGS.config is not None:
         try:

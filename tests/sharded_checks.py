@@ -129,11 +129,14 @@ def collect_checks(config) -> dict:
     params = jax.jit(policy.init_params)(jax.random.key(3))
     stores = {}
     with tempfile.TemporaryDirectory() as tmp:
-        # 8 envs split 2 per device; 6 envs padded to 8 (two of them repeats, dropped after sampling)
-        for name, enabled, num_envs in (("one", False, 8), ("mesh", True, 8), ("padded", True, 6)):
+        # a 1-device mesh (one device, as without the CPU's split); 8 envs split 2 per device, by the
+        # config or by the CPU's own split (no mesh asked for); 6 envs padded to 8 (two of them repeats,
+        # dropped after sampling)
+        runs = (("one", True, 1, 8), ("mesh", True, -1, 8), ("cores", False, -1, 8), ("padded", True, -1, 6))
+        for name, enabled, devices, num_envs in runs:
             cfg = pusht_s2l.collect_config(0)
             cfg.num_episodes, cfg.num_envs, cfg.max_steps = num_envs, num_envs, 16
-            cfg.mesh.enabled = enabled
+            cfg.mesh.enabled, cfg.mesh.data = enabled, devices
             collect_teacher_rollouts(policy, params, cfg, "pusht", Path(tmp) / name)
             replay = load_replay(Path(tmp) / name / "rollouts.zarr")
             stores[name] = {
@@ -142,13 +145,39 @@ def collect_checks(config) -> dict:
             }
     one, mesh, padded = stores["one"], stores["mesh"], stores["padded"]
     return {
-        "seeds": [one["seeds"], mesh["seeds"], padded["seeds"]],
+        "seeds": [one["seeds"], mesh["seeds"], padded["seeds"], stores["cores"]["seeds"]],
         "lengths": [len(a) for a in mesh["actions"]],
         "action_max_diff": _max_diff(one["actions"], mesh["actions"]),
+        "cores_action_max_diff": _max_diff(one["actions"], stores["cores"]["actions"]),
         "action_spread": float(np.std(np.concatenate(one["actions"]))),
         "padded_lengths": [len(a) for a in padded["actions"]],
         "padded_finite": bool(all(np.isfinite(a).all() for a in padded["actions"])),
     }
+
+
+def cores_checks(config) -> dict:
+    """The CPU's own split (`host_mesh`, no mesh asked for) of a host decision vs a 1-device mesh: which
+    batch sizes split over how many devices, and the decisions they give."""
+    from s2l_jax.parallel import host_mesh
+    from s2l_jax.policies.decision import make_act_fn
+
+    policy = _policy(config)
+    params = jax.jit(policy.init_params)(jax.random.key(3))
+    rule = DecisionRule(num_candidates=16, mode_coef=0.5, n_modes=3)
+    one = make_act_fn(policy, params, rule, mesh=make_mesh(1))
+    cores = make_act_fn(policy, params, rule)
+    out = {"split": {str(b): (lambda m: m.size if m else 1)(host_mesh(b)) for b in (1, 6, 7, 8, 12)}}
+    for b in (6, 7):  # split over 3 devices; not split (7 is prime)
+        obs = np.random.default_rng(b).uniform(0, 512, (b, 2, 20)).astype(np.float32)
+        ctx, mask = np.zeros((b, 0, 2), np.float32), np.zeros((b, 0), bool)
+        (a_one, aux_one), (a_cores, aux_cores) = (f(obs, ctx, mask, jax.random.key(5)) for f in (one, cores))
+        out[str(b)] = {
+            "action_max_diff": _max_diff(a_one, a_cores),
+            "z_max_diff": _max_diff(aux_one["z"], aux_cores["z"]),
+            "action_spread": float(np.std(a_one)),
+            "shape": list(np.shape(a_cores)),
+        }
+    return out
 
 
 def global_rows_checks(mesh) -> dict:
@@ -204,6 +233,7 @@ def main() -> None:
         "sampling": lambda: sampling_checks(mesh, config),
         "global_rows": lambda: global_rows_checks(mesh),
         "collect": lambda: collect_checks(config),
+        "cores": lambda: cores_checks(config),
         "loop": lambda: loop_checks(config),
     }
     for name, check in checks.items():

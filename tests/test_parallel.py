@@ -19,6 +19,7 @@ from s2l_jax.parallel import (
     cluster_kind,
     data_sharding,
     initialize_from_env,
+    largest_divisor,
     make_mesh,
     mesh_from_config,
     place_for_training,
@@ -77,8 +78,19 @@ def test_collection_on_four_device_mesh_matches_one_device(four_devices):
         r["action_spread"] > 50.0
     )  # pixels: the untrained teacher's actions differ, so equality is not trivial
     assert r["action_max_diff"] < 1e-2  # pixels, on a 512-px range
+    assert r["seeds"][3] == r["seeds"][0] and r["cores_action_max_diff"] < 1e-2  # the CPU's own split
     assert r["seeds"][2] == list(range(10_000, 10_006)) and r["padded_lengths"] == [16] * 6
     assert r["padded_finite"]
+
+
+@pytest.mark.slow
+def test_cpu_cores_split_host_decisions_evenly(four_devices):
+    r = four_devices["cores"]
+    assert r["split"] == {"1": 1, "6": 3, "7": 1, "8": 4, "12": 4}  # the largest even split, <= 4 devices
+    assert r["6"]["shape"] == [6, 8, 2] and r["7"]["shape"] == [7, 8, 2]
+    assert r["6"]["action_spread"] > 50.0  # pixels: the untrained teacher's actions differ
+    assert r["6"]["action_max_diff"] < 1e-2 and r["6"]["z_max_diff"] < 1e-5  # split: float rounding only
+    assert r["7"]["action_max_diff"] == 0.0 and r["7"]["z_max_diff"] == 0.0  # not split: the same program
 
 
 @pytest.mark.slow
@@ -264,3 +276,41 @@ def test_initialize_from_env_passes_the_coordinates(monkeypatch):
     assert calls == [{"coordinator_address": "10.0.0.1:1234", "num_processes": 2, "process_id": 1}]
     assert initialize_from_env({**SLURM, "SLURM_NTASKS": "2"})
     assert calls[-1] == {"cluster_detection_method": "slurm"}
+
+
+def test_largest_even_split():
+    assert [largest_divisor(b, 4) for b in (1, 2, 3, 6, 7, 8, 12, 50)] == [1, 2, 3, 3, 1, 4, 4, 2]
+    assert largest_divisor(100, 16) == 10 and largest_divisor(256, 16) == 16 and largest_divisor(0, 4) == 1
+
+
+_CORES_PROBE = """
+import json, sys
+import jax
+from s2l_jax.parallel import host_mesh, use_cpu_cores
+if sys.argv[1] == "late":
+    jax.numpy.ones(1)  # JAX has started: its device count is fixed
+n = use_cpu_cores()
+print(json.dumps({"set": n, "devices": jax.local_device_count(), "mesh_6": getattr(host_mesh(6), "size", 1)}))
+"""
+
+
+@pytest.mark.parametrize("case", ["default", "user", "late"])
+def test_cpu_devices_one_per_core_unless_set(case):
+    """The entrypoint's `use_cpu_cores`: one CPU device per usable core, unless the user set a count or
+    JAX has already started."""
+    env = {k: v for k, v in os.environ.items() if k != "JAX_NUM_CPU_DEVICES"}
+    env["JAX_PLATFORMS"] = "cpu"
+    env["XLA_FLAGS"] = env.get("XLA_FLAGS", "").replace("--xla_force_host_platform_device_count", "--x")
+    if case == "user":
+        env["JAX_NUM_CPU_DEVICES"] = "1"
+    proc = subprocess.run(
+        [sys.executable, "-c", _CORES_PROBE, case], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    r = json.loads(proc.stdout)
+    cores = len(os.sched_getaffinity(0))
+    if case == "default":
+        assert r["set"] == cores and r["devices"] == cores
+        assert r["mesh_6"] == max(d for d in range(1, min(cores, 6) + 1) if 6 % d == 0)
+    else:
+        assert r["set"] is None and r["devices"] == 1 and r["mesh_6"] == 1

@@ -15,8 +15,8 @@ from tqdm.auto import tqdm
 from s2l_jax.data.replay_store import ReplayWriter, load_replay
 from s2l_jax.envs import NoiseConfig, make_batched_env, task_spec
 from s2l_jax.io import write_json_atomic
-from s2l_jax.parallel import mesh_from_config, replicate, shard_decide_padded
-from s2l_jax.policies.decision import ActFn, DecisionRule, Sampler, make_act_fn, make_decide
+from s2l_jax.parallel import mesh_from_config
+from s2l_jax.policies.decision import ActFn, DecisionRule, Sampler, make_act_fn
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy
 from s2l_jax.policies.unroll import StallRule, TrajectoryRecorder, unroll
 
@@ -91,17 +91,14 @@ def collect_teacher_rollouts(
     Resumable: seeds already committed are skipped, in batches of `cfg.num_envs` parallel envs.
     Writes `out_dir/summary.json` with success rate, mean score and mean chosen-chunk density.
     With `cfg.mesh.enabled` the N-candidate sampling of each decision is split by env over the mesh's
-    devices (`shard_decide_padded`); the envs still step on the host.
+    devices (`make_act_fn`); the envs still step on the host.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     mesh = mesh_from_config(cfg)
     rule, sampler = collection_rule(cfg)
     dims = task_spec(task).agent_obs_dims  # what a "farthest" pick measures from
-    if mesh is None:
-        act_fn = make_act_fn(policy, params, rule, sampler, dims)
-    else:
-        act_fn = shard_decide_padded(make_decide(policy, replicate(params, mesh), rule, sampler, dims), mesh)
+    act_fn = make_act_fn(policy, params, rule, sampler, dims, mesh)
     return collect_into_store(
         cfg, out_dir, lambda seeds, key: collect_batch(act_fn, policy, seeds, key, cfg, task, workers)
     )

@@ -6,6 +6,7 @@ from s2l_jax.parallel.distributed import (
     initialize_from_env,
     process_rows,
 )
+from s2l_jax.parallel.host import host_mesh, largest_divisor, usable_cores, use_cpu_cores
 from s2l_jax.parallel.mesh import (
     DATA_AXIS,
     check_divisible,
@@ -17,10 +18,10 @@ from s2l_jax.parallel.mesh import (
     shard_rows,
 )
 from s2l_jax.parallel.placement import (
+    pad_rows,
     place_for_training,
     place_training_set,
     shard_decide,
-    shard_decide_padded,
 )
 
 __all__ = [
@@ -29,15 +30,19 @@ __all__ = [
     "cluster_kind",
     "data_sharding",
     "global_rows",
+    "host_mesh",
     "initialize_from_env",
+    "largest_divisor",
     "make_mesh",
     "mesh_from_config",
+    "pad_rows",
     "place_for_training",
     "place_training_set",
     "process_rows",
     "replicate",
     "replicated_sharding",
     "shard_decide",
-    "shard_decide_padded",
     "shard_rows",
+    "usable_cores",
+    "use_cpu_cores",
 ]

@@ -59,28 +59,7 @@ def shard_decide(decide: Callable[..., Any], mesh: Mesh, batch_size: int) -> Cal
     return jax.jit(decide, in_shardings=(batch, batch, batch, rep), out_shardings=batch)
 
 
-def shard_decide_padded(decide: Callable[..., Any], mesh: Mesh) -> Callable[..., Any]:
-    """`shard_decide` for any number of envs B, on NumPy arrays: the rows are padded (repeating the last
-    one) up to a multiple of the `data` devices and every output is cut back to its first B rows, on the
-    host.
-
-    A batch that divides evenly gives `shard_decide`'s result; a padded one draws its random numbers for
-    B + pad envs, so its envs see other draws than one device would give them. Single-process only.
-    """
-    if jax.process_count() > 1:
-        raise ValueError("sharded candidate sampling is single-process only (docs/multi_gpu.md, Limits)")
-    n = mesh.shape[DATA_AXIS]
-    sharded = shard_decide(decide, mesh, batch_size=n)  # every padded batch is a multiple of n
-
-    def pad(x: Any) -> np.ndarray:
-        x = np.asarray(x)
-        return (
-            x if x.shape[0] % n == 0 else np.concatenate([x, np.repeat(x[-1:], n - x.shape[0] % n, axis=0)])
-        )
-
-    def fn(obs: Any, ctx: Any, mask: Any, key: jax.Array) -> Any:
-        b = np.asarray(obs).shape[0]
-        out = jax.device_get(sharded(pad(obs), pad(ctx), pad(mask), key))
-        return jax.tree.map(lambda x: np.asarray(x)[:b], out)
-
-    return fn
+def pad_rows(x: np.ndarray, multiple: int) -> np.ndarray:
+    """`x` with its last row repeated until its leading axis is a multiple of `multiple`."""
+    extra = -x.shape[0] % multiple
+    return np.concatenate([x, np.repeat(x[-1:], extra, axis=0)]) if extra else x

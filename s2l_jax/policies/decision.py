@@ -17,8 +17,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh
 
 from s2l_jax.diffusion.sampling import METHODS
+from s2l_jax.parallel import DATA_AXIS, host_mesh, pad_rows, replicate, shard_rows
 from s2l_jax.policies.diffusion_policy import DiffusionPolicy
 from s2l_jax.policies.mode_seeking import farthest_kept, propose_and_pick
 
@@ -168,15 +170,33 @@ def make_act_fn(
     rule: DecisionRule = DecisionRule(),
     sampler: Sampler = Sampler(),
     agent_dims: tuple[int, ...] = (),
+    mesh: Mesh | None = None,
 ) -> ActFn:
     """`make_decide`, jitted, on NumPy arrays: one call per decision for all host envs. The policy and its
     params are arguments of the compiled program, not constants in it, so every act function of one
-    policy structure and settings (each validation during training, say) reuses one compilation."""
+    policy structure and settings (each validation during training, say) reuses one compilation.
+
+    The envs' rows are split over `mesh`'s `data` axis, padded (repeating the last row) up to a multiple
+    of its devices and cut back after: a padded batch draws the random numbers of B + pad envs, so its
+    envs see other draws than one device gives them. Without a mesh, on the CPU, they are split over
+    `parallel.host_mesh(B)`, the cores, only ever evenly: the one-device draws, up to float rounding.
+    """
     rule.check(policy.spec.action_dim, agent_dims)
     settings = {"rule": rule, "sampler": sampler, "agent_dims": tuple(agent_dims)}
-    return lambda obs, ctx, mask, key: jax.device_get(
-        _decide(policy, params, obs, ctx, mask, key, **settings)
-    )
+    placed: dict[Mesh, tuple[DiffusionPolicy, Any]] = {}  # policy and params replicated, per mesh
+
+    def act(obs, ctx, mask, key):
+        split = mesh or host_mesh(len(obs))
+        if split is None:
+            return jax.device_get(_decide(policy, params, obs, ctx, mask, key, **settings))
+        if split not in placed:
+            placed[split] = replicate((policy, params), split)
+        rows = len(obs)
+        padded = [pad_rows(np.asarray(x), split.shape[DATA_AXIS]) for x in (obs, ctx, mask)]
+        out = _decide(*placed[split], *shard_rows(padded, split), replicate(key, split), **settings)
+        return jax.tree.map(lambda x: np.asarray(x)[:rows], jax.device_get(out))
+
+    return act
 
 
 @functools.partial(jax.jit, static_argnames=("rule", "sampler", "agent_dims"))
