@@ -16,6 +16,8 @@ from s2l_jax.pipeline.results_table import (
     Claim,
     figure_lines,
     folder_summary,
+    host_devices_lines,
+    host_devices_summary,
     latency_summary,
     mjx_speed_summary,
     multi_model_lines,
@@ -280,6 +282,21 @@ def test_multi_model_rows_divide_by_one_models_time(tmp_path):
     lines = multi_model_lines(Path("b.json"), bench)
     assert lines[0].startswith("`b.json` (NVIDIA H200, jax 0.0, 66,127,362 parameters, batch 256")
     assert lines[4:6] == ["| 1 | 75.0 | 75.6 | 1.01× |", "| 4 | 138.0 | 290.0 | 2.10× |"]
+
+
+def test_host_device_rows_give_both_times_and_the_speedup():
+    case = lambda one, cores, d: {"rows": 50, "devices": d, "ms": {"one_device": one, "cores": cores},
+                                  "speedup": one / cores, "action_max_diff_px": 0.0}  # fmt: skip
+    train = {"devices": 2, "ms_per_step": {"one_device": 99.0, "cores": 98.0}, "speedup": 99 / 98}
+    bench = {"cpu": "x86_64", "usable_cores": 2, "cpu_devices": 2, "jax_version": "0.0", "iters": 7,
+             "cases": {"teacher_closed_loop_50": case(1100.0, 625.0, 2), "teacher_train_step": train}}  # fmt: skip
+    assert host_devices_summary(bench) == (
+        "2 devices: teacher, 50 envs (closed-loop evaluation): 1100 → 625 ms (1.76×); "
+        "train step, data-parallel (not used): 99 → 98 ms (1.01×)"
+    )
+    lines = host_devices_lines(Path("h.json"), bench)
+    assert lines[0] == "`h.json`, x86_64, 2 cores, jax 0.0, median of 7 alternating calls:"
+    assert lines[4] == "| teacher, 50 envs (closed-loop evaluation) | 2 | 1100.0 | 625.0 | 1.76× | 0 px |"
 
 
 def test_mjx_benchmark_and_fidelity_lines(tmp_path):

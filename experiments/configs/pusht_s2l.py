@@ -13,7 +13,7 @@ Variants (the base is the paper's, SPEC §1; each lists its departures in `devia
   gpu       scale deviations only (bf16, 30k teacher steps, 300-epoch student). ~20 min on one H200 (as
             figures.py:fig4_pusht's teacher seed 0, 500 test seeds: teacher 0.947, student 0.912 static).
   cpu       scale deviations only: 1/8-width U-Nets, 150 rollouts, DDIM samplers for collection and the
-            student, fewer steps: teacher 0.648, student 0.238 static (results/pusht_s2l_cpu; 21-31
+            student, fewer steps: teacher 0.648, student 0.212 static (results/pusht_s2l_cpu; 21-31
             min on 2 cores, 1,952-3,052 CPU-s).
   cpu_plus  `cpu` plus method deviations beyond the paper (warm start from the teacher, the expert demos
             and a score filter in the student's data, the farthest-of-4 decision rule).

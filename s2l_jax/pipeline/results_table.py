@@ -52,6 +52,7 @@ CLAIMS: tuple[Claim, ...] = (
     Claim("mjx_twin_fidelity", "MJX twin scores as pymunk Push-T does", "`benchmarks/mjx_fidelity.py`", "2 CPU cores"),
     Claim("mjx_twin_fidelity_gpu_student", "MJX twin scores the `:gpu` student as pymunk does", "`benchmarks/mjx_fidelity.py --checkpoint`", "1× H200"),
     Claim("mjx_twin_speed", "MJX twin: ≥ 1M env steps/s, evaluation ≥ 20× faster", "`benchmarks/bench_mjx_env.py`", "1× H100 / H200"),
+    Claim("host_devices_cpu", "Host-env decisions use every CPU core", "`benchmarks/bench_host_devices.py`", "2 CPU cores"),
     Claim("decision_latency_cpu", "Student decides faster than the teacher", "`benchmarks/bench_latency.py`", "2 CPU cores"),
     Claim("decision_latency_h100", "Student decides faster than the teacher", "`benchmarks/bench_latency.py`", "1× H100"),
     Claim("unet_speed_h100", "DP's U-Net in JAX beats DP's PyTorch", "`benchmarks/bench_unet_b1.py`", "1× H100"),
@@ -352,6 +353,47 @@ def latency_lines(path: Path, lat: dict[str, Any]) -> list[str]:
     ]
 
 
+HOST_CASES = {
+    "teacher_closed_loop_50": "teacher, 50 envs (closed-loop evaluation)",
+    "teacher_open_loop_100": "teacher, 100 envs (open-loop evaluation)",
+    "student_100": "student, 100 envs",
+    "teacher_collection_50": "teacher's 16 candidates, 50 envs (collection)",
+}
+
+
+def host_devices_summary(bench: dict[str, Any]) -> str:
+    """Each decision case's ms on one CPU device and split over the cores, and the train step's."""
+    parts = [
+        f"{HOST_CASES[name]}: {c['ms']['one_device']:.0f} → {c['ms']['cores']:.0f} ms ({c['speedup']:.2f}×)"
+        for name, c in bench["cases"].items()
+        if name in HOST_CASES
+    ]
+    t = bench["cases"]["teacher_train_step"]
+    parts.append(
+        f"train step, data-parallel (not used): {t['ms_per_step']['one_device']:.0f} → "
+        f"{t['ms_per_step']['cores']:.0f} ms ({t['speedup']:.2f}×)"
+    )
+    return f"{bench['cpu_devices']} devices: " + "; ".join(parts)
+
+
+def host_devices_lines(path: Path, bench: dict[str, Any]) -> list[str]:
+    rows = [
+        f"| {HOST_CASES[name]} | {c['devices']} | {c['ms']['one_device']:.1f} | {c['ms']['cores']:.1f} "
+        f"| {c['speedup']:.2f}× | {c['action_max_diff_px']:.2g} px |"
+        for name, c in bench["cases"].items()
+        if name in HOST_CASES
+    ]
+    return [
+        f"`{path.name}`, {bench['cpu']}, {bench['usable_cores']} cores, jax {bench['jax_version']}, median of "
+        f"{bench['iters']} alternating calls:",
+        "",
+        "| decision | split over | one device, ms | split, ms | speed-up | largest action difference |",
+        "|---|---|---|---|---|---|",
+        *rows,
+        "",
+    ]
+
+
 def latency_summary(files: list[tuple[Path, dict[str, Any]]]) -> str:
     parts = []
     for _, lat in files:
@@ -520,6 +562,8 @@ def folder_summary(folder: Path, claim: Claim) -> str:
         return mjx_speed_summary([b for _, b in bench])
     if lat := _files(folder, "bench_latency*.json"):
         return latency_summary(lat)
+    if host := _files(folder, "bench_host_devices*.json"):
+        return host_devices_summary(host[0][1])
     if rank := _files(folder, "validation_ranking*.json"):
         return ranking_summary(rank[0][1])
     if multi := _files(folder, "bench_multi_model*.json"):
@@ -630,6 +674,8 @@ def folder_details(folder: Path, claim: Claim) -> list[str]:
         out += latency_lines(path, lat)
     for path, bench in _files(folder, "bench_multi_model*.json"):
         out += multi_model_lines(path, bench)
+    for path, bench in _files(folder, "bench_host_devices*.json"):
+        out += host_devices_lines(path, bench)
     out += unet_lines(_files(folder, "bench_unet_b1*.json"), _files(folder, "profile_unet*.json"))
     # plots, linked relative to docs/
     out += [f"![{p.name}](../results/{claim.folder}/{p.name})" for p in sorted(folder.glob("*.png"))]
