@@ -9,7 +9,7 @@ LEAVES = ("envs", "data", "models", "diffusion", "io", "geometry", "parallel")
 # the integration layer may import all
 ALLOWED = {
     **{leaf: set() for leaf in LEAVES},
-    "policies": {"models", "diffusion", "data"},
+    "policies": {"models", "diffusion", "data", "parallel"},  # host decisions split over devices
     "experts": {"envs", "data"},
     "distill": {"policies", "envs", "data", "parallel"},
     "train": {"policies", "data", "parallel"},
