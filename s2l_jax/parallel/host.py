@@ -21,9 +21,6 @@ from jax.sharding import Mesh
 
 from s2l_jax.parallel.mesh import make_mesh
 
-# set either to choose the count yourself (JAX_NUM_CPU_DEVICES=1: one device, as JAX's default)
-USER_SETTINGS = ("JAX_NUM_CPU_DEVICES", "xla_force_host_platform_device_count")
-
 
 def usable_cores() -> int:
     """The cores this process may run on (its CPU affinity, else the machine's count)."""
@@ -36,7 +33,10 @@ def usable_cores() -> int:
 def use_cpu_cores() -> int | None:
     """One JAX CPU device per usable core, unless JAX_NUM_CPU_DEVICES or XLA_FLAGS' device count says
     otherwise, if JAX has not computed anything yet. Returns the count it set (None: left alone)."""
-    if "JAX_NUM_CPU_DEVICES" in os.environ or USER_SETTINGS[1] in os.environ.get("XLA_FLAGS", ""):
+    # either setting chooses the count itself (JAX_NUM_CPU_DEVICES=1: one device, as JAX's default)
+    if "JAX_NUM_CPU_DEVICES" in os.environ or "xla_force_host_platform_device_count" in os.environ.get(
+        "XLA_FLAGS", ""
+    ):
         return None
     n = usable_cores()
     try:

@@ -177,11 +177,13 @@ def make_act_fn(
     policy structure and settings (each validation during training, say) reuses one compilation.
 
     The envs' rows are split over `mesh`'s `data` axis, padded (repeating the last row) up to a multiple
-    of its devices and cut back after: a padded batch draws the random numbers of B + pad envs, so its
+    of its devices and cut back after (one process only): a padded batch draws the random numbers of B + pad envs, so its
     envs see other draws than one device gives them. Without a mesh, on the CPU, they are split over
     `parallel.host_mesh(B)`, the cores, only ever evenly: the one-device draws, up to float rounding.
     """
     rule.check(policy.spec.action_dim, agent_dims)
+    if mesh is not None and jax.process_count() > 1:
+        raise ValueError("sharded candidate sampling is single-process only (docs/multi_gpu.md, Limits)")
     settings = {"rule": rule, "sampler": sampler, "agent_dims": tuple(agent_dims)}
     placed: dict[Mesh, tuple[DiffusionPolicy, Any]] = {}  # policy and params replicated, per mesh
 
